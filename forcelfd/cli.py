@@ -1,0 +1,122 @@
+"""The ``forcelfd`` command line.
+
+Subcommands live in ``forcelfd.commands.<name>`` and are imported only when used (a lazy
+registry, as python-can does for its interfaces), so ``forcelfd --help`` stays fast and the
+real-time commands never import the learning stack.  Each command module provides::
+
+    HELP: str                                   # one line for ``forcelfd --help``
+    def add_arguments(parser) -> None           # its own options
+    def run(args) -> int                        # exit code
+
+Every command gets ``--seed`` and ``--json`` from here.  User errors
+(:class:`forcelfd.errors.ForceLfdError`) end in one line on stderr and a non-zero exit code;
+anything else is an internal error and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.metadata
+import importlib.util
+import json
+import sys
+
+from .errors import ForceLfdError
+
+# name -> (module, one-line help).  Keep the help here so --help imports nothing.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("forcelfd.commands.demo", "run the whole pipeline (teach, learn, reproduce) on the simulated default"),
+    "teleop": ("forcelfd.commands.teleop", "teach: run the 1 kHz haptic teleoperation loop and record sessions"),
+    "train": ("forcelfd.commands.train", "learn: select inputs (MIFS-U), fit an HMM (BIC), write a GMRa policy"),
+    "replay": ("forcelfd.commands.replay", "reproduce: run a policy in closed loop on the simulated arm"),
+    "evaluate": ("forcelfd.commands.evaluate", "reproduce the paper's experiments as tables and figures"),
+    "inspect": ("forcelfd.commands.inspect", "print what a session file holds"),
+    "filter": ("forcelfd.commands.filter", "design a CLS low-pass FIR filter and print its measured figures"),
+    "cutoff": ("forcelfd.commands.cutoff", "estimate a payload's vibration frequency from a recorded wrench"),
+    "bus-budget": ("forcelfd.commands.bus_budget", "CAN bus load of one 1 kHz cycle"),
+    "bench": ("forcelfd.commands.bench", "run benchmarks and print their figures as JSON"),
+}
+
+
+def _available() -> dict[str, tuple[str, str]]:
+    """Commands whose module exists (a command lands with its issue)."""
+    out = {}
+    for name, (mod, help_) in COMMANDS.items():
+        if importlib.util.find_spec(mod) is not None:
+            out[name] = (mod, help_)
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--seed", type=int, default=0, help="random seed (default 0); the same seed gives the same result")
+    common.add_argument("--json", action="store_true", help="print the results as one JSON object on stdout")
+
+    parser = argparse.ArgumentParser(
+        prog="forcelfd",
+        description="Force-based learning from demonstration through haptic teleoperation.",
+        epilog="Run 'forcelfd COMMAND --help' for a command's options.",
+    )
+    parser.add_argument("--version", action="version", version=f"forcelfd {_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (mod, help_) in _available().items():
+        p = sub.add_parser(name, help=help_, description=help_, parents=[common])
+        p.set_defaults(_module=mod)
+        # Arguments are added lazily in main() for the chosen command only.
+    return parser
+
+
+def _version() -> str:
+    try:
+        return importlib.metadata.version("forcelfd")
+    except Exception:
+        return "unknown"
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    # Find the command first, then let its module add its own arguments.
+    cmd = next((a for a in argv if not a.startswith("-")), None)
+    avail = _available()
+    if cmd in avail:
+        module = importlib.import_module(avail[cmd][0])
+        subparser = parser._subparsers._group_actions[0].choices[cmd]  # noqa: SLF001 - argparse has no public accessor
+        module.add_arguments(subparser)
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 0
+    module = importlib.import_module(args._module)
+    try:
+        return int(module.run(args) or 0)
+    except ForceLfdError as err:
+        print(f"forcelfd {args.command}: error: {err}", file=sys.stderr)
+        return err.exit_code
+    except KeyboardInterrupt:
+        print(f"forcelfd {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 141
+
+
+def print_json(obj) -> None:
+    """Print one JSON object on stdout (numpy scalars and arrays allowed)."""
+    print(json.dumps(obj, default=_json_default, sort_keys=False))
+
+
+def _json_default(o):
+    import numpy as np
+
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    if hasattr(o, "__fspath__"):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
