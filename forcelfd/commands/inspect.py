@@ -1,0 +1,115 @@
+"""``forcelfd inspect SESSION``: what a session file holds.
+
+Demonstrations (labels, durations, records), rates, dropped and skipped cycles, stale
+device counts, supervisor events and a metadata summary.  A truncated file (a recording
+that was killed) is read up to its last complete chunk with a warning on stderr.
+"""
+
+from __future__ import annotations
+
+import sys
+import warnings
+
+import numpy as np
+
+HELP = "print what a session file holds"
+
+
+def add_arguments(p) -> None:
+    p.add_argument("session", metavar="SESSION", help="an .mcap session file written by forcelfd teleop")
+
+
+def run(args) -> int:
+    from ..cli import print_json
+    from ..session import SessionReader, SessionTruncatedWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SessionTruncatedWarning)
+        reader = SessionReader(args.session)
+    for w in reader.warnings:
+        print(f"forcelfd inspect: warning: {w}", file=sys.stderr)
+    info = summarize(reader)
+    if args.json:
+        print_json(info)
+    else:
+        _print(info)
+    return 0
+
+
+def summarize(reader) -> dict:
+    """The inspect figures of a :class:`forcelfd.session.SessionReader` as a dict."""
+    rec = reader.records
+    n = len(rec)
+    span_s = float(rec["t_ns"][-1] - rec["t_ns"][0]) / 1e9 if n > 1 else 0.0
+    skipped = int(rec["skipped"].sum()) if "skipped" in rec.dtype.names else 0
+    cycles = rec["cycle"] if n else np.zeros(0, np.int64)
+    # cycle numbers that never reached the file: skipped periods plus records the queue dropped
+    gaps = int((cycles[-1] - cycles[0] + 1) - n) if n else 0
+    summary = reader.summary
+    info = {
+        "path": str(reader.path),
+        "format": reader.version,
+        "truncated": reader.truncated,
+        "records": n,
+        "duration_s": round(span_s, 3),
+        "rate_hz": round((n - 1) / span_s, 1) if span_s > 0 else None,
+        "missing_cycles": gaps,
+        "skipped_periods": skipped,
+        "dropped_by_writer": summary.get("dropped"),
+        "ft_stale": int(rec["ft_stale"].sum()) if n else 0,
+        "haptic_stale": int(rec["haptic_stale"].sum()) if n else 0,
+        "lateness_us": _pct(rec["lateness_ns"]) if n else {},
+        "compute_us": _pct(rec["t_compute_ns"]) if n else {},
+        "demos": [_demo(d) for d in reader.demos],
+        "supervisor_events": _supervisor(reader.supervisor_events),
+        "events": len(reader.events),
+        "metadata": {name: sorted(values) for name, values in reader.metadata.items()},
+    }
+    task = reader.metadata.get("task", {})
+    if task:
+        info["task"] = task.get("name", task.get("task"))
+    return info
+
+
+def _pct(a) -> dict:
+    a = np.asarray(a, dtype=float) / 1e3
+    return {"p50": round(float(np.percentile(a, 50)), 1), "p99": round(float(np.percentile(a, 99)), 1),
+            "max": round(float(a.max()), 1)}
+
+
+def _demo(d) -> dict:
+    return {"index": d.index, "records": len(d), "duration_s": round(d.duration_s, 3), "complete": d.complete,
+            "labels": d.labels}
+
+
+def _supervisor(events) -> dict:
+    by_reason: dict[str, int] = {}
+    for e in events:
+        if e.data.get("state") not in (None, "ok"):
+            for r in e.data.get("reasons", []) or [e.data.get("reason", "?")]:
+                by_reason[r] = by_reason.get(r, 0) + 1
+    return {"count": len(events), "faults_by_reason": by_reason}
+
+
+def _print(info: dict) -> None:
+    print(f"session   {info['path']}  (format {info['format']}{', TRUNCATED' if info['truncated'] else ''})")
+    if info.get("task"):
+        print(f"task      {info['task']}")
+    rate = f"{info['rate_hz']} Hz" if info["rate_hz"] else "-"
+    print(f"records   {info['records']} over {info['duration_s']} s ({rate})")
+    print(f"cycles    missing {info['missing_cycles']}, skipped periods {info['skipped_periods']}, "
+          f"dropped by writer {info['dropped_by_writer'] if info['dropped_by_writer'] is not None else 'unknown'}")
+    print(f"stale     F/T {info['ft_stale']}, haptic {info['haptic_stale']}")
+    if info["lateness_us"]:
+        lat, cmp_ = info["lateness_us"], info["compute_us"]
+        print(f"timing    lateness p50/p99/max {lat['p50']}/{lat['p99']}/{lat['max']} us, "
+              f"compute p50/p99/max {cmp_['p50']}/{cmp_['p99']}/{cmp_['max']} us")
+    sup = info["supervisor_events"]
+    faults = ", ".join(f"{k} {v}" for k, v in sup["faults_by_reason"].items()) or "none"
+    print(f"safety    {sup['count']} supervisor events; faults: {faults}")
+    print(f"demos     {len(info['demos'])}")
+    for d in info["demos"]:
+        labels = " ".join(f"{k}={v}" for k, v in d["labels"].items())
+        flag = "" if d["complete"] else "  (incomplete)"
+        print(f"  #{d['index']:<3} {d['duration_s']:8.3f} s {d['records']:7d} records  {labels}{flag}")
+    print("metadata  " + "; ".join(f"{k}: {', '.join(v)}" for k, v in info["metadata"].items()))
