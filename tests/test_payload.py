@@ -183,7 +183,8 @@ def test_static_refuses_poses_with_one_sensor_orientation(arm, truth):
         identify(arm, q, None, None, w, mode="static")
     # the mass trades off against the force bias along gravity (sensor axes): named together
     assert any("*m " in part and "bias_F" in part for part in str(e.value).split(";"))
-    # rotating only about the sensor z axis leaves the weight's z component unseen
+    # sensor z pointing straight down and turning about it: one orientation for gravity
+    q[:] = [0.4, -1.0, 1.2, -np.pi / 2 - 0.2, -np.pi / 2, 0.0]
     q[:, 5] = np.linspace(-np.pi, np.pi, 200)
     w = measure(arm, truth, q, np.zeros_like(q), np.zeros_like(q), rng)
     with pytest.raises(IdentificationError, match="ill-posed"):
