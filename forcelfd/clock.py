@@ -1,0 +1,209 @@
+"""Clocks for the fixed-rate loop: a wall clock and a simulated clock.
+
+Both put cycle ``k`` on the grid ``t0 + k * period_ns`` and give the loop one :class:`Tick`
+per cycle from :meth:`Clock.wait`.  The loop takes every time it records from its clock's
+``now_ns()``, so under the simulated clock a session is a pure function of its seed.
+
+Overruns (as ros2_control's controller manager does): when a cycle's work ends after the
+next deadline, that deadline is missed; the schedule skips ahead by the whole number of
+periods needed to land in the future and waits for that grid point.  It never runs a burst
+of short cycles to catch up.  ``Tick.skipped`` says how many deadlines were skipped just
+before this cycle, so the cycle numbers of the ticks have gaps exactly there.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+from .errors import ConfigError
+
+PERIOD_1KHZ_NS = 1_000_000
+
+
+@dataclass(frozen=True, slots=True)
+class Tick:
+    """One cycle start: ``cycle`` (grid index), ``deadline_ns``, ``start_ns`` (when the cycle
+    actually started, same clock), ``skipped`` (deadlines skipped just before it)."""
+
+    cycle: int
+    deadline_ns: int
+    start_ns: int
+    skipped: int = 0
+
+    @property
+    def lateness_ns(self) -> int:
+        return self.start_ns - self.deadline_ns
+
+
+class Clock(abc.ABC):
+    """The loop's time source and pacer.  ``overruns``: cycles that ran past the next
+    deadline; ``skipped``: deadlines skipped in total."""
+
+    def __init__(self, period_ns: int):
+        if not (isinstance(period_ns, int) and period_ns > 0):
+            raise ConfigError(f"clock period must be a positive integer of ns, got {period_ns!r}")
+        self.period_ns = period_ns
+        self.overruns = 0
+        self.skipped = 0
+        self.notes: list[str] = []  # one-line messages for the user (e.g. no SCHED_FIFO)
+        self._cycle = -1
+        self._deadline = 0
+
+    @abc.abstractmethod
+    def now_ns(self) -> int: ...
+
+    @abc.abstractmethod
+    def wait(self) -> Tick:
+        """Block until the next cycle's deadline (or advance to it) and return its Tick."""
+
+    def start(self) -> None:
+        """Called once before the first :meth:`wait`."""
+
+    def stop(self) -> None:
+        """Called once after the loop ends (restores what :meth:`start` changed)."""
+
+    def _next(self, now: int) -> tuple[int, int, int]:
+        """(cycle, deadline, skipped) of the next grid point that is not already past."""
+        if self._cycle < 0:
+            return 0, now, 0
+        deadline = self._deadline + self.period_ns
+        skipped = 0
+        if now > deadline:  # overrun: skip whole periods, never burst
+            skipped = math.ceil((now - deadline) / self.period_ns)
+            deadline += skipped * self.period_ns
+            self.overruns += 1
+            self.skipped += skipped
+        return self._cycle + 1 + skipped, deadline, skipped
+
+
+class SimClock(Clock):
+    """Simulated time: exactly one period per cycle, no sleeping, no overruns.
+
+    ``step(t_ns)`` (optional) is called on every :meth:`wait` after the first with the new
+    time, to advance the world by one period (MuJoCo steps, serviced CAN nodes).  More
+    steppers can be added with :meth:`add_stepper`; they run in the order added.
+    """
+
+    def __init__(self, period_ns: int = PERIOD_1KHZ_NS, step: Callable[[int], None] | None = None, t0_ns: int = 0):
+        super().__init__(period_ns)
+        self._t = int(t0_ns)
+        self._steppers: list[Callable[[int], None]] = [] if step is None else [step]
+
+    def add_stepper(self, step: Callable[[int], None]) -> None:
+        self._steppers.append(step)
+
+    def now_ns(self) -> int:
+        return self._t
+
+    def wait(self) -> Tick:
+        if self._cycle >= 0:
+            self._t += self.period_ns
+            for step in self._steppers:
+                step(self._t)
+        self._cycle += 1
+        self._deadline = self._t
+        return Tick(self._cycle, self._t, self._t, 0)
+
+
+class WallClock(Clock):
+    """The host's monotonic clock: sleep until ``spin_ns`` before each deadline, then spin.
+
+    ``realtime``: ask for SCHED_FIFO priority ``priority`` for the loop thread; ``cpu``: pin
+    it to that CPU.  When the OS refuses, the loop runs anyway and :attr:`notes` holds one
+    line saying why and what to do.  ``switch_interval_s``: while running, the interpreter's
+    thread switch interval (``sys.setswitchinterval``) is lowered to this so the session
+    writer thread can never hold the GIL for more than that when a deadline comes (Python's
+    default is 5 ms: five whole periods); None leaves it alone.
+    """
+
+    def __init__(self, period_ns: int = PERIOD_1KHZ_NS, *, spin_ns: int = 200_000, realtime: bool = False,
+                 priority: int = 80, cpu: int | None = None, switch_interval_s: float | None = 2e-4):
+        super().__init__(period_ns)
+        if not (isinstance(spin_ns, int) and 0 <= spin_ns <= period_ns):
+            raise ConfigError(f"spin_ns must be an integer in [0, period_ns], got {spin_ns!r}")
+        if switch_interval_s is not None and not (0 < switch_interval_s <= 0.1):
+            raise ConfigError(f"switch_interval_s must be in (0, 0.1] s, got {switch_interval_s!r}")
+        self.spin_ns = spin_ns
+        self.realtime = realtime
+        self.priority = priority
+        self.cpu = cpu
+        self.switch_interval_s = switch_interval_s
+        self._saved_switch: float | None = None
+        self._saved_sched: tuple | None = None
+        self._saved_affinity: set | None = None
+
+    def now_ns(self) -> int:
+        return time.monotonic_ns()
+
+    def wait(self) -> Tick:
+        cycle, deadline, skipped = self._next(time.monotonic_ns())
+        remain = deadline - time.monotonic_ns()
+        if remain > self.spin_ns:
+            time.sleep((remain - self.spin_ns) / 1e9)
+        now = time.monotonic_ns()
+        while now < deadline:  # the last stretch: time.sleep wakes ~60 us late
+            now = time.monotonic_ns()
+        self._cycle, self._deadline = cycle, deadline
+        return Tick(cycle, deadline, now, skipped)
+
+    def start(self) -> None:
+        if self.switch_interval_s is not None:
+            self._saved_switch = sys.getswitchinterval()
+            sys.setswitchinterval(self.switch_interval_s)
+        if self.cpu is not None:
+            self._pin_cpu()
+        if self.realtime:
+            self._set_fifo()
+
+    def stop(self) -> None:
+        if self._saved_switch is not None:
+            sys.setswitchinterval(self._saved_switch)
+            self._saved_switch = None
+        if self._saved_sched is not None:
+            try:
+                os.sched_setscheduler(0, self._saved_sched[0], os.sched_param(self._saved_sched[1]))
+            except OSError:
+                pass
+            self._saved_sched = None
+        if self._saved_affinity is not None:
+            try:
+                os.sched_setaffinity(0, self._saved_affinity)
+            except OSError:
+                pass
+            self._saved_affinity = None
+
+    def _pin_cpu(self) -> None:
+        if not hasattr(os, "sched_setaffinity"):
+            self.notes.append(f"CPU pinning is not available on this OS; the loop runs on any CPU")
+            return
+        try:
+            self._saved_affinity = os.sched_getaffinity(0)
+            os.sched_setaffinity(0, {self.cpu})
+        except (OSError, ValueError) as err:
+            self._saved_affinity = None
+            self.notes.append(f"could not pin the loop to CPU {self.cpu} ({err}); choose one of "
+                              f"{sorted(os.sched_getaffinity(0))}; the loop runs on any CPU")
+
+    def _set_fifo(self) -> None:
+        if not hasattr(os, "sched_setscheduler"):
+            self.notes.append("SCHED_FIFO is not available on this OS; the loop runs at normal priority")
+            return
+        try:
+            saved = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
+            self._saved_sched = saved
+        except PermissionError:
+            self.notes.append(f"SCHED_FIFO priority {self.priority} was refused: run as root, give python "
+                              "CAP_SYS_NICE, or raise 'rtprio' in /etc/security/limits.conf; "
+                              "the loop runs at normal priority")
+        except OSError as err:
+            self.notes.append(f"SCHED_FIFO priority {self.priority} failed ({err}); the loop runs at normal priority")
+
+
+__all__ = ["PERIOD_1KHZ_NS", "Clock", "SimClock", "Tick", "WallClock"]

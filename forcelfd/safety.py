@@ -1,0 +1,206 @@
+"""The safety supervisor: decides, every cycle, whether teleoperation may act.
+
+Rules (each sets a :class:`Flag` for the cycle):
+
+- ``FT_STALE`` / ``HAPTIC_STALE`` / ``ARM_STALE``: that device's data was stale for more
+  than ``max_stale_cycles`` consecutive cycles (default 0: the first stale reply counts);
+- ``NONFINITE``: NaN or inf in any input (gauges, wrench, handle pose, q, dq) or output;
+- ``JOINT_LIMIT``: measured q or commanded q outside the model's position limits;
+- ``VELOCITY_LIMIT``: measured |dq| or commanded |dq_cmd| above ``velocity_limit_factor``
+  times the model's velocity limits;
+- ``FT_STATUS``: the F/T sensor reports an error in its status word;
+- ``EMERGENCY``: the haptic device reports an emergency;
+- ``STOP``: the loop was asked to stop (Ctrl-C, SIGTERM).
+
+States (:class:`State`): ``OK`` (teleoperation acts), ``FAULT`` (force zero, the arm holds
+the last good target), ``LATCHED`` (data is good again after an emergency; waiting for the
+teacher to release and press the clutch), ``STOPPED`` (final).  Any flag trips ``OK`` ->
+``FAULT`` in the same cycle, so the force is zero within one cycle.  ``FAULT`` -> ``OK`` after
+``resume_good_cycles`` consecutive cycles without flags, through ``LATCHED`` when an
+emergency was part of the fault.  Every state change is logged as a ``supervisor`` event.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from .errors import ConfigError
+
+
+class Flag(enum.IntFlag):
+    FT_STALE = 1
+    HAPTIC_STALE = 2
+    ARM_STALE = 4
+    NONFINITE = 8
+    JOINT_LIMIT = 16
+    VELOCITY_LIMIT = 32
+    FT_STATUS = 64
+    EMERGENCY = 128
+    STOP = 256
+
+
+class State(enum.IntEnum):
+    OK = 0
+    FAULT = 1
+    LATCHED = 2
+    STOPPED = 3
+
+
+def flag_names(flags: int) -> list[str]:
+    """Names of the set bits, lower case (``['ft_stale', 'nonfinite']``)."""
+    return [f.name.lower() for f in Flag if flags & f]
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """``max_stale_cycles``: consecutive stale cycles tolerated per device before it counts.
+    ``resume_good_cycles``: consecutive good cycles before teleoperation resumes.
+    ``velocity_limit_factor``: fraction of the model's joint velocity limits allowed.
+    ``joint_limit_tol_rad``: how far past a position limit the measured q may be."""
+
+    max_stale_cycles: int = 0
+    resume_good_cycles: int = 10
+    velocity_limit_factor: float = 1.0
+    joint_limit_tol_rad: float = 0.0
+
+    def __post_init__(self):
+        for name in ("max_stale_cycles", "resume_good_cycles"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 0):
+                raise ConfigError(f"SafetyConfig.{name} must be an integer >= 0, got {v!r}")
+        if not (math.isfinite(self.velocity_limit_factor) and self.velocity_limit_factor > 0):
+            raise ConfigError(f"SafetyConfig.velocity_limit_factor must be > 0, got {self.velocity_limit_factor!r}")
+        if not (math.isfinite(self.joint_limit_tol_rad) and self.joint_limit_tol_rad >= 0):
+            raise ConfigError(f"SafetyConfig.joint_limit_tol_rad must be >= 0, got {self.joint_limit_tol_rad!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class Verdict:
+    """This cycle's decision: ``active`` = teleoperation may act (force rendered, arm follows);
+    ``tripped`` / ``resumed`` = the state changed into FAULT / OK this cycle."""
+
+    state: State
+    flags: int
+    active: bool
+    tripped: bool
+    resumed: bool
+
+
+def _finite(*arrays) -> bool:
+    # One sum per array: NaN or +/-inf anywhere makes the sum non-finite.
+    return all(math.isfinite(float(np.sum(a))) for a in arrays)
+
+
+class Supervisor:
+    """Per-cycle safety decisions for an arm with the given limits.
+
+    ``q_lower``, ``q_upper``, ``dq_max``: (nq,) from the arm model.  ``on_event(kind,
+    **fields)``: where events go (a SessionWriter's ``event``); optional.
+    """
+
+    def __init__(self, q_lower, q_upper, dq_max, config: SafetyConfig | None = None,
+                 on_event: Callable[..., None] | None = None):
+        self.config = c = SafetyConfig() if config is None else config
+        self._lo = np.asarray(q_lower, dtype=float) - c.joint_limit_tol_rad
+        self._hi = np.asarray(q_upper, dtype=float) + c.joint_limit_tol_rad
+        self._vmax = np.asarray(dq_max, dtype=float) * c.velocity_limit_factor
+        self._on_event = on_event
+        self.state = State.OK
+        self.events: list[dict] = []  # every logged event (also passed to on_event)
+        self._stale = {"ft": 0, "haptic": 0, "arm": 0}
+        self._good = 0
+        self._fault_flags = 0
+        self._need_reengage = False
+        self._saw_release = False
+
+    # -- rules ---------------------------------------------------------------------------
+    def check_inputs(self, ft, haptic, arm) -> int:
+        """Flags of this cycle's device data (FTSample, HapticState, ArmState)."""
+        flags = 0
+        flags |= self._count_stale("ft", ft.stale, Flag.FT_STALE)
+        flags |= self._count_stale("haptic", haptic.stale, Flag.HAPTIC_STALE)
+        flags |= self._count_stale("arm", arm.stale, Flag.ARM_STALE)
+        if ft.flags:
+            flags |= Flag.FT_STATUS
+        if haptic.emergency:
+            flags |= Flag.EMERGENCY
+        if not _finite(ft.gauges, ft.wrench_sensor, haptic.p_device_handle, haptic.R_device_handle, arm.q, arm.dq):
+            flags |= Flag.NONFINITE
+            return flags  # limit checks on NaN would only repeat the verdict
+        if np.any(arm.q < self._lo) or np.any(arm.q > self._hi):
+            flags |= Flag.JOINT_LIMIT
+        if np.any(np.abs(arm.dq) > self._vmax):
+            flags |= Flag.VELOCITY_LIMIT
+        return flags
+
+    def check_command(self, q_cmd, dq_cmd, *outputs) -> int:
+        """Flags of this cycle's outputs: the joint command and anything else to render."""
+        if not _finite(q_cmd, dq_cmd, *outputs):
+            return Flag.NONFINITE
+        flags = 0
+        if np.any(q_cmd < self._lo) or np.any(q_cmd > self._hi):
+            flags |= Flag.JOINT_LIMIT
+        if np.any(np.abs(dq_cmd) > self._vmax):
+            flags |= Flag.VELOCITY_LIMIT
+        return flags
+
+    def _count_stale(self, key: str, stale: bool, flag: Flag) -> int:
+        self._stale[key] = self._stale[key] + 1 if stale else 0
+        return flag if self._stale[key] > self.config.max_stale_cycles else 0
+
+    # -- state machine -----------------------------------------------------------------
+    def update(self, flags: int, clutch: bool, t_ns: int = 0) -> Verdict:
+        """Advance the state with this cycle's ``flags`` and clutch button."""
+        prev = self.state
+        if self.state is State.STOPPED or flags & Flag.STOP:
+            self._enter(State.STOPPED, flags | Flag.STOP, t_ns, prev)
+        elif flags:
+            self._good = 0
+            if flags & Flag.EMERGENCY:
+                self._need_reengage = True
+            if self.state is not State.FAULT or flags & ~self._fault_flags:
+                self._fault_flags |= flags
+                self._enter(State.FAULT, flags, t_ns, prev, force_log=True)
+        elif self.state is State.FAULT:
+            self._good += 1
+            if self._good >= self.config.resume_good_cycles:
+                self._enter(State.LATCHED if self._need_reengage else State.OK, 0, t_ns, prev)
+                self._saw_release = False
+        if self.state is State.LATCHED:
+            if not clutch:
+                self._saw_release = True
+            elif self._saw_release:
+                self._need_reengage = False
+                self._enter(State.OK, 0, t_ns, State.LATCHED)
+        ok = self.state is State.OK
+        return Verdict(self.state, int(flags), ok, not ok and prev is State.OK,
+                       ok and prev is not State.OK)
+
+    def stop(self, t_ns: int = 0, reason: str = "stop") -> None:
+        """Enter STOPPED (final): force zero, arm holds."""
+        if self.state is not State.STOPPED:
+            prev = self.state
+            self.state = State.STOPPED
+            self._log(t_ns, State.STOPPED, Flag.STOP, prev, reason=reason)
+
+    def _enter(self, state: State, flags: int, t_ns: int, prev: State, force_log: bool = False) -> None:
+        if state is State.OK:
+            self._fault_flags = 0
+        if state is not prev or force_log:
+            self.state = state
+            self._log(t_ns, state, flags, prev)
+
+    def _log(self, t_ns: int, state: State, flags: int, prev: State, **extra) -> None:
+        ev = {"state": state.name.lower(), "previous": prev.name.lower(), "flags": int(flags),
+              "reasons": flag_names(flags), **extra}
+        self.events.append({"t_ns": int(t_ns), **ev})
+        if self._on_event is not None:
+            self._on_event("supervisor", t_ns=int(t_ns), **ev)
+
+
+__all__ = ["Flag", "SafetyConfig", "State", "Supervisor", "Verdict", "flag_names"]

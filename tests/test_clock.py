@@ -1,0 +1,92 @@
+"""Clocks: the simulated grid is exact; the wall clock skips whole periods on overrun."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+import pytest
+
+from forcelfd.clock import SimClock, WallClock
+from forcelfd.errors import ConfigError
+
+MS = 1_000_000
+
+
+def test_simclock_advances_exactly_one_period_and_steps_the_world():
+    stepped = []
+    clock = SimClock(step=stepped.append)
+    ticks = [clock.wait() for _ in range(5)]
+    assert [t.deadline_ns for t in ticks] == [0, MS, 2 * MS, 3 * MS, 4 * MS]
+    assert [t.cycle for t in ticks] == [0, 1, 2, 3, 4]
+    assert all(t.lateness_ns == 0 and t.skipped == 0 for t in ticks)
+    assert stepped == [MS, 2 * MS, 3 * MS, 4 * MS]  # the first cycle reads the initial state
+    assert clock.now_ns() == 4 * MS and clock.overruns == 0
+
+
+def test_simclock_steppers_run_in_order():
+    order = []
+    clock = SimClock(period_ns=2 * MS, t0_ns=10)
+    clock.add_stepper(lambda t: order.append(("world", t)))
+    clock.add_stepper(lambda t: order.append(("bus", t)))
+    clock.wait(), clock.wait()
+    assert order == [("world", 10 + 2 * MS), ("bus", 10 + 2 * MS)]
+
+
+def test_wallclock_overrun_skips_whole_periods_without_a_burst():
+    period = 10 * MS  # long period: the sleeps below dwarf scheduling noise
+    clock = WallClock(period_ns=period)
+    clock.start()
+    try:
+        t0 = clock.wait()
+        t1 = clock.wait()
+        time.sleep(0.035)  # the work of cycle 1 takes 3.5 periods
+        t2 = clock.wait()
+        t3 = clock.wait()
+        t4 = clock.wait()
+    finally:
+        clock.stop()
+    assert t1.cycle == 1 and t1.skipped == 0 and t1.deadline_ns == t0.deadline_ns + period
+    # deadlines 2, 3, 4 passed during the work (now ~ d1 + 3.5 P): skip 3, run at d1 + 4 P
+    assert t2.skipped == 3 and t2.cycle == 5
+    assert t2.deadline_ns == t0.deadline_ns + 5 * period
+    # no burst: the next cycles are one period apart, on the grid, not skipped
+    assert (t3.cycle, t4.cycle) == (6, 7) and t3.skipped == t4.skipped == 0
+    assert t4.deadline_ns - t3.deadline_ns == period
+    assert clock.overruns == 1 and clock.skipped == 3
+    for t in (t0, t1, t2, t3, t4):
+        assert t.start_ns >= t.deadline_ns  # never starts early (spin to the deadline)
+        assert (t.deadline_ns - t0.deadline_ns) == t.cycle * period
+
+
+def test_wallclock_restores_the_switch_interval():
+    before = sys.getswitchinterval()
+    clock = WallClock(switch_interval_s=1e-4)
+    clock.start()
+    assert sys.getswitchinterval() == pytest.approx(1e-4)
+    clock.stop()
+    assert sys.getswitchinterval() == before
+
+
+def test_wallclock_realtime_requests_report_one_clear_line_when_refused():
+    clock = WallClock(cpu=100_000, realtime=True, priority=1)
+    policy = os.sched_getscheduler(0)
+    affinity = os.sched_getaffinity(0)
+    clock.start()
+    try:
+        got_fifo = os.sched_getscheduler(0) == os.SCHED_FIFO
+    finally:
+        clock.stop()
+    assert any("could not pin the loop to CPU 100000" in n for n in clock.notes)
+    if not got_fifo:
+        assert any("SCHED_FIFO" in n and "normal priority" in n for n in clock.notes)
+    assert os.sched_getscheduler(0) == policy and os.sched_getaffinity(0) == affinity
+    assert all("\n" not in n for n in clock.notes)
+
+
+def test_bad_clock_arguments():
+    with pytest.raises(ConfigError, match="period"):
+        SimClock(period_ns=0)
+    with pytest.raises(ConfigError, match="spin_ns"):
+        WallClock(spin_ns=2 * MS)
