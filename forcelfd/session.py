@@ -68,7 +68,7 @@ CYCLE_FIELDS: tuple[tuple[str, str, int, str], ...] = (
     ("wrench_raw", "float64", 6, "tared sensor wrench, sensor frame, unfiltered, N and N m"),
     ("wrench_filtered", "float64", 6, "CLS FIR of wrench_raw"),
     ("wrench_ext", "float64", 6, "CLS FIR of (wrench_raw - payload): external wrench, sensor frame"),
-    ("payload", "float64", 6, "predicted payload reading at q, dq, ddq, unfiltered"),
+    ("payload", "float64", 6, "identified bias + predicted payload reading at q, dq, ddq, unfiltered"),
     ("haptic_t_ns", "int64", 1, "time the handle state arrived, ns"),
     ("haptic_stale", "uint8", 1, "1 = no valid handle state this cycle"),
     ("p_device_handle", "float64", 3, "handle position in the device frame, m"),
