@@ -177,6 +177,21 @@ class Identification:
     bias_std: np.ndarray
     singular_values: np.ndarray
 
+    def summary(self) -> dict:
+        """JSON-ready figures for reports and session metadata."""
+        return {
+            "mode": self.mode,
+            "n_samples": self.n_samples,
+            "params": self.params.to_dict(),
+            "residual_rms": [float(x) for x in self.residual_rms],
+            "residual_rms_total": self.residual_rms_total,
+            "condition_number": self.condition_number,
+            "identifiable": self.identifiable,
+            "weakest": self.weakest,
+            "param_std": [float(x) for x in self.param_std],
+            "bias_std": [float(x) for x in self.bias_std],
+        }
+
 
 def regressor(arm, q, dq=None, ddq=None, data=None) -> np.ndarray:
     """(6, 10) Pinocchio ``frameBodyRegressor`` of the sensor frame at one state.

@@ -137,6 +137,11 @@ class TeleopMapping:
                 f"joint_limit_margin_rad {config.joint_limit_margin_rad} leaves no range for some joint; use a smaller margin"
             )
         self._dq_max = config.velocity_limit_fraction * arm.dq_max
+        self._inv_dq_max = 1.0 / self._dq_max
+        self._dt, self._inv_dt = config.dt_s, 1.0 / config.dt_s
+        self._gain_per_dt = config.ik_gain / config.dt_s
+        self._pos_map = config.position_scale * config.R_world_device
+        self._rot_map = config.rotation_scale * config.R_world_device
         self._damping2_eye = config.ik_damping**2 * np.eye(6)
         self._mask = 1 << config.clutch_bit
         self._q = None
@@ -157,8 +162,11 @@ class TeleopMapping:
         if q is None:
             self._q = None
             return
-        self._q = _finite_vector("q", q, self._model.nq)
+        self._q = _finite_vector("q", q, self._model.nq).copy()
         self._hold_fresh = False
+        # After a reset outside the shrunk limits the joint may only move inwards; the check
+        # is dropped (cheaper cycles) once every joint is back inside.
+        self._outside = bool(np.any(self._q < self._lo) or np.any(self._q > self._hi))
 
     def step(self, handle, q) -> TeleopCommand:
         """One cycle: ``handle`` has ``p_device_handle`` (3,) m, ``R_device_handle`` (3, 3),
@@ -168,13 +176,15 @@ class TeleopMapping:
         q = _finite_vector("q", q, self._model.nq)
         if self._q is None:
             self.reset(q)
-        tracking = float(np.max(np.abs(q - self._q)))
+        d = q - self._q
+        tracking = max(d.max(), -d.min())
         if not int(handle.buttons) & self._mask:
             self._ref = None
             return self._hold(tracking)
         if self._ref is None:
             self._hold_pose()
-            self._ref = (p_h, R_h, self._p_hold, self._R_hold)
+            # copies: a driver may reuse its arrays in place next cycle
+            self._ref = (p_h.copy(), R_h.T.copy(), self._p_hold, self._R_hold)
         p_t, R_t = self._target(p_h, R_h)
         return self._ik_step(p_t, R_t, tracking)
 
@@ -195,34 +205,38 @@ class TeleopMapping:
 
     def _target(self, p_h, R_h):
         c = self.config
-        p_h0, R_h0, p_ref, R_ref = self._ref
-        p_t = p_ref + c.position_scale * (c.R_world_device @ (p_h - p_h0))
+        p_h0, R_h0_T, p_ref, R_ref = self._ref
+        p_t = p_ref + self._pos_map @ (p_h - p_h0)
         if c.rotation_frame == "world":
-            dR = c.R_world_device @ (R_h @ R_h0.T) @ c.R_world_device.T
-            R_t = pin.exp3(c.rotation_scale * pin.log3(dR)) @ R_ref
+            # Log(R dR R^T) = R Log(dR): map the rotation vector instead of conjugating matrices
+            R_t = pin.exp3(self._rot_map @ pin.log3(R_h @ R_h0_T)) @ R_ref
         else:
-            R_t = R_ref @ pin.exp3(c.rotation_scale * pin.log3(R_h0.T @ R_h))
+            R_t = R_ref @ pin.exp3(c.rotation_scale * pin.log3(R_h0_T @ R_h))
         return p_t, R_t
 
     def _ik_step(self, p_t, R_t, tracking: float) -> TeleopCommand:
-        c, q0 = self.config, self._q
+        q0 = self._q
         J = pin.computeFrameJacobian(self._model, self._data, q0, self._fid, pin.LOCAL_WORLD_ALIGNED)
         oMf = self._data.oMf[self._fid]
         err = np.empty(6)
         err[:3] = p_t - oMf.translation
         err[3:] = pin.log3(R_t @ oMf.rotation.T)
-        dq = J.T @ _solve_spd(np.dot(J, J.T) + self._damping2_eye, err * (c.ik_gain / c.dt_s))
-        ratio = float((np.abs(dq) / self._dq_max).max())
+        dq = J.T @ _solve_spd(np.dot(J, J.T) + self._damping2_eye, err * self._gain_per_dt)
+        ratio = (np.abs(dq) * self._inv_dq_max).max()
         saturated = ratio > 1.0
         if saturated:
             dq *= 1.0 / ratio
-        # Position limits; a q already outside the margin (after reset) may only move inwards.
-        q1 = np.minimum(np.maximum(q0 + dq * c.dt_s, np.minimum(self._lo, q0)), np.maximum(self._hi, q0))
+        q1 = q0 + dq * self._dt
+        if self._outside:
+            q1 = np.minimum(np.maximum(q1, np.minimum(self._lo, q0)), np.maximum(self._hi, q0))
+            self._outside = bool(np.any(q1 < self._lo) or np.any(q1 > self._hi))
+        else:
+            q1 = np.minimum(np.maximum(q1, self._lo), self._hi)
         # Re-derived from the clamped target; the clamp only removes rounding (<1 ulp of the bound).
-        dq_cmd = np.minimum(np.maximum((q1 - q0) * (1.0 / c.dt_s), -self._dq_max), self._dq_max)
+        dq_cmd = np.minimum(np.maximum((q1 - q0) * self._inv_dt, -self._dq_max), self._dq_max)
         self._q = q1
         self._hold_fresh = False
-        return TeleopCommand(q1.copy(), dq_cmd, True, p_t, R_t, err, saturated, tracking)
+        return TeleopCommand(q1.copy(), dq_cmd, True, p_t, R_t, err, bool(saturated), float(tracking))
 
 
 def _solve_spd(A, b):
@@ -239,9 +253,10 @@ def _finite_vector(name: str, value, n: int) -> np.ndarray:
     a = np.asarray(value, dtype=np.float64)
     if a.shape != (n,):
         raise DataError(f"{name} must be {n} numbers, got shape {a.shape}")
-    if not np.isfinite(a).all():
+    # one dot product instead of isfinite().all(): NaN or inf anywhere makes it non-finite
+    if not math.isfinite(a @ a):
         raise DataError(f"{name} has NaN or inf: {a.tolist()}; the arm holds its last target")
-    return a.copy()
+    return a
 
 
 def _handle_pose(handle):
@@ -252,7 +267,7 @@ def _handle_pose(handle):
         raise DataError(f"handle must have p_device_handle and R_device_handle: {err}") from err
     if p.shape != (3,) or R.shape != (3, 3):
         raise DataError(f"handle pose must be p (3,) and R (3, 3), got {p.shape} and {R.shape}")
-    if not (np.isfinite(p).all() and np.isfinite(R).all()):
+    if not math.isfinite(p @ p + np.vdot(R, R)):
         raise DataError("handle pose has NaN or inf; the arm holds its last target")
     return p, R
 

@@ -130,6 +130,18 @@ def test_regressor_path_matches_hand_newton_euler(arm, truth):
         assert np.allclose(comp.payload_reading(q[i], dq[i], ddq[i]), expected, atol=1e-10)
 
 
+def test_regressor_path_matches_rnea_with_the_payload_appended_as_a_body(arm, truth):
+    """Independent of frameBodyRegressor: joint-force difference of two rnea calls."""
+    from forcelfd.bench.payload import AppendedBody
+
+    rng = np.random.default_rng(11)
+    comp, ref = Compensator(arm, truth, mode="dynamic"), AppendedBody(arm, truth)
+    q, dq, ddq = exciting_trajectory(rng, 30, 0.1, dq_max=3.0, ddq_max=20.0)
+    w = rng.normal(size=(30, 6))
+    for i in range(len(q)):
+        assert np.allclose(comp.external(q[i], dq[i], ddq[i], w[i]), ref.external(q[i], dq[i], ddq[i], w[i]), atol=1e-10)
+
+
 def test_quasi_static_and_dynamic_differ_by_the_inertial_term(arm, truth):
     rng = np.random.default_rng(4)
     dyn, qs = Compensator(arm, truth, "dynamic"), Compensator(arm, truth, "quasi-static")
@@ -162,6 +174,8 @@ def test_static_identification_recovers_mass_com_and_bias(arm, truth):
     assert np.all(np.abs(fit.residual_rms / NOISE - 1) < 0.15)
     assert abs(p.mass_kg - 0.6) < 5 * fit.param_std[0]
     assert np.all(np.abs(p.bias - BIAS) < 5 * fit.bias_std)
+    summary = json.loads(json.dumps(fit.summary()))
+    assert summary["params"]["mass_kg"] == p.mass_kg and summary["condition_number"] == fit.condition_number
 
 
 def test_dynamic_identification_recovers_all_parameters(arm, truth, dynamic_fit):
