@@ -1,0 +1,157 @@
+"""HMM fitting and BIC selection with the real hmmlearn, on data sampled from known HMMs."""
+
+import numpy as np
+import pytest
+from hmmlearn.hmm import GaussianHMM
+from scipy.optimize import linear_sum_assignment
+
+from forcelfd.errors import ConfigError, DataError, ModelError
+from forcelfd.hmm import HMMConfig, fit_hmm, make_prior, n_free_parameters, select_by_bic
+
+TRUE_MEANS = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 1.0], [3.0, 3.0, -1.0], [0.0, 3.0, 2.0]])
+
+
+def _known_hmm(seed=0):
+    rng = np.random.default_rng(seed)
+    m = GaussianHMM(4, "full")
+    m.startprob_ = np.array([0.7, 0.1, 0.1, 0.1])
+    m.transmat_ = np.array([[0.95, 0.05, 0, 0], [0, 0.95, 0.05, 0], [0, 0, 0.95, 0.05], [0.03, 0, 0, 0.97]])
+    m.means_ = TRUE_MEANS
+    a = rng.standard_normal((4, 3, 3)) * 0.3
+    m.covars_ = np.array([x @ x.T + 0.2 * np.eye(3) for x in a])
+    return m
+
+
+def _sample(model, n_seq=10, length=300, seed=0):
+    parts = [model.sample(length, random_state=seed * 100 + i)[0] for i in range(n_seq)]
+    return np.vstack(parts), [length] * n_seq
+
+
+@pytest.fixture(scope="module")
+def sweep():
+    truth = _known_hmm()
+    X, lengths = _sample(truth)
+    return truth, X, lengths, select_by_bic(X, lengths, range(2, 7), HMMConfig(), seed=3)
+
+
+def test_bic_selects_the_true_state_count_and_recovers_the_means(sweep):
+    truth, X, lengths, res = sweep
+    assert res.states == [2, 3, 4, 5, 6]
+    assert res.best.n_states == 4
+    assert np.argmin(res.bic) == 2
+    est = res.best.model.means_
+    cost = np.linalg.norm(est[:, None, :] - TRUE_MEANS[None, :, :], axis=2)
+    rows, cols = linear_sum_assignment(cost)
+    # 3000 samples, ~750 per state, state sd <= 0.9: the mean's standard error is ~0.03
+    assert cost[rows, cols].max() < 0.15
+    # the transition structure is recovered too (self-transition 0.95..0.97)
+    perm = np.empty(4, int)
+    perm[cols] = rows
+    A = res.best.model.transmat_[np.ix_(perm, perm)]
+    assert np.allclose(np.diag(A), np.diag(truth.transmat_), atol=0.03)
+
+
+def test_bic_is_hmmlearns_with_the_full_covariance_parameter_count(sweep):
+    _, X, lengths, res = sweep
+    for fit in res.fits:
+        n, d = fit.n_states, X.shape[1]
+        assert fit.n_params == n_free_parameters(n, d) == (n - 1) + n * (n - 1) + n * d + n * d * (d + 1) // 2
+        assert fit.bic == pytest.approx(fit.model.bic(X, lengths), rel=1e-12)
+        assert fit.log_likelihood == pytest.approx(fit.model.score(X, lengths), rel=1e-12)
+
+
+def test_em_never_decreases_its_objective():
+    """With the covariance prior, EM maximises log p(X) + log prior(Sigma); hmmlearn's M-step
+    Sigma = (Psi + S) / (w - D + N_k) is the maximiser of -(w - D)/2 log|Sigma| - tr(Psi Sigma^-1)/2.
+    One EM step at a time from the same start, that objective must never go down."""
+    X, lengths = _sample(_known_hmm(), n_seq=4, length=250, seed=1)
+    T, D = X.shape
+    cfg = HMMConfig(covar_floor=0.05, floor_weight=0.05)  # a strong prior, so the check bites
+    prior, weight = make_prior(4, D, T, cfg)
+    m = GaussianHMM(4, "full", covars_prior=prior, covars_weight=weight, n_iter=1, init_params="", random_state=0)
+    rng = np.random.default_rng(0)
+    m.n_features = D
+    m.startprob_, m.transmat_ = np.full(4, 0.25), np.full((4, 4), 0.25)
+    m.means_, m.covars_ = X[rng.choice(T, 4, replace=False)], np.array([np.cov(X.T)] * 4)
+    objective = []
+    for _ in range(25):
+        covars = m.covars_.copy()
+        log_prior = sum(-0.5 * (weight - D) * np.linalg.slogdet(c)[1] - 0.5 * np.trace(prior[0] @ np.linalg.inv(c))
+                        for c in covars)
+        m.fit(X, lengths)  # one E-step at the current parameters, then one M-step
+        objective.append(m.monitor_.history[0] + log_prior)
+    steps = np.diff(objective)
+    assert steps.min() > -1e-8 * abs(objective[-1])
+    assert objective[-1] > objective[0] + 10.0
+
+
+def test_covariance_floor_prevents_a_degenerate_state():
+    rng = np.random.default_rng(0)
+    X = rng.standard_normal((2000, 4))
+    X[500:900] = X[500]  # an arm at rest: 400 identical samples
+    floor = 1e-3
+    fit = fit_hmm(X, [1000, 1000], 4, HMMConfig(covar_floor=floor), seed=0)
+    eig = np.array([np.linalg.eigvalsh(c) for c in fit.model.covars_])
+    assert eig.min() >= floor * (1 - 1e-9)
+    assert np.isfinite(fit.log_likelihood)
+    # the state that took the identical stretch sits at Psi / (eps T + N_k)
+    occupancy = fit.model.predict_proba(X, [1000, 1000]).sum(axis=0)
+    k = int(np.argmin(eig.min(axis=1)))
+    expected = 2000 * floor * 1.01 / (0.01 * 2000 + occupancy[k])
+    assert eig[k].min() == pytest.approx(expected, rel=1e-3)
+    # without the floor the same data collapse a state (hmmlearn would score it by silently
+    # adding min_covar); every run is rejected and the error says what to do
+    with pytest.raises(ModelError, match="collapsed.*raise covar_floor"):
+        fit_hmm(X, [1000, 1000], 4, HMMConfig(covar_floor=0.0), seed=0)
+
+
+def test_hitting_n_iter_is_not_reported_as_convergence():
+    X, lengths = _sample(_known_hmm(), n_seq=4, length=250, seed=2)
+    capped = fit_hmm(X, lengths, 4, HMMConfig(n_iter=2, tol=1e-9, n_restarts=1), seed=0)
+    assert capped.n_iter == 2 and not capped.converged
+    assert capped.model.monitor_.converged  # hmmlearn itself calls this "converged"
+    free = fit_hmm(X, lengths, 4, HMMConfig(n_iter=500, tol=1e-4, n_restarts=1), seed=0)
+    assert free.converged and free.n_iter < 500
+    assert free.history[-1] - free.history[-2] < 1e-4 * len(X)
+
+
+def test_same_seed_same_result_serial_or_parallel():
+    X, lengths = _sample(_known_hmm(), n_seq=4, length=250, seed=4)
+    a = select_by_bic(X, lengths, [3, 4], HMMConfig(n_jobs=1), seed=11)
+    b = select_by_bic(X, lengths, [3, 4], HMMConfig(n_jobs=2), seed=11)
+    assert np.array_equal(a.bic, b.bic)
+    assert np.array_equal(a.best.model.means_, b.best.model.means_)
+    calls = []
+    select_by_bic(X, lengths, [3], HMMConfig(n_restarts=2), seed=11, progress=lambda *a: calls.append(a))
+    assert calls == [(1, 2, 3), (2, 2, 3)]
+
+
+def test_restarts_keep_the_best_run():
+    X, lengths = _sample(_known_hmm(), n_seq=4, length=250, seed=5)
+    fit = fit_hmm(X, lengths, 4, HMMConfig(n_restarts=3), seed=0)
+    lls = [r[1] for r in fit.restarts]
+    assert len(lls) == 3 and fit.log_likelihood == max(lls)
+    assert len({r[0] for r in fit.restarts}) == 3  # three different seeds
+
+
+def test_bad_input():
+    X = np.random.default_rng(0).standard_normal((100, 3))
+    with pytest.raises(DataError, match="sum to the 100"):
+        fit_hmm(X, [50, 40], 2)
+    with pytest.raises(DataError, match="too few"):
+        fit_hmm(X, None, 10)
+    X[3, 1] = np.inf
+    with pytest.raises(DataError, match="NaN or inf"):
+        fit_hmm(X, None, 2)
+    with pytest.raises(ConfigError, match="n_restarts"):
+        HMMConfig(n_restarts=0)
+    with pytest.raises(ConfigError, match="state counts"):
+        select_by_bic(np.zeros((100, 2)), None, [])
+
+
+def test_all_runs_failing_is_a_model_error():
+    # one distinct value repeated: every state collapses and without a floor hmmlearn fails
+    X = np.ones((400, 2))
+    X[::2] = 2.0
+    with pytest.raises(ModelError, match="covar_floor"):
+        fit_hmm(X, None, 3, HMMConfig(covar_floor=0.0, n_restarts=1))
