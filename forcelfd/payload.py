@@ -45,11 +45,12 @@ BIAS_NAMES = ("bias_Fx", "bias_Fy", "bias_Fz", "bias_Tx", "bias_Ty", "bias_Tz")
 MODES_IDENTIFY = ("static", "dynamic")
 MODES_COMPENSATE = ("dynamic", "quasi-static")
 
-# Largest accepted condition number of the column-scaled regressor.  With every column of unit
-# norm, a direction whose singular value is 1/1000 of the largest moves the fit by 1000x the
-# noise of a well-excited one: at the paper's noise levels that is already centimetres of centre
-# of mass or tens of grams, so such data is refused rather than silently trusted.
-COND_MAX = 1e3
+# Largest accepted condition number of the column-scaled regressor.  Well-spread still poses
+# give 1.3 to 2, an exciting motion 2.5 to 4.2 (docs/payload.md).  Twelve poses within 0.05 rad
+# of one another give about 160 and, at 0.05 N / 0.003 N m of noise, already 1.2 mm of centre
+# of mass error; within 0.01 rad, about 460 and 5 mm.  100 refuses such data with a 25x margin
+# over good data; the standard errors (Identification.param_std) say the rest.
+COND_MAX = 100.0
 
 
 def _vector(name: str, value, n: int, err=ConfigError) -> np.ndarray:

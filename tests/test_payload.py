@@ -197,7 +197,16 @@ def test_static_refuses_poses_with_one_sensor_orientation(arm, truth):
         identify(arm, q, None, None, w, mode="static")
     # the mass trades off against the force bias along gravity (sensor axes): named together
     assert any("*m " in part and "bias_F" in part for part in str(e.value).split(";"))
+    # twelve poses within about 0.02 rad of one another: refused by default, and when forced
+    # through, the fit's own standard errors show it could not be trusted
+    q = np.repeat(q[:1] + rng.normal(0, 0.02, (12, 6)), 40, axis=0)
+    w = measure(arm, truth, q, np.zeros_like(q), np.zeros_like(q), rng)
+    with pytest.raises(IdentificationError, match=f"> {COND_MAX:g}"):
+        identify(arm, q, None, None, w, mode="static")
+    forced = identify(arm, q, None, None, w, mode="static", cond_max=1e6)
+    assert forced.condition_number > COND_MAX and np.max(forced.param_std[1:4] / 0.6) > 1e-3
     # sensor z pointing straight down and turning about it: one orientation for gravity
+    q = np.zeros((200, 6))
     q[:] = [0.4, -1.0, 1.2, -np.pi / 2 - 0.2, -np.pi / 2, 0.0]
     q[:, 5] = np.linspace(-np.pi, np.pi, 200)
     w = measure(arm, truth, q, np.zeros_like(q), np.zeros_like(q), rng)
