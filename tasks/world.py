@@ -174,9 +174,13 @@ class PayloadBuilder(abc.ABC):
 
     ``add_to`` runs before compilation: add the payload's rigid bodies under
     ``ctx.payload_body`` (they become what the sensor carries) and free bodies (a ball,
-    particles) or static scene bodies (a glass) to ``ctx.spec.worldbody``.  ``bind`` runs
+    particles) or static scene bodies (a glass) to ``ctx.spec.worldbody``; set solver options
+    the task needs on ``ctx.spec.option`` (the world sets only the step and the integrator).  ``bind`` runs
     once after compilation (look up ids); ``reset`` runs in :meth:`World.reset` after the
-    arm and the mount are placed (kinematics are current): set the free bodies' state there.
+    arm is placed (kinematics are current): set the free bodies' state there.  With a
+    compliant mount the world then finds the hinge's static equilibrium, asking
+    ``mount_preload`` for the torque that resting free bodies add, and calls ``follow`` after
+    each correction so the builder can move its free bodies with the payload.
     """
 
     name: str = "payload"
@@ -189,6 +193,20 @@ class PayloadBuilder(abc.ABC):
 
     def reset(self, world: "World", rng: np.random.Generator) -> None:
         pass
+
+    def mount_preload(self, world: "World") -> float:
+        """Torque (N m) about the mount hinge axis from free bodies resting on the payload at
+        rest (their weight), for the static equilibrium at reset."""
+        return 0.0
+
+    def follow(self, world: "World") -> None:
+        """Re-place free bodies after the world moved the payload (during reset)."""
+
+    def mount_inertia_extra(self, world: "World") -> float:
+        """Inertia about the mount hinge (kg m^2) of free bodies that ride on the payload (a
+        ball resting on the floor), added when tuning the mount's stiffness so the configured
+        frequency holds with them aboard.  Called after ``bind`` at the home pose."""
+        return 0.0
 
 
 class NoPayload(PayloadBuilder):
@@ -374,8 +392,8 @@ class World:
         self._q_pre = np.zeros(6)
         self._dq_pre = np.zeros(6)
         self._sample: WorldSample | None = None
-        self._tune()
         payload.bind(self)
+        self._tune()
         self.reset()
 
     # -- construction ---------------------------------------------------------------
@@ -402,7 +420,7 @@ class World:
             return
         mc = self.config.mount
         dof = m.jnt_dofadr[self._mount_jnt]
-        inertia = M[dof, dof]
+        inertia = M[dof, dof] + float(self.payload.mount_inertia_extra(self))
         k = inertia * (2 * math.pi * mc.frequency_hz) ** 2
         c = 2 * mc.damping_ratio * math.sqrt(k * inertia)
         m.jnt_stiffness[self._mount_jnt] = k
@@ -424,16 +442,27 @@ class World:
         self._set_arm(q0)
         d.ctrl[self._act] = q0
         if self._mount_jnt is not None:
-            qa, dof = m.jnt_qposadr[self._mount_jnt], m.jnt_dofadr[self._mount_jnt]
-            d.qpos[qa] = m.qpos_spring[qa]
-            for _ in range(4):  # fixed point of k (theta - theta_ref) = gravity torque
-                mujoco.mj_forward(m, d)
-                d.qpos[qa] = m.qpos_spring[qa] - d.qfrc_bias[dof] / m.jnt_stiffness[self._mount_jnt]
+            d.qpos[m.jnt_qposadr[self._mount_jnt]] = m.qpos_spring[m.jnt_qposadr[self._mount_jnt]]
         mujoco.mj_kinematics(m, d)
         self.payload.reset(self, np.random.default_rng(seed))
+        if self._mount_jnt is not None:
+            self._settle_mount()
         mujoco.mj_forward(m, d)
         self.t_ns = 0
         self._keep_pre_step()
+
+    def _settle_mount(self) -> None:
+        """Static equilibrium of the hinge, k (theta - theta_ref) = gravity + preload torque,
+        by fixed-point iteration (the torques change little with the deflection)."""
+        m, d = self.model, self.data
+        qa, dof = m.jnt_qposadr[self._mount_jnt], m.jnt_dofadr[self._mount_jnt]
+        k = m.jnt_stiffness[self._mount_jnt]
+        for _ in range(4):
+            mujoco.mj_forward(m, d)
+            torque = -d.qfrc_bias[dof] + float(self.payload.mount_preload(self))
+            d.qpos[qa] = m.qpos_spring[qa] + torque / k
+            mujoco.mj_kinematics(m, d)
+            self.payload.follow(self)
 
     def _keep_pre_step(self) -> None:
         self._q_pre[:] = self.data.qpos[:6]

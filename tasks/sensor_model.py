@@ -1,0 +1,99 @@
+"""A wrist force-torque sensor on top of the true wrench: the raw strain gauges it would send.
+
+Per reading, in this order::
+
+    w = clip(wrench_sensor_true, -range, +range)      # saturation at the stated range
+        + drift_per_s * t                             # slow thermal drift, t in s of sim time
+        + noise                                       # white, std per axis, seeded
+    g = calibration.wrench_to_gauges(w) + bias_gauges # through the inverse calibration matrix
+    gauges = clip(round(g), -32768, 32767)            # int16 quantisation (ADC counts)
+
+``saturated`` is set when the true wrench exceeds the range on any axis or a gauge hits the
+int16 limits; the CAN node (``forcelfd.devices``) maps it to its status bits.  The bias is
+what a host tare removes (``FTCalibration.gauges_to_wrench(g, bias)``); the drift is what
+it does not.  The same ``FTCalibration`` serves the driver, so the two ends cannot disagree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from forcelfd.errors import ConfigError, DataError
+from forcelfd.ftcal import GAUGE_MAX, GAUGE_MIN, FTCalibration
+
+
+def _six(name: str, value, nonneg: bool = False) -> np.ndarray:
+    v = np.asarray(value, dtype=float)
+    if v.shape != (6,) or not np.all(np.isfinite(v)):
+        raise ConfigError(f"SensorModelConfig.{name} must be 6 finite numbers, got {value!r}")
+    if nonneg and np.any(v < 0):
+        raise ConfigError(f"SensorModelConfig.{name} must be >= 0, got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class SensorModelConfig:
+    """``noise_std``: (6,) white-noise std per axis, N and N m (a small ATI/Schunk sensor
+    through its 16-bit ADC is about 0.03 N and 1.5 mN m); ``bias_gauges``: (6,) counts of the
+    unloaded offset; ``drift_per_s``: (6,) N/s and N m/s; ``saturation_wrench``: (6,) N and
+    N m, None = the calibration's rated range; ``seed`` of the noise."""
+
+    noise_std: tuple = (0.03, 0.03, 0.05, 0.0015, 0.0015, 0.0015)
+    bias_gauges: tuple = (120, -85, 40, 210, -150, 60)
+    drift_per_s: tuple = (2e-3, -1e-3, 3e-3, 5e-5, -5e-5, 2e-5)
+    saturation_wrench: tuple | None = None
+    seed: int = 0
+
+    def __post_init__(self):
+        _six("noise_std", self.noise_std, nonneg=True)
+        b = _six("bias_gauges", self.bias_gauges)
+        if np.any(np.abs(b) > 10_000):
+            raise ConfigError("SensorModelConfig.bias_gauges must be within +/-10000 counts")
+        _six("drift_per_s", self.drift_per_s)
+        if self.saturation_wrench is not None:
+            s = _six("saturation_wrench", self.saturation_wrench)
+            if np.any(s <= 0):
+                raise ConfigError("SensorModelConfig.saturation_wrench must be positive")
+
+
+class SensorModel:
+    """Turns true wrenches into int16 gauges; one instance per simulated sensor."""
+
+    def __init__(self, calibration: FTCalibration | None = None, config: SensorModelConfig | None = None):
+        self.calibration = calibration or FTCalibration()
+        self.config = config or SensorModelConfig()
+        c = self.config
+        self._noise_std = np.asarray(c.noise_std, dtype=float)
+        self._bias = np.asarray(c.bias_gauges, dtype=float)
+        self._drift = np.asarray(c.drift_per_s, dtype=float)
+        rng = self.calibration.range_wrench if c.saturation_wrench is None else c.saturation_wrench
+        self.range_wrench = np.asarray(rng, dtype=float)
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        """Restart the noise stream (``seed`` default: the config's) and clear the flag."""
+        self._rng = np.random.default_rng(self.config.seed if seed is None else seed)
+        self.saturated = False
+
+    @property
+    def bias_gauges(self) -> np.ndarray:
+        return self._bias.copy()
+
+    def gauges(self, wrench_sensor_true, t_ns: int) -> np.ndarray:
+        """(6,) int16 gauges for the true wrench (6,) N, N m at simulated time ``t_ns``."""
+        w = np.asarray(wrench_sensor_true, dtype=float)
+        if w.shape != (6,) or not np.all(np.isfinite(w)):
+            raise DataError(f"wrench_sensor_true must be 6 finite numbers, got {w!r}")
+        over = bool(np.any(np.abs(w) > self.range_wrench))
+        w = np.clip(w, -self.range_wrench, self.range_wrench)
+        w = w + self._drift * (t_ns * 1e-9) + self._noise_std * self._rng.standard_normal(6)
+        g = np.rint(self.calibration.wrench_to_gauges(w) + self._bias)
+        clipped = bool(np.any(g < GAUGE_MIN) or np.any(g > GAUGE_MAX))
+        self.saturated = over or clipped
+        return np.clip(g, GAUGE_MIN, GAUGE_MAX).astype(np.int16)
+
+    def wrench(self, gauges) -> np.ndarray:
+        """What a tared host reads from these gauges (bias removed, drift and noise kept)."""
+        return self.calibration.gauges_to_wrench(gauges, self._bias)
