@@ -331,3 +331,24 @@ def test_acceleration_estimator_backward_difference_bound():
     assert np.array_equal(est.update(np.ones(6), 499 * dt_ns), ddq)  # repeated timestamp: previous estimate
     est.reset()
     assert np.all(est.update(np.ones(6), 0) == 0)
+
+
+def test_finite_difference_ddq_noise_is_removed_by_the_low_pass_that_follows(arm, truth):
+    """The loop differentiates dq; compensation is linear, so the low-pass after it removes the
+    difference noise.  Reference: the same low-pass on the compensation with the exact ddq."""
+    from scipy import signal
+
+    rng = np.random.default_rng(12)
+    q, dq, ddq = exciting_trajectory(rng, 2500, 0.001)
+    w = measure(arm, truth, q, dq, ddq, rng)
+    dq_meas = dq + rng.normal(0, 2e-4, dq.shape)  # velocity noise of the arm's own estimate
+    comp, est = Compensator(arm, truth, "dynamic"), AccelerationEstimator(6)
+    ddq_fd = np.array([est.update(dq_meas[i], i * 1_000_000) for i in range(len(q))])
+    raw_fd = np.array([comp.external(q[i], dq_meas[i], ddq_fd[i], w[i]) for i in range(len(q))])
+    raw_exact = np.array([comp.external(q[i], dq[i], ddq[i], w[i]) for i in range(len(q))])
+    taps = signal.firwin(77, 7.5, fs=1000.0)
+    keep = slice(200, None)  # after the filter's start-up
+    rms = lambda x: np.sqrt(np.mean(signal.lfilter(taps, 1.0, x, axis=0)[keep] ** 2, axis=0))
+    unfiltered = np.sqrt(np.mean(raw_fd[keep] ** 2, axis=0))
+    assert np.all(unfiltered[:3] > 2 * NOISE[:3])  # the difference noise is real before the filter
+    assert np.all(rms(raw_fd) < 1.5 * rms(raw_exact) + 0.2 * NOISE)
