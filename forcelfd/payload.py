@@ -213,7 +213,8 @@ def _samples(name: str, value, n: int, n_cols: int) -> np.ndarray:
         want = f"({n if n is not None else 'N'}, {n_cols})"
         raise DataError(f"{name} must be a {want} array, got shape {a.shape}")
     if not np.all(np.isfinite(a)):
-        raise DataError(f"{name} has NaN or inf in rows {np.flatnonzero(~np.isfinite(a).all(axis=1))[:5].tolist()}; drop those samples")
+        rows = np.flatnonzero(~np.isfinite(a).all(axis=1))[:5].tolist()
+        raise DataError(f"{name} has NaN or inf in rows {rows}; drop those samples")
     return a
 
 
@@ -253,18 +254,7 @@ def identify(arm, q, dq, ddq, wrench_sensor, mode: str = "static", *, cond_max: 
         raise DataError(f"{n} samples give {6 * n} equations for {n_unknown} unknowns; record more poses")
     A = _design_matrix(arm, q, dq, ddq, n_pi)
     b = wrench.reshape(-1)
-    names = DYN_PARAM_NAMES[:n_pi] + BIAS_NAMES
-    scale, sv, vt = _scaled_svd(A)
-    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
-    weakest = _describe(vt[-1], names)
-    if cond > cond_max:
-        weak = "; ".join(_describe(vt[k], names) for k in range(len(sv)) if sv[k] * cond_max < sv[0])
-        hint = "use still poses with the sensor in several different orientations" if mode == "static" else (
-            "use a motion that rotates and accelerates the payload about all three axes")
-        raise IdentificationError(
-            f"{mode} identification is ill-posed: condition number {cond:.3g} > {cond_max:g}; "
-            f"poorly excited: {weak}; {hint}"
-        )
+    scale, sv, cond, weakest = _excitation(A, mode, cond_max)
     x, cov = _weighted_lstsq(A, b, scale)
     resid = (b - A @ x).reshape(n, 6)
     pi = np.zeros(10)
@@ -302,13 +292,29 @@ def _design_matrix(arm, q, dq, ddq, n_pi: int) -> np.ndarray:
     return A.reshape(6 * n, n_pi + 6)
 
 
-def _scaled_svd(A):
+def _excitation(A, mode: str, cond_max: float):
+    """Column scales, singular values, condition number and weakest direction of the
+    column-scaled regressor; raises IdentificationError above ``cond_max``."""
+    n_pi = A.shape[1] - 6
+    names = DYN_PARAM_NAMES[:n_pi] + BIAS_NAMES
     scale = np.linalg.norm(A, axis=0)
     # A column that is identically zero is a parameter with no effect at all: keep it at
     # scale 1 so its singular value is exactly 0 and the refusal names it.
     scale = np.where(scale > 0, scale, 1.0)
     _, sv, vt = np.linalg.svd(A / scale, full_matrices=False)
-    return scale, sv, vt
+    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
+    if cond > cond_max:
+        weak = "; ".join(_describe(vt[k], names) for k in range(len(sv)) if sv[k] * cond_max < sv[0])
+        hint = (
+            "use still poses with the sensor in several different orientations"
+            if mode == "static"
+            else "use a motion that rotates and accelerates the payload about all three axes"
+        )
+        raise IdentificationError(
+            f"{mode} identification is ill-posed: condition number {cond:.3g} > {cond_max:g}; "
+            f"poorly excited: {weak}; {hint}"
+        )
+    return scale, sv, cond, _describe(vt[-1], names)
 
 
 def _weighted_lstsq(A, b, scale):
@@ -366,36 +372,33 @@ class Compensator:
         self._zero = np.zeros(arm.model.nv)
 
     def payload_reading(self, q, dq=None, ddq=None) -> np.ndarray:
-        """(6,) what the sensor reads from the payload alone [N, N m], sensor frame."""
-        try:
-            if self.mode == "quasi-static":
-                out = self._quasi_static(q)
-            else:
-                pin.rnea(self._model, self._data, q, self._zero if dq is None else dq, self._zero if ddq is None else ddq)
-                out = -(pin.frameBodyRegressor(self._model, self._data, self._fid) @ self._pi)
-        except (TypeError, ValueError, RuntimeError) as err:
-            raise DataError(f"payload compensation needs q, dq, ddq of {self._model.nq} numbers each: {_one_line(err)}") from err
-        return self._checked(out, q, dq, ddq)
+        """(6,) what the sensor reads from the payload alone [N, N m], sensor frame.
+        ``dq`` / ``ddq`` default to zero; quasi-static mode ignores them."""
+        return self._checked(self._reading(q, dq, ddq), q, dq, ddq)
 
     def external(self, q, dq, ddq, wrench_sensor) -> np.ndarray:
         """(6,) wrench_ext = wrench_sensor - bias - payload_reading(q, dq, ddq) [N, N m]."""
         try:
-            if self.mode == "quasi-static":
-                out = wrench_sensor - self._bias - self._quasi_static(q)
-            else:
-                pin.rnea(self._model, self._data, q, dq, ddq)
-                out = wrench_sensor - self._bias
-                out += pin.frameBodyRegressor(self._model, self._data, self._fid) @ self._pi
-        except (TypeError, ValueError, RuntimeError) as err:
-            raise DataError(
-                f"payload compensation needs q, dq, ddq of {self._model.nq} numbers and a (6,) wrench: {_one_line(err)}"
-            ) from err
+            out = wrench_sensor - self._bias
+        except (TypeError, ValueError) as err:
+            raise DataError(f"wrench_sensor must be 6 numbers: {err}") from err
+        if out.shape != (6,):
+            raise DataError(f"wrench_sensor must be 6 numbers, got shape {out.shape}")
+        out -= self._reading(q, dq, ddq)
         return self._checked(out, q, dq, ddq, wrench_sensor)
 
-    def _quasi_static(self, q) -> np.ndarray:
-        pin.forwardKinematics(self._model, self._data, q)
-        R = pin.updateFramePlacement(self._model, self._data, self._fid).rotation
-        return self._a_qs @ (self._g_world @ R)
+    def _reading(self, q, dq, ddq) -> np.ndarray:
+        try:
+            if self.mode == "quasi-static":
+                pin.forwardKinematics(self._model, self._data, q)
+                R = pin.updateFramePlacement(self._model, self._data, self._fid).rotation
+                return self._a_qs @ (self._g_world @ R)
+            zero = self._zero
+            pin.rnea(self._model, self._data, q, zero if dq is None else dq, zero if ddq is None else ddq)
+            return -(pin.frameBodyRegressor(self._model, self._data, self._fid) @ self._pi)
+        except (TypeError, ValueError, RuntimeError) as err:
+            n = self._model.nq
+            raise DataError(f"payload compensation needs q, dq, ddq of {n} numbers each: {_one_line(err)}") from err
 
     def _checked(self, out, *inputs):
         # One dot product instead of an isfinite() per input: NaN/inf in any input reaches the

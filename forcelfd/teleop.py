@@ -84,7 +84,9 @@ class TeleopConfig:
         R.setflags(write=False)
         object.__setattr__(self, "R_world_device", R)
         if self.rotation_frame not in ROTATION_FRAMES:
-            raise ConfigError(f"TeleopConfig.rotation_frame must be one of {ROTATION_FRAMES}, got {self.rotation_frame!r}")
+            raise ConfigError(
+                f"TeleopConfig.rotation_frame must be one of {ROTATION_FRAMES}, got {self.rotation_frame!r}"
+            )
         if not (isinstance(self.clutch_bit, int) and 0 <= self.clutch_bit < 32):
             raise ConfigError(f"TeleopConfig.clutch_bit must be an integer in 0..31, got {self.clutch_bit!r}")
         if not (math.isfinite(self.ik_damping) and self.ik_damping >= 0):
@@ -134,7 +136,8 @@ class TeleopMapping:
         self._hi = arm.q_upper - config.joint_limit_margin_rad
         if np.any(self._lo >= self._hi):
             raise ConfigError(
-                f"joint_limit_margin_rad {config.joint_limit_margin_rad} leaves no range for some joint; use a smaller margin"
+                f"joint_limit_margin_rad {config.joint_limit_margin_rad} leaves no range for some joint; "
+                "use a smaller margin"
             )
         self._dq_max = config.velocity_limit_fraction * arm.dq_max
         self._inv_dq_max = 1.0 / self._dq_max

@@ -139,7 +139,8 @@ def test_regressor_path_matches_rnea_with_the_payload_appended_as_a_body(arm, tr
     q, dq, ddq = exciting_trajectory(rng, 30, 0.1, dq_max=3.0, ddq_max=20.0)
     w = rng.normal(size=(30, 6))
     for i in range(len(q)):
-        assert np.allclose(comp.external(q[i], dq[i], ddq[i], w[i]), ref.external(q[i], dq[i], ddq[i], w[i]), atol=1e-10)
+        state = (q[i], dq[i], ddq[i], w[i])
+        assert np.allclose(comp.external(*state), ref.external(*state), atol=1e-10)
 
 
 def test_quasi_static_and_dynamic_differ_by_the_inertial_term(arm, truth):

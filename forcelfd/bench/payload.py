@@ -163,7 +163,8 @@ def run(seed: int = 0, quick: bool = False) -> dict:
     rng = np.random.default_rng(seed)
     arm = load_arm()
     box = pin.Inertia.FromBox(0.6, 0.10, 0.08, 0.06)
-    params = PayloadParams.from_inertia(0.6, [0.012, -0.007, 0.04], box.inertia, bias=[0.8, -0.4, 1.5, 0.03, -0.02, 0.01])
+    bias = [0.8, -0.4, 1.5, 0.03, -0.02, 0.01]
+    params = PayloadParams.from_inertia(0.6, [0.012, -0.007, 0.04], box.inertia, bias=bias)
     states = _states(rng, 64)
     n, repeat = (2000, 3) if quick else (20000, 5)
     est = AccelerationEstimator(6)
