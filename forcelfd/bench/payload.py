@@ -85,9 +85,21 @@ def _max_diff(f, g, states) -> float:
     return float(max(np.max(np.abs(f(*s) - g(*s))) for s in states))
 
 
-def _timed(fn, states, n, repeat):
+def _cycling(fn, states):
     it = itertools.cycle(states)
-    return time_per_call_us(lambda: fn(*next(it)), n, repeat)
+    return lambda: fn(*next(it))
+
+
+def _interleaved(fns: dict, n: int, repeat: int) -> dict:
+    """Time each zero-argument callable, one round of ``n`` calls each in turn, ``repeat``
+    times, so that load from other jobs falls on all of them alike; best and median round."""
+    rounds = {name: [] for name in fns}
+    for _ in range(repeat):
+        for name, fn in fns.items():
+            rounds[name].append(time_per_call_us(fn, n, 1)["best_us"])
+    return {
+        name: {"best_us": min(r), "median_us": round(float(np.median(r)), 3)} for name, r in rounds.items()
+    }
 
 
 def _ratio(a: dict, b: dict) -> float:
@@ -100,13 +112,14 @@ def _compensation(arm, params, states, n, repeat) -> dict:
     appended = AppendedBody(arm, params)
     naive = _naive_external(arm, params)
     reg_qs = _regressor_quasi_static(arm, params)
-    out = {
-        "dynamic_us": _timed(dyn.external, states, n, repeat),
-        "dynamic_appended_body_rnea_us": _timed(appended.external, states, n, repeat),
-        "dynamic_naive_regressor_us": _timed(naive, states, n, repeat),
-        "quasi_static_us": _timed(qs.external, states, n, repeat),
-        "quasi_static_regressor_us": _timed(reg_qs, states, n, repeat),
+    fns = {
+        "dynamic_us": dyn.external,
+        "dynamic_appended_body_rnea_us": appended.external,
+        "dynamic_naive_regressor_us": naive,
+        "quasi_static_us": qs.external,
+        "quasi_static_regressor_us": reg_qs,
     }
+    out = _interleaved({k: _cycling(f, states) for k, f in fns.items()}, n, repeat)
     out["ratio_appended_body_over_ours"] = _ratio(out["dynamic_us"], out["dynamic_appended_body_rnea_us"])
     out["ratio_naive_over_ours"] = _ratio(out["dynamic_us"], out["dynamic_naive_regressor_us"])
     out["ratio_quasi_static_regressor_over_ours"] = _ratio(out["quasi_static_us"], out["quasi_static_regressor_us"])
@@ -144,12 +157,16 @@ def _teleop(arm, rng, n, repeat) -> dict:
     handles = [
         HapticState(0, rng.normal(0, 0.002, 3), pin.exp3(rng.normal(0, 0.01, 3)), buttons=1) for _ in range(64)
     ]
-    it = itertools.cycle(handles)
-    ours = time_per_call_us(lambda: tm.step(next(it), q0), n, repeat)
     naive = _naive_teleop_step(arm, cfg)
     p_t = tm.step(handles[0], q0).p_world_target
     R_t = np.eye(3)
-    alt = time_per_call_us(lambda: naive(q0, p_t, R_t), n, repeat)
+    # ours also maps the handle to the target pose and checks its inputs; the naive one does not
+    t = _interleaved(
+        {"ours": _cycling(lambda h: tm.step(h, q0), [(h,) for h in handles]), "naive": lambda: naive(q0, p_t, R_t)},
+        n,
+        repeat,
+    )
+    ours, alt = t["ours"], t["naive"]
     return {
         "step_us": ours,
         "naive_step_us": alt,
@@ -166,7 +183,7 @@ def run(seed: int = 0, quick: bool = False) -> dict:
     bias = [0.8, -0.4, 1.5, 0.03, -0.02, 0.01]
     params = PayloadParams.from_inertia(0.6, [0.012, -0.007, 0.04], box.inertia, bias=bias)
     states = _states(rng, 64)
-    n, repeat = (2000, 3) if quick else (20000, 5)
+    n, repeat = (2000, 3) if quick else (4000, 15)
     est = AccelerationEstimator(6)
     t = itertools.count(0, 1_000_000)
     return {
