@@ -11,7 +11,8 @@ frame at the held ``q_target``) become the references.  While held::
                              (relative rotation in handle axes, applied in sensor axes)
 
 Re-indexing: release, move the handle, press again: the arm continues from where it is held,
-with no jump.
+with no jump.  Log takes the shortest rotation, so a relative handle rotation past pi (far
+beyond a handle's range; re-index instead) would flip the target.
 
 Differential IK, one step per cycle of ``dt_s``: damped least squares on the 6-D pose error
 ``e = [p_target - p, Log(R_target R^T)]`` (world axes) with Pinocchio's frame Jacobian in
