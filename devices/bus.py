@@ -1,0 +1,149 @@
+"""CAN buses: typed bus arguments, opening a python-can bus, and the serviced bus.
+
+A lab points the drivers at hardware by changing only a :class:`BusConfig`
+(``"socketcan:can0"`` instead of ``"virtual:ft0"``); everything else is the same code.
+
+:class:`ServicedBus` is the deterministic transport of the simulated clock: a python-can
+``BusABC`` wrapping a real bus (normally ``virtual``) whose ``send()`` forwards the frame and
+then lets the registered in-process simulated nodes service their pending frames in the
+caller's thread.  So every reply is on the bus before the driver waits for it, no thread is
+involved, and the frames still cross a real python-can bus.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import can
+
+from forcelfd.errors import ConfigError, DeviceError
+
+# SocketCAN error classes (linux/can/error.h), carried in the arbitration ID of an error
+# frame.  python-can passes SocketCAN error frames through with these IDs; simulated nodes
+# emit the same, so one decoding serves both.
+CAN_ERR_TX_TIMEOUT = 0x001
+CAN_ERR_LOSTARB = 0x002
+CAN_ERR_CRTL = 0x004
+CAN_ERR_PROT = 0x008
+CAN_ERR_TRX = 0x010
+CAN_ERR_ACK = 0x020
+CAN_ERR_BUSOFF = 0x040
+CAN_ERR_BUSERROR = 0x080
+CAN_ERR_RESTARTED = 0x100
+
+DEFAULT_BITRATE = 1_000_000
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """Where a device is: python-can ``interface``, ``channel`` and nominal ``bitrate`` (bit/s).
+
+    ``BusConfig.parse("socketcan:can0")``, ``"virtual:ft0"``, ``"pcan:PCAN_USBBUS1@500000"``.
+    """
+
+    interface: str = "virtual"
+    channel: str = "ft0"
+    bitrate: int = DEFAULT_BITRATE
+
+    def __post_init__(self):
+        if self.interface not in can.VALID_INTERFACES:
+            known = ", ".join(sorted(can.VALID_INTERFACES))
+            raise ConfigError(f"unknown CAN interface {self.interface!r}; python-can knows: {known}")
+        if not self.channel:
+            raise ConfigError("CAN channel is empty; give it as INTERFACE:CHANNEL, e.g. socketcan:can0")
+        if not isinstance(self.bitrate, int) or not 10_000 <= self.bitrate <= 1_000_000:
+            raise ConfigError(f"CAN bitrate {self.bitrate!r} is outside classic CAN's 10 kbit/s to 1 Mbit/s")
+
+    @classmethod
+    def parse(cls, text: str) -> "BusConfig":
+        """``INTERFACE:CHANNEL[@BITRATE]`` -> BusConfig (raises ConfigError)."""
+        if not isinstance(text, str) or ":" not in text:
+            raise ConfigError(f"bus argument {text!r} is not INTERFACE:CHANNEL (e.g. virtual:ft0 or socketcan:can0)")
+        interface, rest = text.split(":", 1)
+        channel, _, rate = rest.partition("@")
+        if rate:
+            try:
+                bitrate = int(rate)
+            except ValueError:
+                raise ConfigError(f"bitrate {rate!r} in {text!r} is not an integer number of bit/s") from None
+        else:
+            bitrate = DEFAULT_BITRATE
+        return cls(interface=interface.strip(), channel=channel.strip(), bitrate=bitrate)
+
+    def __str__(self) -> str:
+        return f"{self.interface}:{self.channel}@{self.bitrate}"
+
+
+def open_bus(config: BusConfig, can_filters=None) -> can.BusABC:
+    """Open the python-can bus ``config`` names.  Raises DeviceError (with the cause chained)."""
+    try:
+        return can.Bus(interface=config.interface, channel=config.channel, bitrate=config.bitrate,
+                       can_filters=can_filters)
+    except (can.CanError, ImportError, OSError, ValueError, TypeError) as err:
+        raise DeviceError(
+            f"cannot open CAN bus {config}: {err}; check the interface name, the channel and its permissions"
+        ) from err
+
+
+class ServicedNode(Protocol):
+    def service(self) -> None: ...
+
+
+class ServicedBus(can.BusABC):
+    """A bus whose ``send()`` also runs the registered simulated nodes in the caller's thread.
+
+    ``recv()`` never blocks: with every node serviced, nothing else can arrive, so an empty
+    queue means "no reply" at once (the simulated clock does not advance inside a cycle).
+    Use it only with serviced nodes; nodes running in their own thread need the plain bus.
+    ``fail_sends(n)`` makes the next ``n`` sends raise ``can.CanOperationError`` as a real
+    interface does when its controller is bus-off (fault injection of a host-side bus-off).
+    """
+
+    def __init__(self, bus: can.BusABC, nodes=(), own_bus: bool = True):
+        self._bus = bus
+        self._own = own_bus
+        self._nodes: list[ServicedNode] = list(nodes)
+        self._fail_sends = 0
+        self.channel_info = f"serviced {bus.channel_info}"
+        super().__init__(channel=getattr(bus, "channel_id", None))
+
+    def register(self, node: ServicedNode) -> None:
+        self._nodes.append(node)
+
+    def fail_sends(self, n: int) -> None:
+        self._fail_sends = int(n)
+
+    def service(self) -> None:
+        for node in self._nodes:
+            node.service()
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self._fail_sends > 0:
+            self._fail_sends -= 1
+            raise can.CanOperationError("transmit failed: controller is bus-off (injected)")
+        self._bus.send(msg, timeout)
+        self.service()
+
+    def _recv_internal(self, timeout):
+        msg = self._bus.recv(0)
+        if msg is None:
+            self.service()
+            msg = self._bus.recv(0)
+        return msg, False
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        # BusABC.recv would spin until the timeout on an empty queue; here empty means done.
+        while True:
+            msg, _ = self._recv_internal(0)
+            if msg is None or self._matches_filters(msg):
+                return msg
+
+    @property
+    def state(self):
+        return self._bus.state
+
+    def shutdown(self) -> None:
+        if self._own:
+            self._bus.shutdown()
+        super().shutdown()

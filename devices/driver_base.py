@@ -1,0 +1,271 @@
+"""Template-method base of the CAN drivers (as python-can's ``BusABC.recv`` owns the loop).
+
+The base owns the bus, the reply deadline, staleness, the counters and error frames; a
+protocol subclass supplies only its ID space and its encode/decode:
+
+- ``_owns(arbitration_id)``: the frame belongs to this device's ID space;
+- ``_reply_ids``: IDs the device answers on (one outside an exchange is a late reply);
+- ``_check(msg, exchange)``: a reason to reject a frame that has an expected ID and DLC
+  (for example a cycle counter from an older request), or None;
+- ``_on_async(msg)``: consume an unsolicited frame (heartbeat, emergency): None if it is not
+  one, "" when consumed, or a reason when malformed.
+
+Every received frame ends in exactly one bucket, so the counters add up::
+
+    frames_in == frames_used + stats.bad_frames + stats.unknown_frames
+                 + stats.error_frames + foreign_frames + async_frames
+
+``foreign_frames`` are other devices' frames on a shared bus: not errors.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterable
+
+import can
+
+from forcelfd.errors import ConfigError, DeviceError, DeviceTimeoutError, ProtocolError
+from forcelfd.interfaces import DeviceStats
+
+from .bus import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED, BusConfig, open_bus
+
+_DRAIN_LIMIT = 4096  # frames per drain: a flooding bus cannot hold the caller forever
+
+
+def check_link_config(cfg, who: str) -> None:
+    """Validate the fields every driver config shares (``bus``, ``reply_timeout_s``,
+    ``connect_timeout_s``, ``connect_retries``) in its ``__post_init__``; a bus given as
+    ``"INTERFACE:CHANNEL"`` becomes a BusConfig."""
+    if isinstance(cfg.bus, str):
+        object.__setattr__(cfg, "bus", BusConfig.parse(cfg.bus))
+    if not isinstance(cfg.bus, BusConfig):
+        raise ConfigError(f"{who} bus must be a BusConfig or 'INTERFACE:CHANNEL', got {cfg.bus!r}")
+    if not 0 < cfg.reply_timeout_s <= 1.0 or not 0 < cfg.connect_timeout_s <= 10.0:
+        raise ConfigError(f"{who} timeouts must be positive (reply <= 1 s, connect <= 10 s)")
+    if not isinstance(cfg.connect_retries, int) or cfg.connect_retries < 0:
+        raise ConfigError(f"{who} connect_retries must be a non-negative integer")
+
+
+@dataclass
+class Exchange:
+    """One request/reply transaction: ``expected`` maps arbitration ID -> DLC."""
+
+    expected: dict[int, int]
+    got: dict[int, can.Message] = field(default_factory=dict)
+    problems: list[str] = field(default_factory=list)
+    send_failed: bool = False
+    context: object = None  # protocol data the checks need (e.g. the SYNC counter)
+
+    @property
+    def complete(self) -> bool:
+        return len(self.got) == len(self.expected)
+
+
+class CanDriver:
+    """Bus, deadline, counters and staleness for a request/reply CAN device."""
+
+    _reply_ids: frozenset = frozenset()
+
+    def __init__(self, *, name: str, bus_config: BusConfig, bus: can.BusABC | None,
+                 reply_timeout_s: float, clock_ns: Callable[[], int] | None):
+        self.name = name
+        self.bus_config = bus_config
+        self._given_bus = bus
+        self._bus: can.BusABC | None = None
+        self.reply_timeout_s = reply_timeout_s
+        self.clock_ns = clock_ns or time.monotonic_ns
+        self.stats = DeviceStats()
+        self.frames_in = 0
+        self.frames_used = 0
+        self.foreign_frames = 0
+        self.async_frames = 0
+        self.bus_off = False  # an error frame reported bus-off and no good reply came since
+
+    # --- protocol hooks -------------------------------------------------------------
+    def _owns(self, arbitration_id: int) -> bool:
+        raise NotImplementedError
+
+    def _check(self, msg: can.Message, ex: Exchange) -> str | None:
+        return None
+
+    def _on_async(self, msg: can.Message) -> str | None:
+        return None
+
+    def _filters(self) -> list[dict] | None:
+        return None
+
+    # --- lifecycle ------------------------------------------------------------------
+    @property
+    def is_connected(self) -> bool:
+        return self._bus is not None
+
+    def _open_bus(self) -> None:
+        self._bus = self._given_bus if self._given_bus is not None else open_bus(self.bus_config, self._filters())
+
+    def _close_bus(self) -> None:
+        bus, self._bus = self._bus, None
+        if bus is not None and self._given_bus is None:
+            bus.shutdown()
+
+    def _require_bus(self) -> can.BusABC:
+        if self._bus is None:
+            raise DeviceError(f"{self.name} is not connected; call connect() first (or use it as a context manager)")
+        return self._bus
+
+    # --- frames ---------------------------------------------------------------------
+    def offer(self, msg: can.Message, ex: Exchange | None = None) -> str:
+        """Classify and count one received frame; store it in ``ex`` when it is a reply.
+
+        Returns the bucket: ``reply``, ``async``, ``foreign``, ``unknown``, ``error_frame``,
+        ``bus_off``, ``duplicate`` (stored, the earlier one discarded) or a bad-frame reason.
+        Never raises on frame content: this is the path the fuzz tests hammer.
+        """
+        self.frames_in += 1
+        if msg.is_error_frame:
+            return self._error_frame(msg)
+        aid = msg.arbitration_id
+        if msg.is_extended_id or not self._owns(aid):
+            self.foreign_frames += 1
+            return "foreign"
+        if msg.is_remote_frame or msg.is_fd:
+            return self._bad("remote_frame" if msg.is_remote_frame else "fd_frame", ex)
+        if ex is not None and aid in ex.expected:
+            return self._offer_reply(msg, ex)
+        consumed = self._on_async(msg)
+        if consumed is not None:
+            if consumed:
+                return self._bad(consumed, ex)
+            self.async_frames += 1
+            return "async"
+        if aid in self._reply_ids:
+            return self._bad("late", ex)
+        self.stats.unknown_frames += 1
+        self.stats.count("unknown_id")
+        return "unknown"
+
+    def _offer_reply(self, msg: can.Message, ex: Exchange) -> str:
+        aid = msg.arbitration_id
+        if msg.dlc != ex.expected[aid] or len(msg.data) != msg.dlc:
+            return self._bad("wrong_dlc", ex)
+        reason = self._check(msg, ex)
+        if reason:
+            return self._bad(reason, ex)
+        if aid in ex.got:
+            # Keep the newer frame: an older duplicate is a leftover, the newer one answers.
+            ex.got[aid] = msg
+            return self._bad("duplicate", ex)
+        ex.got[aid] = msg
+        return "reply"
+
+    def _bad(self, reason: str, ex: Exchange | None) -> str:
+        self.stats.bad_frames += 1
+        self.stats.count(reason)
+        if ex is not None:
+            ex.problems.append(reason)
+        return reason
+
+    def _error_frame(self, msg: can.Message) -> str:
+        self.stats.error_frames += 1
+        if msg.arbitration_id & CAN_ERR_BUSOFF:
+            self.bus_off = True
+            reason = "bus_off"
+        else:
+            reason = "error_frame"
+        if msg.arbitration_id & CAN_ERR_RESTARTED:
+            self.bus_off = False
+            reason = "restarted"
+        self.stats.count(reason)
+        return reason
+
+    # --- transactions ---------------------------------------------------------------
+    def _drain(self) -> int:
+        """Take every frame already waiting (late replies, heartbeats) before a request."""
+        bus = self._require_bus()
+        n = 0
+        while n < _DRAIN_LIMIT:
+            try:
+                msg = bus.recv(0)
+            except can.CanError:
+                self.stats.count("recv_failed")
+                break
+            if msg is None:
+                break
+            self.offer(msg, None)
+            n += 1
+        return n
+
+    def _exchange(self, requests: Iterable[can.Message], expected: dict[int, int],
+                  timeout_s: float, context=None) -> Exchange:
+        """Drain, send ``requests``, collect the ``expected`` replies until the deadline."""
+        bus = self._require_bus()
+        ex = Exchange(expected, context=context)
+        self._drain()
+        for req in requests:
+            try:
+                bus.send(req)
+            except can.CanError:
+                ex.send_failed = True
+                ex.problems.append("send_failed")
+                self.stats.count("send_failed")
+                return ex
+        deadline = time.perf_counter() + timeout_s
+        for _ in range(_DRAIN_LIMIT):
+            if ex.complete:
+                break
+            # Past the deadline, still take what is already queued (recv(0)), wait no more:
+            # a preempted caller must not turn replies that came in time into a stale sample.
+            left = max(0.0, deadline - time.perf_counter())
+            try:
+                msg = bus.recv(left)
+            except can.CanError:
+                ex.problems.append("recv_failed")
+                self.stats.count("recv_failed")
+                break
+            if msg is None:
+                break
+            self.offer(msg, ex)
+        return ex
+
+    def _settle(self, ex: Exchange, used: bool) -> None:
+        """Account for the frames an exchange collected: used, or unpaired (bad)."""
+        if used:
+            self.frames_used += len(ex.got)
+            self.bus_off = False
+            return
+        for _ in ex.got:
+            self._bad("unpaired", None)
+
+    def _poll(self, requests, expected, context=None) -> Exchange | None:
+        """One cyclic transaction with the bookkeeping; the complete exchange or None (stale)."""
+        self.stats.requests += 1
+        ex = self._exchange(requests, expected, self.reply_timeout_s, context)
+        if ex.complete:
+            return ex
+        self._settle(ex, used=False)
+        self.stats.stale += 1
+        self.stats.count("stale:" + self._stale_reason(ex))
+        return None
+
+    def _stale_reason(self, ex: Exchange) -> str:
+        if ex.send_failed:
+            return "send_failed"
+        if self.bus_off:
+            return "bus_off"
+        return "incomplete" if ex.got or ex.problems else "no_reply"
+
+    def _query(self, requests, expected, what: str, timeout_s: float, retries: int) -> dict[int, can.Message]:
+        """A configuration request at connect(): the replies, or a clear DeviceError."""
+        for _ in range(retries + 1):
+            ex = self._exchange(requests, expected, timeout_s)
+            if ex.complete:
+                self._settle(ex, used=True)
+                return ex.got
+            self._settle(ex, used=False)
+        where = f"{self.name} on {self.bus_config}"
+        if ex.send_failed:
+            raise DeviceError(f"{where}: could not send the {what} request (bus-off or interface down); check the wiring and the bitrate")
+        if ex.problems:
+            raise ProtocolError(f"{where}: bad reply to the {what} request ({', '.join(sorted(set(ex.problems)))}); check the device ID and the protocol")
+        raise DeviceTimeoutError(f"{where} did not answer the {what} request within {timeout_s:g} s; check the bus arguments, the device ID, the bitrate and the power")

@@ -1,0 +1,408 @@
+"""CANopen-style haptic master protocol (``haptic.dbc``): pure codecs and the driver.
+
+No public CAN protocol exists for haptic masters, so forcelfd defines one in the style of
+CANopen motion devices (COB-ID = function code + node ID; little-endian signals):
+
+==========  =====  ===  ====================================================================
+COB-ID      dir    DLC  content
+==========  =====  ===  ====================================================================
+0x000       host   2    NMT: command (1 start, 2 stop, 0x80 pre-op, 0x81/0x82 reset), node
+0x080       host   1    SYNC: counter 1..240 -- starts a cycle
+0x180+node  dev    8    TPDO1: position x, y, z int16 (10 um), buttons u8, status u8
+0x280+node  dev    7    TPDO2: quaternion x, y, z int16 (1/32767, w >= 0), SYNC counter echo
+0x200+node  host   8    RPDO1: force x, y, z 11 bit (0.02 N), torque x, y, z 9 bit (1 mN m), seq 4 bit
+0x080+node  dev    8    EMCY: CiA 301 error code u16, error register u8, 5 vendor bytes
+0x700+node  dev    1    heartbeat: NMT state (every 100 ms and on every state change)
+==========  =====  ===  ====================================================================
+
+The command fits one frame so that a cycle stays under half of a 1 Mbit/s bus (see
+``forcelfd bus-budget``).  Scalings cover a Force Dimension delta.6-class device: workspace
++/-0.327 m at 10 um, forces +/-20.46 N at 20 mN, torques +/-0.255 N m at 1 mN m.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+from dataclasses import dataclass
+from typing import Callable, NamedTuple
+
+import can
+import numpy as np
+import pinocchio as pin
+
+from forcelfd.errors import ConfigError, DataError, DeviceError, DeviceTimeoutError, ProtocolError
+from forcelfd.interfaces import HapticDevice, HapticState
+
+from .bus import BusConfig
+from .driver_base import CanDriver, check_link_config
+
+COB_NMT, COB_SYNC = 0x000, 0x080
+FC_EMCY, FC_TPDO1, FC_RPDO1, FC_TPDO2, FC_HEARTBEAT = 0x080, 0x180, 0x200, 0x280, 0x700
+DBC_NODE_ID = 0x10
+SYNC_MAX = 240  # CiA 301 synchronous counter overflow value
+
+POS_SCALE = 1e-5            # m per count
+QUAT_SCALE = 1.0 / 32767    # per count (the DBC factor is repr() of this float)
+FORCE_SCALE = 0.02          # N per count, 11-bit signed
+TORQUE_SCALE = 0.001        # N m per count, 9-bit signed
+FORCE_RAW_MIN, FORCE_RAW_MAX = -1024, 1023
+TORQUE_RAW_MIN, TORQUE_RAW_MAX = -256, 255
+WIRE_FORCE_MAX_N = FORCE_RAW_MAX * FORCE_SCALE
+WIRE_TORQUE_MAX_NM = TORQUE_RAW_MAX * TORQUE_SCALE
+_QUAT_NORM_TOL = 1e-4       # |v|^2 may exceed 1 by quantization only
+
+ST_ENABLED, ST_FORCE_LIMITED, ST_TORQUE_LIMITED = 0x01, 0x02, 0x04
+ST_WATCHDOG, ST_ERROR, ST_SEQ_ERROR = 0x08, 0x10, 0x20
+STATUS_BITS = {0: "enabled", 1: "force_limited", 2: "torque_limited", 3: "watchdog",
+               4: "error", 5: "seq_error", 6: "reserved_6", 7: "reserved_7"}
+
+NMT_START, NMT_STOP, NMT_PREOP, NMT_RESET_NODE, NMT_RESET_COMM = 0x01, 0x02, 0x80, 0x81, 0x82
+STATE_BOOT, STATE_STOPPED, STATE_OPERATIONAL, STATE_PREOP = 0x00, 0x04, 0x05, 0x7F
+
+EMCY_RESET, EMCY_GENERIC = 0x0000, 0x1000
+EMCY_PDO_LENGTH, EMCY_SYNC_LENGTH, EMCY_RPDO_TIMEOUT = 0x8210, 0x8240, 0x8250
+ERRREG_GENERIC, ERRREG_COMMUNICATION = 0x01, 0x10
+
+_TP1 = struct.Struct("<hhhBB")
+_TP2 = struct.Struct("<hhhB")
+_U8 = struct.Struct("<B")
+_NMT = struct.Struct("<BB")
+_EMCY = struct.Struct("<HBBI")  # the 40-bit vendor field as a low byte and a u32
+_U64 = struct.Struct("<Q")
+
+
+def cob_ids(node_id: int) -> dict[str, int]:
+    return {"emcy": FC_EMCY + node_id, "tpdo1": FC_TPDO1 + node_id, "tpdo2": FC_TPDO2 + node_id,
+            "rpdo1": FC_RPDO1 + node_id, "heartbeat": FC_HEARTBEAT + node_id}
+
+
+def _unpack(st: struct.Struct, data, what: str) -> tuple:
+    try:
+        return st.unpack(bytes(data))
+    except struct.error as err:
+        raise ProtocolError(f"haptic {what}: {len(data)} data bytes, expected {st.size}") from err
+
+
+def _clip(x: int, lo: int, hi: int) -> int:
+    return lo if x < lo else hi if x > hi else x
+
+
+# --- raw codecs ----------------------------------------------------------------------------
+def pack_wrench_raw(fx, fy, fz, tx, ty, tz, seq) -> bytes:
+    v = ((fx & 0x7FF) | (fy & 0x7FF) << 11 | (fz & 0x7FF) << 22 | (tx & 0x1FF) << 33
+         | (ty & 0x1FF) << 42 | (tz & 0x1FF) << 51 | (seq & 0xF) << 60)
+    return _U64.pack(v)
+
+
+def _signed(v: int, bits: int) -> int:
+    return v - (1 << bits) if v >> (bits - 1) & 1 else v
+
+
+def unpack_wrench_raw(data) -> tuple[int, ...]:
+    (v,) = _unpack(_U64, data, "RPDO1")
+    return (_signed(v & 0x7FF, 11), _signed(v >> 11 & 0x7FF, 11), _signed(v >> 22 & 0x7FF, 11),
+            _signed(v >> 33 & 0x1FF, 9), _signed(v >> 42 & 0x1FF, 9), _signed(v >> 51 & 0x1FF, 9), v >> 60)
+
+
+def _emcy_pack(code, register, vendor) -> bytes:
+    return _EMCY.pack(code, register, vendor & 0xFF, vendor >> 8)
+
+
+def _emcy_unpack(data) -> tuple[int, int, int]:
+    code, register, lo, hi = _unpack(_EMCY, data, "EMCY")
+    return code, register, lo | hi << 8
+
+
+class WireCodec(NamedTuple):
+    """Raw-value struct codec of one DBC message (what the tests compare with cantools)."""
+
+    function_code: int  # COB-ID minus node ID (NMT and SYNC: the COB-ID itself)
+    per_node: bool
+    fields: tuple[str, ...]
+    encode: Callable[..., bytes]
+    decode: Callable[[bytes], tuple]
+
+
+WIRE = {
+    "NMT": WireCodec(COB_NMT, False, ("Command", "NodeId"), _NMT.pack, _NMT.unpack),
+    "SYNC": WireCodec(COB_SYNC, False, ("Counter",), _U8.pack, _U8.unpack),
+    "EMCY": WireCodec(FC_EMCY, True, ("ErrorCode", "ErrorRegister", "VendorData"), _emcy_pack, _emcy_unpack),
+    "TPDO1_Position": WireCodec(FC_TPDO1, True, ("PosX", "PosY", "PosZ", "Buttons", "Status"), _TP1.pack, _TP1.unpack),
+    "TPDO2_Orientation": WireCodec(FC_TPDO2, True, ("QuatX", "QuatY", "QuatZ", "Cycle"), _TP2.pack, _TP2.unpack),
+    "RPDO1_Wrench": WireCodec(FC_RPDO1, True, ("ForceX", "ForceY", "ForceZ", "TorqueX", "TorqueY", "TorqueZ", "Seq"),
+                              pack_wrench_raw, unpack_wrench_raw),
+    "Heartbeat": WireCodec(FC_HEARTBEAT, True, ("NmtState",), _U8.pack, _U8.unpack),
+}
+
+
+# --- physical codecs -----------------------------------------------------------------------
+def encode_position(p, buttons: int, status: int) -> bytes:
+    """Handle position (3,) m, buttons and status -> TPDO1 payload (clipped to int16)."""
+    return _TP1.pack(*(_clip(round(x / POS_SCALE), -32768, 32767) for x in p), buttons & 0xFF, status & 0xFF)
+
+
+def decode_position(data) -> tuple[tuple[float, float, float], int, int]:
+    """TPDO1 payload -> ((x, y, z) m, buttons, status)."""
+    x, y, z, buttons, status = _unpack(_TP1, data, "TPDO1")
+    return (x * POS_SCALE, y * POS_SCALE, z * POS_SCALE), buttons, status
+
+
+def encode_orientation(R, cycle: int) -> bytes:
+    """Rotation (3, 3) of the handle and the SYNC counter -> TPDO2 payload."""
+    x, y, z, w = pin.Quaternion(np.asarray(R, dtype=np.float64)).coeffs()
+    if w < 0:  # q and -q are the same rotation; w >= 0 lets us drop w from the frame
+        x, y, z = -x, -y, -z
+    return _TP2.pack(*(_clip(round(c / QUAT_SCALE), -32767, 32767) for c in (x, y, z)), cycle & 0xFF)
+
+
+def decode_orientation(data) -> tuple[tuple[float, float, float, float] | None, int]:
+    """TPDO2 payload -> ((x, y, z, w) unit quaternion, or None when |v| > 1; SYNC counter)."""
+    qx, qy, qz, cycle = _unpack(_TP2, data, "TPDO2")
+    x, y, z = qx * QUAT_SCALE, qy * QUAT_SCALE, qz * QUAT_SCALE
+    n2 = x * x + y * y + z * z
+    if n2 > 1.0 + _QUAT_NORM_TOL:
+        return None, cycle
+    w = math.sqrt(max(0.0, 1.0 - n2))
+    n = math.sqrt(n2 + w * w)
+    return (x / n, y / n, z / n, w / n), cycle
+
+
+def quat_to_matrix(q) -> np.ndarray:
+    """(x, y, z, w) -> (3, 3) rotation."""
+    return pin.Quaternion(q[3], q[0], q[1], q[2]).matrix()
+
+
+def quantize_wrench(wrench) -> tuple[int, ...]:
+    """(6,) N, N m -> raw counts, saturated at the wire range."""
+    f = [_clip(round(v / FORCE_SCALE), FORCE_RAW_MIN, FORCE_RAW_MAX) for v in wrench[:3]]
+    t = [_clip(round(v / TORQUE_SCALE), TORQUE_RAW_MIN, TORQUE_RAW_MAX) for v in wrench[3:6]]
+    return (*f, *t)
+
+
+def encode_wrench(wrench, seq: int) -> bytes:
+    return pack_wrench_raw(*quantize_wrench(wrench), seq)
+
+
+def decode_wrench(data) -> tuple[np.ndarray, int]:
+    """RPDO1 payload -> (wrench (6,) N, N m, seq)."""
+    fx, fy, fz, tx, ty, tz, seq = unpack_wrench_raw(data)
+    return np.array([fx * FORCE_SCALE, fy * FORCE_SCALE, fz * FORCE_SCALE,
+                     tx * TORQUE_SCALE, ty * TORQUE_SCALE, tz * TORQUE_SCALE]), seq
+
+
+def encode_emcy(code: int, register: int, vendor: int = 0) -> bytes:
+    return _emcy_pack(code, register, vendor)
+
+
+def decode_emcy(data) -> tuple[int, int, int]:
+    return _emcy_unpack(data)
+
+
+def encode_nmt(command: int, node_id: int) -> bytes:
+    return _NMT.pack(command, node_id)
+
+
+def decode_nmt(data) -> tuple[int, int]:
+    return _unpack(_NMT, data, "NMT")
+
+
+def decode_status(status: int) -> tuple[str, ...]:
+    return tuple(name for bit, name in STATUS_BITS.items() if status >> bit & 1)
+
+
+def clamp_wrench(wrench, force_limit: float, torque_limit: float) -> tuple[np.ndarray, int]:
+    """Scale force and torque down to their norm limits (direction kept, as Force Dimension's
+    force limit does).  Returns the clamped (6,) and ST_FORCE_LIMITED / ST_TORQUE_LIMITED bits."""
+    w = np.array(wrench, dtype=np.float64)
+    bits = 0
+    for sl, limit, bit in ((slice(0, 3), force_limit, ST_FORCE_LIMITED), (slice(3, 6), torque_limit, ST_TORQUE_LIMITED)):
+        n = float(np.linalg.norm(w[sl]))
+        if n > limit:
+            w[sl] *= limit / n
+            bits |= bit
+    return w, bits
+
+
+def quantize_within(wrench, force_limit: float, torque_limit: float) -> tuple[int, ...]:
+    """Raw counts of a wrench already clamped to its norm limits; where rounding to the nearest
+    count would push a norm past its limit, counts are truncated toward zero instead."""
+    raw = list(quantize_wrench(wrench))
+    for sl, scale, limit in ((slice(0, 3), FORCE_SCALE, force_limit), (slice(3, 6), TORQUE_SCALE, torque_limit)):
+        if math.dist(raw[sl], (0, 0, 0)) * scale > limit:
+            raw[sl] = [int(v / scale) for v in wrench[sl]]
+    return tuple(raw)
+
+
+# --- driver ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class HapticConfig:
+    """Haptic master on CAN.  ``bus``: BusConfig or ``"INTERFACE:CHANNEL[@BITRATE]"``.
+
+    ``node_id``: CANopen node ID 1-127.  ``reply_timeout_s``: a state is stale when TPDO1 and
+    TPDO2 answering this cycle's SYNC are not both in within this time (default half the
+    1 ms period).  ``force_limit_n`` / ``torque_limit_nm``: the host clamps the commanded
+    force and torque norms to these (at most the wire range, 20.46 N and 0.255 N m); the
+    device enforces its own limits as well.  ``connect_timeout_s`` / ``connect_retries``:
+    waiting for the heartbeat after NMT start.
+    """
+
+    bus: BusConfig | str = BusConfig("virtual", "haptic0")
+    node_id: int = DBC_NODE_ID
+    reply_timeout_s: float = 0.0005
+    connect_timeout_s: float = 0.2
+    connect_retries: int = 2
+    force_limit_n: float = 20.0
+    torque_limit_nm: float = 0.15
+
+    def __post_init__(self):
+        check_link_config(self, "haptic")
+        if not isinstance(self.node_id, int) or not 1 <= self.node_id <= 127:
+            raise ConfigError(f"haptic node ID {self.node_id!r} must be 1-127 (CANopen)")
+        if not 0 < self.force_limit_n <= WIRE_FORCE_MAX_N:
+            raise ConfigError(f"haptic force_limit_n {self.force_limit_n!r} must be in (0, {WIRE_FORCE_MAX_N}] N")
+        if not 0 < self.torque_limit_nm <= WIRE_TORQUE_MAX_NM:
+            raise ConfigError(f"haptic torque_limit_nm {self.torque_limit_nm!r} must be in (0, {WIRE_TORQUE_MAX_NM}] N m")
+
+
+class HapticDriver(CanDriver, HapticDevice):
+    """The CANopen-style haptic master over any python-can bus.
+
+    One cycle is ``read()`` (SYNC, then TPDO1 + TPDO2 answering that SYNC's counter) and
+    ``send_force()`` (RPDO1).  EMCY and heartbeat frames are taken whenever they arrive:
+    ``emergency`` is set by an EMCY with a non-zero code and cleared by code 0x0000.
+    ``bus``/``clock_ns`` as for :class:`forcelfd.devices.ati.ATIFTDriver`.
+    """
+
+    def __init__(self, config: HapticConfig = HapticConfig(), bus: can.BusABC | None = None,
+                 clock_ns: Callable[[], int] | None = None):
+        super().__init__(name=f"haptic node 0x{config.node_id:02X}", bus_config=config.bus, bus=bus,
+                         reply_timeout_s=config.reply_timeout_s, clock_ns=clock_ns)
+        self.config = config
+        self.ids = cob_ids(config.node_id)
+        self._reply_ids = frozenset((self.ids["tpdo1"], self.ids["tpdo2"]))
+        self._expect = {self.ids["tpdo1"]: 8, self.ids["tpdo2"]: 7}
+        self._sync = 0
+        self._seq = 0
+        self.nmt_state: int | None = None
+        self.emergency = False
+        self.last_emcy: tuple[int, int, int] | None = None
+        self._last = (np.zeros(3), np.eye(3), 0, 0)
+
+    def _owns(self, arbitration_id: int) -> bool:
+        return arbitration_id & 0x7F == self.config.node_id
+
+    def _filters(self):
+        return [{"can_id": self.config.node_id, "can_mask": 0x07F, "extended": False}]
+
+    def _check(self, msg, ex):
+        if msg.arbitration_id == self.ids["tpdo2"]:
+            quat, cycle = decode_orientation(msg.data)
+            if cycle != ex.context:
+                return "late"  # answers an older SYNC
+            if quat is None:
+                return "bad_quaternion"
+        return None
+
+    def _on_async(self, msg):
+        aid = msg.arbitration_id
+        if aid == self.ids["emcy"]:
+            if msg.dlc != 8 or len(msg.data) != 8:
+                return "wrong_dlc"
+            self.last_emcy = decode_emcy(msg.data)
+            self.emergency = self.last_emcy[0] != EMCY_RESET
+            return ""
+        if aid == self.ids["heartbeat"]:
+            if msg.dlc != 1 or len(msg.data) != 1:
+                return "wrong_dlc"
+            self.nmt_state = msg.data[0]
+            return ""
+        return None
+
+    # --- lifecycle ------------------------------------------------------------------
+    def connect(self) -> None:
+        """Open the bus, send NMT start and wait for the operational heartbeat."""
+        if self.is_connected:
+            return
+        self._open_bus()
+        try:
+            self._start_node()
+        except BaseException:
+            self._close_bus()
+            raise
+
+    def _nmt(self, command: int) -> None:
+        self._require_bus().send(can.Message(arbitration_id=COB_NMT, data=encode_nmt(command, self.config.node_id),
+                                             is_extended_id=False))
+
+    def _start_node(self) -> None:
+        cfg = self.config
+        for _ in range(cfg.connect_retries + 1):
+            self._drain()
+            try:
+                self._nmt(NMT_START)
+            except can.CanError as err:
+                raise DeviceError(f"{self.name} on {cfg.bus}: cannot send NMT start ({err}); check the wiring and the bitrate") from err
+            deadline = time.perf_counter() + cfg.connect_timeout_s
+            while self.nmt_state != STATE_OPERATIONAL and time.perf_counter() < deadline:
+                msg = self._bus.recv(max(0.0, deadline - time.perf_counter()))
+                if msg is None:
+                    break
+                self.offer(msg)
+            if self.nmt_state == STATE_OPERATIONAL:
+                return
+        raise DeviceTimeoutError(f"{self.name} on {cfg.bus} sent no operational heartbeat within {cfg.connect_timeout_s:g} s "
+                                 "of NMT start; check the bus arguments, the node ID and the power")
+
+    def disconnect(self) -> None:
+        """Zero the command, stop the node (NMT stop) and close the bus."""
+        if not self.is_connected:
+            return
+        try:
+            self.send_force(np.zeros(6))
+            self._nmt(NMT_STOP)
+        except can.CanError:
+            pass  # the device's watchdog zeroes the force anyway
+        self._close_bus()
+
+    # --- cyclic ---------------------------------------------------------------------
+    def read(self) -> HapticState:
+        """SYNC and the handle state answering it; stale repeats the last good pose."""
+        self._require_bus()
+        self._sync = self._sync % SYNC_MAX + 1
+        sync = can.Message(arbitration_id=COB_SYNC, data=bytes((self._sync,)), is_extended_id=False)
+        ex = self._poll([sync], self._expect, context=self._sync)
+        now = self.clock_ns()
+        if ex is None:
+            p, R, buttons, status = self._last
+            return HapticState(now, p.copy(), R.copy(), buttons, status, self.emergency, True)
+        pos, buttons, status = decode_position(ex.got[self.ids["tpdo1"]].data)
+        quat, _ = decode_orientation(ex.got[self.ids["tpdo2"]].data)
+        self._settle(ex, used=True)
+        self.stats.good += 1
+        if status & ST_ERROR:
+            self.stats.status_errors += 1
+        p, R = np.array(pos), quat_to_matrix(quat)
+        self._last = (p, R, buttons, status)
+        return HapticState(now, p.copy(), R.copy(), buttons, status, self.emergency, False)
+
+    def send_force(self, wrench_device: np.ndarray) -> np.ndarray:
+        """Command a wrench (6,) N, N m in the device frame.  Returns what was sent after the
+        norm limits and quantization, or zeros when the frame could not be sent (counted as
+        ``send_failed``; the device's watchdog then zeroes its force)."""
+        bus = self._require_bus()
+        w = np.asarray(wrench_device, dtype=np.float64)
+        if w.shape != (6,) or not np.all(np.isfinite(w)):
+            raise DataError(f"send_force needs a finite (6,) wrench [Fx, Fy, Fz, Tx, Ty, Tz], got shape {w.shape}")
+        cfg = self.config
+        clamped, _ = clamp_wrench(w, cfg.force_limit_n, cfg.torque_limit_nm)
+        raw = quantize_within(clamped, cfg.force_limit_n, cfg.torque_limit_nm)
+        self._seq = (self._seq + 1) & 0xF
+        try:
+            bus.send(can.Message(arbitration_id=self.ids["rpdo1"], data=pack_wrench_raw(*raw, self._seq),
+                                 is_extended_id=False))
+        except can.CanError:
+            self.stats.count("send_failed")
+            return np.zeros(6)
+        return np.array([v * FORCE_SCALE for v in raw[:3]] + [v * TORQUE_SCALE for v in raw[3:]])
