@@ -547,10 +547,10 @@ def estimate_fundamental(
     band = (f >= fmin_hz) & (f <= fmax_hz)
     if band.sum() < 3:
         raise ConfigError(f"the band {fmin_hz:g}-{fmax_hz:g} Hz holds too few PSD bins; widen it or record longer")
-    power = psd[band].sum(axis=0)
+    power = psd[band].sum(axis=0) * (f[1] - f[0])  # variance in the band per channel
     # A channel at rounding level (a constant after detrending) would add only noise.
-    live = power > 1e-12 * float(power.max())
-    if power.max() <= 0:
+    live = (power > 1e-20 * np.mean(x**2, axis=0)) & (power > 1e-12 * float(power.max()))
+    if not live.any():
         raise DataError(f"no vibration between {fmin_hz:g} and {fmax_hz:g} Hz: every channel is flat there")
     fb, pb = f[band], psd[band]
     combined = (pb[:, live] / power[live]).sum(axis=1)
