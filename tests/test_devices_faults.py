@@ -152,18 +152,23 @@ def test_haptic_send_force_during_host_bus_off_reports_nothing_sent(rigs):
     assert np.array_equal(rig.drv.send_force(np.array([1.0, 0, 0, 0, 0, 0])), [1.0, 0, 0, 0, 0, 0])
 
 
+def _garbage_cycle(rigs, device, seed, ids):
+    """One garbage fault after a good cycle: (rig, sample, {id: payload} of what was on the bus)."""
+    rig = rigs(device)
+    rig.faults.rng = np.random.default_rng(seed)
+    rig.cycle()
+    rig.seen()
+    rig.faults.inject("garbage")
+    s, _ = rig.cycle()
+    return rig, s, {m.arbitration_id: bytes(m.data) for m in rig.seen() if m.arbitration_id in ids and m.dlc}
+
+
 def test_garbage_payload_ft_reports_exactly_what_the_garbage_says(rigs):
     """NETCANOEM has no checksum (the CAN CRC guards the wire): garbage with a valid ID and
     DLC decodes as data.  The driver reports exactly those values and the status bits they
     set, and the next cycle is clean."""
     for seed in range(6):
-        rig = rigs("ft")
-        rig.faults.rng = np.random.default_rng(seed)
-        rig.cycle()
-        rig.seen()
-        rig.faults.inject("garbage")
-        s, _ = rig.cycle()
-        frames = {m.arbitration_id: bytes(m.data) for m in rig.seen() if m.arbitration_id in (0x200, 0x201) and m.dlc}
+        rig, s, frames = _garbage_cycle(rigs, "ft", seed, (0x200, 0x201))
         status, g = ati.decode_gauges(frames[0x200], frames[0x201])
         assert not s.stale and np.array_equal(s.gauges, g) and s.status == status
         assert set(ati.decode_status(status)) <= set(s.flags)
@@ -173,13 +178,7 @@ def test_garbage_payload_ft_reports_exactly_what_the_garbage_says(rigs):
 def test_garbage_payload_haptic_is_caught_by_the_cycle_echo_or_reported_as_sent(rigs):
     outcomes = set()
     for seed in range(8):
-        rig = rigs("haptic")
-        rig.faults.rng = np.random.default_rng(seed)
-        rig.cycle()
-        rig.seen()
-        rig.faults.inject("garbage")
-        s, _ = rig.cycle()
-        frames = {m.arbitration_id: bytes(m.data) for m in rig.seen() if m.arbitration_id in (0x190, 0x290)}
+        rig, s, frames = _garbage_cycle(rigs, "haptic", seed, (0x190, 0x290))
         quat, cycle = haptic.decode_orientation(frames[0x290])
         if cycle != rig.drv._sync or quat is None:
             # TPDO2 hit: the echo (or the unit norm) rejects it, the cycle is stale.

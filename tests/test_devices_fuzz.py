@@ -159,15 +159,32 @@ class Rogue:
                         self.sent += 1
 
 
-def _bus_rig(tag, node_cls, rng, is_request, harmful, own, replies):
+def _bus_fuzz(tag, node_cls, driver_cls, rng, is_request, harmful, own, replies, cycle):
+    """Rogue nodes send random frames before and after the real node's replies, on a
+    python-can virtual bus; ``cycle(drv, node)`` runs and checks one cycle."""
     ch = f"test_fuzz_{tag}_{next(_channels)}"
     sbus = ServicedBus(can.Bus(interface="virtual", channel=ch))
     before = Rogue(can.Bus(interface="virtual", channel=ch), rng, is_request, harmful, own, replies)
     node = node_cls(can.Bus(interface="virtual", channel=ch))
     after = Rogue(can.Bus(interface="virtual", channel=ch), rng, is_request, harmful, own, replies)
-    for n in (before, node, after):  # bad frames before and after the good replies
+    for n in (before, node, after):  # serviced in this order after every send
         sbus.register(n)
-    return sbus, node, (before, after)
+    drv = driver_cls(bus=sbus)
+    try:
+        drv.connect()
+        base_in, base_node = drv.frames_in, node.frames_sent
+        for _ in range(N_BUS_CYCLES):
+            cycle(drv, node)
+        drv._drain()
+    finally:
+        sbus.shutdown()
+        node.close()
+        before.bus.shutdown()
+        after.bus.shutdown()
+    sent = before.sent + after.sent
+    from_node = node.frames_sent - base_node  # the replies, plus heartbeats on the haptic node
+    assert sent > 2 * N_BUS_CYCLES and from_node >= 2 * N_BUS_CYCLES and balanced(drv)
+    assert drv.frames_in - base_in == sent + from_node
 
 
 def test_ft_fuzz_through_the_virtual_bus(rng):
@@ -175,26 +192,13 @@ def test_ft_fuzz_through_the_virtual_bus(rng):
         req = f.arbitration_id >> 4 == FT_BASE and ati.REQUEST_DLC.get(f.arbitration_id & 0xF) == f.dlc
         return not f.is_error_frame and not f.is_extended_id and (req or _forged(f, {FT_A: 8, FT_B: 6}))
 
+    def cycle(drv, node):
+        s = drv.read()
+        assert not s.stale and np.array_equal(s.gauges, node.last_gauges)
+
     own = [ati.can_id(FT_BASE, op) for op in range(16)]
-    sbus, node, rogues = _bus_rig("ft", SimFTNode, rng, lambda m: m.arbitration_id == FT_A and m.dlc == 0,
-                                  harmful, own, [FT_A, FT_B])
-    drv = ATIFTDriver(bus=sbus)
-    try:
-        drv.connect()
-        base_in, base_node = drv.frames_in, node.frames_sent
-        for _ in range(N_BUS_CYCLES):
-            s = drv.read()
-            assert not s.stale and np.array_equal(s.gauges, node.last_gauges)
-        drv._drain()
-    finally:
-        sbus.shutdown()
-        node.close()
-        for r in rogues:
-            r.bus.shutdown()
-    sent = sum(r.sent for r in rogues)
-    from_node = node.frames_sent - base_node  # the replies, plus heartbeats on the haptic node
-    assert sent > 2 * N_BUS_CYCLES and from_node >= 2 * N_BUS_CYCLES and balanced(drv)
-    assert drv.frames_in - base_in == sent + from_node
+    _bus_fuzz("ft", SimFTNode, ATIFTDriver, rng, lambda m: m.arbitration_id == FT_A and m.dlc == 0,
+              harmful, own, [FT_A, FT_B], cycle)
 
 
 def test_haptic_fuzz_through_the_virtual_bus(rng):
@@ -203,27 +207,13 @@ def test_haptic_fuzz_through_the_virtual_bus(rng):
             return False
         return f.arbitration_id in (haptic.COB_NMT, haptic.COB_SYNC, H["rpdo1"]) or _forged(f, {H["tpdo1"]: 8, H["tpdo2"]: 7})
 
+    def cycle(drv, node):
+        assert not drv.read().stale
+        drv.send_force(np.zeros(6))
+
     own = [fc + NODE for fc in (0x100, 0x180, 0x280, 0x300, 0x380, 0x480, 0x700)]
-    sbus, node, rogues = _bus_rig("haptic", SimHapticNode, rng, lambda m: m.arbitration_id == haptic.COB_SYNC,
-                                  harmful, own, [H["tpdo1"], H["tpdo2"]])
-    drv = HapticDriver(bus=sbus)
-    try:
-        drv.connect()
-        base_in, base_node = drv.frames_in, node.frames_sent
-        for _ in range(N_BUS_CYCLES):
-            s = drv.read()
-            assert not s.stale
-            drv.send_force(np.zeros(6))
-        drv._drain()
-    finally:
-        sbus.shutdown()
-        node.close()
-        for r in rogues:
-            r.bus.shutdown()
-    sent = sum(r.sent for r in rogues)
-    from_node = node.frames_sent - base_node  # the replies, plus heartbeats on the haptic node
-    assert sent > 2 * N_BUS_CYCLES and from_node >= 2 * N_BUS_CYCLES and balanced(drv)
-    assert drv.frames_in - base_in == sent + from_node
+    _bus_fuzz("haptic", SimHapticNode, HapticDriver, rng, lambda m: m.arbitration_id == haptic.COB_SYNC,
+              harmful, own, [H["tpdo1"], H["tpdo2"]], cycle)
 
 
 @settings(max_examples=400, deadline=None)
