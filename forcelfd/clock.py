@@ -54,6 +54,16 @@ class Clock(abc.ABC):
         self.notes: list[str] = []  # one-line messages for the user (e.g. no SCHED_FIFO)
         self._cycle = -1
         self._deadline = 0
+        self._steppers: list[Callable[[int], None]] = []
+
+    def add_stepper(self, step: Callable[[int], None]) -> None:
+        """``step(t_ns)`` advances a simulated world by one period to ``t_ns``; it runs on every
+        :meth:`wait` after the first, before the new cycle (steppers run in the order added)."""
+        self._steppers.append(step)
+
+    def _advance(self, t_ns: int) -> None:
+        for step in self._steppers:
+            step(t_ns)
 
     @abc.abstractmethod
     def now_ns(self) -> int: ...
@@ -85,18 +95,17 @@ class Clock(abc.ABC):
 class SimClock(Clock):
     """Simulated time: exactly one period per cycle, no sleeping, no overruns.
 
-    ``step(t_ns)`` (optional) is called on every :meth:`wait` after the first with the new
-    time, to advance the world by one period (MuJoCo steps, serviced CAN nodes).  More
-    steppers can be added with :meth:`add_stepper`; they run in the order added.
+    ``step(t_ns)`` (optional; more with :meth:`add_stepper`) is called on every :meth:`wait`
+    after the first with the new time, to advance the world by one period.  ``now_ns()``
+    does not move within a cycle, so recorded stage times are zero and a session is a pure
+    function of its seed.
     """
 
     def __init__(self, period_ns: int = PERIOD_1KHZ_NS, step: Callable[[int], None] | None = None, t0_ns: int = 0):
         super().__init__(period_ns)
         self._t = int(t0_ns)
-        self._steppers: list[Callable[[int], None]] = [] if step is None else [step]
-
-    def add_stepper(self, step: Callable[[int], None]) -> None:
-        self._steppers.append(step)
+        if step is not None:
+            self.add_stepper(step)
 
     def now_ns(self) -> int:
         return self._t
@@ -104,8 +113,7 @@ class SimClock(Clock):
     def wait(self) -> Tick:
         if self._cycle >= 0:
             self._t += self.period_ns
-            for step in self._steppers:
-                step(self._t)
+            self._advance(self._t)
         self._cycle += 1
         self._deadline = self._t
         return Tick(self._cycle, self._t, self._t, 0)
@@ -113,6 +121,10 @@ class SimClock(Clock):
 
 class WallClock(Clock):
     """The host's monotonic clock: sleep until ``spin_ns`` before each deadline, then spin.
+
+    Steppers (a simulated world under the wall clock) run at the start of :meth:`wait`, in
+    the slack after a cycle's work; their time counts towards an overrun, not towards the
+    cycle's stage times.
 
     ``realtime``: ask for SCHED_FIFO priority ``priority`` for the loop thread; ``cpu``: pin
     it to that CPU.  When the OS refuses, the loop runs anyway and :attr:`notes` holds one
@@ -142,6 +154,8 @@ class WallClock(Clock):
         return time.monotonic_ns()
 
     def wait(self) -> Tick:
+        if self._steppers and self._cycle >= 0:
+            self._advance(self._deadline + self.period_ns)  # a simulated world steps in the slack
         cycle, deadline, skipped = self._next(time.monotonic_ns())
         remain = deadline - time.monotonic_ns()
         if remain > self.spin_ns:

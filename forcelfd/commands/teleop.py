@@ -1,0 +1,118 @@
+"""``forcelfd teleop``: teach by haptic teleoperation and record one session file.
+
+Examples::
+
+    forcelfd teleop --task ball-in-box --sim --demos 40 --out sessions/    # the paper's training set
+    forcelfd teleop --task ball-in-box --demos 2 --realtime --out sessions/ # wall clock, threaded nodes
+    forcelfd teleop --realtime --ft-bus socketcan:can0 --haptic-bus socketcan:can1 --out sessions/
+
+The simulated default (no bus arguments) runs the simulated CAN nodes, the MuJoCo UR5 and
+the scripted teacher on the fast simulated clock.  ``--ft-bus`` / ``--haptic-bus`` point the
+same drivers at hardware (python-can INTERFACE:CHANNEL); the arm stays the simulated UR5,
+because there is no hardware arm driver yet.  Ctrl-C or SIGTERM: force to zero, arm held,
+session file closed cleanly, exit code 130 / 143.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from ..errors import ConfigError
+
+HELP = "teach: run the 1 kHz haptic teleoperation loop and record sessions"
+
+EPILOG = ("Hardware: --ft-bus and --haptic-bus take a python-can INTERFACE:CHANNEL (e.g. socketcan:can0) "
+          "and need --realtime. The arm is always the simulated UR5 (MuJoCo): there is no hardware arm "
+          "driver yet. One .mcap file per invocation; see docs/teleop.md and docs/session.md.")
+
+
+def add_arguments(p) -> None:
+    p.epilog = EPILOG
+    p.add_argument("--task", choices=("ball-in-box", "pouring"), default="ball-in-box",
+                   help="task to demonstrate (default ball-in-box)")
+    p.add_argument("--sim", action="store_true",
+                   help="simulated devices, world and teacher (the default when no bus is given)")
+    p.add_argument("--demos", type=int, default=None,
+                   help="demonstrations to record (default: the paper's set, 40 for ball-in-box: 10 starts x 4)")
+    p.add_argument("--out", default="sessions", help="output folder or .mcap file (default sessions/)")
+    p.add_argument("--realtime", action="store_true",
+                   help="run on the wall clock (sleep+spin to each 1 ms deadline) instead of the fast simulated clock")
+    p.add_argument("--ft-bus", metavar="IFACE:CHANNEL", help="hardware F/T sensor bus, e.g. socketcan:can0")
+    p.add_argument("--haptic-bus", metavar="IFACE:CHANNEL", help="hardware haptic device bus, e.g. socketcan:can1")
+    p.add_argument("--max-demo-s", type=float, default=20.0,
+                   help="end a demonstration that has not succeeded after this many seconds (default 20)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing session file")
+    p.add_argument("--rt-priority", type=int, default=None, metavar="PRIO",
+                   help="with --realtime: ask for SCHED_FIFO at this priority (1-99)")
+    p.add_argument("--cpu", type=int, default=None, help="with --realtime: pin the loop to this CPU")
+
+
+DEFAULT_DEMOS = {"ball-in-box": 40, "pouring": 12}
+
+
+def session_path(out: str, task: str, seed: int, overwrite: bool) -> Path:
+    """``out`` as a file (``*.mcap``) or a folder holding ``TASK-seedSEED.mcap``."""
+    path = Path(out)
+    if path.suffix != ".mcap":
+        path = path / f"{task}-seed{seed}.mcap"
+    if path.exists() and not overwrite:
+        raise ConfigError(f"{path} exists; choose another --out or --seed, or pass --overwrite")
+    return path
+
+
+def run(args) -> int:
+    from ..cli import print_json
+    from ..sim import TeachConfig, TeachSession
+
+    if args.demos is not None and args.demos < 1:
+        raise ConfigError(f"--demos must be at least 1, got {args.demos}")
+    if args.sim and (args.ft_bus or args.haptic_bus):
+        raise ConfigError("--sim and --ft-bus/--haptic-bus exclude each other: drop --sim to use hardware")
+    n = args.demos or DEFAULT_DEMOS[args.task]
+    cfg = TeachConfig(task=args.task, realtime=args.realtime, ft_bus=args.ft_bus, haptic_bus=args.haptic_bus,
+                      seed=args.seed, max_demo_s=args.max_demo_s, rt_priority=args.rt_priority, cpu=args.cpu)
+    path = session_path(args.out, args.task, args.seed, args.overwrite)
+    session = TeachSession(cfg, out=path)
+    try:
+        res = _record(session, n, quiet=args.json)
+    finally:
+        summary = session.close()
+    res |= {"session": str(path), "records": summary["records"], "dropped": summary["dropped"]}
+    for note in res["notes"]:
+        print(f"forcelfd teleop: note: {note}", file=sys.stderr)
+    if args.json:
+        print_json(res)
+    else:
+        print(f"{res['demos']} demonstrations ({res['successes']} successful), {res['records']} cycles in "
+              f"{res['wall_s']} s ({res['speed_x_realtime']}x real time), {res['dropped']} dropped -> {path}")
+    if res["stopped_by"] in ("SIGINT", "SIGTERM"):
+        print(f"forcelfd teleop: stopped by {res['stopped_by']}: force zero, arm held, {path} closed cleanly",
+              file=sys.stderr)
+        return 130 if res["stopped_by"] == "SIGINT" else 143
+    return 0
+
+
+def _record(session, n: int, quiet: bool) -> dict:
+    if quiet or not sys.stderr.isatty():
+        return session.record(n, progress=_line_progress if not quiet else None)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  TextColumn("{task.fields[last]}"), transient=False) as bar:
+        job = bar.add_task("demonstrations", total=n, last="")
+
+        def progress(done, total, result):
+            ok = "ok" if result["success"] else "failed"
+            bar.update(job, completed=done, last=f"#{result['demo']} start {_start(result)} {ok} {result['duration_s']:.1f} s")
+
+        return session.record(n, progress=progress)
+
+
+def _start(result: dict) -> str:
+    return str(result.get("initial_position", result.get("fill_level", "")))
+
+
+def _line_progress(done: int, total: int, result: dict) -> None:
+    ok = "ok" if result["success"] else "failed"
+    print(f"demo {done}/{total}: start {_start(result)} {ok} in {result['duration_s']:.2f} s", file=sys.stderr, flush=True)

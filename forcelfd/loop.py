@@ -1,0 +1,288 @@
+"""The 1 kHz teleoperation loop: one cycle as docs/architecture.md draws it.
+
+Per cycle (stage times in brackets, all from the clock's ``now_ns()``):
+
+1. [read]    ``HapticDevice.read()``, ``Arm.read()``, ``FTSensor.read()`` (the bus I/O);
+2. [compute] supervisor input rules; teleop mapping (clutch, scaling, differential IK);
+             supervisor command rules and state; payload compensation of the *raw* wrench
+             (``wrench_raw - bias - payload_reading(q, dq, ddq)``); the same CLS FIR on the
+             raw and the compensated wrench (12 channels); force rendering into the device
+             frame;
+3. [write]   ``Arm.command(q_cmd)``, ``HapticDevice.send_force(force)``;
+4. the cycle record goes to the recorder's queue (never to the disk from this thread).
+
+When the supervisor is not OK the force is zero in that same cycle and the arm holds the
+last good target; the teleop mapping is reset to it, so resuming re-indexes without a jump.
+A non-finite wrench is never fed to the FIR (it would poison 76 cycles of output).
+
+Ctrl-C and SIGTERM set a flag; the next cycle enters the supervisor's STOPPED state, sends
+zero force and the hold command, records that cycle and returns.  The caller closes the
+recorder (``forcelfd.sim.TeachSession`` does).
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import pinocchio as pin
+
+from .clock import Clock, Tick
+from .errors import DataError
+from .safety import Flag, Supervisor
+from .session import new_record
+
+
+@dataclass
+class Pipeline:
+    """The compute stage's parts (each documented in its module).
+
+    ``arm_model``: :class:`forcelfd.robot.ArmModel`; ``teleop``: TeleopMapping;
+    ``compensator``: payload Compensator; ``accel``: AccelerationEstimator; ``fir``: a
+    12-channel StreamingFIR (raw wrench, compensated wrench); ``renderer``: ForceRenderer;
+    ``supervisor``: Supervisor.  ``R_world_device`` comes from the teleop config.
+    """
+
+    arm_model: object
+    teleop: object
+    compensator: object
+    accel: object
+    fir: object
+    renderer: object
+    supervisor: Supervisor
+
+    def __post_init__(self):
+        self.R_device_world = np.asarray(self.teleop.config.R_world_device).T.copy()
+        self.bias = np.asarray(self.compensator.params.bias, dtype=float).copy()
+        self._data = self.arm_model.model.createData()
+        self._fid = self.arm_model.sensor_frame_id
+
+    def R_world_sensor(self, q) -> np.ndarray:
+        pin.forwardKinematics(self.arm_model.model, self._data, q)
+        return pin.updateFramePlacement(self.arm_model.model, self._data, self._fid).rotation
+
+    def reset(self, q) -> None:
+        """Hold at ``q`` with every stateful part restarted (between demonstrations)."""
+        self.teleop.reset(q)
+        self.accel.reset()
+        self.fir.reset()
+        self.renderer.reset()
+
+
+@dataclass
+class LoopStats:
+    """Counters of a run.  ``timing``: (n, 4) int64 ns per cycle (lateness, read, compute,
+    write) when the loop was built with ``keep_timing``."""
+
+    cycles: int = 0
+    overruns: int = 0
+    skipped: int = 0
+    faults: int = 0
+    stopped_by: str = ""
+    timing: np.ndarray | None = field(default=None, repr=False)
+
+
+class Loop:
+    """Run the teleoperation cycle on ``clock`` with the given devices and pipeline.
+
+    ``recorder``: a SessionWriter (or NullRecorder): ``put(record)``, ``event(kind, ...)``.
+    ``on_cycle(loop, record)``: called after each cycle (the orchestrator marks demos,
+    checks success, resets tasks); it may call :meth:`request_stop`.
+    ``keep_timing``: keep per-cycle stage times for up to that many cycles (benchmarks).
+    """
+
+    def __init__(self, clock: Clock, ft, haptic, arm, pipeline: Pipeline, recorder,
+                 on_cycle: Callable | None = None, keep_timing: int = 0):
+        self.clock, self.ft, self.haptic, self.arm = clock, ft, haptic, arm
+        self.p = pipeline
+        self.recorder = recorder
+        self.on_cycle = on_cycle
+        self.demo = -1
+        self.stats = LoopStats(timing=np.zeros((keep_timing, 4), np.int64) if keep_timing else None)
+        self._stop_reason = ""
+        self._rec = new_record()
+        self._v = {name: self._rec[name] for name in self._rec.dtype.names}  # writable 0-d / (n,) views
+        self._q_hold: np.ndarray | None = None
+        self._filtered = np.zeros(12)
+        self._zero6 = np.zeros(6)
+        self.tick: Tick | None = None
+        self.last_force = np.zeros(6)
+
+    # -- control from outside the cycle -------------------------------------------------
+    def request_stop(self, reason: str = "stop") -> None:
+        """Stop at the next cycle (safe from signal handlers and other threads)."""
+        if not self._stop_reason:
+            self._stop_reason = reason
+
+    @property
+    def t_ns(self) -> int:
+        """Time of the last cycle (its deadline on the loop clock)."""
+        return 0 if self.tick is None else self.tick.deadline_ns
+
+    def begin_demo(self, index: int, **labels) -> None:
+        """Records from the next cycle on belong to demonstration ``index``."""
+        self.demo = int(index)
+        self.recorder.event("demo_start", t_ns=self.t_ns + self.clock.period_ns, demo=self.demo, **labels)
+
+    def end_demo(self, **labels) -> None:
+        """The last cycle was the demonstration's last; ``labels`` e.g. ``success=True``."""
+        if self.demo >= 0:
+            self.recorder.event("demo_end", t_ns=self.t_ns, demo=self.demo, **labels)
+        self.demo = -1
+
+    def hold_at(self, q) -> None:
+        """Make ``q`` the held target and restart the pipeline's state (after a task reset)."""
+        self._q_hold = np.array(q, dtype=float)
+        self.p.reset(self._q_hold)
+        self._filtered[:] = 0.0
+
+    # -- running ------------------------------------------------------------------------
+    def run(self, max_cycles: int | None = None, handle_signals: bool = True) -> LoopStats:
+        """Cycle until ``max_cycles``, :meth:`request_stop`, Ctrl-C or SIGTERM.
+
+        On any exit (also an exception from a device) the force is set to zero and the arm
+        commanded to hold before returning or re-raising.
+        """
+        restore = self._install_signals() if handle_signals else None
+        self.clock.start()
+        try:
+            n = 0
+            while max_cycles is None or n < max_cycles:
+                final = bool(self._stop_reason)
+                if final:
+                    self.p.supervisor.stop(self.clock.now_ns(), reason=self._stop_reason)
+                rec = self.cycle()
+                n += 1
+                if self.on_cycle is not None and not final:
+                    self.on_cycle(self, rec)
+                if final:
+                    self.stats.stopped_by = self._stop_reason
+                    break
+        finally:
+            self.clock.stop()
+            if restore is not None:
+                restore()
+            self._safe_outputs()
+        return self.stats
+
+    def _install_signals(self):
+        if threading.current_thread() is not threading.main_thread():
+            return None
+        handler = lambda signum, frame: self.request_stop(signal.Signals(signum).name)  # noqa: E731
+        old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+        return lambda: [signal.signal(s, h) for s, h in old.items()]
+
+    def _safe_outputs(self) -> None:
+        try:
+            self.haptic.send_force(self._zero6)
+        except Exception:  # noqa: BLE001 - best effort on the way out; the original error wins
+            pass
+        if self._q_hold is not None:
+            try:
+                self.arm.command(self._q_hold)
+            except Exception:  # noqa: BLE001
+                pass
+
+    # -- one cycle ----------------------------------------------------------------------
+    def cycle(self) -> np.ndarray:
+        """Run one cycle; returns the cycle record (a view reused by the next cycle)."""
+        clock, v = self.clock, self._v
+        tick = self.tick = clock.wait()
+        t0 = clock.now_ns()
+        hs = self.haptic.read()
+        arm = self.arm.read()
+        ft = self.ft.read()
+        t1 = clock.now_ns()
+        q_cmd, dq_cmd, force = self._compute(tick, hs, arm, ft)
+        t2 = clock.now_ns()
+        self.arm.command(q_cmd)
+        sent = self.haptic.send_force(force)
+        t3 = clock.now_ns()
+        self.last_force = sent
+        v["t_ns"][...] = tick.deadline_ns
+        v["cycle"][...] = tick.cycle
+        v["lateness_ns"][...] = tick.lateness_ns
+        v["skipped"][...] = tick.skipped
+        v["t_read_ns"][...] = t1 - t0
+        v["t_compute_ns"][...] = t2 - t1
+        v["t_write_ns"][...] = t3 - t2
+        v["force_cmd_device"][...] = sent
+        self._fill_inputs(hs, arm, ft)
+        v["demo"][...] = self.demo
+        self.recorder.put(self._rec)
+        self._count(tick, t1 - t0, t2 - t1, t3 - t2)
+        return self._rec
+
+    def _compute(self, tick: Tick, hs, arm, ft):
+        p, v, sup = self.p, self._v, self.p.supervisor
+        if self._q_hold is None:
+            self.hold_at(arm.q)
+        flags = sup.check_inputs(ft, hs, arm)
+        cmd = None
+        if not flags & (Flag.NONFINITE | Flag.HAPTIC_STALE | Flag.ARM_STALE | Flag.EMERGENCY):
+            try:
+                cmd = p.teleop.step(hs, arm.q)
+                flags |= sup.check_command(cmd.q_target, cmd.dq_cmd)
+            except DataError:
+                flags |= Flag.NONFINITE
+        clutch = bool(hs.buttons & (1 << p.teleop.config.clutch_bit))
+        verdict = sup.update(flags, clutch, tick.deadline_ns)
+        if verdict.tripped:
+            self.stats.faults += 1
+        if verdict.active and cmd is not None:
+            q_cmd, dq_cmd = cmd.q_target, cmd.dq_cmd
+            self._q_hold = q_cmd
+        else:
+            q_cmd, dq_cmd = self._q_hold, self._zero6
+            if not verdict.active:
+                p.teleop.reset(self._q_hold)
+        ext = self._wrench(arm, ft, flags)
+        engaged = cmd is not None and cmd.engaged
+        active = verdict.active and engaged and not ft.stale
+        R_device_sensor = p.R_device_world @ p.R_world_sensor(arm.q) if active else np.eye(3)
+        force = p.renderer.render(ext, R_device_sensor, active)
+        v["q_cmd"][...] = q_cmd
+        v["dq_cmd"][...] = dq_cmd
+        v["supervisor_state"][...] = verdict.state
+        v["supervisor_flags"][...] = verdict.flags
+        return q_cmd, dq_cmd, force
+
+    def _wrench(self, arm, ft, flags: int) -> np.ndarray:
+        """Compensate, then filter raw and compensated together; returns the filtered wrench_ext."""
+        p, v = self.p, self._v
+        if not flags & Flag.NONFINITE:
+            ddq = p.accel.update(arm.dq, arm.t_ns)
+            payload = p.compensator.payload_reading(arm.q, arm.dq, ddq) + p.bias
+            x = np.concatenate((ft.wrench_sensor, ft.wrench_sensor - payload))
+            self._filtered = p.fir.step(x)
+            v["payload"][...] = payload
+        v["wrench_filtered"][...] = self._filtered[:6]
+        v["wrench_ext"][...] = self._filtered[6:]
+        return self._filtered[6:]
+
+    def _fill_inputs(self, hs, arm, ft) -> None:
+        v = self._v
+        v["ft_t_ns"][...] = ft.t_ns
+        v["ft_stale"][...] = ft.stale
+        v["ft_status"][...] = ft.status
+        v["gauges"][...] = ft.gauges
+        v["wrench_raw"][...] = ft.wrench_sensor
+        v["haptic_t_ns"][...] = hs.t_ns
+        v["haptic_stale"][...] = hs.stale
+        v["p_device_handle"][...] = hs.p_device_handle
+        v["R_device_handle"][...] = np.reshape(hs.R_device_handle, 9)
+        v["buttons"][...] = hs.buttons
+        v["q"][...] = arm.q
+        v["dq"][...] = arm.dq
+
+    def _count(self, tick: Tick, t_read: int, t_compute: int, t_write: int) -> None:
+        s = self.stats
+        if s.timing is not None and s.cycles < len(s.timing):
+            s.timing[s.cycles] = (tick.lateness_ns, t_read, t_compute, t_write)
+        s.cycles += 1
+        s.overruns = self.clock.overruns
+        s.skipped = self.clock.skipped
+

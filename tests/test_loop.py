@@ -1,0 +1,152 @@
+"""The loop end to end on the simulated default: real CAN nodes and drivers on python-can
+virtual buses, MuJoCo ball-in-box, scripted teacher, session file."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from forcelfd.safety import State
+from forcelfd.session import SessionReader
+from forcelfd.sim import TeachConfig, TeachSession
+
+MS = 1_000_000
+G = 9.81
+
+
+def record(path, cycles, seed=0, hook=None, **cfg):
+    with TeachSession(TeachConfig(seed=seed, **cfg), out=path) as s:
+        if hook is not None:
+            inner = s.loop.on_cycle
+
+            def on_cycle(loop, rec):
+                hook(s, loop)
+                inner(loop, rec)
+
+            s.loop.on_cycle = on_cycle
+        res = s.record(1, max_cycles=cycles)
+        ball_kg = s.runner.task.config.ball_mass_kg
+        calibration = s.ft.calibration
+    return res, SessionReader(path), ball_kg, calibration
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    path = tmp_path_factory.mktemp("loop") / "demo.mcap"
+    return record(path, 900)
+
+
+def test_a_demonstration_is_recorded_through_the_devices(demo):
+    res, r, _, cal = demo
+    assert res["cycles"] == 900 and res["overruns"] == 0 and res["faults"] == 0
+    assert not r.truncated and len(r.records) == 900 and r.summary["dropped"] == 0
+    rec = r.records
+    np.testing.assert_array_equal(rec["t_ns"], np.arange(900) * MS)  # the simulated clock's grid
+    np.testing.assert_array_equal(rec["cycle"], np.arange(900))
+    assert rec["ft_stale"].sum() == 0 and rec["haptic_stale"].sum() == 0
+    # the F/T wrench is the driver's calibration of the gauges that crossed the bus
+    np.testing.assert_allclose(rec["wrench_raw"], cal.gauges_to_wrench(rec["gauges"]), atol=1e-9)
+    (d,) = r.demos
+    assert d.labels["task"] == "ball-in-box" and d.labels["initial_position"] == 1 and len(d) == 900
+    assert r.metadata["task"]["action"] == "dq_cmd" and len(r.metadata["filter"]["taps"]) == 76
+    assert r.metadata["calibration"]["serial"] == r.metadata["devices"]["ft"]["serial"]
+
+
+def test_the_teacher_feels_the_ball_weight(demo):
+    """Known truth: compensated and filtered, the wrist wrench is the ball's weight (on
+    average over the demonstration: the ball rolls and the mount vibrates), and the device
+    renders it downwards in the device frame once the engage ramp is done."""
+    _, r, ball_kg, _ = demo
+    rec = r.records
+    weight = ball_kg * G
+    f_ext = np.linalg.norm(rec["wrench_ext"][100:, :3], axis=1)
+    assert f_ext.mean() == pytest.approx(weight, rel=0.03)
+    # the payload model removed the container: the raw wrench is several times larger
+    assert np.linalg.norm(rec["wrench_raw"][100:, :3], axis=1).mean() > 3 * weight
+    # the handle's z is world up (R_world_device = I): the weight is rendered as -z
+    f = rec["force_cmd_device"]
+    engaged = np.nonzero(rec["buttons"] & 1)[0][0]
+    assert 0 < engaged < 100 and np.all(f[:engaged] == 0.0)  # nothing before the clutch
+    after_ramp = f[engaged + 520 :]
+    assert after_ramp[:, 2].mean() == pytest.approx(-weight, rel=0.05)
+    assert np.linalg.norm(after_ramp[:, :2].mean(axis=0)) < 0.1 * weight
+    assert np.all(np.linalg.norm(f[:, 3:], axis=1) <= 0.15 + 1e-9)  # the torque clamp
+    # the ramp: half-way through it, about half the force
+    assert f[engaged + 250, 2] / after_ramp[:, 2].mean() == pytest.approx(0.5, abs=0.1)
+    # the action: dq_cmd is the difference of successive commands
+    np.testing.assert_allclose(rec["dq_cmd"][engaged + 1 :], np.diff(rec["q_cmd"][engaged:], axis=0) / 1e-3,
+                               atol=1e-9)
+
+
+def test_the_same_seed_gives_the_same_session(tmp_path):
+    a = record(tmp_path / "a.mcap", 300, seed=3)[1]
+    b = record(tmp_path / "b.mcap", 300, seed=3)[1]
+    c = record(tmp_path / "c.mcap", 300, seed=4)[1]
+    assert a.records.tobytes() == b.records.tobytes()
+    assert [(e.kind, e.t_ns, e.data) for e in a.events] == [(e.kind, e.t_ns, e.data) for e in b.events]
+    assert a.records.tobytes() != c.records.tobytes()
+
+
+def test_a_stale_ft_reply_zeroes_the_force_in_that_cycle_and_the_arm_holds(tmp_path):
+    k = 700  # well after the engage ramp started: the force is not zero
+
+    def hook(s, loop):
+        if loop.tick.cycle == k - 1:
+            s.ft_faults.inject("drop", 1)  # the node will not answer cycle k's request
+
+    _, r, _, _ = record(tmp_path / "stale.mcap", k + 120, hook=hook)
+    rec = r.records
+    assert np.linalg.norm(rec["force_cmd_device"][k - 1]) > 0.1
+    assert rec["ft_stale"][k] == 1 and rec["ft_stale"].sum() == 1
+    assert np.all(rec["force_cmd_device"][k] == 0.0)
+    assert rec["supervisor_state"][k] == State.FAULT
+    np.testing.assert_array_equal(rec["q_cmd"][k], rec["q_cmd"][k - 1])  # holds the last good target
+    assert np.all(rec["dq_cmd"][k] == 0.0)
+    # resumes after resume_good_cycles (10) good cycles, the force ramping in again
+    resume = k + 10
+    assert np.all(rec["supervisor_state"][k:resume] == State.FAULT)
+    assert rec["supervisor_state"][resume] == State.OK
+    np.testing.assert_array_equal(rec["q_cmd"][k:resume], np.repeat(rec["q_cmd"][k - 1 : k], 10, axis=0))
+    before = np.linalg.norm(rec["force_cmd_device"][k - 1, :3])
+    assert np.linalg.norm(rec["force_cmd_device"][resume, :3]) < 0.01 * before
+    # 100 cycles into the 500-cycle ramp: about a fifth of the force
+    assert np.linalg.norm(rec["force_cmd_device"][resume + 100, :3]) / before == pytest.approx(0.2, abs=0.08)
+    assert [e.data["reasons"] for e in r.supervisor_events] == [["ft_stale"], []]
+
+
+def test_wall_clock_with_threaded_nodes_keeps_the_grid(tmp_path):
+    res, r, _, _ = record(tmp_path / "wall.mcap", 300, realtime=True)
+    rec = r.records
+    assert res["cycles"] == 300 == len(rec)
+    # every deadline is on the 1 ms grid and cycle numbers count skipped periods
+    np.testing.assert_array_equal(rec["t_ns"] - rec["t_ns"][0], (rec["cycle"] - rec["cycle"][0]) * MS)
+    assert rec["skipped"].sum() == res["skipped"] == rec["cycle"][-1] - 299
+    assert np.all(rec["lateness_ns"] >= 0)
+    assert np.all(rec["t_read_ns"] > 0) and np.all(rec["t_compute_ns"] > 0)
+
+
+def test_sigterm_closes_the_session_cleanly_with_zero_force(tmp_path):
+    out = tmp_path / "term.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "forcelfd", "teleop", "--demos", "1", "--max-demo-s", "60",
+                             "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and (not out.exists() or out.stat().st_size < 200_000):
+        time.sleep(0.1)  # wait until the loop has been recording for a while
+    assert proc.poll() is None, proc.stderr.read()
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert "Traceback" not in err and "closed cleanly" in err
+    r = SessionReader(out)
+    assert not r.truncated
+    last = r.records[-1]
+    assert np.all(last["force_cmd_device"] == 0.0) and last["supervisor_state"] == State.STOPPED
+    np.testing.assert_array_equal(last["q_cmd"], r.records[-2]["q_cmd"])
+    assert r.supervisor_events[-1].data["state"] == "stopped" and r.supervisor_events[-1].data["reason"] == "SIGTERM"
+    assert r.summary["records"] == len(r.records)
