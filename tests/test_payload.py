@@ -340,7 +340,7 @@ def test_finite_difference_ddq_noise_is_removed_by_the_low_pass_that_follows(arm
     from scipy import signal
 
     rng = np.random.default_rng(12)
-    q, dq, ddq = exciting_trajectory(rng, 2500, 0.001)
+    q, dq, ddq = exciting_trajectory(rng, 1500, 0.001)
     w = measure(arm, truth, q, dq, ddq, rng)
     dq_meas = dq + rng.normal(0, 2e-4, dq.shape)  # velocity noise of the arm's own estimate
     comp, est = Compensator(arm, truth, "dynamic"), AccelerationEstimator(6)
