@@ -259,15 +259,13 @@ class BallInBox(PayloadBuilder):
         d.qpos[self._ball_qadr + 3 : self._ball_qadr + 7] = [1, 0, 0, 0]
         d.qvel[self._ball_vadr : self._ball_vadr + 6] = 0.0
 
-    def mount_preload(self, world: World) -> float:
-        """The ball's weight about the hinge axis."""
+    def resting_loads(self, world: World) -> list:
+        """The ball's weight on the box floor, at its centre."""
         if not self.with_ball:
-            return 0.0
-        m, d = world.model, world.data
-        j = m.joint("mount_hinge").id
-        r = d.qpos[self._ball_qadr : self._ball_qadr + 3] - d.xanchor[j]
-        weight = self.config.ball_mass_kg * m.opt.gravity
-        return float(np.cross(r, weight) @ d.xaxis[j])
+            return []
+        weight = self.config.ball_mass_kg * world.model.opt.gravity
+        point = world.data.qpos[self._ball_qadr : self._ball_qadr + 3].copy()
+        return [(weight, point, self.box_body_id)]
 
     # -- queries (at the world's current kinematics) ------------------------------------
     def pose_world_box(self, world: World) -> tuple[np.ndarray, np.ndarray]:

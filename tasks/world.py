@@ -177,10 +177,11 @@ class PayloadBuilder(abc.ABC):
     particles) or static scene bodies (a glass) to ``ctx.spec.worldbody``; set solver options
     the task needs on ``ctx.spec.option`` (the world sets only the step and the integrator).  ``bind`` runs
     once after compilation (look up ids); ``reset`` runs in :meth:`World.reset` after the
-    arm is placed (kinematics are current): set the free bodies' state there.  With a
-    compliant mount the world then finds the hinge's static equilibrium, asking
-    ``mount_preload`` for the torque that resting free bodies add, and calls ``follow`` after
-    each correction so the builder can move its free bodies with the payload.
+    arm is placed (kinematics are current): set the free bodies' state there.  The world
+    then finds the static equilibrium of the servoed arm and the mount hinge under the
+    payload's weight plus ``resting_loads`` (free bodies resting on it) and calls ``follow``
+    after each correction so the builder can move its free bodies with the payload: an
+    episode starts at rest, without a start-up transient.
     """
 
     name: str = "payload"
@@ -194,10 +195,11 @@ class PayloadBuilder(abc.ABC):
     def reset(self, world: "World", rng: np.random.Generator) -> None:
         pass
 
-    def mount_preload(self, world: "World") -> float:
-        """Torque (N m) about the mount hinge axis from free bodies resting on the payload at
-        rest (their weight), for the static equilibrium at reset."""
-        return 0.0
+    def resting_loads(self, world: "World") -> list:
+        """Weights of free bodies resting on the payload, for the static equilibrium at reset:
+        a list of ``(force_world (3,) N, point_world (3,) m, body_id)``, each applied to the
+        payload body ``body_id`` at ``point_world``."""
+        return []
 
     def follow(self, world: "World") -> None:
         """Re-place free bodies after the world moved the payload (during reset)."""
@@ -445,22 +447,33 @@ class World:
             d.qpos[m.jnt_qposadr[self._mount_jnt]] = m.qpos_spring[m.jnt_qposadr[self._mount_jnt]]
         mujoco.mj_kinematics(m, d)
         self.payload.reset(self, np.random.default_rng(seed))
-        if self._mount_jnt is not None:
-            self._settle_mount()
+        self._settle(q0)
         mujoco.mj_forward(m, d)
         self.t_ns = 0
         self._keep_pre_step()
 
-    def _settle_mount(self) -> None:
-        """Static equilibrium of the hinge, k (theta - theta_ref) = gravity + preload torque,
-        by fixed-point iteration (the torques change little with the deflection)."""
+    def _settle(self, q_target: np.ndarray) -> None:
+        """Static equilibrium at rest by fixed-point iteration (the loads change little with
+        the small deflections): servo ``kp (q_target - q) = gravity - feed-forward - loads``
+        for the arm, ``k (theta - theta_ref) = gravity + loads`` for the hinge."""
         m, d = self.model, self.data
-        qa, dof = m.jnt_qposadr[self._mount_jnt], m.jnt_dofadr[self._mount_jnt]
-        k = m.jnt_stiffness[self._mount_jnt]
-        for _ in range(4):
+        kp = np.asarray(self.config.servo_kp, dtype=float)
+        dofs = list(range(6))
+        if self._mount_jnt is not None:
+            qa, dof = m.jnt_qposadr[self._mount_jnt], m.jnt_dofadr[self._mount_jnt]
+            k = m.jnt_stiffness[self._mount_jnt]
+            dofs.append(dof)
+        loads = np.zeros(m.nv)
+        for _ in range(5):
             mujoco.mj_forward(m, d)
-            torque = -d.qfrc_bias[dof] + float(self.payload.mount_preload(self))
-            d.qpos[qa] = m.qpos_spring[qa] + torque / k
+            loads[:] = 0.0
+            for force, point, body in self.payload.resting_loads(self):
+                mujoco.mj_applyFT(m, d, np.asarray(force, float), np.zeros(3), np.asarray(point, float), int(body), loads)
+            # Net generalized force at rest without the servo / spring terms.
+            net = loads - d.qfrc_bias + d.qfrc_gravcomp
+            d.qpos[:6] = q_target + net[:6] / kp
+            if self._mount_jnt is not None:
+                d.qpos[qa] = m.qpos_spring[qa] + net[dof] / k
             mujoco.mj_kinematics(m, d)
             self.payload.follow(self)
 

@@ -1,0 +1,153 @@
+"""Physics-only rollouts of ball-in-box: teacher or controller, SimArm, World; no CAN, no loop.
+
+This is a small test and benchmark harness.  Each 1 ms tick reads the world's consistent
+sample (joints and wrist wrench of one instant), runs the teacher through
+``forcelfd.teleop.TeleopMapping`` (or a controller on the observed wrench), commands the
+:class:`~forcelfd.tasks.world.SimArm` and steps the world once.  The real 1 kHz loop with
+the simulated CAN devices, filtering, force rendering and session recording comes with
+issue 5 (``forcelfd.loop`` / ``forcelfd.sim``); it drives the same objects.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from forcelfd.errors import ConfigError
+from .ball_in_box import BallInBox
+from .teacher import BallInBoxView
+from .world import SimArm, World
+
+
+@dataclass
+class Rollout:
+    """One episode, sampled every tick: ``t_ns`` (T,), ``q``/``dq``/``q_cmd`` (T, 6),
+    ``wrench_sensor`` (T, 6) true wrench, ``ball_box`` (T, 3); ``success``, ``t_success_ns``
+    (None when the ball stayed in), ``start_xy`` (2,) m in the box frame."""
+
+    t_ns: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    q_cmd: np.ndarray
+    wrench_sensor: np.ndarray
+    ball_box: np.ndarray
+    success: bool
+    t_success_ns: int | None
+    start_xy: np.ndarray
+    extra: dict = field(default_factory=dict)
+
+
+class _Recorder:
+    def __init__(self, n_max: int, record: bool):
+        self.record = record
+        n = n_max if record else 1
+        self.t = np.zeros(n, dtype=np.int64)
+        self.a = {k: np.zeros((n, d)) for k, d in (("q", 6), ("dq", 6), ("q_cmd", 6), ("wrench_sensor", 6), ("ball_box", 3))}
+        self.n = 0
+
+    def put(self, sample, q_cmd, ball) -> None:
+        if not self.record:
+            return
+        i = self.n
+        self.t[i] = sample.t_ns
+        self.a["q"][i] = sample.q
+        self.a["dq"][i] = sample.dq
+        self.a["q_cmd"][i] = q_cmd
+        self.a["wrench_sensor"][i] = sample.wrench_sensor
+        self.a["ball_box"][i] = ball
+        self.n = i + 1
+
+    def done(self, success, t_success, start_xy, extra=None) -> Rollout:
+        n = self.n
+        return Rollout(self.t[:n], *(self.a[k][:n] for k in ("q", "dq", "q_cmd", "wrench_sensor", "ball_box")),
+                       success=success, t_success_ns=t_success, start_xy=start_xy, extra=extra or {})
+
+
+def _view(world: World, task: BallInBox) -> BallInBoxView:
+    R_wb, _ = task.pose_world_box(world)
+    return BallInBoxView(task.ball_position_box(world), R_wb, task.ball_outside(world))
+
+
+def _check(max_s: float, tail_s: float) -> None:
+    if not (0 < max_s <= 600) or not (0 <= tail_s <= 10):
+        raise ConfigError(f"max_s must be in (0, 600] and tail_s in [0, 10], got {max_s}, {tail_s}")
+
+
+def teach(world: World, task: BallInBox, teacher, mapping, arm: SimArm, start=1, seed: int = 0,
+          max_s: float = 20.0, tail_s: float = 0.2, record: bool = True) -> Rollout:
+    """One ball-in-box demonstration: teacher -> TeleopMapping -> SimArm -> World.
+
+    ``start``: position 1..10, "random" or (x, y); ``seed`` seeds the world's reset (the
+    random start) and the teacher's demonstration; the episode ends ``tail_s`` after the
+    ball has left the box, or at ``max_s``.
+    """
+    _check(max_s, tail_s)
+    task.set_start(start)
+    world.reset(seed=seed)
+    teacher.reset(seed)
+    mapping.reset(world.sample.q)
+    n_max = int(round(max_s * 1e9 / world.timestep_ns)) + 1
+    rec = _Recorder(n_max, record)
+    t_success = None
+    for _ in range(n_max):
+        s = world.sample
+        view = _view(world, task)
+        if view.ball_out and t_success is None:
+            t_success = s.t_ns
+        if t_success is not None and s.t_ns - t_success >= tail_s * 1e9:
+            break
+        cmd = mapping.step(teacher.step(s.t_ns, view), arm.read().q)
+        q_cmd = arm.command(cmd.q_target)
+        rec.put(s, q_cmd, view.ball_box)
+        world.step()
+    return rec.done(t_success is not None, t_success, task.start_xy.copy())
+
+
+def control(world: World, task: BallInBox, controller, observer, arm: SimArm, start=1, seed: int = 0,
+            max_s: float = 30.0, tick_s: float = 0.01, wrist_limit_rad: float = 0.3,
+            lowpass=None, record: bool = True) -> Rollout:
+    """A controller (``reset()``, ``step(wrench) -> (6,) joint velocities``) in closed loop.
+
+    ``observer(sample) -> (6,)`` turns each 1 ms world sample into the controller's input
+    (:class:`~forcelfd.tasks.controllers.WrenchObserver`); the controller runs every
+    ``tick_s`` on the mean observation of the last tick passed through ``lowpass``
+    (``step(x) -> y``; default :class:`~forcelfd.tasks.controllers.TickLowpass`); its
+    velocities are integrated into servo targets every 1 ms, and the wrist joints stay within
+    ``wrist_limit_rad`` of the start (a software limit, as a cell's safety set-up would).
+    """
+    from .controllers import TickLowpass
+
+    _check(max_s, 0.0)
+    task.set_start(start)
+    world.reset(seed=seed)
+    controller.reset()
+    observer.reset()
+    dt = world.timestep_ns * 1e-9
+    every = max(1, int(round(tick_s / dt)))
+    lowpass = lowpass or TickLowpass(tick_hz=1.0 / (every * dt))
+    lowpass.reset()
+    q0 = world.sample.q.copy()
+    q_t = q0.copy()
+    lo, hi = q0 - wrist_limit_rad, q0 + wrist_limit_rad
+    lo[:4], hi[:4] = -np.inf, np.inf
+    n_max = int(round(max_s / dt)) + 1
+    rec = _Recorder(n_max, record)
+    acc = np.zeros(6)
+    omega = np.zeros(6)
+    t_success = None
+    for k in range(n_max):
+        s = world.sample
+        acc += observer(s)
+        if (k + 1) % every == 0:
+            omega = np.asarray(controller.step(lowpass.step(acc / every)), dtype=float)
+            acc[:] = 0.0
+        ball = task.ball_position_box(world)
+        if task.ball_outside(world):
+            t_success = s.t_ns
+            break
+        q_t = np.clip(q_t + omega * dt, lo, hi)
+        q_cmd = arm.command(q_t)
+        rec.put(s, q_cmd, ball)
+        world.step()
+    return rec.done(t_success is not None, t_success, task.start_xy.copy())

@@ -1,0 +1,260 @@
+"""Scripted teachers: stand-ins for the human who moves the haptic handle.
+
+A teacher sees the scene as a person would (it may read the true ball position or poured
+volume) but only after a reaction delay, moves the handle at a limited and varying speed
+with a physiological tremor, and differs from one demonstration to the next (everything is
+drawn from the seed at :meth:`ScriptedTeacher.reset`).  Its output is the handle pose and
+buttons (:class:`HandleCommand`), which go through ``forcelfd.teleop.TeleopMapping`` like a
+real device's readings: it presses the clutch (bit 0) shortly after the start and keeps it
+pressed.  It knows the mapping only roughly (its belief in the rotation scale is off by up
+to ``mapping_error``), as a person who has practised a little; the closed loop through what
+it sees corrects the rest.
+
+:class:`ScriptedTeacher` holds what every task's teacher shares (delay line, tremor, speed,
+handle pose from a desired end-effector motion); :class:`BallInBoxTeacher` is the
+ball-in-box strategy of the paper: drive the ball to the wall with the hole, then roll it
+along that wall to the hole.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from forcelfd.errors import ConfigError, DataError
+
+
+@dataclass(frozen=True, slots=True)
+class HandleCommand:
+    """The handle as the teacher holds it, in the haptic device's base frame ``device``.
+
+    ``p_device_handle`` (3,) m, ``R_device_handle`` (3, 3), ``buttons`` bit mask (bit 0 =
+    clutch); ``t_ns`` of the command.  ``TeleopMapping.step`` reads it directly.
+    """
+
+    t_ns: int
+    p_device_handle: np.ndarray
+    R_device_handle: np.ndarray
+    buttons: int
+
+
+def _range(name, v, lo, hi):
+    a, b = (float(x) for x in v)
+    if not (lo <= a <= b <= hi):
+        raise ConfigError(f"TeacherConfig.{name} must be (min, max) within [{lo}, {hi}], got {v!r}")
+    return a, b
+
+
+@dataclass(frozen=True)
+class TeacherConfig:
+    """Human-like traits; ranges are drawn per demonstration.
+
+    ``reaction_delay_s``: (min, max) s between an event and the hand's response.
+    ``tremor_amplitude_m`` / ``tremor_amplitude_rad``: physiological tremor of the handle.
+    ``tremor_frequency_hz``: (min, max) of its centre frequency (8-12 Hz in people).
+    ``speed_variation``: relative spread of the demonstration's speed (and of its slow
+    variation within the demonstration).  ``mapping_error``: relative error of the
+    teacher's belief in the rotation scale.  ``engage_after_s``: clutch press after the start.
+    ``p_device_rest`` (3,) m: where the hand holds the handle.
+    """
+
+    reaction_delay_s: tuple = (0.15, 0.25)
+    tremor_amplitude_m: float = 2e-4
+    tremor_amplitude_rad: float = 2e-3
+    tremor_frequency_hz: tuple = (8.0, 12.0)
+    speed_variation: float = 0.25
+    mapping_error: float = 0.1
+    engage_after_s: float = 0.05
+    p_device_rest: tuple = (0.0, 0.0, 0.0)
+    seed: int = 0
+
+    def __post_init__(self):
+        _range("reaction_delay_s", self.reaction_delay_s, 0.0, 2.0)
+        _range("tremor_frequency_hz", self.tremor_frequency_hz, 0.1, 50.0)
+        for name in ("tremor_amplitude_m", "tremor_amplitude_rad", "engage_after_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f"TeacherConfig.{name} must be >= 0, got {v!r}")
+        if not (0 <= self.speed_variation < 1):
+            raise ConfigError(f"TeacherConfig.speed_variation must be in [0, 1), got {self.speed_variation}")
+        if not (0 <= self.mapping_error < 0.5):
+            raise ConfigError(f"TeacherConfig.mapping_error must be in [0, 0.5), got {self.mapping_error}")
+        p = np.asarray(self.p_device_rest, dtype=float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ConfigError("TeacherConfig.p_device_rest must be 3 finite numbers")
+
+
+class ScriptedTeacher:
+    """Shared machinery; a task's teacher implements :meth:`step`.
+
+    ``teleop``: the ``forcelfd.teleop.TeleopConfig`` in use (the mapping the teacher has
+    learned, up to its belief error).  Call :meth:`reset` before each demonstration.
+    """
+
+    def __init__(self, config: TeacherConfig | None = None, teleop=None):
+        from forcelfd.teleop import TeleopConfig
+
+        self.config = config or TeacherConfig()
+        self.teleop = teleop or TeleopConfig()
+        self.reset(self.config.seed)
+
+    def reset(self, seed: int | None = None) -> None:
+        """A new demonstration: draw this one's delay, tremor, speed and belief from ``seed``."""
+        c = self.config
+        self.seed = c.seed if seed is None else seed
+        rng = np.random.default_rng(self.seed)
+        self.rng = rng
+        self.delay_ns = int(rng.uniform(*c.reaction_delay_s) * 1e9)
+        self.speed = 1.0 + c.speed_variation * rng.uniform(-1, 1)
+        self._speed_wobble = (rng.uniform(0.1, 0.4), rng.uniform(0, 2 * math.pi))
+        self.rotation_scale_belief = self.teleop.rotation_scale * (1.0 + c.mapping_error * rng.uniform(-1, 1))
+        # Tremor: three sinusoids around the centre frequency per axis, random phases.
+        f0 = rng.uniform(*c.tremor_frequency_hz)
+        self._tremor_f = f0 * rng.uniform(0.85, 1.15, size=(2, 3, 3))
+        self._tremor_phase = rng.uniform(0, 2 * math.pi, size=(2, 3, 3))
+        self._tremor_w = rng.uniform(0.5, 1.0, size=(2, 3, 3)) / 3
+        self._views: collections.deque = collections.deque()
+        self._seen = None
+        self._R_device_ref = np.eye(3)
+        self.reset_task()
+
+    def reset_task(self) -> None:
+        """Task-specific state (override)."""
+
+    # -- perception ------------------------------------------------------------------
+    def observe(self, t_ns: int, view) -> object | None:
+        """Queue what is visible now; return the newest view at least one delay old (None
+        until the first one is)."""
+        self._views.append((t_ns, view))
+        limit = t_ns - self.delay_ns
+        while self._views and self._views[0][0] <= limit:
+            self._seen = self._views.popleft()[1]
+        return self._seen
+
+    # -- motion ----------------------------------------------------------------------
+    def speed_at(self, t_s: float) -> float:
+        """This demonstration's speed factor, slowly varying (about one period in 3-10 s)."""
+        f, ph = self._speed_wobble
+        return self.speed * (1.0 + 0.5 * self.config.speed_variation * math.sin(2 * math.pi * f * t_s + ph))
+
+    def tremor(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """(position (3,) m, rotation vector (3,) rad) of the tremor at ``t_s``."""
+        s = np.sin(2 * math.pi * self._tremor_f * t_s + self._tremor_phase)
+        v = (self._tremor_w * s).sum(axis=2)
+        return self.config.tremor_amplitude_m * v[0], self.config.tremor_amplitude_rad * v[1]
+
+    def handle(self, t_ns: int, rotvec_world, engaged: bool = True) -> HandleCommand:
+        """The handle pose that should rotate the end-effector by ``rotvec_world`` (3,) rad
+        (world axes, about the sensor origin, relative to the engage pose) under the
+        teacher's belief of the mapping, plus tremor."""
+        rv = np.asarray(rotvec_world, dtype=float)
+        if rv.shape != (3,) or not np.all(np.isfinite(rv)):
+            raise DataError(f"rotvec_world must be 3 finite numbers, got {rv!r}")
+        t_s = t_ns * 1e-9
+        dp, drv = self.tremor(t_s)
+        R_wd = self.teleop.R_world_device
+        rv_device = R_wd.T @ (rv / self.rotation_scale_belief) + drv
+        if self.teleop.rotation_frame == "sensor":
+            R_h = self._R_device_ref @ pin.exp3(rv_device)  # small tilts: handle axes ~ device axes
+        else:
+            R_h = pin.exp3(rv_device) @ self._R_device_ref
+        p = np.asarray(self.config.p_device_rest, dtype=float) + dp
+        buttons = 1 << self.teleop.clutch_bit if engaged and t_s >= self.config.engage_after_s else 0
+        return HandleCommand(t_ns=t_ns, p_device_handle=p, R_device_handle=R_h, buttons=buttons)
+
+    def step(self, t_ns: int, view) -> HandleCommand:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+@dataclass(frozen=True, slots=True)
+class BallInBoxView:
+    """What the teacher sees: ``ball_box`` (3,) m, the ball centre in the box frame;
+    ``R_world_box`` (3, 3); ``ball_out``: the ball has left the box."""
+
+    ball_box: np.ndarray
+    R_world_box: np.ndarray
+    ball_out: bool = False
+
+
+@dataclass(frozen=True)
+class BallInBoxStrategy:
+    """Tilts (rad) and gains of the ball-in-box teacher.
+
+    ``push_rad``: roll that drives the ball to the hole wall; ``hold_rad``: roll that keeps
+    it against that wall; ``pitch_max_rad``: largest pitch while rolling along the wall;
+    ``pitch_gain``: rad of pitch per m from the hole; ``pitch_damping``: rad per m/s of the
+    ball's speed along the wall; ``pitch_min_rad``: the least pitch that gets a resting ball
+    rolling (past its rolling resistance) while it is more than ``deadband_m`` from the
+    hole's centre; ``tilt_rate``: rad/s of the hand at speed 1.
+    """
+
+    push_rad: float = 0.07
+    hold_rad: float = 0.05
+    pitch_max_rad: float = 0.05
+    pitch_gain: float = 0.8
+    pitch_damping: float = 0.35
+    pitch_min_rad: float = 0.025
+    deadband_m: float = 0.003
+    tilt_rate: float = 0.25
+
+
+class BallInBoxTeacher(ScriptedTeacher):
+    """Drive the ball to the wall with the hole (roll, joint q6), then roll it along that wall
+    to the hole (pitch, joint q5), as the paper's teacher did.
+
+    Box frame and tilts: a roll +phi about box y (the tool axis) lowers the hole wall (+x);
+    a pitch +theta about box x raises the far wall (+y), so the ball runs to -y.  At the
+    home pose box and world axes coincide, so the desired end-effector rotation is
+    ``(theta, phi, 0)`` in world axes.  ``box``: the ``BallInBoxConfig`` (where the hole is).
+    """
+
+    def __init__(self, config: TeacherConfig | None = None, teleop=None, strategy: BallInBoxStrategy | None = None, box=None):
+        from .ball_in_box import BallInBoxConfig
+
+        self.strategy = strategy or BallInBoxStrategy()
+        box = box or BallInBoxConfig()
+        self.wall_x_m = box.interior_m[0] / 2 - box.ball_radius_m  # ball centre touching the hole wall
+        self.hole_y_m = box.hole_y_m
+        super().__init__(config, teleop)
+
+    def reset_task(self) -> None:
+        self.tilt = np.zeros(2)  # the hand's current (theta, phi), rad
+        self.phase = "wait"
+        self._last_y = None
+        self._vy = 0.0
+        self._t_prev = None
+
+    def _desired(self, seen: BallInBoxView) -> np.ndarray:
+        s = self.strategy
+        x, y = float(seen.ball_box[0]), float(seen.ball_box[1])
+        if self._last_y is not None:
+            self._vy += 0.05 * ((y - self._last_y) / 1e-3 - self._vy)  # the eye's speed estimate is smooth
+        self._last_y = y
+        if seen.ball_out:
+            self.phase = "done"
+            return np.zeros(2)
+        margin = 0.014 if self.phase == "along_wall" else 0.008  # hysteresis
+        self.phase = "along_wall" if x > self.wall_x_m - margin else "to_wall"
+        if self.phase == "to_wall":
+            return np.array([0.0, s.push_rad])
+        err = y - self.hole_y_m
+        theta = s.pitch_gain * err + s.pitch_damping * self._vy
+        if abs(err) > s.deadband_m:
+            theta += math.copysign(s.pitch_min_rad, err)
+        return np.array([float(np.clip(theta, -s.pitch_max_rad, s.pitch_max_rad)), s.hold_rad])
+
+    def step(self, t_ns: int, view: BallInBoxView) -> HandleCommand:
+        """One 1 ms tick: look (delayed), decide the tilt, move the hand towards it."""
+        seen = self.observe(t_ns, view)
+        dt_s = 1e-3 if self._t_prev is None else (t_ns - self._t_prev) * 1e-9
+        self._t_prev = t_ns
+        if seen is not None:
+            target = self._desired(seen)
+            rate = self.strategy.tilt_rate * self.speed_at(t_ns * 1e-9) * dt_s
+            self.tilt += np.clip(target - self.tilt, -rate, rate)
+        theta, phi = self.tilt
+        return self.handle(t_ns, np.array([theta, phi, 0.0]))
