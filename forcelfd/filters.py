@@ -464,6 +464,9 @@ class StreamingFIR:
         self._ones = np.ones(self.n_channels)
         self._shape = (self.n_channels,)
         self._buf = np.zeros((2 * b.size, self.n_channels))
+        # rows i and i + L of the buffer as one (2, C) item: one write stores both copies
+        row, col = self._buf.strides
+        self._pair = np.lib.stride_tricks.as_strided(self._buf, (b.size, 2, self.n_channels), (row, b.size * row, col))
         self.reset()
 
     def reset(self) -> None:
@@ -487,8 +490,7 @@ class StreamingFIR:
         i = self._i + 1
         if i == n:
             i = 0
-        self._buf[i] = x
-        self._buf[i + n] = x
+        self._pair[i] = x
         self._i = i
         return np.dot(self._rev, self._buf[i + 1 : i + 1 + n], out=out)
 
