@@ -155,10 +155,6 @@ def _st(st: struct.Struct):
     return st.pack, st.unpack
 
 
-def _serial_raw():
-    return (lambda v: _U64.pack(v)), (lambda d: _U64.unpack(d))
-
-
 WIRE = {
     "FT_ReqGauges": WireCodec(0x0, (), *_st(_EMPTY)),
     "FT_Gauges_A": WireCodec(0x0, ("Status", "SG0", "SG2", "SG4"), *_st(_GA)),
@@ -168,7 +164,7 @@ WIRE = {
     "FT_Matrix_B": WireCodec(0x3, ("C_SG2", "C_SG3"), *_st(_F2)),
     "FT_Matrix_C": WireCodec(0x4, ("C_SG4", "C_SG5"), *_st(_F2)),
     "FT_ReqSerial": WireCodec(0x5, (), *_st(_EMPTY)),
-    "FT_Serial": WireCodec(0x5, ("Serial",), *_serial_raw()),
+    "FT_Serial": WireCodec(0x5, ("Serial",), *_st(_U64)),
     "FT_SetCalibration": WireCodec(0x6, ("Index",), *_st(_U8)),
     "FT_CalibrationAck": WireCodec(0x6, ("ActiveIndex",), *_st(_U8)),
     "FT_ReqCounts": WireCodec(0x7, (), *_st(_EMPTY)),

@@ -231,10 +231,10 @@ class SimFTNode(SimNode):
         elif op == ati.OP_SET_CAL and data[0] <= 15:
             self.active_calibration = data[0]
             self._emit(_frame(self._id(op), ati.encode_index(data[0])))
-        elif op in self._static_replies():
-            self._emit(_frame(self._id(op), self._static_replies()[op]))
         elif op == ati.OP_RESET:
             self.active_calibration = 0
+        elif (payload := self._static_replies().get(op)) is not None:
+            self._emit(_frame(self._id(op), payload))
 
     def _static_replies(self) -> dict[int, bytes]:
         return {

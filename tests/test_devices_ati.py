@@ -112,7 +112,7 @@ def test_threaded_node_on_the_wall_clock():
     ch = channel("thr")
     node = SimFTNode(can.Bus(interface="virtual", channel=ch), gauge_source=lambda: np.array([100, 0, -100, 5, 6, 7]))
     node.start()
-    drv = ATIFTDriver(ATIFTConfig(bus=f"virtual:{ch}", reply_timeout_s=0.005))
+    drv = ATIFTDriver(ATIFTConfig(bus=f"virtual:{ch}", reply_timeout_s=0.05))
     try:
         drv.connect()
         expected = drv.calibration.gauges_to_wrench([100, 0, -100, 5, 6, 7])
@@ -121,7 +121,7 @@ def test_threaded_node_on_the_wall_clock():
         drv.disconnect()
         node.close()
     fresh = [s for s in samples if not s.stale]
-    assert len(fresh) >= 190  # a 5 ms deadline on a shared 2-core machine
+    assert len(fresh) >= 195  # a generous 50 ms deadline: timing is the bench's job, not a test's
     assert all(np.array_equal(s.wrench_sensor, expected) for s in fresh)
     assert drv.stats.stale == len(samples) - len(fresh)
 

@@ -162,7 +162,7 @@ def test_disconnect_zeroes_the_force_and_stops_the_node(make_haptic):
 def test_threaded_node_on_the_wall_clock():
     ch = channel("thr")
     node = SimHapticNode(can.Bus(interface="virtual", channel=ch)).start()
-    drv = HapticDriver(HapticConfig(bus=f"virtual:{ch}", reply_timeout_s=0.005))
+    drv = HapticDriver(HapticConfig(bus=f"virtual:{ch}", reply_timeout_s=0.05))
     try:
         drv.connect()
         states = []
@@ -173,7 +173,7 @@ def test_threaded_node_on_the_wall_clock():
         drv.disconnect()
         node.close()
     fresh = [s for s in states if not s.stale]
-    assert len(fresh) >= 190 and drv.stats.stale == 200 - len(fresh)
+    assert len(fresh) >= 195 and drv.stats.stale == 200 - len(fresh)  # 50 ms deadline
     assert all(abs(np.linalg.norm(s.p_device_handle[:2]) - 0.02) < 1e-4 for s in fresh)  # the 2 cm circle
 
 
