@@ -21,35 +21,46 @@ from . import time_per_call_us
 TARGET_US_6CH = 10.0
 
 
-def _per_sample(taps, n_channels, rng, n, repeat) -> dict:
+def _interleaved(fns: dict, n: int, rounds: int) -> dict:
+    """Per-call microseconds of each callable, timed round by round in turn so that load from
+    other jobs falls on all alike; best and median round."""
+    times = {name: [] for name in fns}
+    for _ in range(rounds):
+        for name, fn in fns.items():
+            times[name].append(time_per_call_us(fn, n, repeat=1)["best_us"])
+    return {name: {"best_us": min(t), "median_us": round(float(np.median(t)), 3)} for name, t in times.items()}
+
+
+def _per_sample(taps, n_channels, rng, n, rounds) -> dict:
     x = rng.normal(size=(max(n, 1000), n_channels))
     rows = list(x)
-    fir, out = StreamingFIR(taps, n_channels), np.empty(n_channels)
-    nxt = itertools.cycle(rows).__next__  # C-level, so the harness adds the same little to all
-    ours = time_per_call_us(lambda: fir.step(nxt(), out=out), n, repeat)
-    fir_alloc = StreamingFIR(taps, n_channels)
-    nxt = itertools.cycle(rows).__next__
-    ours_alloc = time_per_call_us(lambda: fir_alloc.step(nxt()), n, repeat)
+    fir, fir_alloc, out = StreamingFIR(taps, n_channels), StreamingFIR(taps, n_channels), np.empty(n_channels)
+    # itertools' C-level __next__ feeds a new sample per call and adds the same little to all
+    nxt_a, nxt_b = itertools.cycle(rows).__next__, itertools.cycle(rows).__next__
+    nxt_c = itertools.cycle([r[None, :] for r in rows]).__next__
     zi = {"z": np.zeros((taps.size - 1, n_channels))}
-    nxt = itertools.cycle([r[None, :] for r in rows]).__next__
 
     def lfilter_step():
-        y, zi["z"] = signal.lfilter(taps, 1.0, nxt(), axis=0, zi=zi["z"])
+        y, zi["z"] = signal.lfilter(taps, 1.0, nxt_c(), axis=0, zi=zi["z"])
         return y
 
-    theirs = time_per_call_us(lfilter_step, n, repeat)
+    t = _interleaved(
+        {"step_out": lambda: fir.step(nxt_a(), out=out), "step_alloc": lambda: fir_alloc.step(nxt_b()),
+         "lfilter_per_sample": lfilter_step},
+        n, rounds,
+    )
     t0 = time.perf_counter_ns()
     ref = signal.lfilter(taps, 1.0, x, axis=0)
     block_us = (time.perf_counter_ns() - t0) / x.shape[0] / 1e3
     check = StreamingFIR(taps, n_channels)
     diff = max(float(np.max(np.abs(check.step(s) - r))) for s, r in zip(x[:500], ref[:500]))
     return {
-        "step_out_us": ours,
-        "step_alloc_us": ours_alloc,
-        "lfilter_per_sample_us": theirs,
+        "step_out_us": t["step_out"],
+        "step_alloc_us": t["step_alloc"],
+        "lfilter_per_sample_us": t["lfilter_per_sample"],
         "lfilter_block_us_per_sample": round(block_us, 4),
-        "speedup_vs_lfilter_per_sample": round(theirs["best_us"] / ours["best_us"], 1),
-        "cost_vs_block_floor": round(ours["best_us"] / max(block_us, 1e-6), 1),
+        "speedup_vs_lfilter_per_sample": round(t["lfilter_per_sample"]["best_us"] / t["step_out"]["best_us"], 1),
+        "cost_vs_block_floor": round(t["step_out"]["best_us"] / max(block_us, 1e-6), 1),
         "max_abs_diff_vs_lfilter": diff,
     }
 
@@ -71,9 +82,9 @@ def _design_time(repeat) -> dict:
 def run(seed: int = 0, quick: bool = False) -> dict:
     rng = np.random.default_rng(seed)
     taps = design_cls_lowpass().taps
-    n, repeat = (2000, 3) if quick else (20000, 5)
-    ch6 = _per_sample(taps, 6, rng, n, repeat)
-    ch12 = _per_sample(taps, 12, rng, n, repeat)
+    n, rounds = (1000, 3) if quick else (4000, 15)
+    ch6 = _per_sample(taps, 6, rng, n, rounds)
+    ch12 = _per_sample(taps, 12, rng, n, rounds)
     return {
         "taps": int(taps.size),
         "channels_6": ch6,

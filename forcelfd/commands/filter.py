@@ -62,10 +62,10 @@ def _text(fig: dict) -> str:
         f"CLS low-pass: order {fig['order']} ({fig['taps_count']} taps), cutoff {fig['cutoff_hz']:g} Hz at "
         f"{fig['fs_hz']:g} Hz, dp={fig['dp']:g}, ds={fig['ds']:g}; {fig['iterations']} exchange rounds",
         f"  DC gain                  {fig['dc_gain']:.6f}",
-        f"  max passband deviation   {fig['max_passband_deviation']:.3g}  (0 to {fig['passband_edge_hz']:.3g} Hz)",
-        f"  max stopband deviation   {fig['max_stopband_deviation']:.3g}  (from {fig['stopband_edge_hz']:.3g} Hz)",
-        f"  transition               {fig['passband_edge_hz']:.3g} to {fig['stopband_edge_hz']:.3g} Hz;"
-        f" -3 dB at {fig['minus_3db_hz']:.3g} Hz",
+        f"  max passband deviation   {fig['max_passband_deviation']:.3g}  (0 to {fig['passband_edge_hz']:.2f} Hz)",
+        f"  max stopband deviation   {fig['max_stopband_deviation']:.3g}  (from {fig['stopband_edge_hz']:.2f} Hz)",
+        f"  transition               {fig['passband_edge_hz']:.2f} to {fig['stopband_edge_hz']:.2f} Hz;"
+        f" -3 dB at {fig['minus_3db_hz']:.2f} Hz",
         f"  group delay              {fig['group_delay_samples']:g} samples = {fig['group_delay_ms']:g} ms",
     ]
     for f, db in fig["attenuation_db"].items():
