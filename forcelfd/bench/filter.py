@@ -49,9 +49,12 @@ def _per_sample(taps, n_channels, rng, n, rounds) -> dict:
          "lfilter_per_sample": lfilter_step},
         n, rounds,
     )
-    t0 = time.perf_counter_ns()
-    ref = signal.lfilter(taps, 1.0, x, axis=0)
-    block_us = (time.perf_counter_ns() - t0) / x.shape[0] / 1e3
+    block = []
+    for _ in range(rounds):
+        t0 = time.perf_counter_ns()
+        ref = signal.lfilter(taps, 1.0, x, axis=0)
+        block.append((time.perf_counter_ns() - t0) / x.shape[0] / 1e3)
+    block_us = min(block)
     check = StreamingFIR(taps, n_channels)
     diff = max(float(np.max(np.abs(check.step(s) - r))) for s, r in zip(x[:500], ref[:500]))
     return {
