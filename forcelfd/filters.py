@@ -17,6 +17,7 @@ real-time path: numpy and scipy only.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass, field
 
@@ -28,8 +29,9 @@ from .errors import ConfigError, DataError, DesignError
 # The paper's design (section 2.1.1): order 75, cutoff 7.5 Hz, 1 kHz.  dp = ds = 0.01: a
 # static force is rendered within 1 % of its value (DC is a passband extremum, so it is always
 # held inside 1 +/- dp), and vibration above the stopband edge is attenuated by at least 40 dB,
-# well below what a teacher feels through a haptic handle.  At order 75 this puts the -3 dB
-# point near the requested 7.5 Hz (see docs/filters.md); tighter ds widens the transition.
+# well below what a teacher feels through a haptic handle.  At order 75 these bounds hold all
+# 38 coefficients, so they, not the cutoff, shape the filter: -3 dB at 7.9 Hz, stopband from
+# 22.4 Hz (docs/filters.md).  Tighter ds widens the transition.
 DEFAULT_ORDER = 75
 DEFAULT_CUTOFF_HZ = 7.5
 DEFAULT_FS_HZ = 1000.0
@@ -83,7 +85,8 @@ class FilterConfig:
             raise ConfigError(f"prime must be one of {', '.join(PRIME_MODES)}, got {self.prime!r}")
 
     def design(self) -> "CLSDesign":
-        return design_cls_lowpass(self.order, self.cutoff_hz, self.fs_hz, self.dp, self.ds)
+        """The CLS design of this config (cached: a CLSDesign is immutable)."""
+        return _cached_design(self.order, self.cutoff_hz, self.fs_hz, self.dp, self.ds)
 
     def streaming(self, n_channels: int) -> "StreamingFIR":
         """A streaming filter with this design's taps and start-up mode."""
@@ -98,10 +101,19 @@ class FilterConfig:
         if unknown:
             raise ConfigError(f"unknown filter config key(s) {', '.join(sorted(unknown))}")
         try:
-            kw = {k: (int(v) if k == "order" else str(v) if k == "prime" else float(v)) for k, v in d.items()}
+            kw = {k: (str(v) if k == "prime" else float(v)) for k, v in d.items()}
         except (TypeError, ValueError) as err:
             raise ConfigError(f"filter config has a non-numeric value: {err}") from err
+        if "order" in kw:
+            if not kw["order"].is_integer():
+                raise ConfigError(f"filter order must be an integer, got {d['order']!r}")
+            kw["order"] = int(kw["order"])
         return cls(**kw)
+
+
+@functools.lru_cache(maxsize=32)
+def _cached_design(order, cutoff_hz, fs_hz, dp, ds) -> "CLSDesign":
+    return design_cls_lowpass(order, cutoff_hz, fs_hz, dp, ds)
 
 
 # --------------------------------------------------------------------------- CLS design
@@ -386,9 +398,13 @@ def design_cls_lowpass(
     1 +/- ``dp`` below the cutoff (DC always counts) and in +/- ``ds`` above it.  Length
     ``order + 1``: odd lengths give type I, even lengths type II (zero at Nyquist).
 
-    Raises ConfigError for a malformed specification and DesignError when no such filter is
-    found: the exchange does not converge, or the transition it leaves does not contain the
-    cutoff (the bounds force a transition wider than the order allows around ``cutoff_hz``).
+    ``rule="published"`` checks maxima only against upper bounds and minima only against
+    lower bounds, as fircls1 and cl2bp do (it loses DC at narrow cutoffs; for comparison).
+
+    Raises ConfigError for a malformed specification and DesignError (one line: which bound,
+    by how much, where) when no such filter is found: the exchange stops converging, more
+    bounds must be held than there are coefficients, or the transition it leaves does not
+    contain the cutoff.
     """
     _check_spec(order, cutoff_hz, fs_hz, dp, ds)
     wo = 2 * np.pi * cutoff_hz / fs_hz

@@ -242,6 +242,12 @@ def test_filter_config_round_trip_and_validation():
         FilterConfig.from_dict({"order": 75, "cutof_hz": 7.5})
     with pytest.raises(ConfigError, match="Nyquist"):
         FilterConfig(cutoff_hz=0.0)
+    with pytest.raises(ConfigError, match="integer"):
+        FilterConfig.from_dict({"order": 75.5})
+    # the design is immutable, so configs share one cached design
+    assert FilterConfig().design() is FilterConfig().design()
+    with pytest.raises(ValueError):
+        FilterConfig().design().taps[0] = 1.0
 
 
 # ----------------------------------------------------------------------------- fundamental
