@@ -127,6 +127,7 @@ class BallInBox(PayloadBuilder):
         self.with_ball = with_ball
         self._start: object = 1
         self.start_xy = initial_positions(self.config)[0]
+        self._rest_depth_m: float | None = None
 
     # -- building ----------------------------------------------------------------------
     def add_to(self, ctx: BuildContext) -> None:
@@ -246,13 +247,31 @@ class BallInBox(PayloadBuilder):
         else:
             xy = self._start
         self.start_xy = np.array(xy, dtype=float)
+        if self._rest_depth_m is None:
+            self._rest_depth_m = self._measure_rest_depth(world)
         self.follow(world)
+
+    def _measure_rest_depth(self, world: World) -> float:
+        """How far the soft contact lets the resting ball sink into the floor (tens of um),
+        measured once, so each episode starts with the contact already carrying the ball."""
+        d = world.data
+        saved = (d.qpos.copy(), d.qvel.copy(), d.ctrl.copy(), d.time)
+        self._rest_depth_m = 0.0
+        self.follow(world)
+        for _ in range(300):
+            mujoco.mj_step(world.model, d)
+        mujoco.mj_kinematics(world.model, d)
+        depth = self.config.ball_radius_m - float(self.ball_position_box(world)[2])
+        d.qpos[:], d.qvel[:], d.ctrl[:] = saved[:3]
+        d.time = saved[3]
+        mujoco.mj_kinematics(world.model, d)
+        return depth
 
     def follow(self, world: World) -> None:
         """The ball at rest on the floor at ``start_xy`` (touching: no drop at the start)."""
         if not self.with_ball:
             return
-        p_box = np.array([self.start_xy[0], self.start_xy[1], self.config.ball_radius_m])
+        p_box = np.array([self.start_xy[0], self.start_xy[1], self.config.ball_radius_m - (self._rest_depth_m or 0.0)])
         R_wb, p_wb = self.pose_world_box(world)
         d = world.data
         d.qpos[self._ball_qadr : self._ball_qadr + 3] = p_wb + R_wb @ p_box

@@ -364,6 +364,24 @@ def build_world(config: WorldConfig | None = None, payload: PayloadBuilder | Non
     return World(model, config, payload)
 
 
+def _hinge_mode(M, K, C, f_guess: float) -> tuple[float, float]:
+    """(frequency Hz, damping ratio) of the mode of ``M q'' + C q' + K q = 0`` (K, C
+    diagonal) in which the last coordinate, the hinge, carries the most kinetic energy."""
+    n = len(K)
+    Minv = np.linalg.inv(M)
+    A = np.block([[np.zeros((n, n)), np.eye(n)], [-Minv * K, -Minv * C]])
+    lam, vec = np.linalg.eig(A)
+    best, score = None, -1.0
+    for i in np.flatnonzero(lam.imag > 0):
+        v = vec[n:, i]  # velocities
+        energy = np.real(np.conj(v) @ M @ v)
+        share = abs(v[-1]) ** 2 * M[-1, -1] / energy
+        closeness = 1.0 / (1.0 + abs(abs(lam[i]) / (2 * math.pi) - f_guess) / f_guess)
+        if share * closeness > score:
+            best, score = lam[i], share * closeness
+    return abs(best) / (2 * math.pi), -best.real / abs(best)
+
+
 class World:
     """A compiled world and its state.  Build it with :func:`build_world`.
 
@@ -423,8 +441,24 @@ class World:
         mc = self.config.mount
         dof = m.jnt_dofadr[self._mount_jnt]
         inertia = M[dof, dof] + float(self.payload.mount_inertia_extra(self))
+        # The arm's servos are in series with the mount: tune the coupled arm-and-hinge mode
+        # (joint-space M, servo and spring K and C at the home pose) to the configured
+        # frequency and damping ratio, starting from the hinge alone.
+        idx = np.r_[self._vadr, dof]
+        M7 = M[np.ix_(idx, idx)].copy()
+        M7[-1, -1] = inertia
         k = inertia * (2 * math.pi * mc.frequency_hz) ** 2
         c = 2 * mc.damping_ratio * math.sqrt(k * inertia)
+        for _ in range(8):
+            f, zeta = _hinge_mode(M7, np.r_[kp, k], np.r_[kv, c], mc.frequency_hz)
+            k *= (mc.frequency_hz / f) ** 2
+            c += 2 * (mc.damping_ratio - zeta) * math.sqrt(k * inertia)
+            if abs(f / mc.frequency_hz - 1) < 1e-6 and abs(zeta - mc.damping_ratio) < 1e-6:
+                break
+        if c <= 0:
+            raise ModelError(
+                f"the arm's servos alone damp the mount mode more than damping_ratio={mc.damping_ratio}; raise it"
+            )
         m.jnt_stiffness[self._mount_jnt] = k
         m.dof_damping[dof] = c
         # Pre-load: at home the weight leaves the hinge at zero deflection (qfrc_bias = gravity here).
@@ -432,6 +466,7 @@ class World:
         self.mount_inertia = inertia
         self.mount_stiffness = k
         self.mount_damping = c
+        self.mount_mode = _hinge_mode(M7, np.r_[kp, k], np.r_[kv, c], mc.frequency_hz)
 
     # -- state ----------------------------------------------------------------------
     def reset(self, q0=None, seed: int | None = 0) -> None:
