@@ -87,7 +87,8 @@ def open_bus(config: BusConfig, can_filters=None) -> can.BusABC:
 
 
 class ServicedNode(Protocol):
-    def service(self) -> None: ...
+    def service(self) -> int | None:
+        """Handle pending frames; return how many frames it sent (None: unknown)."""
 
 
 class ServicedBus(can.BusABC):
@@ -114,9 +115,13 @@ class ServicedBus(can.BusABC):
     def fail_sends(self, n: int) -> None:
         self._fail_sends = int(n)
 
-    def service(self) -> None:
+    def service(self) -> bool:
+        """Service every node; False when none of them can have sent anything."""
+        sent = False
         for node in self._nodes:
-            node.service()
+            n = node.service()
+            sent = sent or n is None or n > 0
+        return sent
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if self._fail_sends > 0:
@@ -127,8 +132,7 @@ class ServicedBus(can.BusABC):
 
     def _recv_internal(self, timeout):
         msg = self._bus.recv(0)
-        if msg is None:
-            self.service()
+        if msg is None and self.service():
             msg = self._bus.recv(0)
         return msg, False
 

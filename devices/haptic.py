@@ -140,7 +140,8 @@ WIRE = {
 # --- physical codecs -----------------------------------------------------------------------
 def encode_position(p, buttons: int, status: int) -> bytes:
     """Handle position (3,) m, buttons and status -> TPDO1 payload (clipped to int16)."""
-    return _TP1.pack(*(_clip(round(x / POS_SCALE), -32768, 32767) for x in p), buttons & 0xFF, status & 0xFF)
+    v = p.tolist() if isinstance(p, np.ndarray) else p
+    return _TP1.pack(*(_clip(round(x / POS_SCALE), -32768, 32767) for x in v), buttons & 0xFF, status & 0xFF)
 
 
 def decode_position(data) -> tuple[tuple[float, float, float], int, int]:
@@ -151,7 +152,7 @@ def decode_position(data) -> tuple[tuple[float, float, float], int, int]:
 
 def encode_orientation(R, cycle: int) -> bytes:
     """Rotation (3, 3) of the handle and the SYNC counter -> TPDO2 payload."""
-    x, y, z, w = pin.Quaternion(np.asarray(R, dtype=np.float64)).coeffs()
+    x, y, z, w = pin.Quaternion(np.asarray(R, dtype=np.float64)).coeffs().tolist()
     if w < 0:  # q and -q are the same rotation; w >= 0 lets us drop w from the frame
         x, y, z = -x, -y, -z
     return _TP2.pack(*(_clip(round(c / QUAT_SCALE), -32767, 32767) for c in (x, y, z)), cycle & 0xFF)
@@ -176,8 +177,9 @@ def quat_to_matrix(q) -> np.ndarray:
 
 def quantize_wrench(wrench) -> tuple[int, ...]:
     """(6,) N, N m -> raw counts, saturated at the wire range."""
-    f = [_clip(round(v / FORCE_SCALE), FORCE_RAW_MIN, FORCE_RAW_MAX) for v in wrench[:3]]
-    t = [_clip(round(v / TORQUE_SCALE), TORQUE_RAW_MIN, TORQUE_RAW_MAX) for v in wrench[3:6]]
+    v = wrench.tolist() if isinstance(wrench, np.ndarray) else list(wrench)  # Python floats: 10x faster here
+    f = [_clip(round(x / FORCE_SCALE), FORCE_RAW_MIN, FORCE_RAW_MAX) for x in v[:3]]
+    t = [_clip(round(x / TORQUE_SCALE), TORQUE_RAW_MIN, TORQUE_RAW_MAX) for x in v[3:6]]
     return (*f, *t)
 
 
@@ -212,15 +214,16 @@ def decode_status(status: int) -> tuple[str, ...]:
     return tuple(name for bit, name in STATUS_BITS.items() if status >> bit & 1)
 
 
-def clamp_wrench(wrench, force_limit: float, torque_limit: float) -> tuple[np.ndarray, int]:
+def clamp_wrench(wrench, force_limit: float, torque_limit: float) -> tuple[list[float], int]:
     """Scale force and torque down to their norm limits (direction kept, as Force Dimension's
-    force limit does).  Returns the clamped (6,) and ST_FORCE_LIMITED / ST_TORQUE_LIMITED bits."""
-    w = np.array(wrench, dtype=np.float64)
+    force limit does).  Returns the clamped 6 values and ST_FORCE_LIMITED / ST_TORQUE_LIMITED bits."""
+    w = wrench.tolist() if isinstance(wrench, np.ndarray) else [float(x) for x in wrench]
     bits = 0
-    for sl, limit, bit in ((slice(0, 3), force_limit, ST_FORCE_LIMITED), (slice(3, 6), torque_limit, ST_TORQUE_LIMITED)):
-        n = float(np.linalg.norm(w[sl]))
+    for lo, limit, bit in ((0, force_limit, ST_FORCE_LIMITED), (3, torque_limit, ST_TORQUE_LIMITED)):
+        n = math.hypot(w[lo], w[lo + 1], w[lo + 2])
         if n > limit:
-            w[sl] *= limit / n
+            k = limit / n
+            w[lo:lo + 3] = [x * k for x in w[lo:lo + 3]]
             bits |= bit
     return w, bits
 
@@ -393,7 +396,7 @@ class HapticDriver(CanDriver, HapticDevice):
         ``send_failed``; the device's watchdog then zeroes its force)."""
         bus = self._require_bus()
         w = np.asarray(wrench_device, dtype=np.float64)
-        if w.shape != (6,) or not np.all(np.isfinite(w)):
+        if w.shape != (6,) or not all(map(math.isfinite, w.tolist())):
             raise DataError(f"send_force needs a finite (6,) wrench [Fx, Fy, Fz, Tx, Ty, Tz], got shape {w.shape}")
         cfg = self.config
         clamped, _ = clamp_wrench(w, cfg.force_limit_n, cfg.torque_limit_nm)

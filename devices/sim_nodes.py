@@ -58,12 +58,15 @@ class SimNode:
         self.serviced_by = sbus
         return self
 
-    def service(self) -> None:
-        """Process every frame pending now, release due late frames, run periodic duties."""
+    def service(self) -> int:
+        """Process every frame pending now, release due late frames, run periodic duties.
+        Returns the number of frames sent meanwhile."""
+        sent = self.frames_sent
         self._release_due()
         while (msg := self.bus.recv(0)) is not None:
             self._handle(msg)
         self._tick()
+        return self.frames_sent - sent
 
     def start(self) -> "SimNode":
         """Answer from a thread (wall clock)."""
@@ -245,12 +248,14 @@ class SimFTNode(SimNode):
         }
 
     def _gauge_frames(self) -> list[can.Message]:
-        g = np.asarray(self.gauge_source(), dtype=np.int64)
-        if g.shape != (6,):
-            raise ConfigError(f"gauge_source must return 6 gauges, got shape {g.shape}")
-        self.last_gauges = np.clip(g, -32768, 32767)
+        g = self.gauge_source()
+        if len(g) != 6:
+            raise ConfigError(f"gauge_source must return 6 gauges, got {len(g)}")
+        # Plain ints (numpy's clip costs more than the whole frame on 6 values).
+        gl = [-32768 if x < -32768 else 32767 if x > 32767 else x for x in map(int, g)]
+        self.last_gauges = np.array(gl, dtype=np.int64)
         status = int(self.status_source()) & 0xFFFF if self.status_source else 0
-        a, b = ati.encode_gauges(status, [int(x) for x in self.last_gauges])
+        a, b = ati.encode_gauges(status, gl)
         return [_frame(self._id(ati.OP_GAUGES), a), _frame(self._id(ati.OP_GAUGES_B), b)]
 
     def _set_status(self, frames, bits):
@@ -377,8 +382,8 @@ class SimHapticNode(SimNode):
         self._last_seq = seq
         self.commands += 1
         self._last_cmd_ns = self.clock_ns()
-        self.applied, self.limit_bits = haptic.clamp_wrench(wrench, self.config.force_limit_n,
-                                                            self.config.torque_limit_nm)
+        applied, self.limit_bits = haptic.clamp_wrench(wrench, self.config.force_limit_n, self.config.torque_limit_nm)
+        self.applied = np.array(applied)
         if self.watchdog_tripped:
             self.watchdog_tripped = False
             self._emcy(haptic.EMCY_RESET, 0)

@@ -33,7 +33,7 @@ def run(seed: int, quick: bool) -> dict:
             "threaded_over_serviced_haptic": _ratio(threaded["haptic_exchange"]["p50"], serviced["haptic_exchange"]["median_us"]),
             "serviced_ft_poll_over_bare_python_can": _ratio(serviced["ft_poll"]["median_us"], floor["median_us"]),
         },
-        "codec": _codecs(rng, 2000 if quick else 20000, repeat),
+        "codec": _codecs(rng, 1000 if quick else 5000, repeat),
     }
     from ..devices.budget import budget
 
