@@ -17,23 +17,20 @@ _channels = itertools.count()
 
 
 def run(seed: int, quick: bool) -> dict:
-    n = 300 if quick else 3000
-    repeat = 3 if quick else 5
+    rounds, per_round = (5, 60) if quick else (15, 200)
     rng = np.random.default_rng(seed)
-    serviced = _serviced(n, repeat)
-    threaded = _threaded(n)
-    floor = _raw_roundtrip(n, repeat)
+    io = _bus_io(rounds, per_round)
+    s, t = io["serviced"], io["threaded"]
     out = {
-        "n_calls": n,
-        "serviced": serviced,
-        "threaded": threaded,
-        "python_can_floor": floor,
+        "rounds": rounds,
+        "calls_per_round": per_round,
+        **io,
         "ratios": {
-            "threaded_over_serviced_ft_poll": _ratio(threaded["ft_poll"]["p50"], serviced["ft_poll"]["median_us"]),
-            "threaded_over_serviced_haptic": _ratio(threaded["haptic_exchange"]["p50"], serviced["haptic_exchange"]["median_us"]),
-            "serviced_ft_poll_over_bare_python_can": _ratio(serviced["ft_poll"]["median_us"], floor["median_us"]),
+            "threaded_over_serviced_ft_poll": _ratio(t["ft_poll"]["p50"], s["ft_poll"]["p50"]),
+            "threaded_over_serviced_haptic": _ratio(t["haptic_exchange"]["p50"], s["haptic_exchange"]["p50"]),
+            "serviced_ft_poll_over_bare_python_can": _ratio(s["ft_poll"]["p50"], io["python_can_floor"]["p50"]),
         },
-        "codec": _codecs(rng, 1000 if quick else 5000, repeat),
+        "codec": _codecs(rng, 1000 if quick else 5000, 3 if quick else 5),
     }
     from ..devices.budget import budget
 
@@ -46,6 +43,44 @@ def run(seed: int, quick: bool) -> dict:
 
 def _ratio(a, b):
     return round(a / b, 3) if a and b else None
+
+
+def _bus_io(rounds: int, per_round: int) -> dict:
+    """Per-call latencies, the candidates timed round by round in turn so that the load of
+    this shared machine falls on all alike."""
+    sft, shp, sclose = _pair(threaded=False)
+    tft, thp, tclose = _pair(threaded=True)
+    raw, rclose = _raw_roundtrip()
+    zero = np.zeros(6)
+    cases = {
+        ("serviced", "ft_poll"): sft.read,
+        ("serviced", "haptic_exchange"): lambda: (shp.read(), shp.send_force(zero)),
+        ("serviced", "ft_poll_plus_haptic_exchange"): lambda: (sft.read(), shp.read(), shp.send_force(zero)),
+        ("threaded", "ft_poll"): tft.read,
+        ("threaded", "haptic_exchange"): lambda: (thp.read(), thp.send_force(zero)),
+        ("threaded", "ft_poll_plus_haptic_exchange"): lambda: (tft.read(), thp.read(), thp.send_force(zero)),
+        ("python_can_floor", None): raw,
+    }
+    lat = {k: [] for k in cases}
+    try:
+        for _ in range(rounds):
+            for k, fn in cases.items():
+                lat[k] += _latencies(fn, per_round)
+        out = {"serviced": {}, "threaded": {}}
+        for (mode, what), ns in lat.items():
+            fig = percentiles_us(ns)
+            if what is None:
+                out[mode] = fig
+            else:
+                out[mode][what] = fig
+        for mode, (ft, hp) in (("serviced", (sft, shp)), ("threaded", (tft, thp))):
+            out[mode]["stale"] = {"ft": ft.stats.stale, "haptic": hp.stats.stale, "of_each": ft.stats.requests}
+        out["threaded"]["reply_timeout_us"] = tft.config.reply_timeout_s * 1e6
+    finally:
+        sclose()
+        tclose()
+        rclose()
+    return out
 
 
 def _pair(threaded: bool):
@@ -78,21 +113,6 @@ def _pair(threaded: bool):
     return ft, hp, close
 
 
-def _serviced(n: int, repeat: int) -> dict:
-    ft, hp, close = _pair(threaded=False)
-    zero = np.zeros(6)
-    try:
-        res = {
-            "ft_poll": time_per_call_us(ft.read, n, repeat),
-            "haptic_exchange": time_per_call_us(lambda: (hp.read(), hp.send_force(zero)), n, repeat),
-            "ft_poll_plus_haptic_exchange": time_per_call_us(lambda: (ft.read(), hp.read(), hp.send_force(zero)), n, repeat),
-            "stale": ft.stats.stale + hp.stats.stale,
-        }
-    finally:
-        close()
-    return res
-
-
 def _latencies(fn, n: int) -> list[int]:
     out = []
     for _ in range(n):
@@ -102,23 +122,7 @@ def _latencies(fn, n: int) -> list[int]:
     return out
 
 
-def _threaded(n: int) -> dict:
-    ft, hp, close = _pair(threaded=True)
-    zero = np.zeros(6)
-    try:
-        ft_lat = _latencies(ft.read, n)
-        hp_lat = _latencies(lambda: (hp.read(), hp.send_force(zero)), n)
-        res = {
-            "ft_poll": percentiles_us(ft_lat) | {"stale": ft.stats.stale, "of": ft.stats.requests},
-            "haptic_exchange": percentiles_us(hp_lat) | {"stale": hp.stats.stale, "of": hp.stats.requests},
-            "reply_timeout_us": ft.config.reply_timeout_s * 1e6,
-        }
-    finally:
-        close()
-    return res
-
-
-def _raw_roundtrip(n: int, repeat: int) -> dict:
+def _raw_roundtrip():
     """A request and two replies with python-can alone, all in one thread: the floor."""
     k = next(_channels)
     host, dev = (can.Bus(interface="virtual", channel=f"bench_raw{k}") for _ in range(2))
@@ -134,11 +138,11 @@ def _raw_roundtrip(n: int, repeat: int) -> dict:
         host.recv(0)
         host.recv(0)
 
-    try:
-        return time_per_call_us(once, n, repeat)
-    finally:
+    def close():
         host.shutdown()
         dev.shutdown()
+
+    return once, close
 
 
 def _codecs(rng, n: int, repeat: int) -> dict:
