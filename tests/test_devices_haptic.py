@@ -39,13 +39,16 @@ def make_haptic():
 
 
 class Recorder:
-    def __init__(self):
+    """A pose source that remembers what it gave, and a force sink."""
+
+    def __init__(self, seed: int = 3):
+        self.rng = np.random.default_rng(seed)
         self.poses = []
         self.applied = []
 
-    def pose(self, rng=np.random.default_rng(3)):
-        p = rng.uniform(-0.15, 0.15, 3)
-        R = pin.exp3(rng.normal(size=3) * 0.4)
+    def pose(self):
+        p = self.rng.uniform(-0.15, 0.15, 3)
+        R = pin.exp3(self.rng.normal(size=3) * 0.4)
         self.poses.append((p, R))
         return p, R, 0b101
 
