@@ -7,7 +7,10 @@ this module decides how it is started, regularised, checked and compared:
   the means start at k-means centres (one k-means run per restart, seeded, so restarts really
   start from different places; hmmlearn's own init runs 10 k-means and would make restarts
   nearly identical); the covariances start at the data covariance (hmmlearn's ``"c"`` init).
-- **Restarts**: ``n_restarts`` seeds per state count; the best final log-likelihood is kept.
+- **Restarts**: ``n_restarts`` seeded starts per state count, each run for ``probe_iter``
+  EM iterations; the one with the best log-likelihood then runs to convergence (the "short
+  runs" strategy of Biernacki, Celeux & Govaert 2003: EM's ranking of starts is settled after a
+  few iterations, and continuing every start would double the cost of the sweep).
 - **Covariance floor**: hmmlearn's ``min_covar`` only acts at initialisation. The lever is the
   inverse-Wishart prior of its M-step, ``Sigma_k = (Psi + S_k) / (w - D + N_k)`` with ``S_k``
   the state's scatter and ``N_k`` its occupancy. We set ``w - D = eps * T`` (T samples in all)
@@ -44,13 +47,15 @@ from .mi import check_samples
 
 @dataclass(frozen=True)
 class HMMConfig:
-    """``n_restarts``: EM runs per state count (different seeds), best kept.
-    ``n_iter``: EM iteration cap. ``tol``: convergence threshold on the log-likelihood gain per
+    """``n_restarts``: EM starts per state count (different seeds); each runs ``probe_iter``
+    iterations and only the best continues (one start runs to convergence directly).
+    ``n_iter``: EM iteration cap (in all). ``tol``: convergence threshold on the log-likelihood gain per
     iteration, in nats per sample. ``covar_floor``: smallest eigenvalue of any state covariance
     (data units; the data are standardised). ``floor_weight``: eps, the prior's weight as a
     fraction of all samples. ``n_jobs``: parallel fits (joblib; 1 = in this process)."""
 
     n_restarts: int = 2
+    probe_iter: int = 10
     n_iter: int = 100
     tol: float = 1e-4
     covar_floor: float = 1e-3
@@ -58,7 +63,7 @@ class HMMConfig:
     n_jobs: int = 1
 
     def __post_init__(self):
-        for name in ("n_restarts", "n_iter", "n_jobs"):
+        for name in ("n_restarts", "probe_iter", "n_iter", "n_jobs"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {v!r}")
@@ -74,8 +79,8 @@ class HMMConfig:
 class HMMFit:
     """One fitted model. ``model``: the hmmlearn GaussianHMM; ``log_likelihood``: log p(X);
     ``converged``: the last EM gain was below tol (False: stopped at n_iter);
-    ``restarts``: (seed, log_likelihood, converged, n_iter) of every run; ``history``: the
-    log-likelihood per EM iteration of the kept run."""
+    ``restarts``: (seed, log-likelihood after the short run, None if it failed) of every start;
+    ``history``: log-likelihood per EM iteration of the kept run; ``fit_s`` / ``cpu_s``: wall and CPU seconds of all its runs."""
 
     n_states: int
     model: object
@@ -88,6 +93,7 @@ class HMMFit:
     history: list[float]
     restarts: list[tuple] = field(default_factory=list)
     fit_s: float = 0.0
+    cpu_s: float = 0.0
 
     def params(self) -> dict:
         """startprob (N,), transmat (N, N), means (N, D), covars (N, D, D) as arrays."""
@@ -116,7 +122,7 @@ class BICResult:
         return {"states": self.states, "bic": self.bic.tolist(), "log_likelihood": self.log_likelihood.tolist(),
                 "n_params": self.n_params, "best": self.best.n_states,
                 "converged": [f.converged for f in self.fits], "n_iter": [f.n_iter for f in self.fits],
-                "fit_s": [round(f.fit_s, 3) for f in self.fits]}
+                "fit_s": [round(f.fit_s, 3) for f in self.fits], "cpu_s": [round(f.cpu_s, 3) for f in self.fits]}
 
 
 def n_free_parameters(n_states: int, n_features: int) -> int:
@@ -138,12 +144,8 @@ def check_lengths(X: np.ndarray, lengths) -> np.ndarray:
 
 
 def fit_hmm(X: np.ndarray, lengths, n_states: int, config: HMMConfig = HMMConfig(), seed: int = 0) -> HMMFit:
-    """Fit an ``n_states`` HMM to ``X`` (T, D) with ``config.n_restarts`` restarts; best kept."""
-    X = check_samples(X, "X")
-    lengths = check_lengths(X, lengths)
-    _check_size(X, n_states)
-    runs = [_fit_once(X, lengths, n_states, config, s) for s in _restart_seeds(seed, n_states, config)]
-    return _best_of(runs, n_states, len(X))
+    """Fit an ``n_states`` HMM to ``X`` (T, D): ``config.n_restarts`` short runs, the best continued."""
+    return _sweep(X, lengths, [n_states], config, seed, None)[0]
 
 
 def select_by_bic(X: np.ndarray, lengths, states=range(2, 11), config: HMMConfig = HMMConfig(),
@@ -152,16 +154,10 @@ def select_by_bic(X: np.ndarray, lengths, states=range(2, 11), config: HMMConfig
 
     ``progress(done, total, n_states)`` is called after each EM run finishes.
     """
-    X = check_samples(X, "X")
-    lengths = check_lengths(X, lengths)
     states = sorted({int(n) for n in states})
     if not states or states[0] < 1:
         raise ConfigError(f"state counts must be positive integers, got {states}")
-    for n in states:
-        _check_size(X, n)
-    jobs = [(n, s) for n in states for s in _restart_seeds(seed, n, config)]
-    runs = _run_jobs(X, lengths, jobs, config, progress)
-    fits = [_best_of([r for (n2, _), r in zip(jobs, runs) if n2 == n], n, len(X)) for n in states]
+    fits = _sweep(X, lengths, states, config, seed, progress)
     bic = np.array([f.bic for f in fits])
     best = fits[int(np.argmin(bic))]
     return BICResult(states, bic, np.array([f.log_likelihood for f in fits]),
@@ -175,60 +171,127 @@ def make_prior(n_states: int, n_features: int, n_samples: int, config: HMMConfig
     return np.broadcast_to(psi, (n_states, n_features, n_features)).copy(), eps * n_samples + n_features
 
 
-def _fit_once(X, lengths, n_states, config: HMMConfig, seed: int) -> tuple:
-    from hmmlearn.hmm import GaussianHMM
-    from sklearn.cluster import KMeans
-    from threadpoolctl import threadpool_limits
+@dataclass
+class _Run:
+    n_states: int
+    seed: int
+    model: object = None
+    error: str = ""
+    history: list = field(default_factory=list)
+    iters: int = 0
+    probe_ll: float | None = None  # log-likelihood when the short run ended
+    wall_s: float = 0.0
+    cpu_s: float = 0.0
 
-    t0 = time.perf_counter()
-    T, D = X.shape
+    @property
+    def ok(self) -> bool:
+        return self.model is not None
+
+    @property
+    def converged(self) -> bool:
+        h = self.history
+        return len(h) >= 2 and (h[-1] - h[-2]) < self.model.monitor_.tol
+
+
+def _sweep(X, lengths, states, config: HMMConfig, seed: int, progress) -> list[HMMFit]:
+    """Short runs for every (state count, restart) pair, then the best run of each state count
+    continued to convergence; both stages in parallel when ``config.n_jobs > 1``."""
+    X = check_samples(X, "X")
+    lengths = check_lengths(X, lengths)
+    for n in states:
+        _check_size(X, n)
+    probe = config.n_iter if config.n_restarts == 1 else min(config.probe_iter, config.n_iter)
+    starts = [_Run(n, s) for n in states for s in _restart_seeds(seed, n, config)]
+    total = len(starts) + (len(states) if config.n_restarts > 1 else 0)
+    tick = _Ticker(progress, total)
+    starts = _map(_start, [(X, lengths, r, config, probe) for r in starts], config.n_jobs, tick)
+    best = [_pick(n, [r for r in starts if r.n_states == n]) for n in states]
+    if config.n_restarts > 1:
+        best = _map(_finish, [(X, lengths, r, config) for r in best], config.n_jobs, tick)
+    fits = []
+    for n, run in zip(states, best):
+        if not run.ok:
+            raise ModelError(f"every EM run for {n} states failed ({run.error}); raise covar_floor or use fewer states")
+        group = [r for r in starts if r.n_states == n]
+        fits.append(_to_fit(X, lengths, run, group))
+    return fits
+
+
+def _new_model(n_states, T, D, config: HMMConfig, seed: int):
+    from hmmlearn.hmm import GaussianHMM
+
     prior, weight = make_prior(n_states, D, T, config)
-    model = GaussianHMM(n_states, covariance_type="full", covars_prior=prior, covars_weight=weight,
-                        n_iter=config.n_iter, tol=config.tol * T, init_params="c", params="stmc",
-                        random_state=seed, implementation="log")
-    model.startprob_ = np.full(n_states, 1.0 / n_states)
-    model.transmat_ = np.full((n_states, n_states), 1.0 / n_states)
-    # On 2 shared cores, multithreaded BLAS on these small matrices is several times slower.
-    with threadpool_limits(1), warnings.catch_warnings(), _quiet_hmmlearn():
-        warnings.simplefilter("ignore")
-        model.means_ = KMeans(n_states, n_init=1, random_state=seed).fit(X).cluster_centers_
+    return GaussianHMM(n_states, covariance_type="full", covars_prior=prior, covars_weight=weight,
+                       tol=config.tol * T, init_params="c", params="stmc", random_state=seed, implementation="log")
+
+
+def _start(X, lengths, run: _Run, config: HMMConfig, n_iter: int) -> _Run:
+    """Ergodic start, k-means means, then ``n_iter`` EM iterations."""
+    from sklearn.cluster import KMeans
+
+    model = _new_model(run.n_states, len(X), X.shape[1], config, run.seed)
+    model.startprob_ = np.full(run.n_states, 1.0 / run.n_states)
+    model.transmat_ = np.full((run.n_states, run.n_states), 1.0 / run.n_states)
+    with _quiet_and_single_threaded():
+        model.means_ = KMeans(run.n_states, n_init=1, random_state=run.seed).fit(X).cluster_centers_
+    run = _em(X, lengths, run, model, n_iter)
+    run.probe_ll = run.history[-1] if run.ok else None
+    return run
+
+
+def _finish(X, lengths, run: _Run, config: HMMConfig) -> _Run:
+    """Continue a short run to convergence (or to ``n_iter`` iterations in all)."""
+    if not run.ok or run.converged or run.iters >= config.n_iter:
+        return run
+    run.model.init_params = ""  # keep the parameters the short run reached
+    return _em(X, lengths, run, run.model, config.n_iter - run.iters)
+
+
+def _em(X, lengths, run: _Run, model, n_iter: int) -> _Run:
+    t0, c0 = time.perf_counter(), time.process_time()
+    model.n_iter = model.monitor_.n_iter = n_iter
+    with _quiet_and_single_threaded():
         try:
             model.fit(X, lengths)
-            ll = float(model.score(X, lengths))
+            run.history = run.history + list(model.monitor_.history)
+            run.iters += int(model.monitor_.iter)
+            run.model, run.error = model, _degenerate(model)
         except (ValueError, np.linalg.LinAlgError) as err:
-            return (seed, None, str(err), time.perf_counter() - t0)
-    if not np.isfinite(ll):
-        return (seed, None, "log-likelihood is not finite", time.perf_counter() - t0)
+            run.model, run.error = None, str(err)
+    if run.error:
+        run.model = None
+    run.wall_s += time.perf_counter() - t0
+    run.cpu_s += time.process_time() - c0
+    return run
+
+
+def _degenerate(model) -> str:
     eig = np.linalg.eigvalsh(model.covars_)
     # hmmlearn scores a singular state by silently adding min_covar: catch the collapse here.
-    if eig.min() <= 1e-12 * max(1.0, eig.max()):
-        return (seed, None, "a state collapsed onto identical samples", time.perf_counter() - t0)
-    return (seed, model, ll, time.perf_counter() - t0)
+    if not np.all(np.isfinite(eig)) or eig.min() <= 1e-12 * max(1.0, eig.max()):
+        return "a state collapsed onto identical samples"
+    return ""
 
 
-def _best_of(runs, n_states: int, n_samples: int) -> HMMFit:
-    good = [r for r in runs if r[1] is not None]
+def _pick(n_states: int, runs: list[_Run]) -> _Run:
+    good = [r for r in runs if r.ok]
     if not good:
-        raise ModelError(f"every EM run for {n_states} states failed ({runs[0][2]}); "
-                         "raise covar_floor or use fewer states")
-    seed, model, ll, _ = max(good, key=lambda r: r[2])
-    restarts = [(r[0], r[2] if r[1] is not None else None, _converged(r[1]), _iters(r[1])) for r in runs]
+        return runs[0]
+    return max(good, key=lambda r: r.probe_ll)
+
+
+def _to_fit(X, lengths, run: _Run, group: list[_Run]) -> HMMFit:
+    model = run.model
+    with _quiet_and_single_threaded():
+        ll = float(model.score(X, lengths))
+    if not np.isfinite(ll):
+        raise ModelError(f"the {run.n_states}-state model has a non-finite log-likelihood; raise covar_floor")
     # Equal to model.bic(X, lengths) (tests check it) without scoring the data a second time.
     n_params = sum(model._get_n_fit_scalars_per_param().values())  # noqa: SLF001 - hmmlearn's own count
-    bic = -2.0 * ll + n_params * np.log(n_samples)
-    return HMMFit(n_states, model, ll, bic, n_params, _converged(model), int(model.monitor_.iter), seed,
-                  list(model.monitor_.history), restarts, sum(r[3] for r in runs))
-
-
-def _converged(model) -> bool | None:
-    if model is None:
-        return None
-    h = model.monitor_.history
-    return len(h) >= 2 and (h[-1] - h[-2]) < model.monitor_.tol
-
-
-def _iters(model) -> int | None:
-    return None if model is None else int(model.monitor_.iter)
+    bic = -2.0 * ll + n_params * np.log(len(X))
+    restarts = [(r.seed, r.probe_ll) for r in group]
+    return HMMFit(run.n_states, model, ll, bic, n_params, run.converged, run.iters, run.seed, run.history,
+                  restarts, sum(r.wall_s for r in group), sum(r.cpu_s for r in group))
 
 
 def _restart_seeds(seed: int, n_states: int, config: HMMConfig) -> list[int]:
@@ -236,44 +299,55 @@ def _restart_seeds(seed: int, n_states: int, config: HMMConfig) -> list[int]:
     return [int(s.generate_state(1)[0] & 0x7FFFFFFF) for s in ss.spawn(config.n_restarts)]
 
 
-def _run_jobs(X, lengths, jobs, config: HMMConfig, progress) -> list:
-    total = len(jobs)
-    if config.n_jobs == 1 or total == 1:
+class _Ticker:
+    def __init__(self, progress, total):
+        self.progress, self.total, self.done = progress, total, 0
+
+    def __call__(self, run: _Run) -> None:
+        self.done += 1
+        if self.progress:
+            self.progress(self.done, self.total, run.n_states)
+
+
+def _map(fn, arglist, n_jobs: int, tick) -> list:
+    """fn(*args) for each args, in order; in joblib workers when n_jobs > 1 (largest models first)."""
+    if n_jobs == 1 or len(arglist) == 1:
         out = []
-        for i, (n, s) in enumerate(jobs):
-            out.append(_fit_once(X, lengths, n, config, s))
-            if progress:
-                progress(i + 1, total, n)
+        for args in arglist:
+            out.append(fn(*args))
+            tick(out[-1])
         return out
     from joblib import Parallel, delayed
 
-    # Largest models first so the last job to finish is a short one.
-    order = sorted(range(total), key=lambda i: -jobs[i][0])
-    par = Parallel(n_jobs=config.n_jobs, return_as="generator_unordered")
-    out = [None] * total
-    results = par(delayed(_indexed)(i, X, lengths, jobs[i][0], config, jobs[i][1]) for i in order)
-    for done, (i, res) in enumerate(results, 1):
+    order = sorted(range(len(arglist)), key=lambda i: -arglist[i][2].n_states)
+    out = [None] * len(arglist)
+    par = Parallel(n_jobs=n_jobs, return_as="generator_unordered")
+    for i, res in par(delayed(_indexed)(i, fn, arglist[i]) for i in order):
         out[i] = res
-        if progress:
-            progress(done, total, jobs[i][0])
+        tick(res)
     return out
 
 
+def _indexed(i, fn, args):
+    return i, fn(*args)
+
+
 @contextlib.contextmanager
-def _quiet_hmmlearn():
+def _quiet_and_single_threaded():
     """hmmlearn logs a warning whenever the log-likelihood dips; with the covariance prior EM
-    maximises the posterior, so small dips of the likelihood alone are expected."""
+    maximises the posterior, so small dips of the likelihood alone are expected. On 2 shared
+    cores, multithreaded BLAS on these small matrices is several times slower than one thread."""
+    from threadpoolctl import threadpool_limits
+
     log = logging.getLogger("hmmlearn.base")
     level = log.level
     log.setLevel(logging.ERROR)
     try:
-        yield
+        with threadpool_limits(1), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            yield
     finally:
         log.setLevel(level)
-
-
-def _indexed(i, X, lengths, n, config, seed):
-    return i, _fit_once(X, lengths, n, config, seed)
 
 
 def _check_size(X: np.ndarray, n_states: int) -> None:

@@ -123,15 +123,21 @@ def test_same_seed_same_result_serial_or_parallel():
     assert np.array_equal(a.best.model.means_, b.best.model.means_)
     calls = []
     select_by_bic(X, lengths, [3], HMMConfig(n_restarts=2), seed=11, progress=lambda *a: calls.append(a))
-    assert calls == [(1, 2, 3), (2, 2, 3)]
+    assert calls == [(1, 3, 3), (2, 3, 3), (3, 3, 3)]  # two short runs, one continued
 
 
-def test_restarts_keep_the_best_run():
+def test_restarts_continue_the_best_short_run():
     X, lengths = _sample(_known_hmm(), n_seq=4, length=250, seed=5)
-    fit = fit_hmm(X, lengths, 4, HMMConfig(n_restarts=3), seed=0)
-    lls = [r[1] for r in fit.restarts]
-    assert len(lls) == 3 and fit.log_likelihood == max(lls)
-    assert len({r[0] for r in fit.restarts}) == 3  # three different seeds
+    cfg = HMMConfig(n_restarts=3, probe_iter=3)
+    fit = fit_hmm(X, lengths, 4, cfg, seed=0)
+    seeds, probe_lls = zip(*fit.restarts)
+    assert len(set(seeds)) == 3  # three different starts
+    assert fit.seed == seeds[int(np.argmax(probe_lls))]
+    assert fit.n_iter > 3 and fit.converged  # the kept one ran on to convergence
+    assert fit.log_likelihood >= max(probe_lls) - 1e-6 * abs(max(probe_lls))
+    # one start: no short run, straight to convergence
+    single = fit_hmm(X, lengths, 4, HMMConfig(n_restarts=1), seed=0)
+    assert single.converged and len(single.restarts) == 1
 
 
 def test_bad_input():

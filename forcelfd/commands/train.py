@@ -1,0 +1,267 @@
+"""``forcelfd train``: sessions -> MIFS-U inputs -> HMM chosen by BIC -> GMRa policy file and report.
+
+    forcelfd train sessions/ --task ball-in-box --out policy.json
+    forcelfd train a.mcap b.mcap --task pouring --k 3 --states 3-8 --out pour.json --report pour_report
+
+The pipeline (:func:`train`) is also what ``forcelfd bench learn`` times.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from ..errors import ConfigError
+
+HELP = "learn: select inputs (MIFS-U), fit an HMM (BIC), write a GMRa policy"
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """What ``train`` does. ``k``/``phi``: MIFS-U stopping (phi = 0.3 when neither is given);
+    ``states``: HMM sizes for the BIC sweep; ``regression``: ``gmra`` or ``gmr`` in the policy;
+    ``bins``/``strategy``: histogram MI; remaining fields: :class:`forcelfd.hmm.HMMConfig`."""
+
+    k: int | None = None
+    phi: float | None = None
+    states: tuple = tuple(range(2, 11))
+    regression: str = "gmra"
+    bins: int | str = "sturges"
+    strategy: str = "quantile"
+    seed: int = 0
+    n_restarts: int = 2
+    n_iter: int = 100
+    tol: float = 1e-4
+    covar_floor: float = 1e-3
+    n_jobs: int = 2
+
+    def __post_init__(self):
+        if self.regression not in ("gmra", "gmr"):
+            raise ConfigError(f"regression must be gmra or gmr, got {self.regression!r}")
+        if not self.states or min(self.states) < 1:
+            raise ConfigError(f"states must be positive counts, got {self.states!r}")
+
+    def mifs_config(self):
+        from ..mifs import MIFSConfig
+
+        phi = 0.3 if self.k is None and self.phi is None else self.phi
+        return MIFSConfig(k=self.k, phi=phi, bins=self.bins, strategy=self.strategy)
+
+    def hmm_config(self):
+        from ..hmm import HMMConfig
+
+        return HMMConfig(n_restarts=self.n_restarts, n_iter=self.n_iter, tol=self.tol,
+                         covar_floor=self.covar_floor, n_jobs=self.n_jobs)
+
+
+@dataclass
+class TrainResult:
+    """The policy plus everything the report shows. ``timings_s``: seconds per stage."""
+
+    policy: object
+    mifs: object
+    bic: object
+    dataset: object
+    joint: np.ndarray
+    fit_rmse: dict = field(default_factory=dict)
+    timings_s: dict = field(default_factory=dict)
+
+
+def train(dataset, settings: TrainSettings = TrainSettings(), progress=None) -> TrainResult:
+    """Train a policy on ``dataset`` (:class:`forcelfd.dataset.Dataset`).
+
+    ``progress(stage, done, total)`` is called as stages and EM runs finish.
+    """
+    from ..dataset import Scaler
+    from ..hmm import select_by_bic
+    from ..mifs import select_inputs
+    from ..policy import Policy, library_versions
+
+    say = progress or (lambda *a: None)
+    t0 = time.perf_counter()
+    Y = dataset.outputs()
+    mifs = select_inputs(dataset.candidates(), Y, settings.mifs_config(),
+                         dataset.candidate_names, dataset.output_names)
+    t1 = time.perf_counter()
+    say("mifs", 1, 1)
+    X, in_names = dataset.inputs(mifs.selected)
+    joint = np.hstack([X, Y])
+    scaler = Scaler.fit(joint)
+    Z = scaler.transform(joint)
+    lengths = dataset.lengths
+    bic = select_by_bic(Z, lengths, settings.states, settings.hmm_config(), settings.seed,
+                        progress=lambda done, total, n: say("hmm", done, total))
+    t2 = time.perf_counter()
+    best = bic.best
+    # GMR's priors: how much of the data each state explains
+    occupancy = best.model.predict_proba(Z, lengths).mean(axis=0)
+    dx = X.shape[1]
+    sources = [["wrench_ext", int(i)] for i in mifs.selected] + [["q", j] for j in range(len(dataset.state_names))]
+    params = best.params()
+    policy = Policy(
+        dataset.task, settings.regression, dataset.rate_hz, in_names, sources, list(dataset.output_names),
+        "dq_cmd" if dataset.task == "ball-in-box" else "q_cmd(t+1)",
+        scaler.mean[:dx], scaler.scale[:dx], scaler.mean[dx:], scaler.scale[dx:],
+        params["startprob"], params["transmat"], params["means"], params["covars"], occupancy / occupancy.sum(),
+        features=mifs.to_dict(),
+        training={"settings": _settings_dict(settings), "bic": bic.to_dict(), "n_demos": len(dataset.demos),
+                  "n_samples": dataset.n_samples, "skipped": dataset.skipped},
+        sessions=[{"file": s["path"].rsplit("/", 1)[-1], "sha256": s["sha256"], "demos": s["demos"]}
+                  for s in dataset.sessions],
+        versions=library_versions(),
+    )
+    fit_rmse = reproduction_rmse(policy, dataset, mifs.selected)
+    policy.training["fit_rmse"] = fit_rmse
+    t3 = time.perf_counter()
+    timings = {"mifs": t1 - t0, "hmm_bic": t2 - t1, "policy": t3 - t2, "total": t3 - t0}
+    policy.training["timings_s"] = {k: round(v, 3) for k, v in timings.items()}
+    return TrainResult(policy, mifs, bic, dataset, joint, fit_rmse, timings)
+
+
+def reproduction_rmse(policy, dataset, selected) -> dict:
+    """RMSE per output of the policy replayed on every training demonstration (inputs from the
+    recording, one reset per demonstration), with GMRa and with GMR on the same states."""
+    import dataclasses
+
+    out = {}
+    for reg in ("gmra", "gmr"):
+        p = policy if policy.regression == reg else dataclasses.replace(policy, regression=reg)
+        err = []
+        for d in dataset.demos:
+            X = np.hstack([d.wrench[:, list(selected)], d.state])
+            p.reset()
+            err.append(np.array([p.step(x) for x in X]) - d.outputs)
+        e = np.vstack(err)
+        out[reg] = dict(zip(dataset.output_names, np.sqrt((e ** 2).mean(axis=0)).round(6).tolist()))
+    return out
+
+
+def _settings_dict(s: TrainSettings) -> dict:
+    d = asdict(s)
+    d["states"] = list(s.states)
+    return d
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def parse_states(text: str) -> tuple:
+    """``"2-10"``, ``"3,5,7"`` or ``"5"`` -> a sorted tuple of state counts."""
+    try:
+        if "-" in text:
+            lo, hi = (int(v) for v in text.split("-", 1))
+            out = tuple(range(lo, hi + 1))
+        else:
+            out = tuple(sorted({int(v) for v in text.split(",")}))
+    except ValueError:
+        raise ConfigError(f"--states takes a range like 2-10 or a list like 3,5,7; got {text!r}") from None
+    if not out or out[0] < 1:
+        raise ConfigError(f"--states must name positive state counts, got {text!r}")
+    return out
+
+
+def add_arguments(p) -> None:
+    p.add_argument("sessions", nargs="+", metavar="SESSION", help="session files (.mcap) or folders of them")
+    p.add_argument("--task", default="ball-in-box", choices=["ball-in-box", "pouring"], help="task to learn")
+    p.add_argument("--out", default="policy.json", help="policy file to write (default policy.json)")
+    sel = p.add_mutually_exclusive_group()
+    sel.add_argument("--k", type=int, help="keep exactly K inputs (MIFS-U)")
+    sel.add_argument("--phi", type=float, help="keep inputs while zeta >= PHI (default 0.3 when --k is not given)")
+    p.add_argument("--states", default="2-10", help="HMM state counts for the BIC sweep (default 2-10)")
+    p.add_argument("--regression", default="gmra", choices=["gmra", "gmr"], help="regression in the policy")
+    p.add_argument("--rate-hz", type=float, default=50.0, help="learning and policy tick rate (default 50)")
+    p.add_argument("--restarts", type=int, default=2, help="EM restarts per state count (default 2)")
+    p.add_argument("--jobs", type=int, default=2, help="parallel EM runs (default 2)")
+    p.add_argument("--covar-floor", type=float, default=1e-3, help="smallest state variance, standardised units")
+    p.add_argument("--report", default=None, help="report folder (default: next to --out, <name>_report)")
+    p.add_argument("--no-report", action="store_true", help="write no report")
+    p.add_argument("--include-failed", action="store_true", help="also train on demos labelled success: false")
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    from ..cli import print_json
+    from ..dataset import DatasetConfig, load_sessions
+
+    settings = TrainSettings(k=args.k, phi=args.phi, states=parse_states(args.states), regression=args.regression,
+                             seed=args.seed, n_restarts=args.restarts, covar_floor=args.covar_floor, n_jobs=args.jobs)
+    settings.mifs_config()
+    settings.hmm_config()  # validate everything before reading sessions
+    data = load_sessions(args.sessions, DatasetConfig(task=args.task, rate_hz=args.rate_hz,
+                                                      skip_failed=not args.include_failed))
+    with _Progress(enabled=not args.json) as bar:
+        result = train(data, settings, progress=bar.update)
+    out = result.policy.save(args.out)
+    report = None
+    if not args.no_report:
+        from ..report import write_report
+
+        folder = Path(args.report) if args.report else out.with_name(out.stem + "_report")
+        report = write_report(result, folder)
+    summary = _summary(result, out, report)
+    if args.json:
+        print_json(summary)
+    else:
+        _print_summary(summary)
+    return 0
+
+
+def _summary(result, out, report) -> dict:
+    bic = result.bic
+    return {
+        "policy": str(out), "report": None if report is None else str(report),
+        "task": result.dataset.task, "demos": len(result.dataset.demos), "samples": result.dataset.n_samples,
+        "rate_hz": result.dataset.rate_hz, "skipped": result.dataset.skipped,
+        "selected": result.mifs.selected_names, "zeta": [round(z, 4) for z in result.mifs.zeta],
+        "states": bic.states, "bic": [round(b, 2) for b in bic.bic.tolist()], "best_states": bic.best.n_states,
+        "not_converged": bic.not_converged, "fit_rmse": result.fit_rmse,
+        "timings_s": {k: round(v, 3) for k, v in result.timings_s.items()},
+    }
+
+
+def _print_summary(s: dict) -> None:
+    print(f"trained {s['task']} on {s['demos']} demonstrations ({s['samples']} samples at {s['rate_hz']:g} Hz)")
+    if s["skipped"]:
+        print(f"  skipped {len(s['skipped'])}: " + "; ".join(s["skipped"][:5]))
+    print(f"  inputs (MIFS-U): {', '.join(s['selected'])}   zeta per step: {s['zeta']}")
+    print(f"  BIC chose {s['best_states']} states from {s['states'][0]}-{s['states'][-1]}")
+    if s["not_converged"]:
+        print(f"  warning: EM reached n_iter without converging for {s['not_converged']} states")
+    print(f"  policy: {s['policy']}" + (f"   report: {s['report']}" if s["report"] else ""))
+    print(f"  took {s['timings_s']['total']:.1f} s")
+
+
+class _Progress:
+    """A rich progress bar on stderr (silent when disabled or not a terminal)."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled and sys.stderr.isatty()
+        self._bar = None
+
+    def __enter__(self):
+        if self.enabled:
+            from rich.console import Console
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self._bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                                 TimeElapsedColumn(), console=Console(stderr=True), transient=True)
+            self._bar.__enter__()
+            self._tasks = {}
+        return self
+
+    def update(self, stage: str, done: int, total: int) -> None:
+        if self._bar is None:
+            return
+        label = {"mifs": "MIFS-U input selection", "hmm": "HMM EM runs (BIC sweep)"}.get(stage, stage)
+        if stage not in self._tasks:
+            self._tasks[stage] = self._bar.add_task(label, total=total)
+        self._bar.update(self._tasks[stage], completed=done, total=total)
+
+    def __exit__(self, *exc):
+        if self._bar is not None:
+            self._bar.__exit__(*exc)
+        return False

@@ -1,0 +1,256 @@
+"""Training sets from session files: per demonstration, the task's inputs and outputs at the
+learning rate (paper sections 3 and 4).
+
+- ball-in-box: candidate inputs are the external wrench ``wrench_ext`` (compensated, filtered,
+  sensor frame) ``Fx .. Tz``; outputs are the commanded joint velocities ``dq_cmd``
+  (the teacher's action) ``dq1 .. dq6``.
+- pouring: candidate inputs are the same wrench; the current joint positions ``q(t)`` are
+  always inputs too (paper footnote 5: they are left out of the MI analysis); outputs are the
+  commanded joint positions of the next tick, ``q_cmd(t + 1)``.
+
+Learning rate (``rate_hz``, default 50 Hz, also the policy's tick rate): the recorded wrench
+already went through the 7.5 Hz CLS low-pass, whose stopband (-40 dB) starts near 22 Hz; at
+50 Hz what folds back onto the task band 0-7.5 Hz comes from 42.5-57.5 Hz, attenuated by 67 dB
+or more, so plain subsampling loses nothing the task uses. Plain subsampling (the latest record
+at or before each tick of a 50 Hz grid, like a policy reading the loop's signals) is used
+rather than ``scipy.signal.decimate``: decimate's extra zero-phase filter would make the
+training data differ from what the policy sees online, where only the causal stream exists.
+Twenty times fewer samples make the BIC sweep twenty times cheaper (``docs/benchmarks.md``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ConfigError, DataError, SessionError
+
+WRENCH_NAMES = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
+JOINTS = 6
+TASKS = ("ball-in-box", "pouring")
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """``task``: ``"ball-in-box"`` or ``"pouring"``. ``rate_hz``: learning rate (> 0, at most the
+    recording rate). ``skip_failed``: leave out demonstrations labelled ``success: false``.
+    ``min_samples``: shortest usable demonstration at the learning rate."""
+
+    task: str = "ball-in-box"
+    rate_hz: float = 50.0
+    skip_failed: bool = True
+    min_samples: int = 5
+
+    def __post_init__(self):
+        if self.task not in TASKS:
+            raise ConfigError(f"unknown task {self.task!r}; choose {' or '.join(TASKS)}")
+        if not (isinstance(self.rate_hz, (int, float)) and 0 < self.rate_hz <= 1000):
+            raise ConfigError(f"rate_hz must be in (0, 1000], got {self.rate_hz!r}")
+        if not isinstance(self.min_samples, int) or self.min_samples < 2:
+            raise ConfigError(f"min_samples must be an integer >= 2, got {self.min_samples!r}")
+
+
+@dataclass
+class DemoData:
+    """One demonstration at the learning rate. ``wrench``: (T, 6) candidate inputs;
+    ``state``: (T, 6) always-on inputs (pouring: q(t)) or (T, 0); ``outputs``: (T, 6)."""
+
+    session: str
+    index: int
+    labels: dict
+    t_ns: np.ndarray
+    wrench: np.ndarray
+    state: np.ndarray
+    outputs: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t_ns)
+
+
+@dataclass
+class Scaler:
+    """Standardisation ``(v - mean) / scale`` per column; (D,) each."""
+
+    mean: np.ndarray
+    scale: np.ndarray
+
+    @classmethod
+    def fit(cls, A: np.ndarray) -> "Scaler":
+        mean = A.mean(axis=0)
+        scale = A.std(axis=0)
+        # a column that never moves (a joint the teacher never used) keeps its units
+        scale = np.where(scale > 1e-12 * np.maximum(1.0, np.abs(mean)), scale, 1.0)
+        return cls(mean, scale)
+
+    def transform(self, A):
+        return (A - self.mean) / self.scale
+
+    def inverse(self, A):
+        return A * self.scale + self.mean
+
+
+@dataclass
+class Dataset:
+    """Demonstrations of one task. ``candidate_names`` are the MIFS-U candidates (the wrench),
+    ``state_names`` the always-on inputs, ``output_names`` the outputs; ``sessions`` holds
+    ``{"path", "sha256", "demos"}`` per source file; ``skipped`` what was left out and why."""
+
+    task: str
+    rate_hz: float
+    demos: list[DemoData]
+    candidate_names: list[str]
+    state_names: list[str]
+    output_names: list[str]
+    sessions: list[dict] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+
+    @property
+    def lengths(self) -> np.ndarray:
+        return np.array([len(d) for d in self.demos])
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.lengths.sum())
+
+    def candidates(self) -> np.ndarray:
+        """(T, 6) stacked candidate inputs of all demonstrations."""
+        return np.vstack([d.wrench for d in self.demos])
+
+    def outputs(self) -> np.ndarray:
+        """(T, n_out) stacked outputs."""
+        return np.vstack([d.outputs for d in self.demos])
+
+    def inputs(self, selected) -> tuple[np.ndarray, list[str]]:
+        """(T, Dx) inputs: the selected candidates (in the given order) then the state inputs."""
+        selected = list(selected)
+        X = np.vstack([np.hstack([d.wrench[:, selected], d.state]) for d in self.demos])
+        return X, [self.candidate_names[i] for i in selected] + list(self.state_names)
+
+
+def file_sha256(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def load_sessions(paths, config: DatasetConfig = DatasetConfig()) -> Dataset:
+    """Read session files (or folders of ``*.mcap``) into a Dataset for ``config.task``.
+
+    Demonstrations of another task, incomplete ones (the recording stopped inside them), failed
+    ones (when ``skip_failed``) and ones shorter than ``min_samples`` are left out and listed in
+    ``skipped``. Raises SessionError for unreadable files and DataError when no usable
+    demonstration remains or a signal holds NaN.
+    """
+    from .session import SessionReader
+
+    files = _expand(paths)
+    demos, sessions, skipped = [], [], []
+    for path in files:
+        reader = SessionReader(path)
+        used = 0
+        for demo in reader.demos:
+            why = _skip_reason(demo, config)
+            if why is None:
+                dd = _resample(path, demo, config)
+                if len(dd) < config.min_samples:
+                    why = f"only {len(dd)} samples at {config.rate_hz:g} Hz"
+                else:
+                    demos.append(dd)
+                    used += 1
+            if why is not None:
+                skipped.append(f"{path.name} demo {demo.index}: {why}")
+        sessions.append({"path": str(path), "sha256": file_sha256(path), "demos": used})
+    if not demos:
+        detail = f" ({'; '.join(skipped[:3])})" if skipped else ""
+        raise DataError(f"no usable {config.task} demonstrations in {len(files)} session file(s){detail}")
+    return make_dataset(demos, config, sessions, skipped)
+
+
+def make_dataset(demos: list[DemoData], config: DatasetConfig, sessions=(), skipped=()) -> Dataset:
+    """A Dataset of already resampled demonstrations (see :func:`resample`)."""
+    if not demos:
+        raise DataError("a dataset needs at least one demonstration")
+    outputs = [f"dq{j + 1}" for j in range(JOINTS)] if config.task == "ball-in-box" \
+        else [f"q{j + 1}_next" for j in range(JOINTS)]
+    state = [] if config.task == "ball-in-box" else [f"q{j + 1}" for j in range(JOINTS)]
+    return Dataset(config.task, float(config.rate_hz), list(demos), list(WRENCH_NAMES), state, outputs,
+                   list(sessions), list(skipped))
+
+
+def _expand(paths) -> list[Path]:
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    files = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            found = sorted(p.glob("*.mcap"))
+            if not found:
+                raise SessionError(f"folder {p} holds no .mcap session files")
+            files.extend(found)
+        elif p.exists():
+            files.append(p)
+        else:
+            raise SessionError(f"session file {p} does not exist")
+    if not files:
+        raise ConfigError("give at least one session file or folder")
+    return files
+
+
+def _skip_reason(demo, config: DatasetConfig) -> str | None:
+    task = demo.labels.get("task")
+    if task is not None and task != config.task:
+        return f"task {task}"
+    if not demo.complete:
+        return "incomplete (no demo_end)"
+    if config.skip_failed and demo.labels.get("success") is False:
+        return "labelled success: false"
+    if len(demo) < 2:
+        return "fewer than 2 records"
+    return None
+
+
+def _resample(path: Path, demo, config: DatasetConfig) -> DemoData:
+    """The latest record at or before each tick of a ``rate_hz`` grid from the first record."""
+    return resample(path.name, demo.index, demo.labels, demo.t_ns, demo.records, config,
+                    names=demo.records.dtype.names)
+
+
+def resample(source: str, index: int, labels: dict, t_ns, signals, config: DatasetConfig, names=None) -> DemoData:
+    """One demonstration at the learning rate from 1 kHz signals.
+
+    ``t_ns`` (T,) increasing record times; ``signals`` maps ``wrench_ext``, ``dq_cmd`` (ball-in-box)
+    or ``wrench_ext``, ``q``, ``q_cmd`` (pouring) to (T, 6) arrays (a session's record array
+    works as is). Takes the latest record at or before each tick of the ``rate_hz`` grid.
+    """
+    t = np.asarray(t_ns, dtype=np.int64)
+    if t.ndim != 1 or len(t) < 2 or np.any(np.diff(t) <= 0):
+        raise DataError(f"{source} demo {index}: record times are not increasing")
+    source_hz = 1e9 / np.median(np.diff(t))
+    if config.rate_hz > source_hz * 1.001:
+        raise ConfigError(f"rate_hz {config.rate_hz:g} is above the recording rate ({source_hz:.0f} Hz)")
+    need = ("wrench_ext", "dq_cmd") if config.task == "ball-in-box" else ("wrench_ext", "q", "q_cmd")
+    names = list(signals.keys()) if names is None else list(names)
+    missing = [n for n in need if n not in names]
+    if missing:
+        raise SessionError(f"{source} has no field(s) {', '.join(missing)}; it cannot train {config.task}")
+    period_ns = int(round(1e9 / config.rate_hz))
+    grid = np.arange(t[0], t[-1] + 1, period_ns)
+    idx = np.searchsorted(t, grid, side="right") - 1
+    take = {n: np.asarray(signals[n], dtype=float)[idx] for n in need}
+    wrench = take["wrench_ext"]
+    if config.task == "ball-in-box":
+        state = np.zeros((len(idx), 0))
+        out = take["dq_cmd"]
+    else:  # pouring: inputs at t, target q_cmd at t + 1 tick
+        wrench, state, out, grid = wrench[:-1], take["q"][:-1], take["q_cmd"][1:], grid[:-1]
+    for name, a in (("wrench_ext", wrench), ("q", state), ("outputs", out)):
+        if a.ndim != 2 or a.shape[1] not in (JOINTS, 0):
+            raise DataError(f"{source} demo {index}: {name} must be (T, 6), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise DataError(f"{source} demo {index}: {name} holds NaN or inf")
+    return DemoData(source, int(index), dict(labels), grid, wrench, state, out)

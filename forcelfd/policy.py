@@ -1,0 +1,277 @@
+"""Policy files: a trained skill as one self-describing JSON file (no pickle, no code).
+
+The file holds the format name and version, the task, the regression (``gmra`` or ``gmr``),
+the tick rate, input and output names with where each input comes from (a signal of the loop
+and an index into it), the scalers, the HMM (``startprob``, ``transmat``, ``means``, ``covars``
+in standardised units, inputs first, and the state ``priors`` GMR uses), the feature
+selection, the training settings and figures, library versions, the sha256 of every session it
+was trained on, and a sha256 ``checksum`` of all of that. Loading parses JSON only, checks
+every field's type and shape, the checksum, that the covariances are positive definite and the
+probabilities sum to 1, and raises :class:`~forcelfd.errors.PolicyError` with one line saying
+what is wrong. Loading imports numpy and :mod:`forcelfd.gmr` only (never hmmlearn).
+
+At load the standardisation is folded into the model (means ``m * s + mu``, covariances
+``S C S``): conditioning commutes with affine maps, so the regression is the same and a step
+needs no scaling. :attr:`Policy.confidence` is therefore the log density of the input in its
+physical units.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import DataError, PolicyError
+from .gmr import GMR, GMRa
+
+FORMAT = "forcelfd.policy"
+FORMAT_VERSION = 1
+REGRESSIONS = ("gmra", "gmr")
+SIGNALS = ("wrench_ext", "q")
+
+
+@dataclass(eq=False)
+class Policy:
+    """A trained policy. Arrays: ``input_mean``/``input_scale`` (Dx,), ``output_mean``/
+    ``output_scale`` (Dy,), ``startprob`` (N,), ``transmat`` (N, N), ``means`` (N, D),
+    ``covars`` (N, D, D), ``priors`` (N,) with D = Dx + Dy, model in standardised units.
+    ``input_sources``: one ``[signal, index]`` per input, signal in ``wrench_ext`` or ``q``.
+
+    Use: ``p = Policy.load(path); p.reset(); y = p.step(x)`` once per tick at ``rate_hz``,
+    ``x`` (Dx,) in physical units in the order of ``input_names`` (see :meth:`inputs_from`).
+    """
+
+    task: str
+    regression: str
+    rate_hz: float
+    input_names: list[str]
+    input_sources: list[list]
+    output_names: list[str]
+    output_signal: str
+    input_mean: np.ndarray
+    input_scale: np.ndarray
+    output_mean: np.ndarray
+    output_scale: np.ndarray
+    startprob: np.ndarray
+    transmat: np.ndarray
+    means: np.ndarray
+    covars: np.ndarray
+    priors: np.ndarray
+    features: dict = field(default_factory=dict)
+    training: dict = field(default_factory=dict)
+    sessions: list = field(default_factory=list)
+    versions: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self._regressor = None
+        self._build()
+
+    # -- running -----------------------------------------------------------------------
+    def reset(self) -> None:
+        """Start an execution (GMRa: alpha back to pi)."""
+        self._regressor.reset()
+
+    def step(self, x) -> np.ndarray:
+        """Output (Dy,) in physical units for the input ``x`` (Dx,) in physical units."""
+        return self._regressor.step(x)
+
+    @property
+    def confidence(self) -> float:
+        """log p(x_t | x_1..t-1) (GMRa) or log p(x_t) (GMR) of the last input, physical units."""
+        return self._regressor.confidence
+
+    @property
+    def state_weights(self) -> np.ndarray:
+        """(N,) weights of the HMM states at the last step (GMRa: the forward variable)."""
+        return self._regressor.weights
+
+    def inputs_from(self, **signals) -> np.ndarray:
+        """The input vector from the loop's signals, e.g. ``inputs_from(wrench_ext=w, q=q)``."""
+        try:
+            return np.array([float(signals[s][i]) for s, i in self.input_sources])
+        except KeyError as err:
+            raise DataError(f"this policy needs the signal {err.args[0]!r} (inputs: {', '.join(self.input_names)})") from None
+
+    @property
+    def n_states(self) -> int:
+        return len(self.startprob)
+
+    # -- files -------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        body = {
+            "format": FORMAT, "format_version": FORMAT_VERSION,
+            "task": self.task, "regression": self.regression, "rate_hz": self.rate_hz,
+            "inputs": {"names": self.input_names, "sources": self.input_sources,
+                       "mean": self.input_mean.tolist(), "scale": self.input_scale.tolist()},
+            "outputs": {"names": self.output_names, "signal": self.output_signal,
+                        "mean": self.output_mean.tolist(), "scale": self.output_scale.tolist()},
+            "hmm": {"startprob": self.startprob.tolist(), "transmat": self.transmat.tolist(),
+                    "means": self.means.tolist(), "covars": self.covars.tolist(), "priors": self.priors.tolist()},
+            "features": self.features, "training": self.training, "sessions": self.sessions,
+            "versions": self.versions,
+        }
+        body = json.loads(json.dumps(body, default=_json_default, allow_nan=False))
+        body["checksum"] = _checksum(body)
+        return body
+
+    def save(self, path) -> Path:
+        """Write the policy (atomically: a temporary file renamed over ``path``)."""
+        path = Path(path)
+        # one top-level field per line, each value compact: readable and diffable, not huge
+        doc = self.to_dict()
+        text = "{\n" + ",\n".join(f" {json.dumps(k)}: {json.dumps(v, allow_nan=False)}" for k, v in doc.items()) + "\n}"
+        tmp = path.with_name(path.name + ".tmp")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp.write_text(text + "\n")
+            os.replace(tmp, path)
+        except OSError as err:
+            raise PolicyError(f"cannot write policy file {path}: {err.strerror}") from err
+        return path
+
+    @classmethod
+    def load(cls, path) -> "Policy":
+        """Read and check a policy file; PolicyError (one line) when it is unusable."""
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as err:
+            raise PolicyError(f"cannot read policy file {path}: {getattr(err, 'strerror', None) or err}") from err
+        try:
+            doc = json.loads(text)
+        except ValueError as err:
+            raise PolicyError(f"{path} is not valid JSON (truncated or corrupt: {err}); retrain or restore the file") from err
+        try:
+            return cls.from_dict(doc)
+        except PolicyError as err:
+            raise PolicyError(f"{path}: {err}") from err
+
+    @classmethod
+    def from_dict(cls, doc) -> "Policy":
+        if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+            raise PolicyError("not a forcelfd policy file (no 'format': 'forcelfd.policy')")
+        version = doc.get("format_version")
+        if not isinstance(version, int) or version < 1:
+            raise PolicyError(f"bad format_version {version!r}")
+        if version > FORMAT_VERSION:
+            raise PolicyError(f"policy format {version} is newer than this forcelfd reads ({FORMAT_VERSION}); upgrade forcelfd")
+        if doc.get("checksum") != _checksum({k: v for k, v in doc.items() if k != "checksum"}):
+            raise PolicyError("checksum mismatch: the file was modified or corrupted; retrain or restore it")
+        task = _typed(doc, "task", str)
+        regression = _typed(doc, "regression", str)
+        if regression not in REGRESSIONS:
+            raise PolicyError(f"unknown regression {regression!r}; this forcelfd knows {', '.join(REGRESSIONS)}")
+        rate = _typed(doc, "rate_hz", (int, float))
+        if not (0 < rate <= 1000):
+            raise PolicyError(f"rate_hz {rate} is out of range (0, 1000]")
+        inp, out, hmm = (_typed(doc, k, dict) for k in ("inputs", "outputs", "hmm"))
+        in_names, out_names = _names(inp, "inputs"), _names(out, "outputs")
+        dx, dy = len(in_names), len(out_names)
+        sources = _sources(inp, dx)
+        n = len(_typed(hmm, "startprob", list, "hmm.startprob"))
+        d = dx + dy
+        return cls(
+            task, regression, float(rate), in_names, sources, out_names, _typed(out, "signal", str, "outputs.signal"),
+            _array(inp, "mean", (dx,), "inputs"), _array(inp, "scale", (dx,), "inputs"),
+            _array(out, "mean", (dy,), "outputs"), _array(out, "scale", (dy,), "outputs"),
+            _array(hmm, "startprob", (n,), "hmm"), _array(hmm, "transmat", (n, n), "hmm"),
+            _array(hmm, "means", (n, d), "hmm"), _array(hmm, "covars", (n, d, d), "hmm"),
+            _array(hmm, "priors", (n,), "hmm"),
+            doc.get("features", {}), doc.get("training", {}), doc.get("sessions", []), doc.get("versions", {}),
+        )
+
+    # -- internals ---------------------------------------------------------------------
+    def _build(self) -> None:
+        if np.any(self.input_scale <= 0) or np.any(self.output_scale <= 0):
+            raise PolicyError("scaler scales must be positive")
+        s = np.concatenate([self.input_scale, self.output_scale])
+        m = np.concatenate([self.input_mean, self.output_mean])
+        means = self.means * s + m
+        covars = self.covars * np.outer(s, s)
+        dx = len(self.input_names)
+        in_idx, out_idx = np.arange(dx), np.arange(dx, dx + len(self.output_names))
+        try:
+            if self.regression == "gmra":
+                self._regressor = GMRa(self.startprob, self.transmat, means, covars, in_idx, out_idx)
+            else:
+                self._regressor = GMR(self.priors, means, covars, in_idx, out_idx)
+        except DataError as err:
+            raise PolicyError(f"the HMM in this policy is unusable: {err}") from err
+
+
+def library_versions() -> dict:
+    """Versions of the libraries a policy depends on (read from metadata, nothing imported)."""
+    import importlib.metadata as md
+    import platform
+
+    out = {"python": platform.python_version()}
+    for dist in ("forcelfd", "numpy", "scipy", "hmmlearn", "scikit-learn"):
+        try:
+            out[dist] = md.version(dist)
+        except md.PackageNotFoundError:
+            pass
+    return out
+
+
+def _checksum(body: dict) -> str:
+    canon = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(canon.encode()).hexdigest()
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def _typed(d: dict, key: str, types, where: str | None = None):
+    where = where or key
+    if key not in d:
+        raise PolicyError(f"field {where!r} is missing")
+    v = d[key]
+    if not isinstance(v, types) or isinstance(v, bool):
+        raise PolicyError(f"field {where!r} has the wrong type ({type(v).__name__})")
+    return v
+
+
+def _names(d: dict, where: str) -> list[str]:
+    names = _typed(d, "names", list, f"{where}.names")
+    if not names or not all(isinstance(n, str) for n in names):
+        raise PolicyError(f"field '{where}.names' must be a non-empty list of strings")
+    return names
+
+
+def _sources(d: dict, dx: int) -> list[list]:
+    src = _typed(d, "sources", list, "inputs.sources")
+    ok = len(src) == dx and all(isinstance(s, list) and len(s) == 2 and s[0] in SIGNALS
+                                and isinstance(s[1], int) and 0 <= s[1] < 6 for s in src)
+    if not ok:
+        raise PolicyError(f"field 'inputs.sources' must list one [signal, index] per input, signal in {SIGNALS}")
+    return src
+
+
+def _array(d: dict, key: str, shape: tuple, where: str) -> np.ndarray:
+    name = f"{where}.{key}"
+    if key not in d:
+        raise PolicyError(f"field {name!r} is missing")
+    try:
+        a = np.array(d[key], dtype=float)
+    except (TypeError, ValueError):
+        raise PolicyError(f"field {name!r} is not a numeric array") from None
+    if a.shape != shape:
+        raise PolicyError(f"field {name!r} has shape {a.shape}, expected {shape}")
+    if not np.all(np.isfinite(a)):
+        raise PolicyError(f"field {name!r} holds NaN or inf")
+    return a
+
+
+__all__ = ["Policy", "FORMAT", "FORMAT_VERSION", "library_versions"]
