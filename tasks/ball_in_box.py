@@ -302,10 +302,11 @@ class BallInBox(PayloadBuilder):
         R_wb, _ = self.pose_world_box(world)
         return R_wb.T @ world.data.qvel[self._ball_vadr : self._ball_vadr + 3]
 
-    def ball_outside(self, world: World) -> bool:
-        """Success: the ball centre is outside the container's outer volume."""
+    def ball_outside(self, world: World, ball_box=None) -> bool:
+        """Success: the ball centre (``ball_box``, default: computed) is outside the
+        container's outer volume."""
         c = self.config
-        p = self.ball_position_box(world)
+        p = self.ball_position_box(world) if ball_box is None else ball_box
         lx, ly, lz = c.interior_m
         t = c.wall_m
         return bool(abs(p[0]) > lx / 2 + t or abs(p[1]) > ly / 2 + t or p[2] < -t or p[2] > lz + t)

@@ -66,7 +66,8 @@ class _Recorder:
 
 def _view(world: World, task: BallInBox) -> BallInBoxView:
     R_wb, _ = task.pose_world_box(world)
-    return BallInBoxView(task.ball_position_box(world), R_wb, task.ball_outside(world))
+    ball = task.ball_position_box(world)
+    return BallInBoxView(ball, R_wb, task.ball_outside(world, ball))
 
 
 def _check(max_s: float, tail_s: float) -> None:
@@ -143,7 +144,7 @@ def control(world: World, task: BallInBox, controller, observer, arm: SimArm, st
             omega = np.asarray(controller.step(lowpass.step(acc / every)), dtype=float)
             acc[:] = 0.0
         ball = task.ball_position_box(world)
-        if task.ball_outside(world):
+        if task.ball_outside(world, ball):
             t_success = s.t_ns
             break
         q_t = np.clip(q_t + omega * dt, lo, hi)

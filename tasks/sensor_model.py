@@ -70,6 +70,10 @@ class SensorModel:
         self._drift = np.asarray(c.drift_per_s, dtype=float)
         rng = self.calibration.range_wrench if c.saturation_wrench is None else c.saturation_wrench
         self.range_wrench = np.asarray(rng, dtype=float)
+        # wrench -> gauges is linear: fold drift and noise into gauge space once.
+        self._to_gauges = self.calibration.wrench_to_gauges(np.eye(6)).T  # (6, 6), g = A @ w
+        self._drift_g = self._to_gauges @ self._drift
+        self._noise_g = self._to_gauges * self._noise_std  # columns scaled by the std per axis
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
@@ -86,13 +90,17 @@ class SensorModel:
         w = np.asarray(wrench_sensor_true, dtype=float)
         if w.shape != (6,) or not np.all(np.isfinite(w)):
             raise DataError(f"wrench_sensor_true must be 6 finite numbers, got {w!r}")
-        over = bool(np.any(np.abs(w) > self.range_wrench))
-        w = np.clip(w, -self.range_wrench, self.range_wrench)
-        w = w + self._drift * (t_ns * 1e-9) + self._noise_std * self._rng.standard_normal(6)
-        g = np.rint(self.calibration.wrench_to_gauges(w) + self._bias)
-        clipped = bool(np.any(g < GAUGE_MIN) or np.any(g > GAUGE_MAX))
-        self.saturated = over or clipped
-        return np.clip(g, GAUGE_MIN, GAUGE_MAX).astype(np.int16)
+        r = self.range_wrench
+        over = bool((np.abs(w) > r).any())
+        if over:
+            w = np.clip(w, -r, r)
+        g = self._to_gauges @ w + self._noise_g @ self._rng.standard_normal(6) + self._drift_g * (t_ns * 1e-9) + self._bias
+        g = np.rint(g)
+        if g.min() < GAUGE_MIN or g.max() > GAUGE_MAX:
+            self.saturated = True
+            return np.clip(g, GAUGE_MIN, GAUGE_MAX).astype(np.int16)
+        self.saturated = over
+        return g.astype(np.int16)
 
     def wrench(self, gauges) -> np.ndarray:
         """What a tared host reads from these gauges (bias removed, drift and noise kept)."""

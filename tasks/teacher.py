@@ -112,9 +112,8 @@ class ScriptedTeacher:
         self.speed = 1.0 + c.speed_variation * rng.uniform(-1, 1)
         self._speed_wobble = (rng.uniform(0.1, 0.4), rng.uniform(0, 2 * math.pi))
         self.rotation_scale_belief = self.teleop.rotation_scale * (1.0 + c.mapping_error * rng.uniform(-1, 1))
-        # Tremor: three sinusoids around the centre frequency per axis, random phases.
-        f0 = rng.uniform(*c.tremor_frequency_hz)
-        self._tremor_f = f0 * rng.uniform(0.85, 1.15, size=(2, 3, 3))
+        # Tremor: three sinusoids per axis at random frequencies in the band, random phases.
+        self._tremor_f = rng.uniform(*c.tremor_frequency_hz, size=(2, 3, 3))
         self._tremor_phase = rng.uniform(0, 2 * math.pi, size=(2, 3, 3))
         self._tremor_w = rng.uniform(0.5, 1.0, size=(2, 3, 3)) / 3
         self._views: collections.deque = collections.deque()
@@ -182,23 +181,25 @@ class BallInBoxView:
 
 @dataclass(frozen=True)
 class BallInBoxStrategy:
-    """Tilts (rad) and gains of the ball-in-box teacher.
+    """How the ball-in-box teacher tilts the box (rad, m, s).
 
     ``push_rad``: roll that drives the ball to the hole wall; ``hold_rad``: roll that keeps
-    it against that wall; ``pitch_max_rad``: largest pitch while rolling along the wall;
-    ``pitch_gain``: rad of pitch per m from the hole; ``pitch_damping``: rad per m/s of the
-    ball's speed along the wall; ``pitch_min_rad``: the least pitch that gets a resting ball
-    rolling (past its rolling resistance) while it is more than ``deadband_m`` from the
-    hole's centre; ``tilt_rate``: rad/s of the hand at speed 1.
+    it against that wall while it rolls along it.  Along the wall the teacher steers the
+    ball's speed: it wants ``speed_gain`` * (distance to the hole), at most ``speed_max``
+    (slowing down as the ball nears the hole), and changes the pitch by ``pitch_i`` rad/s
+    per m/s of speed error plus ``pitch_p`` rad per m/s, starting from ``pitch_start_rad``
+    (what it knows a resting ball needs), never beyond ``pitch_max_rad``.  ``tilt_rate``:
+    rad/s of the hand at speed 1.
     """
 
     push_rad: float = 0.07
-    hold_rad: float = 0.05
-    pitch_max_rad: float = 0.05
-    pitch_gain: float = 0.8
-    pitch_damping: float = 0.35
-    pitch_min_rad: float = 0.025
-    deadband_m: float = 0.003
+    hold_rad: float = 0.035
+    pitch_start_rad: float = 0.03
+    pitch_max_rad: float = 0.08
+    speed_gain: float = 2.0
+    speed_max: float = 0.06
+    pitch_i: float = 0.6
+    pitch_p: float = 0.3
     tilt_rate: float = 0.25
 
 
@@ -226,26 +227,31 @@ class BallInBoxTeacher(ScriptedTeacher):
         self.phase = "wait"
         self._last_y = None
         self._vy = 0.0
+        self._pitch = 0.0
         self._t_prev = None
 
-    def _desired(self, seen: BallInBoxView) -> np.ndarray:
+    def _desired(self, seen: BallInBoxView, dt_s: float) -> np.ndarray:
         s = self.strategy
         x, y = float(seen.ball_box[0]), float(seen.ball_box[1])
-        if self._last_y is not None:
-            self._vy += 0.05 * ((y - self._last_y) / 1e-3 - self._vy)  # the eye's speed estimate is smooth
+        if self._last_y is not None and dt_s > 0:
+            self._vy += min(1.0, dt_s / 0.02) * ((y - self._last_y) / dt_s - self._vy)  # the eye smooths
         self._last_y = y
         if seen.ball_out:
             self.phase = "done"
             return np.zeros(2)
         margin = 0.014 if self.phase == "along_wall" else 0.008  # hysteresis
-        self.phase = "along_wall" if x > self.wall_x_m - margin else "to_wall"
-        if self.phase == "to_wall":
-            return np.array([0.0, s.push_rad])
+        at_wall = x > self.wall_x_m - margin
         err = y - self.hole_y_m
-        theta = s.pitch_gain * err + s.pitch_damping * self._vy
-        if abs(err) > s.deadband_m:
-            theta += math.copysign(s.pitch_min_rad, err)
-        return np.array([float(np.clip(theta, -s.pitch_max_rad, s.pitch_max_rad)), s.hold_rad])
+        if not at_wall:
+            self.phase = "to_wall"
+            return np.array([0.0, s.push_rad])
+        if self.phase != "along_wall":
+            self.phase = "along_wall"
+            self._pitch = math.copysign(s.pitch_start_rad, err)
+        v_want = -float(np.clip(s.speed_gain * err, -s.speed_max, s.speed_max))
+        self._pitch = float(np.clip(self._pitch + s.pitch_i * (self._vy - v_want) * dt_s, -s.pitch_max_rad, s.pitch_max_rad))
+        theta = float(np.clip(self._pitch + s.pitch_p * (self._vy - v_want), -s.pitch_max_rad, s.pitch_max_rad))
+        return np.array([theta, s.hold_rad])
 
     def step(self, t_ns: int, view: BallInBoxView) -> HandleCommand:
         """One 1 ms tick: look (delayed), decide the tilt, move the hand towards it."""
@@ -253,7 +259,7 @@ class BallInBoxTeacher(ScriptedTeacher):
         dt_s = 1e-3 if self._t_prev is None else (t_ns - self._t_prev) * 1e-9
         self._t_prev = t_ns
         if seen is not None:
-            target = self._desired(seen)
+            target = self._desired(seen, dt_s)
             rate = self.strategy.tilt_rate * self.speed_at(t_ns * 1e-9) * dt_s
             self.tilt += np.clip(target - self.tilt, -rate, rate)
         theta, phi = self.tilt

@@ -470,8 +470,10 @@ class World:
 
     # -- state ----------------------------------------------------------------------
     def reset(self, q0=None, seed: int | None = 0) -> None:
-        """Arm at ``q0`` (default home) at rest, servo targets ``q0``, the mount at its static
-        equilibrium, then the payload's free bodies (``PayloadBuilder.reset``); time 0."""
+        """Arm at ``q0`` (default home) at rest, servo targets ``q0``, the arm and the mount
+        at their static equilibrium with the payload's free bodies placed
+        (``PayloadBuilder.reset``).  The world is then one step in: :attr:`sample` is the
+        reading at t = 0 and :attr:`time_ns` is one step."""
         q0 = np.asarray(self.config.q_home if q0 is None else q0, dtype=float)
         self._check_q(q0, "q0")
         m, d = self.model, self.data
@@ -483,9 +485,8 @@ class World:
         mujoco.mj_kinematics(m, d)
         self.payload.reset(self, np.random.default_rng(seed))
         self._settle(q0)
-        mujoco.mj_forward(m, d)
         self.t_ns = 0
-        self._keep_pre_step()
+        self.step()  # the t = 0 reading; from here on every step adds one reading 1 ms later
 
     def _settle(self, q_target: np.ndarray) -> None:
         """Static equilibrium at rest by fixed-point iteration (the loads change little with

@@ -102,7 +102,7 @@ def test_step_is_one_ms_and_ddq_is_what_was_integrated(compliant):
         assert s.t_ns == t_before and world.time_ns == t_before + 1_000_000
         assert np.array_equal(s.dq, dq_before)
         assert np.abs(world.dq - (s.dq + 1e-3 * s.ddq)).max() < 1e-12
-    assert world.data.time == pytest.approx(0.3, abs=1e-12)
+    assert world.data.time == pytest.approx(0.301, abs=1e-12)  # reset is one step in
 
 
 def test_servos_track_a_smooth_target(rigid):
