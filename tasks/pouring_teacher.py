@@ -1,0 +1,225 @@
+"""The pouring teacher and a physics-only pouring demonstration harness.
+
+:class:`PouringTeacher` is the paper's pouring demonstration done by a scripted person:
+tilt the bottle (joint q6, about the tool axis) until a drink has left it, then return to
+the start pose.  It shares :class:`~forcelfd.tasks.teacher.ScriptedTeacher`'s reaction
+delay, tremor, speed variation and rough knowledge of the mapping.  What it watches is a
+:class:`~forcelfd.tasks.pouring.PouringView` (fluid out of the bottle, the fluid's headroom
+below the lip, the tilt), seen one reaction delay late, so it has to anticipate as a person
+does:
+
+* approach: tilt quickly while the fluid is far below the lip, slowing as it nears it;
+* pour: keep tilting slowly while the flow it sees is below its target flow, hold when at
+  or above it, tilt back a little when well above it;
+* return: once what it has seen leave the bottle plus the flow it sees times its
+  anticipation time reaches the drink (the fluid already in the air, what the neck still
+  lets out while the bottle comes back, and its own delay), tilt back to the start pose.
+
+:func:`demonstrate` runs one drink: teacher -> ``forcelfd.teleop.TeleopMapping`` ->
+:class:`~forcelfd.tasks.world.SimArm` -> the world, recording every tick.  The 1 kHz loop
+with the CAN devices comes with issue 5 (``forcelfd.loop``); it drives the same objects.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from forcelfd.errors import ConfigError
+from .pouring import PouringTask, PouringView
+from .teacher import HandleCommand, ScriptedTeacher, TeacherConfig
+from .world import SimArm
+
+
+@dataclass(frozen=True)
+class PouringStrategy:
+    """Rates (rad/s at speed 1), flows and times of the pouring teacher.
+
+    ``approach_rate``: tilt rate while the fluid is more than ``slow_headroom_m`` below the
+    lip; below that it slows in proportion, to no less than ``pour_rate``.
+    ``pour_rate``: tilt rate while the seen flow is below ``target_flow_ml_s``; above
+    ``1.5 x`` the target it tilts back at that rate.  ``flow_time_s``: time constant of the
+    eye's flow estimate.  ``anticipation_s``: (min, max) drawn per demonstration, see the
+    module docstring; ``drink_ml``: the drink.  ``return_rate``: tilt rate back to the start.
+    ``max_tilt_rad``: the most it tilts (the bottle upside down is pi).
+    """
+
+    approach_rate: float = 0.8
+    slow_headroom_m: float = 0.03
+    pour_rate: float = 0.12
+    target_flow_ml_s: float = 60.0
+    flow_time_s: float = 0.12
+    anticipation_s: tuple = (0.33, 0.39)
+    drink_ml: float = 100.0
+    return_rate: float = 1.2
+    max_tilt_rad: float = 2.9
+
+    def __post_init__(self):
+        for name in ("approach_rate", "slow_headroom_m", "pour_rate", "target_flow_ml_s", "flow_time_s",
+                     "drink_ml", "return_rate", "max_tilt_rad"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"PouringStrategy.{name} must be a finite number > 0, got {v!r}")
+        a, b = (float(x) for x in self.anticipation_s)
+        if not (0 <= a <= b <= 5):
+            raise ConfigError(f"PouringStrategy.anticipation_s must be (min, max) within [0, 5] s, got {self.anticipation_s!r}")
+        if self.max_tilt_rad >= math.pi:
+            raise ConfigError(f"PouringStrategy.max_tilt_rad must be below pi, got {self.max_tilt_rad}")
+
+
+class PouringTeacher(ScriptedTeacher):
+    """Tilt until a drink has left the bottle, then return (see the module docstring).
+
+    ``axis_world`` (3,): the world axis the tilt turns about (the tool axis at the start
+    pose; q6's axis), so the handle's rotation vector is ``tilt * axis_world``.
+    """
+
+    def __init__(self, config: TeacherConfig | None = None, teleop=None,
+                 strategy: PouringStrategy | None = None, axis_world=(0.0, 1.0, 0.0)):
+        self.strategy = strategy or PouringStrategy()
+        axis = np.asarray(axis_world, dtype=float)
+        if axis.shape != (3,) or not np.all(np.isfinite(axis)) or np.linalg.norm(axis) < 1e-9:
+            raise ConfigError(f"axis_world must be a non-zero 3-vector, got {axis_world!r}")
+        self.axis_world = axis / np.linalg.norm(axis)
+        super().__init__(config, teleop)
+
+    def reset_task(self) -> None:
+        s = self.strategy
+        self.anticipation_s = float(self.rng.uniform(*s.anticipation_s))
+        self.tilt = 0.0
+        self.phase = "approach"
+        self.flow_ml_s = 0.0
+        self._last_seen: tuple | None = None  # (t_ns of the view, left_ml)
+        self._t_prev: int | None = None
+
+    def _update_flow(self, t_view_ns: int, left_ml: float) -> None:
+        if self._last_seen is not None and t_view_ns > self._last_seen[0]:
+            dt = (t_view_ns - self._last_seen[0]) * 1e-9
+            rate = (left_ml - self._last_seen[1]) / dt
+            a = min(1.0, dt / self.strategy.flow_time_s)
+            self.flow_ml_s += a * (rate - self.flow_ml_s)
+        self._last_seen = (t_view_ns, left_ml)
+
+    def _rate(self, seen: PouringView) -> float:
+        """Signed tilt rate (rad/s at speed 1) the teacher wants now."""
+        s = self.strategy
+        if self.phase == "approach" and seen.left_ml > 0:
+            self.phase = "pour"
+        if self.phase in ("approach", "pour"):
+            if seen.left_ml + self.flow_ml_s * self.anticipation_s >= s.drink_ml or self.tilt >= s.max_tilt_rad:
+                self.phase = "return"
+        if self.phase == "approach":
+            near = max(0.0, min(1.0, seen.headroom_m / s.slow_headroom_m))
+            return s.pour_rate + (s.approach_rate - s.pour_rate) * near
+        if self.phase == "pour":
+            if self.flow_ml_s > 1.5 * s.target_flow_ml_s:
+                return -s.pour_rate
+            return s.pour_rate if self.flow_ml_s < s.target_flow_ml_s else 0.0
+        return -s.return_rate
+
+    def step(self, t_ns: int, view) -> HandleCommand:
+        """One tick: ``view`` is ``(t_view_ns, PouringView)``, what is visible now and when it
+        was taken (the eye samples more slowly than the 1 kHz loop)."""
+        seen = self.observe(t_ns, view)
+        dt_s = 1e-3 if self._t_prev is None else (t_ns - self._t_prev) * 1e-9
+        self._t_prev = t_ns
+        if seen is not None and t_ns * 1e-9 >= self.config.engage_after_s:
+            t_view, v = seen
+            self._update_flow(t_view, v.left_ml)
+            rate = self._rate(v) * self.speed_at(t_ns * 1e-9)
+            self.tilt = min(max(self.tilt + rate * dt_s, 0.0), self.strategy.max_tilt_rad)
+            if self.phase == "return" and self.tilt == 0.0:
+                self.phase = "done"
+        return self.handle(t_ns, self.tilt * self.axis_world)
+
+
+@dataclass
+class PourRecord:
+    """One drink, sampled every tick.
+
+    ``t_ns`` (T,); ``q``, ``dq``, ``q_cmd`` (T, 6) rad, rad/s, rad; ``wrench_sensor`` (T, 6)
+    N, N m (true, no sensor model); ``left_ml``, ``poured_ml`` (T,) as the scene is at that
+    tick; ``tilt_cmd`` (T,) the teacher's tilt, rad.  Summary: ``fill_before_ml``,
+    ``fill_after_ml``, ``poured_ml``, ``spilled_ml`` after the fluid has come to rest;
+    ``returned``: the teacher finished its return within the time limit.
+    """
+
+    t_ns: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    q_cmd: np.ndarray
+    wrench_sensor: np.ndarray
+    left_ml: np.ndarray
+    poured_ml: np.ndarray
+    tilt_cmd: np.ndarray
+    fill_before_ml: float
+    fill_after_ml: float
+    poured_ml_final: float
+    spilled_ml: float
+    returned: bool
+    extra: dict = field(default_factory=dict)
+
+
+def demonstrate(task: PouringTask, teacher: PouringTeacher, mapping, arm: SimArm, seed: int = 0,
+                max_s: float = 20.0, tail_s: float = 0.6, view_every: int = 10, record: bool = True) -> PourRecord:
+    """One drink from the bottle's current state: teacher -> TeleopMapping -> SimArm -> world.
+
+    The world is not reset (consecutive drinks keep their fluid: call ``task.reset`` for a
+    new bottle and ``task.new_glass`` between drinks).  ``seed`` seeds the teacher's
+    demonstration.  The eye takes a new view every ``view_every`` ticks.  The episode ends
+    ``tail_s`` after the teacher's return, once no fluid is in the air, or at ``max_s``.
+    Time restarts at 0 for the teacher; the record's ``t_ns`` is the world's time.
+    """
+    if not (0 < max_s <= 600) or not (0 <= tail_s <= 10) or not (isinstance(view_every, int) and view_every >= 1):
+        raise ConfigError(f"max_s must be in (0, 600], tail_s in [0, 10], view_every >= 1; got {max_s}, {tail_s}, {view_every}")
+    world = task.world
+    teacher.reset(seed)
+    mapping.reset(world.sample.q)
+    fill_before = task.fill_ml
+    dt_ns = world.timestep_ns
+    n_max = int(round(max_s * 1e9 / dt_ns))
+    t0 = world.time_ns
+    rows = _Rows(n_max if record else 0)
+    t_done = None
+    view = None
+    for k in range(n_max):
+        s = world.sample
+        t = s.t_ns - t0
+        if k % view_every == 0:
+            view = (t, task.view())
+        if teacher.phase == "done" and t_done is None:
+            t_done = t
+        if t_done is not None and t - t_done >= tail_s * 1e9 and task.levels().counts[3] == 0:
+            break
+        cmd = mapping.step(teacher.step(t, view), arm.read().q)
+        q_cmd = arm.command(cmd.q_target)
+        rows.put(s, q_cmd, view[1], teacher.tilt)
+        world.step()
+    lv = task.levels()
+    return rows.done(fill_before, lv.fill_ml, lv.poured_ml, lv.spilled_ml, t_done is not None)
+
+
+class _Rows:
+    def __init__(self, n: int):
+        self.n, self.i = n, 0
+        self.t = np.zeros(n, dtype=np.int64)
+        self.m = {k: np.zeros((n, 6)) for k in ("q", "dq", "q_cmd", "wrench_sensor")}
+        self.v = {k: np.zeros(n) for k in ("left_ml", "poured_ml", "tilt_cmd")}
+
+    def put(self, s, q_cmd, view: PouringView, tilt: float) -> None:
+        i = self.i
+        if i >= self.n:
+            return
+        self.t[i] = s.t_ns
+        self.m["q"][i], self.m["dq"][i], self.m["q_cmd"][i], self.m["wrench_sensor"][i] = s.q, s.dq, q_cmd, s.wrench_sensor
+        self.v["left_ml"][i], self.v["poured_ml"][i], self.v["tilt_cmd"][i] = view.left_ml, view.poured_ml, tilt
+        self.i = i + 1
+
+    def done(self, fill_before, fill_after, poured, spilled, returned) -> PourRecord:
+        n = self.i
+        return PourRecord(self.t[:n], *(self.m[k][:n] for k in ("q", "dq", "q_cmd", "wrench_sensor")),
+                          *(self.v[k][:n] for k in ("left_ml", "poured_ml", "tilt_cmd")),
+                          fill_before_ml=fill_before, fill_after_ml=fill_after, poured_ml_final=poured,
+                          spilled_ml=spilled, returned=returned)
