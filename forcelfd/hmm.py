@@ -80,7 +80,8 @@ class HMMFit:
     """One fitted model. ``model``: the hmmlearn GaussianHMM; ``log_likelihood``: log p(X);
     ``converged``: the last EM gain was below tol (False: stopped at n_iter);
     ``restarts``: (seed, log-likelihood after the short run, None if it failed) of every start;
-    ``history``: log-likelihood per EM iteration of the kept run; ``fit_s`` / ``cpu_s``: wall and CPU seconds of all its runs."""
+    ``history``: log-likelihood per EM iteration of the kept run; ``fit_s`` / ``cpu_s``: wall
+    and CPU seconds of all its runs."""
 
     n_states: int
     model: object
@@ -121,8 +122,7 @@ class BICResult:
     def to_dict(self) -> dict:
         return {"states": self.states, "bic": self.bic.tolist(), "log_likelihood": self.log_likelihood.tolist(),
                 "n_params": self.n_params, "best": self.best.n_states,
-                "converged": [f.converged for f in self.fits], "n_iter": [f.n_iter for f in self.fits],
-                "fit_s": [round(f.fit_s, 3) for f in self.fits], "cpu_s": [round(f.cpu_s, 3) for f in self.fits]}
+                "converged": [f.converged for f in self.fits], "n_iter": [f.n_iter for f in self.fits]}
 
 
 def n_free_parameters(n_states: int, n_features: int) -> int:

@@ -62,12 +62,13 @@ def _teach_one(rng, pos, fs_hz, speed, max_s=30.0):
     phase, hold, n_max = 0, 0, int(max_s * fs_hz)
     rows_w, rows_d = [], []
     for _ in range(n_max):
+        # the teacher reacts to where the ball is: tilt targets are smooth in its position
         if phase == 0:  # tilt about y until the ball rests on the +x wall
-            goal6, goal5 = tilt, 0.0
+            goal6, goal5 = tilt * min(max((_HALF - px) / 0.03, 0.3), 1.0), 0.0
             if px >= _HALF - 1e-3:
                 phase = 1
         elif phase == 1:  # keep it on the wall, tilt about x to roll it to the hole
-            goal6, goal5 = 0.3 * tilt, math.copysign(tilt, py)
+            goal6, goal5 = 0.3 * tilt, tilt * min(max(py / 0.03, -1.0), 1.0)
             if abs(py) <= 0.005:
                 phase = 2
         else:  # level the box while the ball drops out
@@ -130,10 +131,11 @@ def bench_training(seed: int, quick: bool) -> dict:
 
     slow, fast_1k, source = _datasets(seed, quick)
     settings = TrainSettings(seed=seed, states=tuple(range(2, 7 if quick else 11)))
+    cfg = settings.hmm
     res = train(slow, settings)
     out = {"source": source, "demos": len(slow.demos), "samples_50hz": slow.n_samples,
-           "samples_1khz": fast_1k.n_samples, "states": list(settings.states), "restarts": settings.n_restarts,
-           "n_jobs": settings.n_jobs, "selected": res.mifs.selected_names, "best_states": res.bic.best.n_states,
+           "samples_1khz": fast_1k.n_samples, "states": list(settings.states), "restarts": cfg.n_restarts,
+           "probe_iter": cfg.probe_iter, "n_jobs": cfg.n_jobs, "selected": res.mifs.selected_names, "best_states": res.bic.best.n_states,
            "em_iterations": [f.n_iter for f in res.bic.fits], "not_converged": res.bic.not_converged,
            "train_50hz_s": round(res.timings_s["mifs"] + res.timings_s["hmm_bic"], 3),
            "train_50hz_em_cpu_s": round(sum(f.cpu_s for f in res.bic.fits), 3),

@@ -19,42 +19,35 @@ from ..errors import ConfigError
 HELP = "learn: select inputs (MIFS-U), fit an HMM (BIC), write a GMRa policy"
 
 
+def _default_mifs():
+    from ..mifs import MIFSConfig
+
+    return MIFSConfig(phi=0.3)
+
+
+def _default_hmm():
+    from ..hmm import HMMConfig
+
+    return HMMConfig(n_jobs=2)
+
+
 @dataclass(frozen=True)
 class TrainSettings:
-    """What ``train`` does. ``k``/``phi``: MIFS-U stopping (phi = 0.3 when neither is given);
-    ``states``: HMM sizes for the BIC sweep; ``regression``: ``gmra`` or ``gmr`` in the policy;
-    ``bins``/``strategy``: histogram MI; remaining fields: :class:`forcelfd.hmm.HMMConfig`."""
+    """What ``train`` does: ``mifs`` (:class:`forcelfd.mifs.MIFSConfig`, default phi = 0.3),
+    ``hmm`` (:class:`forcelfd.hmm.HMMConfig`), ``states`` for the BIC sweep, ``regression``
+    (``gmra`` or ``gmr``) in the policy, and the ``seed``."""
 
-    k: int | None = None
-    phi: float | None = None
+    mifs: object = field(default_factory=_default_mifs)
+    hmm: object = field(default_factory=_default_hmm)
     states: tuple = tuple(range(2, 11))
     regression: str = "gmra"
-    bins: int | str = "sturges"
-    strategy: str = "quantile"
     seed: int = 0
-    n_restarts: int = 2
-    n_iter: int = 100
-    tol: float = 1e-4
-    covar_floor: float = 1e-3
-    n_jobs: int = 2
 
     def __post_init__(self):
         if self.regression not in ("gmra", "gmr"):
             raise ConfigError(f"regression must be gmra or gmr, got {self.regression!r}")
         if not self.states or min(self.states) < 1:
             raise ConfigError(f"states must be positive counts, got {self.states!r}")
-
-    def mifs_config(self):
-        from ..mifs import MIFSConfig
-
-        phi = 0.3 if self.k is None and self.phi is None else self.phi
-        return MIFSConfig(k=self.k, phi=phi, bins=self.bins, strategy=self.strategy)
-
-    def hmm_config(self):
-        from ..hmm import HMMConfig
-
-        return HMMConfig(n_restarts=self.n_restarts, n_iter=self.n_iter, tol=self.tol,
-                         covar_floor=self.covar_floor, n_jobs=self.n_jobs)
 
 
 @dataclass
@@ -83,7 +76,7 @@ def train(dataset, settings: TrainSettings = TrainSettings(), progress=None) -> 
     say = progress or (lambda *a: None)
     t0 = time.perf_counter()
     Y = dataset.outputs()
-    mifs = select_inputs(dataset.candidates(), Y, settings.mifs_config(),
+    mifs = select_inputs(dataset.candidates(), Y, settings.mifs,
                          dataset.candidate_names, dataset.output_names)
     t1 = time.perf_counter()
     say("mifs", 1, 1)
@@ -92,7 +85,7 @@ def train(dataset, settings: TrainSettings = TrainSettings(), progress=None) -> 
     scaler = Scaler.fit(joint)
     Z = scaler.transform(joint)
     lengths = dataset.lengths
-    bic = select_by_bic(Z, lengths, settings.states, settings.hmm_config(), settings.seed,
+    bic = select_by_bic(Z, lengths, settings.states, settings.hmm, settings.seed,
                         progress=lambda done, total, n: say("hmm", done, total))
     t2 = time.perf_counter()
     best = bic.best
@@ -116,8 +109,8 @@ def train(dataset, settings: TrainSettings = TrainSettings(), progress=None) -> 
     fit_rmse = reproduction_rmse(policy, dataset, mifs.selected)
     policy.training["fit_rmse"] = fit_rmse
     t3 = time.perf_counter()
+    # timings stay out of the policy file: the same sessions and seed give the same bytes
     timings = {"mifs": t1 - t0, "hmm_bic": t2 - t1, "policy": t3 - t2, "total": t3 - t0}
-    policy.training["timings_s"] = {k: round(v, 3) for k, v in timings.items()}
     return TrainResult(policy, mifs, bic, dataset, joint, fit_rmse, timings)
 
 
@@ -140,9 +133,8 @@ def reproduction_rmse(policy, dataset, selected) -> dict:
 
 
 def _settings_dict(s: TrainSettings) -> dict:
-    d = asdict(s)
-    d["states"] = list(s.states)
-    return d
+    return {"mifs": asdict(s.mifs), "hmm": asdict(s.hmm), "states": list(s.states),
+            "regression": s.regression, "seed": s.seed}
 
 
 # --------------------------------------------------------------------------- CLI
@@ -187,10 +179,14 @@ def run(args) -> int:
     from ..cli import print_json
     from ..dataset import DatasetConfig, load_sessions
 
-    settings = TrainSettings(k=args.k, phi=args.phi, states=parse_states(args.states), regression=args.regression,
-                             seed=args.seed, n_restarts=args.restarts, covar_floor=args.covar_floor, n_jobs=args.jobs)
-    settings.mifs_config()
-    settings.hmm_config()  # validate everything before reading sessions
+    from ..hmm import HMMConfig
+    from ..mifs import MIFSConfig
+
+    # everything is validated before any session is read
+    settings = TrainSettings(
+        mifs=MIFSConfig(k=args.k, phi=0.3 if args.k is None and args.phi is None else args.phi),
+        hmm=HMMConfig(n_restarts=args.restarts, covar_floor=args.covar_floor, n_jobs=args.jobs),
+        states=parse_states(args.states), regression=args.regression, seed=args.seed)
     data = load_sessions(args.sessions, DatasetConfig(task=args.task, rate_hz=args.rate_hz,
                                                       skip_failed=not args.include_failed))
     with _Progress(enabled=not args.json) as bar:

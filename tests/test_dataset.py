@@ -1,0 +1,128 @@
+"""Training sets from real session files written by SessionWriter."""
+
+import hashlib
+
+import numpy as np
+import pytest
+
+from forcelfd.dataset import DatasetConfig, Scaler, load_sessions
+from forcelfd.errors import ConfigError, DataError, SessionError
+from forcelfd.session import SessionWriter, new_record
+
+MS = 1_000_000
+
+
+def _write(path, demos, drop=(), nan_at=None, period_ns=MS):
+    """demos: [(index, n_records, start_labels, end_labels or None)], back to back at 1 kHz.
+    Every signal encodes its record number r so the test can tell which record was taken:
+    wrench_ext = r + k/10, dq_cmd = -r, q = 2 r, q_cmd = 3 r."""
+    total = sum(d[1] for d in demos)
+    recs = new_record(total)
+    r = np.arange(total, dtype=float)
+    recs["t_ns"] = np.arange(total) * period_ns
+    recs["wrench_ext"] = r[:, None] + np.arange(6) / 10
+    recs["dq_cmd"] = -r[:, None]
+    recs["q"] = 2 * r[:, None]
+    recs["q_cmd"] = 3 * r[:, None]
+    if nan_at is not None:
+        recs["wrench_ext"][nan_at, 2] = np.nan
+    w = SessionWriter(path, block=True)
+    start = 0
+    for idx, n, labels, end in demos:
+        recs["demo"][start:start + n] = idx
+        w.event("demo_start", t_ns=int(recs["t_ns"][start]), demo=idx, **labels)
+        for i in range(start, start + n):
+            if i not in drop:
+                w.put(recs[i])
+        if end is not None:
+            w.event("demo_end", t_ns=int(recs["t_ns"][start + n - 1]), demo=idx, **end)
+        start += n
+    w.close()
+    return path
+
+
+@pytest.fixture
+def session(tmp_path):
+    demos = [
+        (0, 1000, {"task": "ball-in-box", "initial_position": 3}, {"success": True}),
+        (1, 400, {"task": "ball-in-box", "initial_position": 4}, {"success": False}),
+        (2, 600, {"task": "pouring", "fill_level": 1.0}, {"success": True}),
+        (3, 300, {"task": "ball-in-box", "initial_position": 5}, None),  # recording stopped inside it
+        (4, 500, {"task": "ball-in-box", "initial_position": 6}, {"success": True}),
+    ]
+    # cycle 500 of demo 0 was skipped by the loop (an overrun)
+    return _write(tmp_path / "a.mcap", demos, drop={500})
+
+
+def test_ball_in_box_at_50_hz_takes_the_latest_record_of_each_tick(session):
+    ds = load_sessions([session], DatasetConfig(task="ball-in-box", rate_hz=50.0))
+    assert [d.index for d in ds.demos] == [0, 4]
+    assert list(ds.lengths) == [50, 25]  # 1000 ms and 500 ms of records at 20 ms ticks
+    d0 = ds.demos[0]
+    ticks = np.arange(50) * 20
+    expected = np.where(ticks == 500, 499, ticks)  # no record at 500 ms: the one before it
+    assert np.array_equal(d0.wrench[:, 0], expected)
+    assert np.allclose(d0.wrench[:, 5] - d0.wrench[:, 0], 0.5)
+    assert np.array_equal(d0.outputs[:, 3], -expected)
+    assert np.array_equal(d0.t_ns, ticks * MS)
+    assert d0.state.shape == (50, 0) and d0.labels["initial_position"] == 3
+    assert ds.candidate_names == ["Fx", "Fy", "Fz", "Tx", "Ty", "Tz"]
+    assert ds.output_names == [f"dq{j}" for j in range(1, 7)]
+    assert ds.skipped == ["a.mcap demo 1: labelled success: false", "a.mcap demo 2: task pouring",
+                          "a.mcap demo 3: incomplete (no demo_end)"]
+    assert ds.sessions == [{"path": str(session), "sha256": hashlib.sha256(session.read_bytes()).hexdigest(),
+                            "demos": 2}]
+
+
+def test_failed_demos_can_be_kept(session):
+    ds = load_sessions(session, DatasetConfig(rate_hz=50.0, skip_failed=False))
+    assert [d.index for d in ds.demos] == [0, 1, 4]
+
+
+def test_pouring_pairs_inputs_at_t_with_the_command_of_the_next_tick(session):
+    ds = load_sessions(session, DatasetConfig(task="pouring", rate_hz=25.0))
+    (d,) = ds.demos
+    # demo 2 holds records 1400-1999: 15 ticks of 40 ms, the last one has no "next"
+    assert len(d) == 14
+    r = 1400 + np.arange(14) * 40
+    assert np.array_equal(d.state[:, 0], 2 * r)          # q(t)
+    assert np.array_equal(d.outputs[:, 0], 3 * (r + 40))  # q_cmd(t + 1 tick)
+    assert np.array_equal(d.wrench[:, 0], r)
+    X, names = ds.inputs([3, 5])
+    assert names == ["Tx", "Tz", "q1", "q2", "q3", "q4", "q5", "q6"]
+    assert X.shape == (14, 8) and np.allclose(X[:, 0], r + 0.3)
+
+
+def test_scaler_standardises_and_inverts(rng):
+    A = rng.normal([1, -2, 5], [0.1, 3, 0.0], size=(500, 3))
+    sc = Scaler.fit(A)
+    Z = sc.transform(A)
+    assert np.allclose(Z[:, :2].mean(axis=0), 0, atol=1e-12) and np.allclose(Z[:, :2].std(axis=0), 1)
+    assert sc.scale[2] == 1.0  # a constant column keeps its units
+    assert np.allclose(sc.inverse(Z), A)
+
+
+def test_folders_are_expanded(tmp_path, session):
+    _write(tmp_path / "b.mcap", [(0, 300, {"task": "ball-in-box"}, {"success": True})])
+    ds = load_sessions(tmp_path, DatasetConfig(rate_hz=50.0))
+    assert [s["path"].rsplit("/", 1)[-1] for s in ds.sessions] == ["a.mcap", "b.mcap"]
+    assert len(ds.demos) == 3
+
+
+def test_bad_sessions_and_settings(tmp_path, session):
+    slow = _write(tmp_path / "slow.mcap", [(0, 100, {"task": "ball-in-box"}, {"success": True})], period_ns=10 * MS)
+    with pytest.raises(ConfigError, match=r"rate_hz 200 is above the recording rate \(100 Hz\)"):
+        load_sessions(slow, DatasetConfig(rate_hz=200.0))
+    with pytest.raises(SessionError, match="does not exist"):
+        load_sessions(tmp_path / "missing.mcap")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SessionError, match="no .mcap"):
+        load_sessions(tmp_path / "empty")
+    bad = _write(tmp_path / "nan.mcap", [(0, 200, {"task": "ball-in-box"}, {"success": True})], nan_at=100)
+    with pytest.raises(DataError, match="nan.mcap demo 0: wrench_ext holds NaN"):
+        load_sessions(bad)
+    only_pouring = _write(tmp_path / "p.mcap", [(0, 200, {"task": "pouring"}, {"success": True})])
+    with pytest.raises(DataError, match="no usable ball-in-box demonstrations"):
+        load_sessions(only_pouring)
+    with pytest.raises(ConfigError, match="unknown task"):
+        DatasetConfig(task="juggling")

@@ -1,0 +1,116 @@
+"""Policy files: round trip, the folded scaling against an explicit one, and bad files."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from forcelfd.errors import DataError, PolicyError
+from forcelfd.gmr import GMR, GMRa
+from forcelfd.policy import FORMAT_VERSION, Policy, _checksum
+
+
+def _policy(rng, regression="gmra") -> Policy:
+    n, dx, dy = 4, 3, 6
+    d = dx + dy
+    a = rng.standard_normal((n, d, d))
+    return Policy(
+        task="ball-in-box", regression=regression, rate_hz=50.0,
+        input_names=["Tx", "Ty", "Fx"], input_sources=[["wrench_ext", 3], ["wrench_ext", 4], ["wrench_ext", 0]],
+        output_names=[f"dq{j + 1}" for j in range(dy)], output_signal="dq_cmd",
+        input_mean=np.array([0.1, -0.2, 1.5]), input_scale=np.array([0.05, 0.08, 2.0]),
+        output_mean=rng.normal(0, 0.01, dy), output_scale=rng.uniform(0.01, 0.1, dy),
+        startprob=rng.dirichlet(np.ones(n)), transmat=rng.dirichlet(np.ones(n), size=n),
+        means=rng.standard_normal((n, d)), covars=np.array([x @ x.T / d + 0.2 * np.eye(d) for x in a]),
+        priors=rng.dirichlet(np.ones(n)),
+        sessions=[{"file": "s.mcap", "sha256": "0" * 64, "demos": 4}], training={"n_demos": 4},
+    )
+
+
+def _inputs(p, rng, t=30):
+    return p.input_mean + p.input_scale * rng.standard_normal((t, 3))
+
+
+@pytest.mark.parametrize("regression", ["gmra", "gmr"])
+def test_round_trip_gives_the_same_policy(tmp_path, rng, regression):
+    p = _policy(rng, regression)
+    q = Policy.load(p.save(tmp_path / "p.json"))
+    for name in ("input_mean", "input_scale", "output_mean", "output_scale", "startprob", "transmat", "means",
+                 "covars", "priors"):
+        assert np.array_equal(getattr(p, name), getattr(q, name)), name
+    assert (q.task, q.regression, q.rate_hz, q.input_names, q.input_sources) == \
+           (p.task, p.regression, p.rate_hz, p.input_names, p.input_sources)
+    X = _inputs(p, rng)
+    p.reset(), q.reset()
+    assert np.array_equal(np.array([p.step(x) for x in X]), np.array([q.step(x) for x in X]))
+
+
+@pytest.mark.parametrize("regression", ["gmra", "gmr"])
+def test_folded_scaling_equals_scaling_around_the_standardised_model(rng, regression):
+    """Conditioning commutes with the affine scaling: standardise x, regress with the model in
+    standardised units, unstandardise y; the confidence differs by the log-Jacobian."""
+    p = _policy(rng, regression)
+    dx = 3
+    idx = (np.arange(dx), np.arange(dx, 9))
+    ref = GMRa(p.startprob, p.transmat, p.means, p.covars, *idx) if regression == "gmra" \
+        else GMR(p.priors, p.means, p.covars, *idx)
+    p.reset()
+    ref.reset()
+    for x in _inputs(p, rng):
+        y = p.step(x)
+        y_ref = ref.step((x - p.input_mean) / p.input_scale) * p.output_scale + p.output_mean
+        assert np.allclose(y, y_ref, rtol=1e-9, atol=1e-12)
+        assert p.confidence == pytest.approx(ref.confidence - np.log(p.input_scale).sum(), abs=1e-8)
+        assert np.allclose(p.state_weights, ref.weights, atol=1e-10)
+
+
+def test_inputs_from_loop_signals(rng):
+    p = _policy(rng)
+    w = np.arange(6.0) + 10
+    assert np.array_equal(p.inputs_from(wrench_ext=w, q=np.zeros(6)), [13.0, 14.0, 10.0])
+    with pytest.raises(DataError, match="wrench_ext"):
+        p.inputs_from(q=np.zeros(6))
+
+
+def _rewrite(path, edit):
+    doc = json.loads(path.read_text())
+    edit(doc)
+    doc["checksum"] = _checksum({k: v for k, v in doc.items() if k != "checksum"})
+    path.write_text(json.dumps(doc))
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda p: p.write_text(p.read_text()[: len(p.read_text()) // 2]), "not valid JSON"),
+    (lambda p: p.write_text(p.read_text().replace('"rate_hz": 50.0', '"rate_hz": 51.0')), "checksum mismatch"),
+    (lambda p: p.write_text("[1, 2, 3]"), "not a forcelfd policy"),
+    (lambda p: p.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00"), "cannot read|not valid JSON"),
+    (lambda p: _rewrite(p, lambda d: d.update(format_version=FORMAT_VERSION + 1)), "newer .* upgrade forcelfd"),
+    (lambda p: _rewrite(p, lambda d: d["hmm"]["means"].pop()), r"hmm.means' has shape \(3, 9\), expected \(4, 9\)"),
+    (lambda p: _rewrite(p, lambda d: d["hmm"].pop("transmat")), "hmm.transmat' is missing"),
+    (lambda p: _rewrite(p, lambda d: d.update(regression="lstm")), "unknown regression 'lstm'"),
+    (lambda p: _rewrite(p, lambda d: d["hmm"]["covars"][0][0].__setitem__(0, -5.0)), "unusable.*positive definite"),
+    (lambda p: _rewrite(p, lambda d: d["hmm"]["transmat"][0].__setitem__(0, 3.0)), "unusable.*sum to 1"),
+    (lambda p: _rewrite(p, lambda d: d["inputs"]["sources"][0].__setitem__(0, "joystick")), "sources"),
+    (lambda p: _rewrite(p, lambda d: d["inputs"]["scale"].__setitem__(0, 0.0)), "scales must be positive"),
+])
+def test_bad_files_give_one_clear_policy_error(tmp_path, rng, damage, message):
+    path = _policy(rng).save(tmp_path / "p.json")
+    damage(path)
+    with pytest.raises(PolicyError, match=message) as info:
+        Policy.load(path)
+    assert "\n" not in str(info.value) and str(path) in str(info.value)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(PolicyError, match="cannot read policy file"):
+        Policy.load(tmp_path / "nope.json")
+
+
+def test_loading_imports_no_learning_stack(tmp_path, rng):
+    path = _policy(rng).save(tmp_path / "p.json")
+    code = ("import sys, numpy as np; from forcelfd.policy import Policy; p = Policy.load(sys.argv[1]); p.reset(); "
+            "p.step(np.zeros(3)); print(','.join(m for m in ('hmmlearn', 'sklearn', 'matplotlib') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == ""

@@ -1,0 +1,134 @@
+"""``forcelfd train`` end to end: session files written here, the real CLI, policy and report."""
+
+import hashlib
+import json
+
+import numpy as np
+import pytest
+
+from forcelfd import cli
+from forcelfd.bench.learn import synthetic_ball_in_box
+from forcelfd.commands.train import parse_states
+from forcelfd.errors import ConfigError
+from forcelfd.policy import Policy
+from forcelfd.session import SessionWriter, new_record
+
+
+def _write_session(path, demos):
+    w = SessionWriter(path, block=True)
+    t_offset = 0
+    for idx, (t_ns, sig, labels) in enumerate(demos):
+        recs = new_record(len(t_ns))
+        recs["t_ns"] = t_ns + t_offset
+        recs["demo"] = idx
+        for name in ("wrench_ext", "dq_cmd", "q", "q_cmd"):
+            recs[name] = sig[name]
+        w.event("demo_start", t_ns=int(recs["t_ns"][0]), demo=idx, task=labels["task"],
+                initial_position=labels["initial_position"])
+        for r in recs:
+            w.put(r)
+        w.event("demo_end", t_ns=int(recs["t_ns"][-1]), demo=idx, success=True)
+        t_offset = int(recs["t_ns"][-1]) + 1_000_000_000
+    w.close()
+    return path
+
+
+@pytest.fixture(scope="module")
+def sessions(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("sessions")
+    demos = synthetic_ball_in_box(seed=3, n_demos=8, speed=1.0)
+    return [_write_session(folder / "a.mcap", demos[:4]), _write_session(folder / "b.mcap", demos[4:])]
+
+
+def _train(capsys, *args):
+    code = cli.main(["train", *map(str, args), "--json"])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.fixture(scope="module")
+def trained(sessions, tmp_path_factory):
+    out = tmp_path_factory.mktemp("out") / "policy.json"
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = cli.main(["train", *map(str, sessions), "--task", "ball-in-box", "--out", str(out),
+                         "--states", "2-4", "--k", "4", "--restarts", "1", "--jobs", "1", "--seed", "5", "--json"])
+    return code, json.loads(buf.getvalue()), out
+
+
+def test_train_writes_a_policy_that_learned_the_task(trained, sessions):
+    code, summary, out = trained
+    assert code == 0
+    p = Policy.load(out)
+    assert p.task == "ball-in-box" and p.regression == "gmra" and p.rate_hz == 50.0
+    # the ball's position is in the torques: MIFS-U must take T_x and T_y first
+    assert set(summary["selected"][:2]) == {"Tx", "Ty"} and p.input_names == summary["selected"]
+    assert [s for s, _ in p.input_sources] == ["wrench_ext"] * len(p.input_names)
+    assert summary["states"] == [2, 3, 4] and p.n_states == summary["best_states"]
+    assert [s["sha256"] for s in p.sessions] == [hashlib.sha256(f.read_bytes()).hexdigest() for f in sessions]
+    assert p.versions["hmmlearn"] and p.versions["numpy"]
+    # replayed on its own demonstrations, GMRa explains most of the tilt commands (joints 5, 6;
+    # measured 0.45 and 0.6 of their spread; joints 1-4 are the teacher's random jitter)
+    stds = np.array(p.output_scale)
+    rmse = np.array([summary["fit_rmse"]["gmra"][n] for n in p.output_names])
+    assert np.all(rmse[4:] < 0.7 * stds[4:])
+
+
+def test_train_writes_the_report(trained):
+    _, summary, out = trained
+    folder = out.with_name("policy_report")
+    assert summary["report"] == str(folder / "report.md")
+    for name in ("mi", "mifs", "bic", "states", "reproduction"):
+        data = (folder / f"{name}.png").read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    md = (folder / "report.md").read_text()
+    assert f"**{', '.join(summary['selected'])}**" in md
+    assert all(f"| {n} |" in md for n in (2, 3, 4))  # a BIC table row per state count
+    assert f"**{summary['best_states']} states**" in md
+
+
+def test_same_seed_same_policy_bytes(trained, sessions, tmp_path, capsys):
+    _, _, out = trained
+    again = tmp_path / "again.json"
+    code, _, _ = _train(capsys, *sessions, "--out", again, "--states", "2-4", "--k", "4", "--restarts", "1",
+                        "--jobs", "1", "--seed", "5", "--no-report")
+    assert code == 0 and again.read_bytes() == out.read_bytes()
+
+
+def test_phi_rule_and_gmr(sessions, tmp_path, capsys):
+    code, out, _ = _train(capsys, *sessions, "--out", tmp_path / "k.json", "--phi", "0.3", "--states", "3",
+                          "--restarts", "1", "--jobs", "1", "--regression", "gmr", "--no-report")
+    summary = json.loads(out)
+    assert code == 0 and summary["report"] is None
+    taken, stop = summary["zeta"][:-1], summary["zeta"][-1]
+    assert len(taken) == len(summary["selected"]) - 1 and all(z >= 0.3 for z in taken) and stop < 0.3
+    assert Policy.load(tmp_path / "k.json").regression == "gmr"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["missing.mcap"], "session file missing.mcap does not exist"),
+    (["{s}", "--states", "ten"], "--states takes a range"),
+    (["{s}", "--k", "0"], "k must be a positive integer"),
+    (["{s}", "--phi", "2"], r"phi must be in \(0, 1\]"),
+    (["{s}", "--rate-hz", "0"], r"rate_hz must be in \(0, 1000\]"),
+    (["{s}", "--task", "pouring"], "no usable pouring demonstrations"),
+])
+def test_bad_arguments_end_in_one_line(sessions, tmp_path, capsys, args, message):
+    args = [a.replace("{s}", str(sessions[0])) for a in args]
+    code, out, err = _train(capsys, *args, "--out", tmp_path / "x.json")
+    assert code != 0 and out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("forcelfd train: error: ")
+    import re
+
+    assert re.search(message, lines[0]), lines[0]
+
+
+def test_parse_states():
+    assert parse_states("2-10") == tuple(range(2, 11))
+    assert parse_states("5,3,3") == (3, 5)
+    with pytest.raises(ConfigError):
+        parse_states("0-3")
