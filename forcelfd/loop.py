@@ -35,6 +35,10 @@ from .errors import DataError
 from .safety import Flag, Supervisor
 from .session import new_record
 
+# Flags after which the teleop mapping is not even run (plain ints: cheap per cycle).
+_NO_TELEOP = int(Flag.NONFINITE | Flag.HAPTIC_STALE | Flag.ARM_STALE | Flag.EMERGENCY)
+_NONFINITE = int(Flag.NONFINITE)
+
 
 @dataclass
 class Pipeline:
@@ -110,6 +114,7 @@ class Loop:
         self._zero6 = np.zeros(6)
         self.tick: Tick | None = None
         self.last_force = np.zeros(6)
+        self._clutch_mask = 1 << pipeline.teleop.config.clutch_bit
 
     # -- control from outside the cycle -------------------------------------------------
     def request_stop(self, reason: str = "stop") -> None:
@@ -222,13 +227,13 @@ class Loop:
             self.hold_at(arm.q)
         flags = sup.check_inputs(ft, hs, arm)
         cmd = None
-        if not flags & (Flag.NONFINITE | Flag.HAPTIC_STALE | Flag.ARM_STALE | Flag.EMERGENCY):
+        if not flags & _NO_TELEOP:
             try:
                 cmd = p.teleop.step(hs, arm.q)
                 flags |= sup.check_command(cmd.q_target, cmd.dq_cmd)
             except DataError:
-                flags |= Flag.NONFINITE
-        clutch = bool(hs.buttons & (1 << p.teleop.config.clutch_bit))
+                flags |= _NONFINITE
+        clutch = bool(hs.buttons & self._clutch_mask)
         verdict = sup.update(flags, clutch, tick.deadline_ns)
         if verdict.tripped:
             self.stats.faults += 1
@@ -253,7 +258,7 @@ class Loop:
     def _wrench(self, arm, ft, flags: int) -> np.ndarray:
         """Compensate, then filter raw and compensated together; returns the filtered wrench_ext."""
         p, v = self.p, self._v
-        if not flags & Flag.NONFINITE:
+        if not flags & _NONFINITE:
             ddq = p.accel.update(arm.dq, arm.t_ns)
             payload = p.compensator.payload_reading(arm.q, arm.dq, ddq) + p.bias
             x = np.concatenate((ft.wrench_sensor, ft.wrench_sensor - payload))

@@ -60,25 +60,29 @@ class RenderConfig:
 
 
 class ForceRenderer:
-    """Stateful renderer; call :meth:`render` once per cycle."""
+    """Stateful renderer; call :meth:`render` once per cycle.
+
+    The per-cycle arithmetic is on Python floats: for 3-vectors that is several times
+    cheaper than numpy's per-call overhead (``forcelfd bench loop`` times the compute stage).
+    """
 
     def __init__(self, config: RenderConfig | None = None):
         self.config = c = RenderConfig() if config is None else config
-        self._limits = np.array([c.max_force_n, c.max_torque_nm])
-        self._steps = np.array([c.max_force_rate_n_s, c.max_torque_rate_nm_s]) * c.dt_s
-        self._scale = np.array([c.force_scale] * 3 + [c.torque_scale] * 3)
+        self._limits = (c.max_force_n, c.max_torque_nm)
+        self._steps = (c.max_force_rate_n_s * c.dt_s, c.max_torque_rate_nm_s * c.dt_s)
+        self._scale = (c.force_scale, c.torque_scale)
         self._ramp_cycles = round(c.ramp_s / c.dt_s)
-        self._out = np.zeros(6)
+        self._out = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]  # force, torque
         self._engaged_cycles = 0
         self.clamped = False  # the last output was clamped by a norm limit
 
     @property
     def output(self) -> np.ndarray:
         """(6,) the last rendered wrench (device frame)."""
-        return self._out.copy()
+        return np.array(self._out[0] + self._out[1])
 
     def reset(self) -> None:
-        self._out[:] = 0.0
+        self._out = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
         self._engaged_cycles = 0
         self.clamped = False
 
@@ -91,31 +95,36 @@ class ForceRenderer:
         """
         if not active:
             self.reset()
-            return self._out.copy()
-        w = np.empty(6)
-        w[:3] = R_device_sensor @ wrench_ext_sensor[:3]
-        w[3:] = R_device_sensor @ wrench_ext_sensor[3:]
-        w *= self._scale
-        if not np.isfinite(w).all():  # the supervisor should have caught it; never render NaN
-            self.reset()
-            return self._out.copy()
-        self.clamped = False
-        for i, sl in enumerate((slice(0, 3), slice(3, 6))):
-            n = math.sqrt(float(w[sl] @ w[sl]))
-            if n > self._limits[i]:
-                w[sl] *= self._limits[i] / n
-                self.clamped = True
+            return np.zeros(6)
+        w = wrench_ext_sensor.tolist()
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R_device_sensor.tolist()
         self._engaged_cycles += 1
-        if self._engaged_cycles <= self._ramp_cycles:
-            w *= self._engaged_cycles / self._ramp_cycles
-        for i, sl in enumerate((slice(0, 3), slice(3, 6))):
-            d = w[sl] - self._out[sl]
-            n = math.sqrt(float(d @ d))
-            if n > self._steps[i]:
-                self._out[sl] += d * (self._steps[i] / n)
-            else:
-                self._out[sl] = w[sl]
-        return self._out.copy()
+        ramp = self._engaged_cycles / self._ramp_cycles if self._engaged_cycles <= self._ramp_cycles else 1.0
+        self.clamped = False
+        out = []
+        for i in (0, 1):
+            x, y, z = w[3 * i : 3 * i + 3]
+            k = self._scale[i]
+            v = [k * (r00 * x + r01 * y + r02 * z), k * (r10 * x + r11 * y + r12 * z), k * (r20 * x + r21 * y + r22 * z)]
+            n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+            if not math.isfinite(n):  # the supervisor should have caught it; never render NaN
+                self.reset()
+                return np.zeros(6)
+            if n > self._limits[i]:
+                f = self._limits[i] / n
+                v = [v[0] * f, v[1] * f, v[2] * f]
+                self.clamped = True
+            if ramp != 1.0:
+                v = [v[0] * ramp, v[1] * ramp, v[2] * ramp]
+            o = self._out[i]
+            d = [v[0] - o[0], v[1] - o[1], v[2] - o[2]]
+            dn = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+            if dn > self._steps[i]:
+                f = self._steps[i] / dn
+                v = [o[0] + d[0] * f, o[1] + d[1] * f, o[2] + d[2] * f]
+            out.append(v)
+        self._out = out
+        return np.array(out[0] + out[1])
 
 
 __all__ = ["ForceRenderer", "RenderConfig"]

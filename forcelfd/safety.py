@@ -51,6 +51,12 @@ class State(enum.IntEnum):
     STOPPED = 3
 
 
+# Plain ints for the per-cycle path: IntFlag arithmetic costs about a microsecond per operation.
+_FT_STALE, _HAPTIC_STALE, _ARM_STALE = int(Flag.FT_STALE), int(Flag.HAPTIC_STALE), int(Flag.ARM_STALE)
+_NONFINITE, _JOINT_LIMIT, _VELOCITY_LIMIT = int(Flag.NONFINITE), int(Flag.JOINT_LIMIT), int(Flag.VELOCITY_LIMIT)
+_FT_STATUS, _EMERGENCY, _STOP = int(Flag.FT_STATUS), int(Flag.EMERGENCY), int(Flag.STOP)
+
+
 def flag_names(flags: int) -> list[str]:
     """Names of the set bits, lower case (``['ft_stale', 'nonfinite']``)."""
     return [f.name.lower() for f in Flag if flags & f]
@@ -91,9 +97,24 @@ class Verdict:
     resumed: bool
 
 
+_OK_VERDICT = Verdict(State.OK, 0, True, False, False)
+
+
 def _finite(*arrays) -> bool:
-    # One sum per array: NaN or +/-inf anywhere makes the sum non-finite.
-    return all(math.isfinite(float(np.sum(a))) for a in arrays)
+    # NaN or +/-inf anywhere makes the plain sum non-finite (inf - inf is NaN).  Summing the
+    # Python floats is several times cheaper than np.isfinite or a BLAS dot on 6 numbers.
+    total = 0.0
+    for a in arrays:
+        total += sum(a.ravel().tolist())
+    return math.isfinite(total)
+
+
+def _within(x, lo, hi) -> bool:
+    """lo <= x <= hi elementwise, on Python floats (NaN fails every comparison)."""
+    for v, a, b in zip(x.tolist(), lo, hi):
+        if not a <= v <= b:
+            return False
+    return True
 
 
 class Supervisor:
@@ -109,6 +130,8 @@ class Supervisor:
         self._lo = np.asarray(q_lower, dtype=float) - c.joint_limit_tol_rad
         self._hi = np.asarray(q_upper, dtype=float) + c.joint_limit_tol_rad
         self._vmax = np.asarray(dq_max, dtype=float) * c.velocity_limit_factor
+        self._lo_l, self._hi_l = self._lo.tolist(), self._hi.tolist()
+        self._vmax_l, self._vneg_l = self._vmax.tolist(), (-self._vmax).tolist()
         self._on_event = on_event
         self.state = State.OK
         self.events: list[dict] = []  # every logged event (also passed to on_event)
@@ -121,35 +144,32 @@ class Supervisor:
     # -- rules ---------------------------------------------------------------------------
     def check_inputs(self, ft, haptic, arm) -> int:
         """Flags of this cycle's device data (FTSample, HapticState, ArmState)."""
-        flags = 0
-        flags |= self._count_stale("ft", ft.stale, Flag.FT_STALE)
-        flags |= self._count_stale("haptic", haptic.stale, Flag.HAPTIC_STALE)
-        flags |= self._count_stale("arm", arm.stale, Flag.ARM_STALE)
+        flags = self._count_stale("ft", ft.stale, _FT_STALE)
+        flags |= self._count_stale("haptic", haptic.stale, _HAPTIC_STALE)
+        flags |= self._count_stale("arm", arm.stale, _ARM_STALE)
         if ft.flags:
-            flags |= Flag.FT_STATUS
+            flags |= _FT_STATUS
         if haptic.emergency:
-            flags |= Flag.EMERGENCY
+            flags |= _EMERGENCY
         if not _finite(ft.gauges, ft.wrench_sensor, haptic.p_device_handle, haptic.R_device_handle, arm.q, arm.dq):
-            flags |= Flag.NONFINITE
-            return flags  # limit checks on NaN would only repeat the verdict
-        if np.any(arm.q < self._lo) or np.any(arm.q > self._hi):
-            flags |= Flag.JOINT_LIMIT
-        if np.any(np.abs(arm.dq) > self._vmax):
-            flags |= Flag.VELOCITY_LIMIT
+            return flags | _NONFINITE  # limit checks on NaN would only repeat the verdict
+        return flags | self._limits(arm.q, arm.dq)
+
+    def _limits(self, q, dq) -> int:
+        flags = 0
+        if not _within(q, self._lo_l, self._hi_l):
+            flags = _JOINT_LIMIT
+        if not _within(dq, self._vneg_l, self._vmax_l):
+            flags |= _VELOCITY_LIMIT
         return flags
 
     def check_command(self, q_cmd, dq_cmd, *outputs) -> int:
         """Flags of this cycle's outputs: the joint command and anything else to render."""
         if not _finite(q_cmd, dq_cmd, *outputs):
-            return Flag.NONFINITE
-        flags = 0
-        if np.any(q_cmd < self._lo) or np.any(q_cmd > self._hi):
-            flags |= Flag.JOINT_LIMIT
-        if np.any(np.abs(dq_cmd) > self._vmax):
-            flags |= Flag.VELOCITY_LIMIT
-        return flags
+            return _NONFINITE
+        return self._limits(q_cmd, dq_cmd)
 
-    def _count_stale(self, key: str, stale: bool, flag: Flag) -> int:
+    def _count_stale(self, key: str, stale: bool, flag: int) -> int:
         self._stale[key] = self._stale[key] + 1 if stale else 0
         return flag if self._stale[key] > self.config.max_stale_cycles else 0
 
@@ -157,11 +177,13 @@ class Supervisor:
     def update(self, flags: int, clutch: bool, t_ns: int = 0) -> Verdict:
         """Advance the state with this cycle's ``flags`` and clutch button."""
         prev = self.state
-        if self.state is State.STOPPED or flags & Flag.STOP:
-            self._enter(State.STOPPED, flags | Flag.STOP, t_ns, prev)
+        if prev is State.OK and not flags:  # the common case, kept cheap
+            return _OK_VERDICT
+        if self.state is State.STOPPED or flags & _STOP:
+            self._enter(State.STOPPED, flags | _STOP, t_ns, prev)
         elif flags:
             self._good = 0
-            if flags & Flag.EMERGENCY:
+            if flags & _EMERGENCY:
                 self._need_reengage = True
             if self.state is not State.FAULT or flags & ~self._fault_flags:
                 self._fault_flags |= flags
@@ -178,8 +200,7 @@ class Supervisor:
                 self._need_reengage = False
                 self._enter(State.OK, 0, t_ns, State.LATCHED)
         ok = self.state is State.OK
-        return Verdict(self.state, int(flags), ok, not ok and prev is State.OK,
-                       ok and prev is not State.OK)
+        return Verdict(self.state, int(flags), ok, not ok and prev is State.OK, ok and prev is not State.OK)
 
     def stop(self, t_ns: int = 0, reason: str = "stop") -> None:
         """Enter STOPPED (final): force zero, arm holds."""

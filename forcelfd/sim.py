@@ -56,6 +56,9 @@ class TeachConfig:
     ``tail_s``: how long a demonstration goes on after success.
     ``ft_fault_rates``: random fault rates of the simulated F/T node (FaultInjector kinds).
     ``rt_priority`` / ``cpu``: with the wall clock, SCHED_FIFO priority and CPU to pin to.
+    ``threaded_nodes``: simulated nodes answer from their own threads (as hardware does);
+    None = only under the wall clock.  Serviced nodes under the wall clock put the device
+    side's work into the loop thread (no GIL hand-offs; ``forcelfd bench loop`` runs both).
     """
 
     task: str = "ball-in-box"
@@ -72,12 +75,15 @@ class TeachConfig:
     ft_fault_rates: dict = field(default_factory=dict)
     rt_priority: int | None = None
     cpu: int | None = None
+    threaded_nodes: bool | None = None
 
     def __post_init__(self):
         if self.task not in TASKS:
             raise ConfigError(f"unknown task {self.task!r}; choose one of {', '.join(TASKS)}")
         if (self.ft_bus or self.haptic_bus) and not self.realtime:
             raise ConfigError("hardware buses need the wall clock: add --realtime")
+        if self.threaded_nodes and not self.realtime:
+            raise ConfigError("threaded simulated nodes need the wall clock (the simulated clock services them)")
         if self.rt_priority is not None and not 1 <= self.rt_priority <= 99:
             raise ConfigError(f"SCHED_FIFO priority must be 1-99, got {self.rt_priority}")
         if not (0 < self.max_demo_s <= 600) or not (0 <= self.tail_s <= 10):
@@ -208,22 +214,23 @@ class TeachSession:
         if c.haptic_bus is None:
             self.haptic_node, hap_bus = self._node(SimHapticNode, hap_cfg.bus.channel, pose_source=self._handle.get,
                                                    force_sink=self._set_force, faults=self.haptic_faults)
-        self.ft = ATIFTDriver(ft_cfg, bus=ft_bus, clock_ns=clock_ns if not c.realtime else None)
-        self.haptic = HapticDriver(hap_cfg, bus=hap_bus, clock_ns=clock_ns if not c.realtime else None)
+        self.ft = ATIFTDriver(ft_cfg, bus=ft_bus, clock_ns=clock_ns)
+        self.haptic = HapticDriver(hap_cfg, bus=hap_bus, clock_ns=clock_ns)
         self.ft.connect()
         self._closers.append(self.ft.disconnect)
         self.haptic.connect()
         self._closers.append(self.haptic.disconnect)
 
     def _node(self, cls, channel: str, **kw):
-        """A simulated node on ``channel``: serviced (simulated clock) or threaded (wall clock)."""
+        """A simulated node on ``channel``: serviced (in the caller's thread) or threaded."""
         import can
 
         from .devices import ServicedBus
 
         node_bus = can.Bus(interface="virtual", channel=channel)
-        if self.config.realtime:
-            node = cls(node_bus, **kw).start()
+        threaded = self.config.realtime if self.config.threaded_nodes is None else self.config.threaded_nodes
+        if threaded:
+            node = cls(node_bus, clock_ns=self.clock.now_ns, **kw).start()
             self._closers.append(node.close)
             return node, None
         host = ServicedBus(can.Bus(interface="virtual", channel=channel))
