@@ -90,3 +90,18 @@ def test_bad_clock_arguments():
         SimClock(period_ns=0)
     with pytest.raises(ConfigError, match="spin_ns"):
         WallClock(spin_ns=2 * MS)
+
+
+def test_wallclock_steps_a_simulated_world_in_the_slack_before_waiting():
+    period = 5 * MS
+    seen = []
+    clock = WallClock(period_ns=period)
+    clock.add_stepper(lambda t: seen.append((t, time.monotonic_ns())))
+    clock.start()
+    try:
+        ticks = [clock.wait() for _ in range(4)]
+    finally:
+        clock.stop()
+    # one step per cycle after the first, for the coming deadline, run before reaching it
+    assert [t for t, _ in seen] == [tk.deadline_ns for tk in ticks[1:]]
+    assert all(now <= tk.deadline_ns for (_, now), tk in zip(seen, ticks[1:]))

@@ -84,11 +84,14 @@ def _demo(d) -> dict:
 
 def _supervisor(events) -> dict:
     by_reason: dict[str, int] = {}
+    stops = []
     for e in events:
-        if e.data.get("state") not in (None, "ok"):
-            for r in e.data.get("reasons", []) or [e.data.get("reason", "?")]:
+        if e.data.get("state") == "fault":
+            for r in e.data.get("reasons", []):
                 by_reason[r] = by_reason.get(r, 0) + 1
-    return {"count": len(events), "faults_by_reason": by_reason}
+        elif e.data.get("state") == "stopped":
+            stops.append(e.data.get("reason", "stop"))
+    return {"count": len(events), "faults_by_reason": by_reason, "stopped_by": stops}
 
 
 def _print(info: dict) -> None:
@@ -106,7 +109,8 @@ def _print(info: dict) -> None:
               f"compute p50/p99/max {cmp_['p50']}/{cmp_['p99']}/{cmp_['max']} us")
     sup = info["supervisor_events"]
     faults = ", ".join(f"{k} {v}" for k, v in sup["faults_by_reason"].items()) or "none"
-    print(f"safety    {sup['count']} supervisor events; faults: {faults}")
+    stops = f"; stopped by {', '.join(sup['stopped_by'])}" if sup["stopped_by"] else ""
+    print(f"safety    {sup['count']} supervisor events; faults: {faults}{stops}")
     print(f"demos     {len(info['demos'])}")
     for d in info["demos"]:
         labels = " ".join(f"{k}={v}" for k, v in d["labels"].items())
