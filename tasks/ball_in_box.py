@@ -135,9 +135,11 @@ class BallInBox(PayloadBuilder):
         lx, ly, lz = c.interior_m
         t = c.wall_m
         # MuJoCo's soft friction lets a ball creep down slopes its rolling resistance should
-        # hold (about 8 mm/s on a 6 mrad slope); an elliptic cone with noslip iterations stops it.
+        # hold (about 8 mm/s on a 6 mrad slope).  An elliptic cone, impratio 10 and a harder
+        # ball contact (solimp) bring that below 0.15 mm/s; noslip iterations would stop it
+        # fully but cost about a third of the step.
         ctx.spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
-        ctx.spec.option.noslip_iterations = max(ctx.spec.option.noslip_iterations, 5)
+        ctx.spec.option.impratio = max(ctx.spec.option.impratio, 10.0)
         # Box frame in the payload (sensor-axes) frame: world-aligned at home.
         R_pb = ctx.R_world_payload_home.T
         p_pb = R_pb @ np.array([0.0, c.standoff_m + t + ly / 2, -c.floor_below_axis_m])
@@ -168,6 +170,7 @@ class BallInBox(PayloadBuilder):
                 # Stiff contact (time constant 4 steps): the default 20 ms would be a spring
                 # near the mount's 7.5 Hz and couple with it.
                 solref=[c.contact_timeconst_s, 1.0],
+                solimp=[0.99, 0.995, 0.001, 0.5, 2.0],
                 rgba=[0.75, 0.75, 0.78, 1],
             )
 

@@ -64,10 +64,14 @@ class _Recorder:
                        success=success, t_success_ns=t_success, start_xy=start_xy, extra=extra or {})
 
 
-def _view(world: World, task: BallInBox) -> BallInBoxView:
-    R_wb, _ = task.pose_world_box(world)
-    ball = task.ball_position_box(world)
+def ball_in_box_view(world: World, task: BallInBox) -> BallInBoxView:
+    """What the teacher sees now (the instant of ``world.sample``)."""
+    R_wb, p_wb = task.pose_world_box(world)
+    ball = R_wb.T @ (world.data.xpos[task.ball_body_id] - p_wb)
     return BallInBoxView(ball, R_wb, task.ball_outside(world, ball))
+
+
+_view = ball_in_box_view  # forcelfd.sim imports this name
 
 
 def _check(max_s: float, tail_s: float) -> None:
@@ -75,10 +79,38 @@ def _check(max_s: float, tail_s: float) -> None:
         raise ConfigError(f"max_s must be in (0, 600] and tail_s in [0, 10], got {max_s}, {tail_s}")
 
 
+class DirectWristMapping:
+    """The development stand-in for ``TeleopMapping`` (benchmarks only): the handle's rotation
+    (device axes, mapped to world axes and scaled as ``teleop`` says) about world x and y goes
+    straight onto q5 and q6, which at the home pose turn about those axes.  No IK, no clutch."""
+
+    def __init__(self, teleop):
+        self.teleop = teleop
+
+    def reset(self, q) -> None:
+        self.q0 = np.array(q, dtype=float)
+
+    def step(self, handle, q):
+        import pinocchio as pin
+
+        c = self.teleop
+        rv = c.rotation_scale * (c.R_world_device @ pin.log3(handle.R_device_handle))
+        out = self.q0.copy()
+        out[4] += rv[0]
+        out[5] += rv[1]
+        return _Target(out)
+
+
+@dataclass
+class _Target:
+    q_target: np.ndarray
+
+
 def teach(world: World, task: BallInBox, teacher, mapping, arm: SimArm, start=1, seed: int = 0,
           max_s: float = 20.0, tail_s: float = 0.2, record: bool = True) -> Rollout:
-    """One ball-in-box demonstration: teacher -> TeleopMapping -> SimArm -> World.
+    """One ball-in-box demonstration: teacher -> ``mapping`` -> SimArm -> World.
 
+    ``mapping``: a ``forcelfd.teleop.TeleopMapping`` (or :class:`DirectWristMapping`);
     ``start``: position 1..10, "random" or (x, y); ``seed`` seeds the world's reset (the
     random start) and the teacher's demonstration; the episode ends ``tail_s`` after the
     ball has left the box, or at ``max_s``.
@@ -93,7 +125,7 @@ def teach(world: World, task: BallInBox, teacher, mapping, arm: SimArm, start=1,
     t_success = None
     for _ in range(n_max):
         s = world.sample
-        view = _view(world, task)
+        view = ball_in_box_view(world, task)
         if view.ball_out and t_success is None:
             t_success = s.t_ns
         if t_success is not None and s.t_ns - t_success >= tail_s * 1e9:

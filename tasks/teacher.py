@@ -119,6 +119,10 @@ class ScriptedTeacher:
         self._views: collections.deque = collections.deque()
         self._seen = None
         self._R_device_ref = np.eye(3)
+        # world rotation vector -> handle rotation vector, as the teacher believes the mapping
+        self._world_to_handle = self.teleop.R_world_device.T / self.rotation_scale_belief
+        self._p_rest = np.asarray(c.p_device_rest, dtype=float)
+        self._clutch = 1 << self.teleop.clutch_bit
         self.reset_task()
 
     def reset_task(self) -> None:
@@ -151,22 +155,24 @@ class ScriptedTeacher:
         (world axes, about the sensor origin, relative to the engage pose) under the
         teacher's belief of the mapping, plus tremor."""
         rv = np.asarray(rotvec_world, dtype=float)
-        if rv.shape != (3,) or not np.all(np.isfinite(rv)):
+        if rv.shape != (3,) or not np.isfinite(rv).all():
             raise DataError(f"rotvec_world must be 3 finite numbers, got {rv!r}")
         t_s = t_ns * 1e-9
         dp, drv = self.tremor(t_s)
-        R_wd = self.teleop.R_world_device
-        rv_device = R_wd.T @ (rv / self.rotation_scale_belief) + drv
+        rv_device = self._world_to_handle @ rv + drv
         if self.teleop.rotation_frame == "sensor":
             R_h = self._R_device_ref @ pin.exp3(rv_device)  # small tilts: handle axes ~ device axes
         else:
             R_h = pin.exp3(rv_device) @ self._R_device_ref
-        p = np.asarray(self.config.p_device_rest, dtype=float) + dp
-        buttons = 1 << self.teleop.clutch_bit if engaged and t_s >= self.config.engage_after_s else 0
-        return HandleCommand(t_ns=t_ns, p_device_handle=p, R_device_handle=R_h, buttons=buttons)
+        buttons = self._clutch if engaged and t_s >= self.config.engage_after_s else 0
+        return HandleCommand(t_ns=t_ns, p_device_handle=self._p_rest + dp, R_device_handle=R_h, buttons=buttons)
 
     def step(self, t_ns: int, view) -> HandleCommand:  # pragma: no cover - abstract
         raise NotImplementedError
+
+
+def _clip(x: float, limit: float) -> float:
+    return -limit if x < -limit else limit if x > limit else x
 
 
 @dataclass(frozen=True, slots=True)
@@ -223,14 +229,14 @@ class BallInBoxTeacher(ScriptedTeacher):
         super().__init__(config, teleop)
 
     def reset_task(self) -> None:
-        self.tilt = np.zeros(2)  # the hand's current (theta, phi), rad
+        self.tilt = [0.0, 0.0]  # the hand's current (theta, phi), rad
         self.phase = "wait"
         self._last_y = None
         self._vy = 0.0
         self._pitch = 0.0
         self._t_prev = None
 
-    def _desired(self, seen: BallInBoxView, dt_s: float) -> np.ndarray:
+    def _desired(self, seen: BallInBoxView, dt_s: float) -> tuple[float, float]:
         s = self.strategy
         x, y = float(seen.ball_box[0]), float(seen.ball_box[1])
         if self._last_y is not None and dt_s > 0:
@@ -238,20 +244,20 @@ class BallInBoxTeacher(ScriptedTeacher):
         self._last_y = y
         if seen.ball_out:
             self.phase = "done"
-            return np.zeros(2)
+            return 0.0, 0.0
         margin = 0.014 if self.phase == "along_wall" else 0.008  # hysteresis
         at_wall = x > self.wall_x_m - margin
         err = y - self.hole_y_m
         if not at_wall:
             self.phase = "to_wall"
-            return np.array([0.0, s.push_rad])
+            return 0.0, s.push_rad
         if self.phase != "along_wall":
             self.phase = "along_wall"
             self._pitch = math.copysign(s.pitch_start_rad, err)
-        v_want = -float(np.clip(s.speed_gain * err, -s.speed_max, s.speed_max))
-        self._pitch = float(np.clip(self._pitch + s.pitch_i * (self._vy - v_want) * dt_s, -s.pitch_max_rad, s.pitch_max_rad))
-        theta = float(np.clip(self._pitch + s.pitch_p * (self._vy - v_want), -s.pitch_max_rad, s.pitch_max_rad))
-        return np.array([theta, s.hold_rad])
+        v_want = -_clip(s.speed_gain * err, s.speed_max)
+        self._pitch = _clip(self._pitch + s.pitch_i * (self._vy - v_want) * dt_s, s.pitch_max_rad)
+        theta = _clip(self._pitch + s.pitch_p * (self._vy - v_want), s.pitch_max_rad)
+        return theta, s.hold_rad
 
     def step(self, t_ns: int, view: BallInBoxView) -> HandleCommand:
         """One 1 ms tick: look (delayed), decide the tilt, move the hand towards it."""
@@ -261,6 +267,5 @@ class BallInBoxTeacher(ScriptedTeacher):
         if seen is not None:
             target = self._desired(seen, dt_s)
             rate = self.strategy.tilt_rate * self.speed_at(t_ns * 1e-9) * dt_s
-            self.tilt += np.clip(target - self.tilt, -rate, rate)
-        theta, phi = self.tilt
-        return self.handle(t_ns, np.array([theta, phi, 0.0]))
+            self.tilt = [a + _clip(b - a, rate) for a, b in zip(self.tilt, target)]
+        return self.handle(t_ns, np.array([self.tilt[0], self.tilt[1], 0.0]))

@@ -405,8 +405,9 @@ class World:
         self.mount_body_id = model.body(MOUNT_BODY).id
         self.payload_body_id = model.body(PAYLOAD_BODY).id
         self._mount_jnt = model.joint(MOUNT_JOINT).id if config.mount.compliant else None
-        if not (np.array_equal(self._qadr, np.arange(6)) and np.array_equal(self._vadr, np.arange(6))):
-            raise ModelError("the arm joints must come first in the world model")
+        first = np.arange(6)
+        if not all(np.array_equal(a, first) for a in (self._qadr, self._vadr, self._act)):
+            raise ModelError("the arm joints and servos must come first in the world model")
         self.t_ns = 0
         self._t_sample_ns = 0
         self._q_pre = np.zeros(6)
@@ -656,6 +657,7 @@ class SimArm(Arm):
         self.q_lower = arm.q_lower + margin
         self.q_upper = arm.q_upper - margin
         self.dq_max = arm.dq_max * self.config.velocity_limit_fraction
+        self._inv_dq_max = 1.0 / self.dq_max
         self._connected = False
         self._last_cmd_ns: int | None = None
 
@@ -675,16 +677,19 @@ class SimArm(Arm):
 
     def command(self, q_target) -> np.ndarray:
         q = np.asarray(q_target, dtype=float)
-        World._check_q(q, "q_target")
-        q = np.clip(q, self.q_lower, self.q_upper)
-        now = self.world.time_ns
+        if q.shape != (6,) or not np.isfinite(q).all():
+            World._check_q(q, "q_target")  # raises the precise error
+        q = np.minimum(np.maximum(q, self.q_lower), self.q_upper)
+        world = self.world
+        now = world.t_ns
         last = self._last_cmd_ns
-        dt_ns = self.world.timestep_ns if last is None or now <= last else now - last
-        prev = self.world.q_target
+        dt_ns = world.timestep_ns if last is None or now <= last else now - last
+        ctrl = world.data.ctrl  # the arm's servos are ctrl[0:6] (checked in World)
+        prev = ctrl[:6]
         step = q - prev
-        ratio = float(np.max(np.abs(step) / (self.dq_max * dt_ns * 1e-9)))
+        ratio = float((np.abs(step) * self._inv_dq_max).max()) / (dt_ns * 1e-9)
         if ratio > 1.0:
             q = prev + step / ratio
-        self.world.set_q_target(q)
+        ctrl[:6] = q
         self._last_cmd_ns = now
         return q

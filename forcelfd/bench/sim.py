@@ -1,0 +1,106 @@
+"""Bench section ``sim``: real-time factors of the MuJoCo tasks (simulated s per wall-clock s).
+
+Measured in the same run, so the ratios hold on a noisy machine:
+
+- ``arm_alone``: the UR5 world with only the tool adapter, its servos replaying the joint
+  targets of a recorded teacher demonstration: the obvious baseline, what a payload adds to;
+- ``ball_in_box_physics``: arm + compliant mount + box + ball replaying the same targets
+  (the ball rolls to the hole as in the demonstration): physics alone;
+- ``ball_in_box_teacher_direct``: arm + box + ball with the scripted teacher running, its
+  handle rotation put straight onto q5/q6 (``rollout.DirectWristMapping``, no IK);
+- ``ball_in_box_teacher_teleop``: the full demonstration harness, scripted teacher ->
+  ``forcelfd.teleop.TeleopMapping`` (differential IK every 1 ms) -> ``SimArm`` -> world;
+- ``pouring``: helper D's entry, see the marked place below.
+
+Each figure is the best of ``rounds`` (least disturbed by other load) with the median beside
+it.  Targets (issue 3): ball-in-box at least 20x real time, pouring at least 2x.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+TARGET_BALL_IN_BOX_RTF = 20.0
+TARGET_POURING_RTF = 2.0
+START = 6  # the teacher needs about 4 s from position 6: the episode runs the whole sim_s
+
+
+def _rtf(run_once, sim_s: float, rounds: int) -> dict:
+    """``run_once()`` simulates ``sim_s`` seconds; returns best and median real-time factors."""
+    walls = []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        run_once()
+        walls.append(time.perf_counter() - t0)
+    walls.sort()
+    return {
+        "rtf_best": round(sim_s / walls[0], 2),
+        "rtf_median": round(sim_s / walls[len(walls) // 2], 2),
+        "us_per_step_best": round(walls[0] / (sim_s * 1000) * 1e6, 2),
+        "sim_s": sim_s,
+    }
+
+
+def _replay(world, targets, start=None):
+    def run_once():
+        if start is not None:
+            world.payload.set_start(start)
+        world.reset()
+        for q in targets:
+            world.set_q_target(q)
+            world.step()
+
+    return run_once
+
+
+def _teacher(sim_s: float, seed: int, ik: bool):
+    from ..robot import load_arm
+    from ..tasks import rollout
+    from ..tasks.ball_in_box import make_world
+    from ..tasks.teacher import BallInBoxTeacher
+    from ..tasks.world import SimArm
+    from ..teleop import TeleopConfig, TeleopMapping
+
+    world, task = make_world()
+    arm = SimArm(world)
+    teleop = TeleopConfig()
+    mapping = TeleopMapping(load_arm(), teleop) if ik else rollout.DirectWristMapping(teleop)
+    teacher = BallInBoxTeacher(teleop=teleop)
+    def run_once(record=False):
+        return rollout.teach(world, task, teacher, mapping, arm, start=START, seed=seed, max_s=sim_s,
+                             tail_s=10.0, record=record)
+
+    return run_once
+
+
+def run(seed: int = 0, quick: bool = False) -> dict:
+    from ..tasks.ball_in_box import make_world
+    from ..tasks.world import build_world
+
+    sim_s = 1.0 if quick else 4.0
+    rounds = 2 if quick else 3
+    direct_run = _teacher(sim_s, seed, ik=False)
+    targets = direct_run(record=True).q_cmd
+    arm_alone = _rtf(_replay(build_world(), targets), sim_s, rounds)
+    physics = _rtf(_replay(make_world()[0], targets, start=START), sim_s, rounds)
+    direct = _rtf(direct_run, sim_s, rounds)
+    teleop = _rtf(_teacher(sim_s, seed, ik=True), sim_s, rounds)
+    out = {
+        "arm_alone": arm_alone,
+        "ball_in_box_physics": physics,
+        "ball_in_box_teacher_direct": direct,
+        "ball_in_box_teacher_teleop": teleop,
+        "ratio_physics_vs_arm_alone": round(physics["rtf_best"] / arm_alone["rtf_best"], 3),
+        "ratio_teacher_direct_vs_physics": round(direct["rtf_best"] / physics["rtf_best"], 3),
+        "ratio_teacher_teleop_vs_direct": round(teleop["rtf_best"] / direct["rtf_best"], 3),
+        "target_ball_in_box_rtf": TARGET_BALL_IN_BOX_RTF,
+        "ball_in_box_direct_meets_target": direct["rtf_best"] >= TARGET_BALL_IN_BOX_RTF,
+        "ball_in_box_teleop_meets_target": teleop["rtf_best"] >= TARGET_BALL_IN_BOX_RTF,
+    }
+    # --- pouring: helper D adds its entry here --------------------------------------------
+    # out["pouring"] = ... (real-time factor dict like the ones above)
+    # out["pouring_meets_target"] = out["pouring"]["rtf_best"] >= TARGET_POURING_RTF
+    # ---------------------------------------------------------------------------------------
+    return out
