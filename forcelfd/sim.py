@@ -163,11 +163,23 @@ class TeachSession:
         self.clock = (WallClock(realtime=c.rt_priority is not None, priority=c.rt_priority or 80, cpu=c.cpu)
                       if c.realtime else SimClock())
         self._closers: list[Callable[[], None]] = []
+        self.recorder = NullRecorder()
+        try:
+            self._build(out)
+        except BaseException:
+            self.close()  # no connected device or node thread left behind
+            raise
+        self.results: list[dict] = []
+
+    # -- construction ---------------------------------------------------------------
+    def _build(self, out: Path | None) -> None:
+        c = self.config
         self._build_sensing()
         self._build_devices()
         self.arm_model = load_arm()
         self.payload = self._payload()
-        self.recorder = NullRecorder() if out is None else SessionWriter(out, self.metadata(), block=not c.realtime)
+        if out is not None:
+            self.recorder = SessionWriter(out, self.metadata(), block=not c.realtime)
         self.pipeline = Pipeline(
             arm_model=self.arm_model,
             teleop=TeleopMapping(self.arm_model, c.teleop),
@@ -180,9 +192,7 @@ class TeachSession:
         )
         self.loop = Loop(self.clock, self.ft, self.haptic, self.arm, self.pipeline, self.recorder, on_cycle=self._on_cycle)
         self.clock.add_stepper(self._advance)
-        self.results: list[dict] = []
 
-    # -- construction ---------------------------------------------------------------
     def _build_sensing(self) -> None:
         from .tasks.sensor_model import SensorModel, SensorModelConfig
         from .tasks.world import SimArm

@@ -150,3 +150,20 @@ def test_sigterm_closes_the_session_cleanly_with_zero_force(tmp_path):
     np.testing.assert_array_equal(last["q_cmd"], r.records[-2]["q_cmd"])
     assert r.supervisor_events[-1].data["state"] == "stopped" and r.supervisor_events[-1].data["reason"] == "SIGTERM"
     assert r.summary["records"] == len(r.records)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--ft-bus", "socketcan:can0"], "need the wall clock"),
+        (["--realtime", "--ft-bus", "bogus:x"], "unknown CAN interface 'bogus'"),
+        (["--demos", "0"], "at least 1"),
+        (["--task", "pouring"], "no scripted teacher"),
+    ],
+)
+def test_teleop_bad_arguments_are_one_line_errors(tmp_path, args, message):
+    out = subprocess.run([sys.executable, "-m", "forcelfd", "teleop", *args, "--out", str(tmp_path / "s")],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and message in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.stderr
+    assert not (tmp_path / "s").exists()  # nothing written
