@@ -12,7 +12,9 @@ Both regress the outputs on the inputs through the same per-state linear maps,
 GMRa keeps log alpha and does the transition as a log-sum-exp, so it never underflows and no
 state is lost however unlikely the past made it (a normalised probability vector would drop
 states below 1e-308 of the best one, and an input that later only such a state explains would
-then be misread; hmmlearn's log-space forward pass keeps them, and so do we). Both also give a **confidence**, the log predictive density of the input in nats:
+then be misread; hmmlearn's log-space forward pass keeps them, and so do we).
+
+Both also give a **confidence**, the log predictive density of the input in nats:
 ``log p(x_t | x_1..x_{t-1})`` for GMRa (summed over a sequence it is hmmlearn's ``score`` of
 the input marginal) and ``log p(x)`` for GMR.
 
@@ -236,7 +238,8 @@ def _check_mixture(priors, means, covars):
                         f"{priors.shape}, {means.shape}, {covars.shape}")
     n, d = means.shape
     if priors.shape != (n,) or covars.shape != (n, d, d):
-        raise DataError(f"inconsistent mixture shapes: priors {priors.shape}, means {means.shape}, covars {covars.shape}")
+        raise DataError(f"inconsistent mixture shapes: priors {priors.shape}, means {means.shape}, "
+                        f"covars {covars.shape}")
     for name, a in (("priors", priors), ("means", means), ("covars", covars)):
         if not np.all(np.isfinite(a)):
             raise DataError(f"mixture {name} hold NaN or inf")

@@ -95,7 +95,8 @@ class Policy:
         try:
             return np.array([float(signals[s][i]) for s, i in self.input_sources])
         except KeyError as err:
-            raise DataError(f"this policy needs the signal {err.args[0]!r} (inputs: {', '.join(self.input_names)})") from None
+            raise DataError(f"this policy needs the signal {err.args[0]!r} "
+                            f"(inputs: {', '.join(self.input_names)})") from None
 
     @property
     def n_states(self) -> int:
@@ -145,7 +146,8 @@ class Policy:
         try:
             doc = json.loads(text)
         except ValueError as err:
-            raise PolicyError(f"{path} is not valid JSON (truncated or corrupt: {err}); retrain or restore the file") from err
+            raise PolicyError(f"{path} is not valid JSON (truncated or corrupt: {err}); "
+                              "retrain or restore the file") from err
         try:
             return cls.from_dict(doc)
         except PolicyError as err:
@@ -159,7 +161,8 @@ class Policy:
         if not isinstance(version, int) or version < 1:
             raise PolicyError(f"bad format_version {version!r}")
         if version > FORMAT_VERSION:
-            raise PolicyError(f"policy format {version} is newer than this forcelfd reads ({FORMAT_VERSION}); upgrade forcelfd")
+            raise PolicyError(f"policy format {version} is newer than this forcelfd reads ({FORMAT_VERSION}); "
+                              "upgrade forcelfd")
         if doc.get("checksum") != _checksum({k: v for k, v in doc.items() if k != "checksum"}):
             raise PolicyError("checksum mismatch: the file was modified or corrupted; retrain or restore it")
         task = _typed(doc, "task", str)

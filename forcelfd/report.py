@@ -192,17 +192,19 @@ def _markdown(result) -> str:
         f"- time: " + ", ".join(f"{k} {v:.1f} s" for k, v in result.timings_s.items()), "",
         "## Mutual information (nats)", "", "![MI](mi.png)", "",
         _table(["input"] + mifs.output_names + ["mean"],
-               [[n] + [f"{v:.3f}" for v in row] + [f"{r:.3f}"] for n, row, r in zip(mifs.input_names, mifs.mi, mifs.relevance)]),
+               [[n] + [f"{v:.3f}" for v in row] + [f"{r:.3f}"]
+                for n, row, r in zip(mifs.input_names, mifs.mi, mifs.relevance)]),
         "", "## MIFS-U phases", "", "![MIFS-U](mifs.png)", "",
         _table(["step", "candidate", "conditional MI", "zeta", "taken"],
                [[s.step, mifs.input_names[s.candidate], f"{s.cond_mi[s.candidate]:.4f}",
                  "" if s.zeta is None else f"{s.zeta:.3f}", "yes" if s.taken else "no"] for s in mifs.steps]),
         f"", f"Stopped: {mifs.stop_reason}.", "", "## BIC", "", "![BIC](bic.png)", "",
         _table(["states", "BIC", "log-likelihood", "parameters", "EM iterations", "converged"],
-               [[f.n_states, f"{f.bic:.1f}", f"{f.log_likelihood:.1f}", f.n_params, f.n_iter, "yes" if f.converged else "**no**"]
-                for f in bic.fits]),
+               [[f.n_states, f"{f.bic:.1f}", f"{f.log_likelihood:.1f}", f.n_params, f.n_iter,
+                 "yes" if f.converged else "**no**"] for f in bic.fits]),
         "", "## The chosen HMM", "", "![states](states.png)", "",
-        "## Reproduction of the training demonstrations (RMSE, output units)", "", "![reproduction](reproduction.png)", "",
+        "## Reproduction of the training demonstrations (RMSE, output units)", "",
+        "![reproduction](reproduction.png)", "",
         _table(["regression"] + ds.output_names,
                [[reg] + [f"{v:.4g}" for v in vals.values()] for reg, vals in result.fit_rmse.items()]), "",
     ]

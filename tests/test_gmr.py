@@ -102,6 +102,24 @@ def test_a_state_the_past_made_very_unlikely_is_not_lost():
     assert np.sum(conf) == pytest.approx(ref.score(X), rel=1e-12)
 
 
+def test_far_inputs_keep_alpha_and_confidence_exact(rng):
+    """Inputs 1e4 standard deviations away: log-likelihoods of -1e7 per step (the internal
+    offset is folded back once it passes 1e6) still give hmmlearn's posterior and score."""
+    priors, means, covars = _mixture(rng)
+    A = rng.dirichlet(np.ones(5), size=5)
+    ref = _marginal_hmm(priors, A, means, covars, [0, 1, 2])
+    X, _ = ref.sample(12, random_state=3)
+    X[4:8] += 1e4
+    _, alphas, conf = GMRa(priors, A, means, covars, [0, 1, 2], list(range(3, 9))).filter(X)
+    prev = 0.0
+    for t in range(len(X)):
+        assert np.allclose(alphas[t], ref.predict_proba(X[: t + 1])[-1], atol=1e-9)
+        score = ref.score(X[: t + 1])
+        assert conf[t] == pytest.approx(score - prev, rel=1e-9, abs=1e-6)
+        prev = score
+    assert conf[4:8].max() < -1e6
+
+
 def _aliased_demos(rng, n_demos=8, k=40):
     """x rises 0 -> 1 with y = +1, visits (1, 2] with y = 0, then falls 1 -> 0 with y = -1:
     every x in [0, 1] is seen twice with opposite outputs (the paper's Fig. 8a in one

@@ -110,7 +110,8 @@ def test_missing_file(tmp_path):
 
 def test_loading_imports_no_learning_stack(tmp_path, rng):
     path = _policy(rng).save(tmp_path / "p.json")
-    code = ("import sys, numpy as np; from forcelfd.policy import Policy; p = Policy.load(sys.argv[1]); p.reset(); "
-            "p.step(np.zeros(3)); print(','.join(m for m in ('hmmlearn', 'sklearn', 'matplotlib') if m in sys.modules))")
+    code = ("import sys, numpy as np; from forcelfd.policy import Policy; p = Policy.load(sys.argv[1]); "
+            "p.reset(); p.step(np.zeros(3)); "
+            "print(','.join(m for m in ('hmmlearn', 'sklearn', 'matplotlib') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""

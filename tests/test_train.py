@@ -108,6 +108,23 @@ def test_phi_rule_and_gmr(sessions, tmp_path, capsys):
     assert Policy.load(tmp_path / "k.json").regression == "gmr"
 
 
+def test_pouring_takes_q_as_input_and_predicts_the_next_command(tmp_path, capsys):
+    demos = synthetic_ball_in_box(seed=4, n_demos=4, speed=1.0)
+    for _, _, labels in demos:
+        labels["task"] = "pouring"  # same signals; only the task's input/output split differs
+    path = _write_session(tmp_path / "pour.mcap", demos)
+    code, out, _ = _train(capsys, path, "--task", "pouring", "--out", tmp_path / "pour.json", "--k", "2",
+                          "--states", "3", "--restarts", "1", "--jobs", "1")
+    assert code == 0, out
+    p = Policy.load(tmp_path / "pour.json")
+    assert p.input_names[2:] == [f"q{j}" for j in range(1, 7)] and p.input_sources[2:] == [["q", j] for j in range(6)]
+    assert p.output_names == [f"q{j}_next" for j in range(1, 7)] and p.output_signal == "q_cmd(t+1)"
+    # q(t+1) is nearly q(t): the learned map must reproduce joint positions to a small
+    # fraction of their range (joint 5 and 6 tilt the box by ~0.04 rad)
+    rmse = json.loads(out)["fit_rmse"]["gmra"]
+    assert max(rmse.values()) < 0.01
+
+
 @pytest.mark.parametrize("args, message", [
     (["missing.mcap"], "session file missing.mcap does not exist"),
     (["{s}", "--states", "ten"], "--states takes a range"),

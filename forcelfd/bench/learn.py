@@ -120,7 +120,8 @@ def _datasets(seed: int, quick: bool):
     out = []
     for rate in (50.0, 1000.0):
         cfg = DatasetConfig(rate_hz=rate)
-        out.append(make_dataset([resample("synthetic", i, lab, t, sig, cfg) for i, (t, sig, lab) in enumerate(demos)], cfg))
+        parts = [resample("synthetic", i, lab, t, sig, cfg) for i, (t, sig, lab) in enumerate(demos)]
+        out.append(make_dataset(parts, cfg))
     return out[0], out[1], f"synthetic: {n} demonstrations of the scripted teacher (forcelfd.bench.learn)"
 
 
@@ -130,12 +131,14 @@ def bench_training(seed: int, quick: bool) -> dict:
     from ..commands.train import TrainSettings, train
 
     slow, fast_1k, source = _datasets(seed, quick)
+    load_before = os.getloadavg()[0]  # other jobs on the shared cores slow everything here
     settings = TrainSettings(seed=seed, states=tuple(range(2, 7 if quick else 11)))
     cfg = settings.hmm
     res = train(slow, settings)
     out = {"source": source, "demos": len(slow.demos), "samples_50hz": slow.n_samples,
            "samples_1khz": fast_1k.n_samples, "states": list(settings.states), "restarts": cfg.n_restarts,
-           "probe_iter": cfg.probe_iter, "n_jobs": cfg.n_jobs, "selected": res.mifs.selected_names, "best_states": res.bic.best.n_states,
+           "probe_iter": cfg.probe_iter, "n_jobs": cfg.n_jobs, "selected": res.mifs.selected_names,
+           "best_states": res.bic.best.n_states, "load_average_before": round(load_before, 2),
            "em_iterations": [f.n_iter for f in res.bic.fits], "not_converged": res.bic.not_converged,
            "train_50hz_s": round(res.timings_s["mifs"] + res.timings_s["hmm_bic"], 3),
            "train_50hz_em_cpu_s": round(sum(f.cpu_s for f in res.bic.fits), 3),
@@ -197,8 +200,13 @@ def bench_gmra_step(seed: int, quick: bool) -> dict:
     reps, n_calls = (3, 2000) if quick else (7, 20000)
     ours = time_per_call_us(lambda: gmra.step(next(it)), n_calls, reps)
     ours_gmr = time_per_call_us(lambda: gmr_ours.step(next(it)), n_calls, reps)
+    c0 = time.process_time_ns()
+    for _ in range(n_calls):
+        gmra.step(next(it))
+    cpu_us = (time.process_time_ns() - c0) / n_calls / 1e3  # CPU time: less sensitive to other jobs
     out = {"n_states": n, "n_inputs": dx, "n_outputs": dy, "gmra_step_us": ours, "gmr_step_us": ours_gmr,
-           "target_us": 20.0}
+           "gmra_step_cpu_us": round(cpu_us, 3), "target_us": 20.0,
+           "load_average": round(os.getloadavg()[0], 2)}
     try:
         from gmr import GMM
     except ImportError:
