@@ -315,6 +315,21 @@ class BallInBox(PayloadBuilder):
         return bool(abs(p[0]) > lx / 2 + t or abs(p[1]) > ly / 2 + t or p[2] < -t or p[2] > lz + t)
 
 
+def recommended_teleop(**overrides):
+    """The ``forcelfd.teleop.TeleopConfig`` this task wants: more IK damping than the default.
+
+    The home pose is the UR5's wrist singularity (q5 = 0: the wrist_1 and wrist_3 axes are
+    parallel, which any pose with the tool axis and the q5 axis both horizontal is).  The
+    damped least squares then turns the handle's tremor about the singular direction into
+    large, opposite q4/q6 motions (0.3 rad/s std at damping 0.01, 0.05 at 0.1) whose inertial
+    wrench swamps the ball's; damping 0.1 keeps the demonstrations clean and still tracks the
+    teacher's tilts (tests/test_teacher.py).
+    """
+    from forcelfd.teleop import TeleopConfig
+
+    return TeleopConfig(**{"ik_damping": 0.1, **overrides})
+
+
 def make_world(
     world_config: WorldConfig | None = None,
     config: BallInBoxConfig | None = None,

@@ -54,7 +54,8 @@ class TeacherConfig:
     """Human-like traits; ranges are drawn per demonstration.
 
     ``reaction_delay_s``: (min, max) s between an event and the hand's response.
-    ``tremor_amplitude_m`` / ``tremor_amplitude_rad``: physiological tremor of the handle.
+    ``tremor_amplitude_m`` / ``tremor_amplitude_rad``: physiological tremor of the handle
+    (about 0.1 mm and 0.03 degree: what reaches a haptic handle through its own friction).
     ``tremor_frequency_hz``: (min, max) of its centre frequency (8-12 Hz in people).
     ``speed_variation``: relative spread of the demonstration's speed (and of its slow
     variation within the demonstration).  ``mapping_error``: relative error of the
@@ -63,8 +64,8 @@ class TeacherConfig:
     """
 
     reaction_delay_s: tuple = (0.15, 0.25)
-    tremor_amplitude_m: float = 2e-4
-    tremor_amplitude_rad: float = 2e-3
+    tremor_amplitude_m: float = 1e-4
+    tremor_amplitude_rad: float = 5e-4
     tremor_frequency_hz: tuple = (8.0, 12.0)
     speed_variation: float = 0.25
     mapping_error: float = 0.1

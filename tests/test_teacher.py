@@ -10,7 +10,7 @@ from forcelfd.errors import ConfigError
 from forcelfd.robot import load_arm
 from forcelfd.teleop import TeleopConfig, TeleopMapping
 from forcelfd.tasks import rollout
-from forcelfd.tasks.ball_in_box import make_world
+from forcelfd.tasks.ball_in_box import make_world, recommended_teleop
 from forcelfd.tasks.teacher import BallInBoxTeacher, BallInBoxView, TeacherConfig
 from forcelfd.tasks.world import SimArm
 
@@ -18,7 +18,7 @@ from forcelfd.tasks.world import SimArm
 @pytest.fixture(scope="module")
 def rig():
     world, task = make_world()
-    teleop = TeleopConfig()
+    teleop = recommended_teleop()
     return world, task, SimArm(world), TeleopMapping(load_arm(), teleop), teleop
 
 

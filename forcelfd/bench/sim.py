@@ -58,14 +58,14 @@ def _replay(world, targets, start=None):
 def _teacher(sim_s: float, seed: int, ik: bool):
     from ..robot import load_arm
     from ..tasks import rollout
-    from ..tasks.ball_in_box import make_world
+    from ..tasks.ball_in_box import make_world, recommended_teleop
     from ..tasks.teacher import BallInBoxTeacher
     from ..tasks.world import SimArm
-    from ..teleop import TeleopConfig, TeleopMapping
+    from ..teleop import TeleopMapping
 
     world, task = make_world()
     arm = SimArm(world)
-    teleop = TeleopConfig()
+    teleop = recommended_teleop()
     mapping = TeleopMapping(load_arm(), teleop) if ik else rollout.DirectWristMapping(teleop)
     teacher = BallInBoxTeacher(teleop=teleop)
     def run_once(record=False):
