@@ -101,7 +101,13 @@ class _Latest:
 
 
 class BallInBoxRunner:
-    """The ball-in-box task: world, scripted teacher, schedule of starts and success."""
+    """The ball-in-box task: world, scripted teacher, schedule of starts, end of a demonstration.
+
+    A runner gives :class:`TeachSession` ``world``, ``schedule(n)``, ``start(labels)`` (reset
+    the task for that demonstration; may add labels), ``teacher_step() -> HandleCommand``,
+    ``check(max_s, tail_s)`` (None while the demonstration goes on, else its end labels) and
+    ``metadata()``.
+    """
 
     name = "ball-in-box"
 
@@ -113,11 +119,10 @@ class BallInBoxRunner:
         self.teacher = BallInBoxTeacher(teleop=teleop)
         self.n_positions = len(initial_positions(self.task.config))
         self.seed = seed
+        self._t_success: int | None = None
 
     def schedule(self, n_demos: int) -> list[dict]:
         """The paper's training set order: position 1 four times, then 2, ... (n_demos of them)."""
-        if n_demos < 1:
-            raise ConfigError(f"--demos must be at least 1, got {n_demos}")
         per = max(1, -(-n_demos // self.n_positions))
         seeds = np.random.default_rng(self.seed).integers(0, 2**31 - 1, size=n_demos)
         return [{"task": self.name, "initial_position": i // per % self.n_positions + 1, "teacher_seed": int(s)}
@@ -127,24 +132,103 @@ class BallInBoxRunner:
         self.task.set_start(labels["initial_position"])
         self.world.reset(seed=labels["teacher_seed"])
         self.teacher.reset(labels["teacher_seed"])
+        self._t_success = None
 
-    def view(self):
-        from .tasks.rollout import _view
+    def teacher_step(self):
+        from .tasks.rollout import ball_in_box_view
 
-        return _view(self.world, self.task)
+        return self.teacher.step(self.world.time_ns, ball_in_box_view(self.world, self.task))
 
-    def success(self) -> bool:
-        return self.task.ball_outside(self.world)
+    def check(self, max_s: float, tail_s: float) -> dict | None:
+        """End ``tail_s`` after the ball has left the box (success), or at ``max_s``."""
+        t = self.world.time_ns
+        if self._t_success is None and self.task.ball_outside(self.world):
+            self._t_success = t
+        if self._t_success is not None and t - self._t_success >= tail_s * 1e9:
+            return {"success": True, "duration_s": round(self._t_success * 1e-9, 4)}
+        if t >= max_s * 1e9:
+            return {"success": False, "duration_s": round(t * 1e-9, 4)}
+        return None
 
     def metadata(self) -> dict:
         return {"name": self.name, "box": _jsonable(asdict(self.task.config)), "action": ACTIONS[self.name]}
+
+
+class PouringRunner:
+    """Pouring: bottles of four 100 ml drinks (the paper: three bottles, twelve demonstrations).
+
+    A bottle starts full (a new packing drawn from its seed); between its drinks the glass is
+    emptied and the bottle keeps its fluid, so each drink starts from a lower fill level
+    (label ``fill_level``: drinks already poured from this bottle; ``fill_ml``: measured at
+    the start).  A drink ends ``tail_s`` (at least 0.6 s) after the teacher is back at the
+    start pose with no fluid in the air; it is a success when it poured 100 ml +/- 25 %.
+    """
+
+    name = "pouring"
+    drinks_per_bottle = 4
+    view_every = 10  # the eye takes a new view every 10 ms
+
+    def __init__(self, teleop: TeleopConfig, seed: int):
+        from .tasks.pouring import PouringTask
+        from .tasks.pouring_teacher import PouringTeacher
+
+        self.task = PouringTask()
+        self.task.reset(seed=seed)
+        self.world = self.task.world
+        self.teacher = PouringTeacher(teleop=teleop, axis_world=self.world.sample.R_world_sensor[:, 2])
+        self.seed = seed
+        self._t0 = 0
+        self._view = None
+        self._t_done: int | None = None
+
+    def schedule(self, n_demos: int) -> list[dict]:
+        seeds = np.random.default_rng(self.seed).integers(0, 2**31 - 1, size=(n_demos, 2))
+        k = self.drinks_per_bottle
+        return [{"task": self.name, "bottle": i // k + 1, "fill_level": i % k, "teacher_seed": int(s[0]),
+                 "bottle_seed": int(seeds[i - i % k][1])} for i, s in enumerate(seeds)]
+
+    def start(self, labels: dict) -> None:
+        if labels["fill_level"] == 0:
+            self.task.reset(seed=labels["bottle_seed"])
+        else:
+            self.task.new_glass()
+        labels["fill_ml"] = round(self.task.fill_ml, 2)
+        self.teacher.reset(labels["teacher_seed"])
+        self._t0 = self.world.time_ns
+        self._t_done = None
+        self._view = None
+
+    def teacher_step(self):
+        t = self.world.time_ns - self._t0  # the teacher's time restarts with each drink
+        if self._view is None or (t // self.world.timestep_ns) % self.view_every == 0:
+            self._view = (t, self.task.view())
+        return self.teacher.step(t, self._view)
+
+    def check(self, max_s: float, tail_s: float) -> dict | None:
+        t = self.world.time_ns - self._t0
+        if self.teacher.phase == "done" and self._t_done is None:
+            self._t_done = t
+        settled = self._t_done is not None and t - self._t_done >= max(tail_s, 0.6) * 1e9
+        if not settled and t < max_s * 1e9:
+            return None
+        lv = self.task.levels()
+        if settled and lv.in_flight_ml > 0 and t < max_s * 1e9:
+            return None
+        poured = lv.poured_ml
+        ok = settled and abs(poured - 100.0) <= 25.0
+        return {"success": bool(ok), "duration_s": round(t * 1e-9, 4), "poured_ml": round(poured, 2),
+                "spilled_ml": round(lv.spilled_ml, 2)}
+
+    def metadata(self) -> dict:
+        return {"name": self.name, "drinks_per_bottle": self.drinks_per_bottle, "drink_ml": 100.0,
+                "action": ACTIONS[self.name]}
 
 
 def _jsonable(d):
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
 
 
-RUNNERS: dict[str, Callable] = {"ball-in-box": BallInBoxRunner}
+RUNNERS: dict[str, Callable] = {"ball-in-box": BallInBoxRunner, "pouring": PouringRunner}
 
 
 class TeachSession:
@@ -156,8 +240,6 @@ class TeachSession:
 
     def __init__(self, config: TeachConfig, out: Path | None = None):
         self.config = c = config
-        if c.task not in RUNNERS:
-            raise ConfigError(f"task {c.task!r} has no scripted teacher yet; use --task ball-in-box")
         self.runner = RUNNERS[c.task](c.teleop, c.seed)
         self.world = self.runner.world
         self.clock = (WallClock(realtime=c.rt_priority is not None, priority=c.rt_priority or 80, cpu=c.cpu)
@@ -289,29 +371,25 @@ class TeachSession:
         self.world.step()
         self._t_session_ns += self.clock.period_ns  # sensor drift runs on session time, not host time
         self._gauges.value = self.sensor.gauges(self.world.sample.wrench_sensor, self._t_session_ns)
-        self._teach(self.world.time_ns)
+        self._teach()
 
-    def _teach(self, t_world_ns: int) -> None:
+    def _teach(self) -> None:
         if self.haptic_node is None:
             return
-        h = self.runner.teacher.step(t_world_ns, self.runner.view())
+        h = self.runner.teacher_step()
         self._handle.value = (h.p_device_handle, h.R_device_handle, h.buttons)
 
     def _on_cycle(self, loop: Loop, rec) -> None:
         d = self._demo
         if d is None:
             return
-        t = self.world.time_ns
-        if d["t_success"] is None and self.runner.success():
-            d["t_success"] = t
-        done_ok = d["t_success"] is not None and t - d["t_success"] >= self.config.tail_s * 1e9
-        if done_ok or t >= self.config.max_demo_s * 1e9:
-            self._finish(d, bool(d["t_success"] is not None))
+        end = self.runner.check(self.config.max_demo_s, self.config.tail_s)
+        if end is not None:
+            self._finish(d, end)
 
-    def _finish(self, d: dict, success: bool) -> None:
-        dur = (self.world.time_ns if d["t_success"] is None else d["t_success"]) * 1e-9
-        self.loop.end_demo(success=success, duration_s=round(dur, 4))
-        self.results.append({**d["labels"], "demo": d["index"], "success": success, "duration_s": dur})
+    def _finish(self, d: dict, end: dict) -> None:
+        self.loop.end_demo(**end)
+        self.results.append({**d["labels"], "demo": d["index"], **end})
         if self._progress is not None:
             self._progress(len(self.results), len(self._schedule), self.results[-1])
         self._next_demo()
@@ -325,9 +403,9 @@ class TeachSession:
         labels = self._schedule[i]
         self.runner.start(labels)
         self._gauges.value = self.sensor.gauges(self.world.sample.wrench_sensor, self._t_session_ns)
-        self._teach(self.world.time_ns)
+        self._teach()
         self.loop.hold_at(self.world.sample.q)
-        self._demo = {"index": i, "labels": labels, "t_success": None}
+        self._demo = {"index": i, "labels": labels}
         self.loop.begin_demo(i, **labels)
 
     # -- running ----------------------------------------------------------------------
@@ -336,6 +414,8 @@ class TeachSession:
 
         ``progress(done, total, result)`` is called after each demonstration.
         """
+        if n_demos < 1:
+            raise ConfigError(f"--demos must be at least 1, got {n_demos}")
         self._schedule = self.runner.schedule(n_demos)
         self._progress = progress
         self._demo = None

@@ -158,7 +158,6 @@ def test_sigterm_closes_the_session_cleanly_with_zero_force(tmp_path):
         (["--ft-bus", "socketcan:can0"], "need the wall clock"),
         (["--realtime", "--ft-bus", "bogus:x"], "unknown CAN interface 'bogus'"),
         (["--demos", "0"], "at least 1"),
-        (["--task", "pouring"], "no scripted teacher"),
     ],
 )
 def test_teleop_bad_arguments_are_one_line_errors(tmp_path, args, message):
@@ -167,3 +166,18 @@ def test_teleop_bad_arguments_are_one_line_errors(tmp_path, args, message):
     assert out.returncode == 2 and message in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.stderr
     assert not (tmp_path / "s").exists()  # nothing written
+
+
+def test_pouring_records_bottle_labels_and_feels_the_fluid(tmp_path):
+    """Known truth: at rest, the compensated wrench is the weight of the fluid in the bottle."""
+    path = tmp_path / "pour.mcap"
+    with TeachSession(TeachConfig(task="pouring", seed=0), out=path) as s:
+        s.record(1, max_cycles=400)
+        task = s.runner.task
+        fluid_kg = task.levels().counts[0] * task.scene.config.fluid.particle_mass_kg
+    r = SessionReader(path)
+    (d,) = r.demos
+    assert d.labels["bottle"] == 1 and d.labels["fill_level"] == 0 and d.labels["fill_ml"] > 0
+    assert r.metadata["task"]["action"] == "q_cmd"
+    f_ext = np.linalg.norm(d.array("wrench_ext")[100:, :3], axis=1)
+    assert f_ext.mean() == pytest.approx(fluid_kg * G, rel=0.03)

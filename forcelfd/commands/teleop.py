@@ -34,7 +34,7 @@ def add_arguments(p) -> None:
     p.add_argument("--sim", action="store_true",
                    help="simulated devices, world and teacher (the default when no bus is given)")
     p.add_argument("--demos", type=int, default=None,
-                   help="demonstrations to record (default: the paper's set, 40 for ball-in-box: 10 starts x 4)")
+                   help="demonstrations to record (default: the paper's sets, 40 for ball-in-box: 10 starts x 4; 12 for pouring: 3 bottles x 4 drinks)")
     p.add_argument("--out", default="sessions", help="output folder or .mcap file (default sessions/)")
     p.add_argument("--realtime", action="store_true",
                    help="run on the wall clock (sleep+spin to each 1 ms deadline) instead of the fast simulated clock")
