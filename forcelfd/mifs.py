@@ -158,7 +158,8 @@ def select_inputs(X: np.ndarray, Y: np.ndarray, config: MIFSConfig,
         cond[selected] = np.nan
         cond_out[selected] = np.nan
         cand = int(np.nanargmax(cond))
-        zeta = float(cond[cand] / accumulated) if accumulated > 0 else float("-inf")
+        # nothing informative selected yet (all relevances 0): no candidate can add a share
+        zeta = float(cond[cand] / accumulated) if accumulated > 0 else 0.0
         take = config.phi is None or zeta >= config.phi
         steps.append(MIFSStep(len(steps), cond, cond_out, cand, zeta, take))
         zetas.append(zeta)

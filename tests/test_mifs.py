@@ -101,6 +101,13 @@ def test_constant_input_is_harmless(rng):
     assert np.all(np.isfinite([s.cond_mi[s.candidate] for s in res.steps]))
 
 
+def test_nothing_informative_stops_the_phi_rule(rng):
+    X = np.column_stack([np.zeros(T), np.ones(T)])
+    res = select_inputs(X, rng.standard_normal((T, 2)), MIFSConfig(phi=0.3))
+    assert res.selected == [0] and res.zeta == [0.0] and res.stop_reason.startswith("zeta")
+    assert res.to_dict()["zeta"] == [0.0]  # JSON-safe
+
+
 @pytest.mark.parametrize("kwargs, msg", [
     ({}, "k .* or phi"), ({"k": 0}, "positive"), ({"phi": 0.0}, r"\(0, 1\]"), ({"phi": 1.5}, r"\(0, 1\]"),
     ({"k": 2, "conditioning": "some"}, "conditioning"), ({"k": 2, "strategy": "x"}, "strategy"),

@@ -106,7 +106,9 @@ def train(dataset, settings: TrainSettings = TrainSettings(), progress=None) -> 
                   for s in dataset.sessions],
         versions=library_versions(),
     )
+    say("replay", 0, 1)
     fit_rmse = reproduction_rmse(policy, dataset, mifs.selected)
+    say("replay", 1, 1)
     policy.training["fit_rmse"] = fit_rmse
     t3 = time.perf_counter()
     # timings stay out of the policy file: the same sessions and seed give the same bytes
@@ -191,13 +193,15 @@ def run(args) -> int:
                                                       skip_failed=not args.include_failed))
     with _Progress(enabled=not args.json) as bar:
         result = train(data, settings, progress=bar.update)
-    out = result.policy.save(args.out)
-    report = None
-    if not args.no_report:
-        from ..report import write_report
+        out = result.policy.save(args.out)
+        report = None
+        if not args.no_report:
+            from ..report import write_report
 
-        folder = Path(args.report) if args.report else out.with_name(out.stem + "_report")
-        report = write_report(result, folder)
+            bar.update("report", 0, 1)
+            folder = Path(args.report) if args.report else out.with_name(out.stem + "_report")
+            report = write_report(result, folder)
+            bar.update("report", 1, 1)
     summary = _summary(result, out, report)
     if args.json:
         print_json(summary)
@@ -252,7 +256,8 @@ class _Progress:
     def update(self, stage: str, done: int, total: int) -> None:
         if self._bar is None:
             return
-        label = {"mifs": "MIFS-U input selection", "hmm": "HMM EM runs (BIC sweep)"}.get(stage, stage)
+        label = {"mifs": "MIFS-U input selection", "hmm": "HMM EM runs (BIC sweep)",
+                 "replay": "replaying the demonstrations", "report": "writing the report"}.get(stage, stage)
         if stage not in self._tasks:
             self._tasks[stage] = self._bar.add_task(label, total=total)
         self._bar.update(self._tasks[stage], completed=done, total=total)
