@@ -54,6 +54,7 @@ class TeachConfig:
     ``seed``: everything random (world resets, sensor noise, teacher, faults).
     ``max_demo_s``: a demonstration that has not succeeded by then ends unsuccessful;
     ``tail_s``: how long a demonstration goes on after success.
+    ``teleop``: the mapping (None: the task's recommended one, ball-in-box damps the IK more).
     ``ft_fault_rates``: random fault rates of the simulated F/T node (FaultInjector kinds).
     ``rt_priority`` / ``cpu``: with the wall clock, SCHED_FIFO priority and CPU to pin to.
     ``threaded_nodes``: simulated nodes answer from their own threads (as hardware does);
@@ -71,7 +72,7 @@ class TeachConfig:
     filter: FilterConfig = field(default_factory=FilterConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
-    teleop: TeleopConfig = field(default_factory=TeleopConfig)
+    teleop: TeleopConfig | None = None  # None: the task's recommended mapping
     ft_fault_rates: dict = field(default_factory=dict)
     rt_priority: int | None = None
     cpu: int | None = None
@@ -110,6 +111,12 @@ class BallInBoxRunner:
     """
 
     name = "ball-in-box"
+
+    @staticmethod
+    def default_teleop() -> TeleopConfig:
+        from .tasks.ball_in_box import recommended_teleop
+
+        return recommended_teleop()  # more IK damping: home is the UR5 wrist singularity
 
     def __init__(self, teleop: TeleopConfig, seed: int):
         from .tasks.ball_in_box import initial_positions, make_world
@@ -167,6 +174,10 @@ class PouringRunner:
     name = "pouring"
     drinks_per_bottle = 4
     view_every = 10  # the eye takes a new view every 10 ms
+
+    @staticmethod
+    def default_teleop() -> TeleopConfig:
+        return TeleopConfig()
 
     def __init__(self, teleop: TeleopConfig, seed: int):
         from .tasks.pouring import PouringTask
@@ -240,7 +251,9 @@ class TeachSession:
 
     def __init__(self, config: TeachConfig, out: Path | None = None):
         self.config = c = config
-        self.runner = RUNNERS[c.task](c.teleop, c.seed)
+        runner = RUNNERS[c.task]
+        self.teleop_config = c.teleop or runner.default_teleop()
+        self.runner = runner(self.teleop_config, c.seed)
         self.world = self.runner.world
         self.clock = (WallClock(realtime=c.rt_priority is not None, priority=c.rt_priority or 80, cpu=c.cpu)
                       if c.realtime else SimClock())
@@ -264,7 +277,7 @@ class TeachSession:
             self.recorder = SessionWriter(out, self.metadata(), block=not c.realtime)
         self.pipeline = Pipeline(
             arm_model=self.arm_model,
-            teleop=TeleopMapping(self.arm_model, c.teleop),
+            teleop=TeleopMapping(self.arm_model, self.teleop_config),
             compensator=Compensator(self.arm_model, self.payload, "dynamic"),
             accel=AccelerationEstimator(self.arm_model.model.nv),
             fir=c.filter.streaming(12),
@@ -359,7 +372,7 @@ class TeachSession:
             "calibration": self.ft.calibration.to_dict() | {"host_bias_gauges": self.ft.bias.tolist()},
             "filter": c.filter.to_dict() | {"taps": list(map(float, design.taps))},
             "payload": self.payload.to_dict() | {"source": "simulation model (not identified)", "mode": "dynamic"},
-            "teleop": _jsonable({k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in asdict(c.teleop).items()}),
+            "teleop": _jsonable({k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in asdict(self.teleop_config).items()}),
             "rendering": asdict(c.render),
             "safety": asdict(c.safety),
             "clock": {"kind": "wall" if c.realtime else "simulated", "period_ns": self.clock.period_ns},
