@@ -12,35 +12,39 @@ Measured in the same run, so the ratios hold on a noisy machine:
   ``forcelfd.teleop.TeleopMapping`` (differential IK every 1 ms) -> ``SimArm`` -> world;
 - ``pouring``: helper D's entry, see the marked place below.
 
-Each figure is the best of ``rounds`` (least disturbed by other load) with the median beside
-it.  Targets (issue 3): ball-in-box at least 20x real time, pouring at least 2x.
+The candidates take turns round by round; each figure is the best round (least disturbed by
+other load) with the median beside it, and the load average is reported.  Targets (issue 3): ball-in-box at least 20x real time, pouring at least 2x.
 """
 
 from __future__ import annotations
 
+import os
 import time
-
-import numpy as np
 
 TARGET_BALL_IN_BOX_RTF = 20.0
 TARGET_POURING_RTF = 2.0
 START = 6  # the teacher needs about 4 s from position 6: the episode runs the whole sim_s
 
 
-def _rtf(run_once, sim_s: float, rounds: int) -> dict:
-    """``run_once()`` simulates ``sim_s`` seconds; returns best and median real-time factors."""
-    walls = []
+def _rtf_interleaved(candidates: dict, sim_s: float, rounds: int) -> dict:
+    """Each ``run_once()`` simulates ``sim_s`` seconds; they take turns round by round, so
+    other load falls on all alike.  Best and median real-time factors per candidate."""
+    walls = {name: [] for name in candidates}
     for _ in range(rounds):
-        t0 = time.perf_counter()
-        run_once()
-        walls.append(time.perf_counter() - t0)
-    walls.sort()
-    return {
-        "rtf_best": round(sim_s / walls[0], 2),
-        "rtf_median": round(sim_s / walls[len(walls) // 2], 2),
-        "us_per_step_best": round(walls[0] / (sim_s * 1000) * 1e6, 2),
-        "sim_s": sim_s,
-    }
+        for name, run_once in candidates.items():
+            t0 = time.perf_counter()
+            run_once()
+            walls[name].append(time.perf_counter() - t0)
+    out = {}
+    for name, w in walls.items():
+        w.sort()
+        out[name] = {
+            "rtf_best": round(sim_s / w[0], 2),
+            "rtf_median": round(sim_s / w[len(w) // 2], 2),
+            "us_per_step_best": round(w[0] / (sim_s * 1000) * 1e6, 2),
+            "sim_s": sim_s,
+        }
+    return out
 
 
 def _replay(world, targets, start=None):
@@ -80,18 +84,24 @@ def run(seed: int = 0, quick: bool = False) -> dict:
     from ..tasks.world import build_world
 
     sim_s = 1.0 if quick else 4.0
-    rounds = 2 if quick else 3
+    rounds = 2 if quick else 5
     direct_run = _teacher(sim_s, seed, ik=False)
     targets = direct_run(record=True).q_cmd
-    arm_alone = _rtf(_replay(build_world(), targets), sim_s, rounds)
-    physics = _rtf(_replay(make_world()[0], targets, start=START), sim_s, rounds)
-    direct = _rtf(direct_run, sim_s, rounds)
-    teleop = _rtf(_teacher(sim_s, seed, ik=True), sim_s, rounds)
+    res = _rtf_interleaved(
+        {
+            "arm_alone": _replay(build_world(), targets),
+            "ball_in_box_physics": _replay(make_world()[0], targets, start=START),
+            "ball_in_box_teacher_direct": direct_run,
+            "ball_in_box_teacher_teleop": _teacher(sim_s, seed, ik=True),
+        },
+        sim_s,
+        rounds,
+    )
+    arm_alone, physics = res["arm_alone"], res["ball_in_box_physics"]
+    direct, teleop = res["ball_in_box_teacher_direct"], res["ball_in_box_teacher_teleop"]
     out = {
-        "arm_alone": arm_alone,
-        "ball_in_box_physics": physics,
-        "ball_in_box_teacher_direct": direct,
-        "ball_in_box_teacher_teleop": teleop,
+        **res,
+        "load_average_1min": round(os.getloadavg()[0], 2),
         "ratio_physics_vs_arm_alone": round(physics["rtf_best"] / arm_alone["rtf_best"], 3),
         "ratio_teacher_direct_vs_physics": round(direct["rtf_best"] / physics["rtf_best"], 3),
         "ratio_teacher_teleop_vs_direct": round(teleop["rtf_best"] / direct["rtf_best"], 3),
