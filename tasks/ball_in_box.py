@@ -128,6 +128,8 @@ class BallInBox(PayloadBuilder):
         self._start: object = 1
         self.start_xy = initial_positions(self.config)[0]
         self._rest_depth_m: float | None = None
+        c = self.config
+        self._outer = (c.interior_m[0] / 2 + c.wall_m, c.interior_m[1] / 2 + c.wall_m, c.interior_m[2] + c.wall_m, c.wall_m)
 
     # -- building ----------------------------------------------------------------------
     def add_to(self, ctx: BuildContext) -> None:
@@ -308,11 +310,10 @@ class BallInBox(PayloadBuilder):
     def ball_outside(self, world: World, ball_box=None) -> bool:
         """Success: the ball centre (``ball_box``, default: computed) is outside the
         container's outer volume."""
-        c = self.config
         p = self.ball_position_box(world) if ball_box is None else ball_box
-        lx, ly, lz = c.interior_m
-        t = c.wall_m
-        return bool(abs(p[0]) > lx / 2 + t or abs(p[1]) > ly / 2 + t or p[2] < -t or p[2] > lz + t)
+        x, y, z = (float(v) for v in p)
+        X, Y, Z, t = self._outer
+        return abs(x) > X or abs(y) > Y or z < -t or z > Z
 
 
 def recommended_teleop(**overrides):

@@ -66,8 +66,9 @@ class _Recorder:
 
 def ball_in_box_view(world: World, task: BallInBox) -> BallInBoxView:
     """What the teacher sees now (the instant of ``world.sample``)."""
-    R_wb, p_wb = task.pose_world_box(world)
-    ball = R_wb.T @ (world.data.xpos[task.ball_body_id] - p_wb)
+    d = world.data
+    R_wb = d.xmat[task.box_body_id].reshape(3, 3).copy()
+    ball = (d.xpos[task.ball_body_id] - d.xpos[task.box_body_id]) @ R_wb
     return BallInBoxView(ball, R_wb, task.ball_outside(world, ball))
 
 

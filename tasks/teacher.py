@@ -28,7 +28,7 @@ import pinocchio as pin
 from forcelfd.errors import ConfigError, DataError
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class HandleCommand:
     """The handle as the teacher holds it, in the haptic device's base frame ``device``.
 
@@ -40,6 +40,9 @@ class HandleCommand:
     p_device_handle: np.ndarray
     R_device_handle: np.ndarray
     buttons: int
+
+
+TREMOR_BLOCK = 1000  # ticks of tremor computed at once
 
 
 def _range(name, v, lo, hi):
@@ -115,6 +118,8 @@ class ScriptedTeacher:
         self.rotation_scale_belief = self.teleop.rotation_scale * (1.0 + c.mapping_error * rng.uniform(-1, 1))
         # Tremor: three sinusoids per axis at random frequencies in the band, random phases.
         self._tremor_f = rng.uniform(*c.tremor_frequency_hz, size=(2, 3, 3))
+        self._tremor_omega = 2 * math.pi * self._tremor_f
+        self._tremor_block_start = -(10**12)
         self._tremor_phase = rng.uniform(0, 2 * math.pi, size=(2, 3, 3))
         self._tremor_w = rng.uniform(0.5, 1.0, size=(2, 3, 3)) / 3
         self._views: collections.deque = collections.deque()
@@ -146,10 +151,28 @@ class ScriptedTeacher:
         return self.speed * (1.0 + 0.5 * self.config.speed_variation * math.sin(2 * math.pi * f * t_s + ph))
 
     def tremor(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """(position (3,) m, rotation vector (3,) rad) of the tremor at ``t_s``."""
-        s = np.sin(2 * math.pi * self._tremor_f * t_s + self._tremor_phase)
-        v = (self._tremor_w * s).sum(axis=2)
-        return self.config.tremor_amplitude_m * v[0], self.config.tremor_amplitude_rad * v[1]
+        """(position (3,) m, rotation vector (3,) rad) of the tremor at ``t_s``.
+
+        On the 1 ms grid it is read from a block computed 1 s at a time (one vectorised
+        ``sin`` instead of one per tick); off the grid it is computed directly."""
+        k = t_s * 1000.0
+        i = int(round(k))
+        if abs(k - i) < 1e-6:
+            j = i - self._tremor_block_start
+            if not 0 <= j < TREMOR_BLOCK:
+                self._tremor_block_start, j = i, 0
+                self._tremor_block = self._tremor_at(i * 1e-3 + np.arange(TREMOR_BLOCK) * 1e-3)
+            row = self._tremor_block[j]
+            return row[:3], row[3:]
+        row = self._tremor_at(np.array([t_s]))[0]
+        return row[:3], row[3:]
+
+    def _tremor_at(self, t_s: np.ndarray) -> np.ndarray:
+        """(n, 6) tremor (position m, rotation vector rad) at the times ``t_s`` (n,)."""
+        s = np.sin(self._tremor_omega[None] * t_s[:, None, None, None] + self._tremor_phase[None])
+        v = (self._tremor_w[None] * s).sum(axis=3)  # (n, 2, 3)
+        amp = np.array([self.config.tremor_amplitude_m, self.config.tremor_amplitude_rad])
+        return (v * amp[None, :, None]).reshape(-1, 6)
 
     def handle(self, t_ns: int, rotvec_world, engaged: bool = True) -> HandleCommand:
         """The handle pose that should rotate the end-effector by ``rotvec_world`` (3,) rad
@@ -176,7 +199,7 @@ def _clip(x: float, limit: float) -> float:
     return -limit if x < -limit else limit if x > limit else x
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class BallInBoxView:
     """What the teacher sees: ``ball_box`` (3,) m, the ball centre in the box frame;
     ``R_world_box`` (3, 3); ``ball_out``: the ball has left the box."""

@@ -223,7 +223,7 @@ class NoPayload(PayloadBuilder):
         )
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class WorldSample:
     """One consistent reading of the world, all at time ``t_ns`` (the pre-step state).
 
@@ -231,6 +231,7 @@ class WorldSample:
     ``wrench_sensor``: (6,) N, N m, the true wrench the tool side applies to the sensor, in
     the sensor frame (no sensor model: see ``forcelfd.tasks.sensor_model``).
     ``R_world_sensor`` (3, 3), ``p_world_sensor`` (3,) m: the sensor frame's pose.
+    Treat it as read-only (not frozen: it is built every step, and frozen costs 1.5 us).
     """
 
     t_ns: int
