@@ -106,6 +106,14 @@ def test_fig7_first_torque_samples_cluster_by_initial_position(scene):
     xy = initial_positions(task.config)
     expected = np.c_[-cfg.ball_weight_n * (cfg.axis_to_centre_m + xy[:, 1]), cfg.ball_weight_n * xy[:, 0]]
     assert np.abs(centres - expected).max() < 0.005  # N m, against 0.04 N m between neighbours
+    # in the sensor's own axes (z horizontal here) the same clusters are in (Ty, Tz), Tx is empty
+    R = world.sample.R_world_sensor
+    sensor = {p: samples[p][:, 3:] @ R for p in samples}  # rows: torques in sensor axes
+    c_s = np.array([sensor[p][:, 1:3].mean(axis=0) for p in range(1, 11)])
+    for pos in range(1, 11):
+        d = np.linalg.norm(sensor[pos][:, None, 1:3] - c_s[None], axis=2)
+        assert np.all(np.argmin(d, axis=1) == pos - 1)
+    assert max(np.abs(sensor[p][:, 0].mean()) for p in sensor) < 0.005
 
 
 def test_hand_coded_controller_takes_the_ball_out_from_each_position(scene):

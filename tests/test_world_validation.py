@@ -5,7 +5,7 @@ on frames, signs and inertias (docs/architecture.md, sign convention)."""
 import numpy as np
 import pytest
 
-from forcelfd.payload import Compensator, identify
+from forcelfd.payload import Compensator, PayloadParams, identify
 from forcelfd.robot import load_arm
 from forcelfd.tasks.ball_in_box import make_world
 from forcelfd.tasks.sensor_model import SensorModel, SensorModelConfig
@@ -116,3 +116,27 @@ def test_compliant_mount_residual(arm, excited, bound):
     assert rel <= bound
     if excited:
         assert rel > 0.05  # the vibration is really there for the filter to remove
+
+
+def test_external_force_on_the_box_is_recovered_with_the_documented_sign(arm):
+    """wrench_ext = wrench_sensor - bias - payload_reading is the wrench the environment
+    applies to the payload: a 2 N push on the box at a known point comes out as +F and r x F."""
+    world, task = make_world(with_ball=False, compliant=False)
+    world.reset()
+    comp = Compensator(arm, PayloadParams(pi=world.payload_params_true()), "dynamic")
+    d = world.data
+    b = task.box_body_id
+    R_wb, p_wb = task.pose_world_box(world)
+    point = p_wb + R_wb @ np.array([0.05, 0.08, 0.0])
+    force = np.array([0.5, -1.2, 1.5])
+    lever = point - d.xipos[b]  # MuJoCo applies (force, torque) at the body's centre of mass
+    d.xfrc_applied[b, :3] = force
+    d.xfrc_applied[b, 3:] = np.cross(lever, force)
+    world.step(300)  # the servos settle under the push
+    point = d.xipos[b] + lever  # the same line of action, after the arm gave way a little
+    s = world.sample
+    ext = comp.external(s.q, s.dq, s.ddq, s.wrench_sensor)
+    R = s.R_world_sensor
+    f_world, t_world = R @ ext[:3], R @ ext[3:]
+    assert np.allclose(f_world, force, atol=1e-6)
+    assert np.allclose(t_world, np.cross(point - s.p_world_sensor, force), atol=1e-6)
