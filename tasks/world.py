@@ -471,7 +471,7 @@ class World:
         self.mount_mode = _hinge_mode(M7, np.r_[kp, k], np.r_[kv, c], mc.frequency_hz)
 
     # -- state ----------------------------------------------------------------------
-    def reset(self, q0=None, seed: int | None = 0) -> None:
+    def reset(self, q0=None, seed: int = 0) -> None:
         """Arm at ``q0`` (default home) at rest, servo targets ``q0``, the arm and the mount
         at their static equilibrium with the payload's free bodies placed
         (``PayloadBuilder.reset``).  The world is then one step in: :attr:`sample` is the
@@ -542,6 +542,8 @@ class World:
     def step(self, n: int = 1) -> None:
         """Advance ``n`` physics steps of exactly ``timestep_s``; :attr:`sample` is then the
         state at the start of the last step with its acceleration and wrench."""
+        if n < 1:
+            raise ConfigError(f"World.step needs n >= 1, got {n}")
         m, d = self.model, self.data
         for _ in range(n - 1):
             mujoco.mj_step(m, d)
