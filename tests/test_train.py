@@ -109,12 +109,12 @@ def test_phi_rule_and_gmr(sessions, tmp_path, capsys):
 
 
 def test_pouring_takes_q_as_input_and_predicts_the_next_command(tmp_path, capsys):
-    demos = synthetic_ball_in_box(seed=4, n_demos=4, speed=1.0)
+    demos = synthetic_ball_in_box(seed=4, n_demos=3, speed=1.0)
     for _, _, labels in demos:
         labels["task"] = "pouring"  # same signals; only the task's input/output split differs
     path = _write_session(tmp_path / "pour.mcap", demos)
     code, out, _ = _train(capsys, path, "--task", "pouring", "--out", tmp_path / "pour.json", "--k", "2",
-                          "--states", "3", "--restarts", "1", "--jobs", "1")
+                          "--states", "3", "--restarts", "1", "--jobs", "1", "--no-report")
     assert code == 0, out
     p = Policy.load(tmp_path / "pour.json")
     assert p.input_names[2:] == [f"q{j}" for j in range(1, 7)] and p.input_sources[2:] == [["q", j] for j in range(6)]
