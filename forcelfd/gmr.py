@@ -21,7 +21,7 @@ the input marginal) and ``log p(x)`` for GMR.
 Everything that depends only on the model is precomputed at construction: the inverse
 Cholesky factors of every ``Sigma_i^xx`` and the regression matrices are stacked into one
 matrix, so a step costs one (N (Dx + Dy), Dx) matrix-vector product, O(N Dx) for the
-Mahalanobis terms and O(N^2 + N Dy) for the weights, transition and output, all into
+Mahalanobis terms and O(N^2 + N Dy) for the weights, transition (one logaddexp reduction) and output, all into
 preallocated buffers.
 
 This module is on the real-time path: numpy only (never hmmlearn, scikit-learn, matplotlib).
@@ -39,6 +39,7 @@ _LOG_2PI = math.log(2.0 * math.pi)
 _TINY = 1e-300  # priors of exactly 0 get log(1e-300): such a state never wins
 _dot, _add, _sub, _mul, _div, _exp, _log = np.dot, np.add, np.subtract, np.multiply, np.divide, np.exp, np.log
 _max = np.maximum.reduce
+_logaddexp = np.logaddexp.reduce
 
 
 class GMR:
@@ -179,7 +180,6 @@ class GMRa(GMR):
         self._log_A += self._log_norm[None, :]
         self._log_start = np.where(self.startprob > 0, np.log(np.maximum(self.startprob, 1e-300)), -1e30)
         self._T = np.empty((n, n))
-        self._colmax = np.empty(n)
         self._la_col = self._la[:, None]
         self.reset()
 
@@ -197,17 +197,12 @@ class GMRa(GMR):
 
     def step(self, x) -> np.ndarray:
         y = GMR.step(self, x)
-        # log pred_j = logsumexp_i(la_i + log A_ij): la is log alpha up to the constant K,
-        # which the next step's confidence subtracts; K is folded back before it grows large.
+        # log pred_j = logsumexp_i(la_i + log A_ij) (one logaddexp reduction, stable): la is
+        # log alpha up to the constant K, which the next step's confidence subtracts.
         T = _add(self._la_col, self._log_A, out=self._T)
-        top = _max(T, axis=0, out=self._colmax)
-        _sub(T, top, out=T)
-        _exp(T, out=T)
-        lp = _dot(self._ones, T, out=self._log_pred)
-        _log(lp, out=lp)
-        _add(lp, top, out=lp)
+        lp = _logaddexp(T, axis=0, out=self._log_pred)
         self._K = self._total
-        if abs(self._K) > 1e6:
+        if abs(self._K) > 1e6:  # fold the offset back before it costs precision
             _sub(lp, self._K, out=lp)
             self._K = 0.0
         return y
