@@ -71,7 +71,6 @@ def train(dataset, settings: TrainSettings = TrainSettings(), progress=None) -> 
     from ..dataset import Scaler
     from ..hmm import select_by_bic
     from ..mifs import select_inputs
-    from ..policy import Policy, library_versions
 
     say = progress or (lambda *a: None)
     t0 = time.perf_counter()
@@ -80,21 +79,36 @@ def train(dataset, settings: TrainSettings = TrainSettings(), progress=None) -> 
                          dataset.candidate_names, dataset.output_names)
     t1 = time.perf_counter()
     say("mifs", 1, 1)
-    X, in_names = dataset.inputs(mifs.selected)
+    X, _ = dataset.inputs(mifs.selected)
     joint = np.hstack([X, Y])
     scaler = Scaler.fit(joint)
     Z = scaler.transform(joint)
-    lengths = dataset.lengths
-    bic = select_by_bic(Z, lengths, settings.states, settings.hmm, settings.seed,
+    bic = select_by_bic(Z, dataset.lengths, settings.states, settings.hmm, settings.seed,
                         progress=lambda done, total, n: say("hmm", done, total))
     t2 = time.perf_counter()
+    policy = make_policy(dataset, settings, mifs, scaler, bic, Z)
+    say("replay", 0, 1)
+    fit_rmse = reproduction_rmse(policy, dataset, mifs.selected)
+    say("replay", 1, 1)
+    policy.training["fit_rmse"] = fit_rmse
+    t3 = time.perf_counter()
+    # timings stay out of the policy file: the same sessions and seed give the same bytes
+    timings = {"mifs": t1 - t0, "hmm_bic": t2 - t1, "policy": t3 - t2, "total": t3 - t0}
+    return TrainResult(policy, mifs, bic, dataset, joint, fit_rmse, timings)
+
+
+def make_policy(dataset, settings: TrainSettings, mifs, scaler, bic, Z):
+    """The policy of the BIC-chosen HMM; ``Z`` the standardised joint training data."""
+    from ..policy import Policy, library_versions
+
     best = bic.best
     # GMR's priors: how much of the data each state explains
-    occupancy = best.model.predict_proba(Z, lengths).mean(axis=0)
-    dx = X.shape[1]
+    occupancy = best.model.predict_proba(Z, dataset.lengths).mean(axis=0)
+    dx = len(mifs.selected) + len(dataset.state_names)
     sources = [["wrench_ext", int(i)] for i in mifs.selected] + [["q", j] for j in range(len(dataset.state_names))]
+    in_names = [dataset.candidate_names[i] for i in mifs.selected] + list(dataset.state_names)
     params = best.params()
-    policy = Policy(
+    return Policy(
         dataset.task, settings.regression, dataset.rate_hz, in_names, sources, list(dataset.output_names),
         "dq_cmd" if dataset.task == "ball-in-box" else "q_cmd(t+1)",
         scaler.mean[:dx], scaler.scale[:dx], scaler.mean[dx:], scaler.scale[dx:],
@@ -106,14 +120,6 @@ def train(dataset, settings: TrainSettings = TrainSettings(), progress=None) -> 
                   for s in dataset.sessions],
         versions=library_versions(),
     )
-    say("replay", 0, 1)
-    fit_rmse = reproduction_rmse(policy, dataset, mifs.selected)
-    say("replay", 1, 1)
-    policy.training["fit_rmse"] = fit_rmse
-    t3 = time.perf_counter()
-    # timings stay out of the policy file: the same sessions and seed give the same bytes
-    timings = {"mifs": t1 - t0, "hmm_bic": t2 - t1, "policy": t3 - t2, "total": t3 - t0}
-    return TrainResult(policy, mifs, bic, dataset, joint, fit_rmse, timings)
 
 
 def reproduction_rmse(policy, dataset, selected) -> dict:
