@@ -124,9 +124,8 @@ class ScriptedTeacher:
         self._tremor_w = rng.uniform(0.5, 1.0, size=(2, 3, 3)) / 3
         self._views: collections.deque = collections.deque()
         self._seen = None
-        self._R_device_ref = np.eye(3)
         # world rotation vector -> handle rotation vector, as the teacher believes the mapping
-        self._world_to_handle = self.teleop.R_world_device.T / self.rotation_scale_belief
+        self._world_to_handle = np.ascontiguousarray(self.teleop.R_world_device.T / self.rotation_scale_belief)
         self._p_rest = np.asarray(c.p_device_rest, dtype=float)
         self._clutch = 1 << self.teleop.clutch_bit
         self.reset_task()
@@ -179,17 +178,17 @@ class ScriptedTeacher:
         (world axes, about the sensor origin, relative to the engage pose) under the
         teacher's belief of the mapping, plus tremor."""
         rv = np.asarray(rotvec_world, dtype=float)
-        if rv.shape != (3,) or not np.isfinite(rv).all():
-            raise DataError(f"rotvec_world must be 3 finite numbers, got {rv!r}")
+        if rv.shape != (3,):
+            raise DataError(f"rotvec_world must be 3 numbers, got shape {rv.shape}")
+        # (not checked for NaN here, per tick: TeleopMapping refuses a non-finite handle pose)
         t_s = t_ns * 1e-9
         dp, drv = self.tremor(t_s)
-        rv_device = self._world_to_handle @ rv + drv
-        if self.teleop.rotation_frame == "sensor":
-            R_h = self._R_device_ref @ pin.exp3(rv_device)  # small tilts: handle axes ~ device axes
-        else:
-            R_h = pin.exp3(rv_device) @ self._R_device_ref
+        # The handle rests at the device's identity orientation, so its pose is the relative
+        # rotation itself (for rotation_frame "sensor" too: for small tilts handle axes are
+        # device axes).
+        R_h = pin.exp3(self._world_to_handle.dot(rv) + drv)
         buttons = self._clutch if engaged and t_s >= self.config.engage_after_s else 0
-        return HandleCommand(t_ns=t_ns, p_device_handle=self._p_rest + dp, R_device_handle=R_h, buttons=buttons)
+        return HandleCommand(t_ns, self._p_rest + dp, R_h, buttons)
 
     def step(self, t_ns: int, view) -> HandleCommand:  # pragma: no cover - abstract
         raise NotImplementedError

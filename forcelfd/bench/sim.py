@@ -13,7 +13,9 @@ Measured in the same run, so the ratios hold on a noisy machine:
 - ``pouring``: helper D's entry, see the marked place below.
 
 The candidates take turns round by round; each figure is the best round (least disturbed by
-other load) with the median beside it, and the load average is reported.  Targets (issue 3): ball-in-box at least 20x real time, pouring at least 2x.
+other load) with the median beside it, and the load average is reported.  ``rtf_cpu_best``
+divides by this process's CPU time instead of wall time: on a shared machine it is closer to
+what an idle one gives (caches and memory bandwidth are still shared).  Targets (issue 3): ball-in-box at least 20x real time, pouring at least 2x.
 """
 
 from __future__ import annotations
@@ -30,18 +32,23 @@ def _rtf_interleaved(candidates: dict, sim_s: float, rounds: int) -> dict:
     """Each ``run_once()`` simulates ``sim_s`` seconds; they take turns round by round, so
     other load falls on all alike.  Best and median real-time factors per candidate."""
     walls = {name: [] for name in candidates}
+    cpus = {name: [] for name in candidates}
     for _ in range(rounds):
         for name, run_once in candidates.items():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             run_once()
             walls[name].append(time.perf_counter() - t0)
+            cpus[name].append(time.process_time() - c0)
     out = {}
     for name, w in walls.items():
         w.sort()
+        c = min(cpus[name])
         out[name] = {
             "rtf_best": round(sim_s / w[0], 2),
             "rtf_median": round(sim_s / w[len(w) // 2], 2),
             "us_per_step_best": round(w[0] / (sim_s * 1000) * 1e6, 2),
+            # CPU time of this process: what the machine would give without the other load
+            "rtf_cpu_best": round(sim_s / c, 2),
             "sim_s": sim_s,
         }
     return out
