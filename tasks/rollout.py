@@ -108,13 +108,14 @@ class _Target:
 
 
 def teach(world: World, task: BallInBox, teacher, mapping, arm: SimArm, start=1, seed: int = 0,
-          max_s: float = 20.0, tail_s: float = 0.2, record: bool = True) -> Rollout:
+          max_s: float = 20.0, tail_s: float = 0.2, record: bool = True, eye_period_s: float = 0.01) -> Rollout:
     """One ball-in-box demonstration: teacher -> ``mapping`` -> SimArm -> World.
 
     ``mapping``: a ``forcelfd.teleop.TeleopMapping`` (or :class:`DirectWristMapping`);
     ``start``: position 1..10, "random" or (x, y); ``seed`` seeds the world's reset (the
     random start) and the teacher's demonstration; the episode ends ``tail_s`` after the
-    ball has left the box, or at ``max_s``.
+    ball has left the box, or at ``max_s``.  The teacher's eye takes a look every
+    ``eye_period_s`` (100 Hz, about what vision gives); its hand moves every tick.
     """
     _check(max_s, tail_s)
     task.set_start(start)
@@ -122,18 +123,21 @@ def teach(world: World, task: BallInBox, teacher, mapping, arm: SimArm, start=1,
     teacher.reset(seed)
     mapping.reset(world.sample.q)
     n_max = int(round(max_s * 1e9 / world.timestep_ns)) + 1
+    eye_every = max(1, int(round(eye_period_s * 1e9 / world.timestep_ns)))
     rec = _Recorder(n_max, record)
     t_success = None
-    for _ in range(n_max):
+    for k in range(n_max):
         s = world.sample
-        view = ball_in_box_view(world, task)
-        if view.ball_out and t_success is None:
+        ball = task.ball_position_box(world) if record else None
+        out = task.ball_outside(world, ball)
+        if out and t_success is None:
             t_success = s.t_ns
         if t_success is not None and s.t_ns - t_success >= tail_s * 1e9:
             break
+        view = ball_in_box_view(world, task) if k % eye_every == 0 else None
         cmd = mapping.step(teacher.step(s.t_ns, view), arm.read().q)
         q_cmd = arm.command(cmd.q_target)
-        rec.put(s, q_cmd, view.ball_box)
+        rec.put(s, q_cmd, ball)
         world.step()
     return rec.done(t_success is not None, t_success, task.start_xy.copy())
 

@@ -124,6 +124,7 @@ class ScriptedTeacher:
         self._tremor_w = rng.uniform(0.5, 1.0, size=(2, 3, 3)) / 3
         self._views: collections.deque = collections.deque()
         self._seen = None
+        self.seen_t_ns = None
         # world rotation vector -> handle rotation vector, as the teacher believes the mapping
         self._world_to_handle = np.ascontiguousarray(self.teleop.R_world_device.T / self.rotation_scale_belief)
         self._p_rest = np.asarray(c.p_device_rest, dtype=float)
@@ -134,13 +135,15 @@ class ScriptedTeacher:
         """Task-specific state (override)."""
 
     # -- perception ------------------------------------------------------------------
-    def observe(self, t_ns: int, view) -> object | None:
-        """Queue what is visible now; return the newest view at least one delay old (None
-        until the first one is)."""
-        self._views.append((t_ns, view))
+    def observe(self, t_ns: int, view=None) -> object | None:
+        """Queue what is visible now (``view``; None: the eye took no new look this tick) and
+        return the newest view at least one delay old (None until the first one is);
+        ``seen_t_ns`` is when that view was taken."""
+        if view is not None:
+            self._views.append((t_ns, view))
         limit = t_ns - self.delay_ns
         while self._views and self._views[0][0] <= limit:
-            self._seen = self._views.popleft()[1]
+            self.seen_t_ns, self._seen = self._views.popleft()
         return self._seen
 
     # -- motion ----------------------------------------------------------------------
@@ -258,6 +261,9 @@ class BallInBoxTeacher(ScriptedTeacher):
         self._vy = 0.0
         self._pitch = 0.0
         self._t_prev = None
+        self._decided_on = None
+        self._decided_t_ns = None
+        self._target = (0.0, 0.0)
 
     def _desired(self, seen: BallInBoxView, dt_s: float) -> tuple[float, float]:
         s = self.strategy
@@ -282,13 +288,19 @@ class BallInBoxTeacher(ScriptedTeacher):
         theta = _clip(self._pitch + s.pitch_p * (self._vy - v_want), s.pitch_max_rad)
         return theta, s.hold_rad
 
-    def step(self, t_ns: int, view: BallInBoxView) -> HandleCommand:
-        """One 1 ms tick: look (delayed), decide the tilt, move the hand towards it."""
+    def step(self, t_ns: int, view: BallInBoxView | None = None) -> HandleCommand:
+        """One 1 ms tick: look (``view``, or None when the eye takes no new look this tick),
+        decide on each new delayed view, move the hand towards the decided tilt."""
         seen = self.observe(t_ns, view)
         dt_s = 1e-3 if self._t_prev is None else (t_ns - self._t_prev) * 1e-9
         self._t_prev = t_ns
-        if seen is not None:
-            target = self._desired(seen, dt_s)
-            rate = self.strategy.tilt_rate * self.speed_at(t_ns * 1e-9) * dt_s
-            self.tilt = [a + _clip(b - a, rate) for a, b in zip(self.tilt, target)]
+        if seen is None:
+            return self.handle(t_ns, np.array([self.tilt[0], self.tilt[1], 0.0]))
+        if seen is not self._decided_on:
+            last = self._decided_t_ns
+            dt_view = 1e-3 if last is None else max(self.seen_t_ns - last, 1) * 1e-9
+            self._target = self._desired(seen, dt_view)
+            self._decided_on, self._decided_t_ns = seen, self.seen_t_ns
+        rate = self.strategy.tilt_rate * self.speed_at(t_ns * 1e-9) * dt_s
+        self.tilt = [a + _clip(b - a, rate) for a, b in zip(self.tilt, self._target)]
         return self.handle(t_ns, np.array([self.tilt[0], self.tilt[1], 0.0]))
