@@ -24,7 +24,7 @@ from forcelfd.errors import ConfigError, DataError, DeviceError, ProtocolError
 from forcelfd.ftcal import FTCalibration
 from forcelfd.interfaces import FTSample, FTSensor
 
-from .bus import BusConfig
+from .bus import BusConfig, frame
 from .driver_base import CanDriver, check_link_config
 
 OP_GAUGES, OP_GAUGES_B = 0x0, 0x1
@@ -225,7 +225,7 @@ class ATIFTDriver(CanDriver, FTSensor):
         base = config.base_id
         self._id_a, self._id_b = can_id(base, OP_GAUGES), can_id(base, OP_GAUGES_B)
         self._reply_ids = frozenset(can_id(base, op) for op in REPLY_DLC)
-        self._gauge_request = [can.Message(arbitration_id=self._id_a, data=b"", is_extended_id=False)]
+        self._gauge_request = [frame(self._id_a)]
         self._gauge_expect = {self._id_a: 8, self._id_b: 6}
         self.calibration: FTCalibration | None = None
         self.serial = ""
@@ -260,7 +260,7 @@ class ATIFTDriver(CanDriver, FTSensor):
 
     def _ask(self, opcode: int, data: bytes, replies: tuple[int, ...], what: str) -> list[bytes]:
         base = self.config.base_id
-        req = can.Message(arbitration_id=can_id(base, opcode), data=data, is_extended_id=False)
+        req = frame(can_id(base, opcode), data)
         expect = {can_id(base, op): REPLY_DLC[op] for op in replies}
         got = self._query([req], expect, what, self.config.connect_timeout_s, self.config.connect_retries)
         return [bytes(got[can_id(base, op)].data) for op in replies]

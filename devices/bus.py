@@ -12,6 +12,7 @@ involved, and the frames still cross a real python-can bus.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -75,6 +76,55 @@ class BusConfig:
         return f"{self.interface}:{self.channel}@{self.bitrate}"
 
 
+class Frame(can.Message):
+    """A ``can.Message`` that copies itself cheaply: python-can's virtual bus deep-copies
+    every frame for every receiver, and ``Message.__deepcopy__`` goes through ``copy.deepcopy``
+    of its ``bytearray`` (about 7.5 us a frame, a third of a serviced exchange).  The copy is
+    the same: a new Frame with every field and a new ``bytearray`` of the data.  Drivers and
+    simulated nodes send these; they receive plain Messages from hardware just the same."""
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo) -> "Frame":
+        f = _new_frame(Frame)
+        f.timestamp = self.timestamp
+        f.arbitration_id = self.arbitration_id
+        f.is_extended_id = self.is_extended_id
+        f.is_remote_frame = self.is_remote_frame
+        f.is_error_frame = self.is_error_frame
+        ch = self.channel
+        f.channel = ch if ch is None or type(ch) in (str, int) else copy.deepcopy(ch, memo)
+        f.dlc = self.dlc
+        f.data = bytearray(self.data)
+        f.is_fd = self.is_fd
+        f.is_rx = self.is_rx
+        f.bitrate_switch = self.bitrate_switch
+        f.error_state_indicator = self.error_state_indicator
+        return f
+
+
+_new_frame = object.__new__
+
+
+def frame(arbitration_id: int, data: bytes = b"") -> Frame:
+    """A standard-ID data frame (what ``can.Message(arbitration_id=..., data=...,
+    is_extended_id=False)`` makes, in a fifth of the time)."""
+    f = _new_frame(Frame)
+    f.timestamp = 0.0
+    f.arbitration_id = arbitration_id
+    f.is_extended_id = False
+    f.is_remote_frame = False
+    f.is_error_frame = False
+    f.channel = None
+    f.data = bytearray(data)
+    f.dlc = len(f.data)
+    f.is_fd = False
+    f.is_rx = True
+    f.bitrate_switch = False
+    f.error_state_indicator = False
+    return f
+
+
 def open_bus(config: BusConfig, can_filters=None) -> can.BusABC:
     """Open the python-can bus ``config`` names.  Raises DeviceError (with the cause chained)."""
     try:
@@ -120,7 +170,8 @@ class ServicedBus(can.BusABC):
         sent = False
         for node in self._nodes:
             n = node.service()
-            sent = sent or n is None or n > 0
+            if n is None or n > 0:
+                sent = True
         return sent
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
@@ -138,9 +189,13 @@ class ServicedBus(can.BusABC):
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         # BusABC.recv would spin until the timeout on an empty queue; here empty means done.
+        # (_recv_internal inlined: this runs several times per 1 kHz cycle)
+        bus = self._bus
         while True:
-            msg, _ = self._recv_internal(0)
-            if msg is None or self._matches_filters(msg):
+            msg = bus.recv(0)
+            if msg is None and self.service():
+                msg = bus.recv(0)
+            if msg is None or self._filters is None or self._matches_filters(msg):
                 return msg
 
     @property

@@ -48,15 +48,17 @@ def check_link_config(cfg, who: str) -> None:
         raise ConfigError(f"{who} connect_retries must be a non-negative integer")
 
 
-@dataclass
+@dataclass(slots=True)
 class Exchange:
-    """One request/reply transaction: ``expected`` maps arbitration ID -> DLC."""
+    """One request/reply transaction: ``expected`` maps arbitration ID -> DLC.  ``decoded``:
+    what a protocol's check decoded of the accepted reply (so it is not decoded twice)."""
 
     expected: dict[int, int]
     got: dict[int, can.Message] = field(default_factory=dict)
     problems: list[str] = field(default_factory=list)
     send_failed: bool = False
     context: object = None  # protocol data the checks need (e.g. the SYNC counter)
+    decoded: object = None
 
     @property
     def complete(self) -> bool:
@@ -210,15 +212,17 @@ class CanDriver:
                 ex.problems.append("send_failed")
                 self.stats.count("send_failed")
                 return ex
-        deadline = time.perf_counter() + timeout_s
+        clock = time.perf_counter
+        deadline = clock() + timeout_s
+        got, want = ex.got, len(expected)
         for _ in range(_DRAIN_LIMIT):
-            if ex.complete:
+            if len(got) == want:
                 break
             # Past the deadline, still take what is already queued (recv(0)), wait no more:
             # a preempted caller must not turn replies that came in time into a stale sample.
-            left = max(0.0, deadline - time.perf_counter())
+            left = deadline - clock()
             try:
-                msg = bus.recv(left)
+                msg = bus.recv(left if left > 0.0 else 0.0)
             except can.CanError:
                 ex.problems.append("recv_failed")
                 self.stats.count("recv_failed")

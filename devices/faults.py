@@ -34,6 +34,7 @@ import numpy as np
 from forcelfd.errors import ConfigError
 
 from .bus import CAN_ERR_PROT
+from .bus import frame as _frame
 
 KINDS = ("drop", "late", "missing_pair", "wrong_dlc", "unknown_id", "status_error", "garbage",
          "error_frame", "bus_off", "host_bus_off")
@@ -103,7 +104,7 @@ class FaultInjector:
         if kind == "wrong_dlc":
             return _replace(frames, int(rng.integers(len(frames))), lambda f: _redlc(f, rng))
         if kind == "unknown_id":
-            extra = can.Message(arbitration_id=unknown_id, data=rng.bytes(int(rng.integers(9))), is_extended_id=False)
+            extra = _frame(unknown_id, rng.bytes(int(rng.integers(9))))
             return [extra, *frames]
         if kind == "status_error":
             return set_status(frames, self.status_bits)
@@ -123,10 +124,6 @@ def error_frame(error_class: int) -> can.Message:
 def _check_kind(kind: str) -> None:
     if kind not in KINDS:
         raise ConfigError(f"unknown fault {kind!r}; choose from {', '.join(KINDS)}")
-
-
-def _frame(arbitration_id: int, data: bytes) -> can.Message:
-    return can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
 
 
 def _replace(frames, index, fn):

@@ -35,7 +35,7 @@ import pinocchio as pin
 from forcelfd.errors import ConfigError, DataError, DeviceError, DeviceTimeoutError, ProtocolError
 from forcelfd.interfaces import HapticDevice, HapticState
 
-from .bus import BusConfig
+from .bus import BusConfig, frame
 from .driver_base import CanDriver, check_link_config
 
 COB_NMT, COB_SYNC = 0x000, 0x080
@@ -189,9 +189,15 @@ def encode_wrench(wrench, seq: int) -> bytes:
 
 def decode_wrench(data) -> tuple[np.ndarray, int]:
     """RPDO1 payload -> (wrench (6,) N, N m, seq)."""
+    w, seq = decode_wrench_list(data)
+    return np.array(w), seq
+
+
+def decode_wrench_list(data) -> tuple[list[float], int]:
+    """RPDO1 payload -> ([Fx, Fy, Fz, Tx, Ty, Tz] as Python floats, seq)."""
     fx, fy, fz, tx, ty, tz, seq = unpack_wrench_raw(data)
-    return np.array([fx * FORCE_SCALE, fy * FORCE_SCALE, fz * FORCE_SCALE,
-                     tx * TORQUE_SCALE, ty * TORQUE_SCALE, tz * TORQUE_SCALE]), seq
+    return [fx * FORCE_SCALE, fy * FORCE_SCALE, fz * FORCE_SCALE,
+            tx * TORQUE_SCALE, ty * TORQUE_SCALE, tz * TORQUE_SCALE], seq
 
 
 def encode_emcy(code: int, register: int, vendor: int = 0) -> bytes:
@@ -285,6 +291,7 @@ class HapticDriver(CanDriver, HapticDevice):
         self.config = config
         self.ids = cob_ids(config.node_id)
         self._reply_ids = frozenset((self.ids["tpdo1"], self.ids["tpdo2"]))
+        self._tpdo1, self._tpdo2, self._rpdo1 = self.ids["tpdo1"], self.ids["tpdo2"], self.ids["rpdo1"]
         self._expect = {self.ids["tpdo1"]: 8, self.ids["tpdo2"]: 7}
         self._sync = 0
         self._seq = 0
@@ -300,12 +307,13 @@ class HapticDriver(CanDriver, HapticDevice):
         return [{"can_id": self.config.node_id, "can_mask": 0x07F, "extended": False}]
 
     def _check(self, msg, ex):
-        if msg.arbitration_id == self.ids["tpdo2"]:
+        if msg.arbitration_id == self._tpdo2:
             quat, cycle = decode_orientation(msg.data)
             if cycle != ex.context:
                 return "late"  # answers an older SYNC
             if quat is None:
                 return "bad_quaternion"
+            ex.decoded = quat  # the accepted TPDO2: read() does not decode it again
         return None
 
     def _on_async(self, msg):
@@ -336,8 +344,7 @@ class HapticDriver(CanDriver, HapticDevice):
             raise
 
     def _nmt(self, command: int) -> None:
-        self._require_bus().send(can.Message(arbitration_id=COB_NMT, data=encode_nmt(command, self.config.node_id),
-                                             is_extended_id=False))
+        self._require_bus().send(frame(COB_NMT, encode_nmt(command, self.config.node_id)))
 
     def _start_node(self) -> None:
         cfg = self.config
@@ -374,14 +381,14 @@ class HapticDriver(CanDriver, HapticDevice):
         """SYNC and the handle state answering it; stale repeats the last good pose."""
         self._require_bus()
         self._sync = self._sync % SYNC_MAX + 1
-        sync = can.Message(arbitration_id=COB_SYNC, data=bytes((self._sync,)), is_extended_id=False)
+        sync = frame(COB_SYNC, bytes((self._sync,)))
         ex = self._poll([sync], self._expect, context=self._sync)
         now = self.clock_ns()
         if ex is None:
             p, R, buttons, status = self._last
             return HapticState(now, p.copy(), R.copy(), buttons, status, self.emergency, True)
-        pos, buttons, status = decode_position(ex.got[self.ids["tpdo1"]].data)
-        quat, _ = decode_orientation(ex.got[self.ids["tpdo2"]].data)
+        pos, buttons, status = decode_position(ex.got[self._tpdo1].data)
+        quat = ex.decoded
         self._settle(ex, used=True)
         self.stats.good += 1
         if status & ST_ERROR:
@@ -396,15 +403,15 @@ class HapticDriver(CanDriver, HapticDevice):
         ``send_failed``; the device's watchdog then zeroes its force)."""
         bus = self._require_bus()
         w = np.asarray(wrench_device, dtype=np.float64)
-        if w.shape != (6,) or not all(map(math.isfinite, w.tolist())):
+        v = w.tolist()
+        if w.shape != (6,) or not all(map(math.isfinite, v)):
             raise DataError(f"send_force needs a finite (6,) wrench [Fx, Fy, Fz, Tx, Ty, Tz], got shape {w.shape}")
         cfg = self.config
-        clamped, _ = clamp_wrench(w, cfg.force_limit_n, cfg.torque_limit_nm)
+        clamped, _ = clamp_wrench(v, cfg.force_limit_n, cfg.torque_limit_nm)
         raw = quantize_within(clamped, cfg.force_limit_n, cfg.torque_limit_nm)
         self._seq = (self._seq + 1) & 0xF
         try:
-            bus.send(can.Message(arbitration_id=self.ids["rpdo1"], data=pack_wrench_raw(*raw, self._seq),
-                                 is_extended_id=False))
+            bus.send(frame(self._rpdo1, pack_wrench_raw(*raw, self._seq)))
         except can.CanError:
             self.stats.count("send_failed")
             return np.zeros(6)

@@ -26,11 +26,8 @@ from forcelfd.ftcal import FTCalibration
 
 from . import ati, haptic
 from .bus import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED, ServicedBus
+from .bus import frame as _frame
 from .faults import FaultInjector, error_frame
-
-
-def _frame(arbitration_id: int, data: bytes) -> can.Message:
-    return can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
 
 
 class SimNode:
@@ -62,9 +59,11 @@ class SimNode:
         """Process every frame pending now, release due late frames, run periodic duties.
         Returns the number of frames sent meanwhile."""
         sent = self.frames_sent
-        self._release_due()
-        while (msg := self.bus.recv(0)) is not None:
-            self._handle(msg)
+        if self._held:
+            self._release_due()
+        recv, handle = self.bus.recv, self._handle
+        while (msg := recv(0)) is not None:
+            handle(msg)
         self._tick()
         return self.frames_sent - sent
 
@@ -376,7 +375,7 @@ class SimHapticNode(SimNode):
                 _frame(self.ids["tpdo2"], haptic.encode_orientation(R, counter))]
 
     def _command(self, data: bytes) -> None:
-        wrench, seq = haptic.decode_wrench(data)
+        wrench, seq = haptic.decode_wrench_list(data)  # floats: clamp_wrench takes them as they are
         self._seq_bad = self._last_seq is not None and seq != (self._last_seq + 1) & 0xF
         self.seq_errors += self._seq_bad
         self._last_seq = seq

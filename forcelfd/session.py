@@ -19,7 +19,8 @@ calibration, filter taps, identified payload, task config) and, on a clean close
 
 The writer never blocks the loop: :meth:`SessionWriter.put` appends bytes to a bounded
 queue (counting drops when it is full) and a background thread serialises, compresses
-and writes.  Chunks are closed and flushed to the OS at least every 0.5 s of records (and
+and writes.  With ``block=True`` (the simulated clock: no deadline, no record may be lost)
+there is no thread: ``put`` writes each batch of records itself.  Chunks are closed and flushed to the OS at least every 0.5 s of records (and
 of wall time) and after every ``demo_end``, so a process killed with SIGKILL leaves a file
 with every completed demonstration and all but the last ~0.5 s of the current one.
 :class:`SessionReader` reads such files (no summary, a chunk cut in half) with a warning.
@@ -177,6 +178,7 @@ def _encode_metadata(name: str, values: dict) -> dict[str, str]:
 # --------------------------------------------------------------------------- writer
 
 _COMPRESSION = ("zstd", "lz4", "none")
+INLINE_BATCH = 256  # records a blocking writer gathers before it writes them (in the caller's thread)
 
 
 class SessionWriter:
@@ -184,14 +186,17 @@ class SessionWriter:
 
     ``metadata``: ``{record name: {key: JSON value}}`` written at the start.
     ``queue_size``: records the queue holds (4096 = 4 s at 1 kHz) before ``put`` drops.
-    ``block``: when the queue is full, ``put`` waits instead of dropping.  Only for the
-    simulated clock, which has no deadline and must not lose records.
+    ``block``: never drop a record: the caller's thread writes them itself, in batches of
+    ``INLINE_BATCH`` (no writer thread).  Only for the simulated clock, which has no deadline
+    and must not lose records: a writer thread there costs more than the writing, because
+    every hand-off of the GIL to it can wait for the OS to run it (on a loaded 2-core
+    machine, milliseconds; ``forcelfd bench loop`` measures both).
     ``chunk_period_ns``: close and flush a chunk after this much record time (and wall time).
     ``compression``: ``"zstd"`` (default, see docs/session.md for the measurement), ``"lz4"``
     or ``"none"``.  ``fields``: the record layout (default :data:`CYCLE_FIELDS`).  ``path`` may also be a binary file object (tests use a slow one).
 
-    Raises SessionError when the file cannot be created; errors of the writer thread
-    (disk full) are raised by :meth:`close`.
+    Raises SessionError when the file cannot be created; errors while writing (disk full)
+    are raised by :meth:`close` (with ``block``, later records are then counted as dropped).
     """
 
     def __init__(self, path, metadata: dict | None = None, *, queue_size: int = 4096, block: bool = False,
@@ -222,7 +227,6 @@ class SessionWriter:
         self._chunk_period_ns = chunk_period_ns
         self._compression = compression
         self._q: collections.deque = collections.deque()
-        self._space = threading.Semaphore(queue_size) if block else None
         self.dropped = 0
         self.put_count = 0
         self.written = 0
@@ -230,8 +234,13 @@ class SessionWriter:
         self.error: BaseException | None = None
         self._closing = threading.Event()
         self._closed = False
-        self._thread = threading.Thread(target=self._run, name="session-writer", daemon=True)
-        self._thread.start()
+        self._itemsize = self._dtype.itemsize
+        self._thread: threading.Thread | None = None
+        if block:
+            self._guarded(self._open)
+        else:
+            self._thread = threading.Thread(target=self._run, name="session-writer", daemon=True)
+            self._thread.start()
 
     # -- loop side (must stay cheap: no locks, no I/O) --------------------------------
     def put(self, record) -> bool:
@@ -241,16 +250,23 @@ class SessionWriter:
         writer was built with ``block=True``.
         """
         data = record.tobytes()
-        if len(data) != self._dtype.itemsize:
-            raise DataError(f"cycle record has {len(data)} bytes, expected {self._dtype.itemsize}; "
+        if len(data) != self._itemsize:
+            raise DataError(f"cycle record has {len(data)} bytes, expected {self._itemsize}; "
                             "build it with forcelfd.session.new_record()")
         self.put_count += 1
-        if self._space is not None:
-            self._space.acquire()
-        elif len(self._q) >= self._queue_size:
+        q = self._q
+        if self._thread is None:  # block: this thread writes
+            if self.error is not None:
+                self.dropped += 1
+                return False
+            q.append(data)
+            if len(q) >= INLINE_BATCH:
+                self._guarded(self._drain, len(q))
+            return True
+        if len(q) >= self._queue_size:
             self.dropped += 1
             return False
-        self._q.append(data)
+        q.append(data)
         return True
 
     def event(self, kind: str, t_ns: int | None = None, **labels) -> None:
@@ -271,9 +287,14 @@ class SessionWriter:
         if not self._closed:
             self._closed = True
             self._closing.set()
-            self._thread.join(timeout)
-            if self._thread.is_alive():
-                raise SessionError(f"session writer did not finish within {timeout} s; the disk is too slow")
+            if self._thread is None:
+                self._guarded(self._drain, len(self._q))
+                self._guarded(self._finish)
+                self._close_file()
+            else:
+                self._thread.join(timeout)
+                if self._thread.is_alive():
+                    raise SessionError(f"session writer did not finish within {timeout} s; the disk is too slow")
         if self.error is not None:
             raise SessionError(f"writing the session failed: {self.error}") from self.error
         return self.summary()
@@ -289,38 +310,57 @@ class SessionWriter:
         self.close()
         return False
 
-    # -- writer thread ----------------------------------------------------------------
+    # -- writing (the writer thread, or the caller's thread with ``block``) ------------
     def _run(self) -> None:
-        from mcap.writer import CompressionType, Writer
-
         try:
-            ctype = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
-            w = Writer(self._file, chunk_size=8 << 20, compression=ctype[self._compression])
-            w.start(profile="", library=f"forcelfd session {FORMAT_VERSION}")
-            cyc_schema = w.register_schema(CYCLE_SCHEMA_NAME, "ros1msg", _schema_text(self._fields).encode())
-            ev_schema = w.register_schema(EVENT_SCHEMA_NAME, "jsonschema", json.dumps(EVENT_JSONSCHEMA).encode())
-            self._w, self._cyc = w, w.register_channel(CYCLE_TOPIC, "ros1", cyc_schema)
-            self._ev = w.register_channel(EVENT_TOPIC, "json", ev_schema)
-            for name, values in self._meta:
-                w.add_metadata(name, values)
-            w.flush()
+            self._open()
             self._drain_loop()
-            w.add_metadata(META_SUMMARY, _encode_metadata(META_SUMMARY, self.summary()))
-            w.finish()
-            self._file.flush()
+            self._finish()
         except BaseException as err:  # reported by close(); the loop must keep running
             self.error = err
         finally:
-            if isinstance(self._path, Path):
-                try:
-                    self._file.close()
-                except OSError:
-                    pass
+            self._close_file()
 
-    def _drain_loop(self) -> None:
+    def _guarded(self, fn, *args) -> None:
+        """Run a writing step in the caller's thread; the first error stops writing."""
+        if self.error is not None:
+            return
+        try:
+            fn(*args)
+        except Exception as err:  # reported by close(), like the writer thread's
+            self.error = err
+            self._close_file()
+
+    def _open(self) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        ctype = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+        w = Writer(self._file, chunk_size=8 << 20, compression=ctype[self._compression])
+        w.start(profile="", library=f"forcelfd session {FORMAT_VERSION}")
+        cyc_schema = w.register_schema(CYCLE_SCHEMA_NAME, "ros1msg", _schema_text(self._fields).encode())
+        ev_schema = w.register_schema(EVENT_SCHEMA_NAME, "jsonschema", json.dumps(EVENT_JSONSCHEMA).encode())
+        self._w, self._cyc = w, w.register_channel(CYCLE_TOPIC, "ros1", cyc_schema)
+        self._ev = w.register_channel(EVENT_TOPIC, "json", ev_schema)
+        for name, values in self._meta:
+            w.add_metadata(name, values)
+        w.flush()
         self._last_t = 0
         self._chunk_t0: int | None = None
         self._chunk_wall0 = time.monotonic_ns()
+
+    def _finish(self) -> None:
+        self._w.add_metadata(META_SUMMARY, _encode_metadata(META_SUMMARY, self.summary()))
+        self._w.finish()
+        self._file.flush()
+
+    def _close_file(self) -> None:
+        if isinstance(self._path, Path):
+            try:
+                self._file.close()
+            except OSError:
+                pass
+
+    def _drain_loop(self) -> None:
         while True:
             closing = self._closing.is_set()
             n = self._drain(max_items=64)
@@ -338,8 +378,6 @@ class SessionWriter:
             item = q.popleft()
             n += 1
             if isinstance(item, bytes):
-                if self._space is not None:
-                    self._space.release()
                 t = int.from_bytes(item[:8], "little", signed=True)  # t_ns is the first field
                 w.add_message(self._cyc, log_time=max(t, 0), publish_time=max(t, 0), data=item,
                               sequence=self.written & 0xFFFFFFFF)

@@ -43,6 +43,7 @@ from scipy.linalg import lapack
 from .errors import ConfigError, DataError
 
 ROTATION_FRAMES = ("world", "sensor")
+_MAX, _MIN = np.maximum.reduce, np.minimum.reduce
 
 
 @dataclass(frozen=True)
@@ -141,6 +142,7 @@ class TeleopMapping:
                 "use a smaller margin"
             )
         self._dq_max = config.velocity_limit_fraction * arm.dq_max
+        self._neg_dq_max = -self._dq_max
         self._inv_dq_max = 1.0 / self._dq_max
         self._dt, self._inv_dt = config.dt_s, 1.0 / config.dt_s
         self._gain_per_dt = config.ik_gain / config.dt_s
@@ -181,7 +183,8 @@ class TeleopMapping:
         if self._q is None:
             self.reset(q)
         d = q - self._q
-        tracking = max(d.max(), -d.min())
+        # max |d_i|, with the ufunc reductions directly (ndarray.max goes through Python wrappers)
+        tracking = max(_MAX(d), -_MIN(d))
         if not int(handle.buttons) & self._mask:
             self._ref = None
             return self._hold(tracking)
@@ -226,7 +229,7 @@ class TeleopMapping:
         err[:3] = p_t - oMf.translation
         err[3:] = pin.log3(R_t @ oMf.rotation.T)
         dq = J.T @ _solve_spd(np.dot(J, J.T) + self._damping2_eye, err * self._gain_per_dt)
-        ratio = (np.abs(dq) * self._inv_dq_max).max()
+        ratio = _MAX(np.abs(dq) * self._inv_dq_max)
         saturated = ratio > 1.0
         if saturated:
             dq *= 1.0 / ratio
@@ -237,7 +240,7 @@ class TeleopMapping:
         else:
             q1 = np.minimum(np.maximum(q1, self._lo), self._hi)
         # Re-derived from the clamped target; the clamp only removes rounding (<1 ulp of the bound).
-        dq_cmd = np.minimum(np.maximum((q1 - q0) * self._inv_dt, -self._dq_max), self._dq_max)
+        dq_cmd = np.minimum(np.maximum((q1 - q0) * self._inv_dt, self._neg_dq_max), self._dq_max)
         self._q = q1
         self._hold_fresh = False
         return TeleopCommand(q1.copy(), dq_cmd, True, p_t, R_t, err, bool(saturated), float(tracking))
