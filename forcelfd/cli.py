@@ -28,6 +28,7 @@ from .errors import ForceLfdError
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("forcelfd.commands.demo", "run the whole pipeline (teach, learn, reproduce) on the simulated default"),
     "teleop": ("forcelfd.commands.teleop", "teach: run the 1 kHz haptic teleoperation loop and record sessions"),
+    "identify": ("forcelfd.commands.identify", "identify the empty container's payload (mass, centre of mass, sensor bias) and write a payload file"),
     "train": ("forcelfd.commands.train", "learn: select inputs (MIFS-U), fit an HMM (BIC), write a GMRa policy"),
     "replay": ("forcelfd.commands.replay", "reproduce: run a policy in closed loop on the simulated arm"),
     "evaluate": ("forcelfd.commands.evaluate", "reproduce the paper's experiments as tables and figures"),

@@ -60,6 +60,9 @@ class TeachConfig:
     ``threaded_nodes``: simulated nodes answer from their own threads (as hardware does);
     None = only under the wall clock.  Serviced nodes under the wall clock put the device
     side's work into the loop thread (no GIL hand-offs; ``forcelfd bench loop`` runs both).
+    ``payload``: an identified payload (a file from ``forcelfd identify`` or a
+    ``forcelfd.calibrate.IdentifiedPayload``); None = identify it first in the simulated
+    world through the F/T node and driver (``identify`` says how; docs/payload.md).
     """
 
     task: str = "ball-in-box"
@@ -77,6 +80,8 @@ class TeachConfig:
     rt_priority: int | None = None
     cpu: int | None = None
     threaded_nodes: bool | None = None
+    payload: object = None  # str | Path | IdentifiedPayload | None
+    identify: object = None  # forcelfd.calibrate.IdentifyConfig | None (its defaults)
 
     def __post_init__(self):
         if self.task not in TASKS:
@@ -89,6 +94,7 @@ class TeachConfig:
             raise ConfigError(f"SCHED_FIFO priority must be 1-99, got {self.rt_priority}")
         if not (0 < self.max_demo_s <= 600) or not (0 <= self.tail_s <= 10):
             raise ConfigError(f"max_demo_s must be in (0, 600] and tail_s in [0, 10], got {self.max_demo_s}, {self.tail_s}")
+        _check_payload_config(self)
 
 
 class _Latest:
@@ -106,8 +112,8 @@ class BallInBoxRunner:
 
     A runner gives :class:`TeachSession` ``world``, ``schedule(n)``, ``start(labels)`` (reset
     the task for that demonstration; may add labels), ``teacher_step() -> HandleCommand``,
-    ``check(max_s, tail_s)`` (None while the demonstration goes on, else its end labels) and
-    ``metadata()``.
+    ``check(max_s, tail_s)`` (None while the demonstration goes on, else its end labels),
+    ``metadata()`` and ``empty()`` (the container without its contents, for identification).
     """
 
     name = "ball-in-box"
@@ -159,6 +165,20 @@ class BallInBoxRunner:
 
     def metadata(self) -> dict:
         return {"name": self.name, "box": _jsonable(asdict(self.task.config)), "action": ACTIONS[self.name]}
+
+    def empty(self) -> None:
+        """Take the ball out (the container is identified empty): it rests on the floor out of
+        the arm's reach until the next :meth:`start` puts it back."""
+        import mujoco
+
+        from .tasks.ball_in_box import BALL_BODY
+
+        m, d = self.world.model, self.world.data
+        joint = m.body_jntadr[m.body(BALL_BODY).id]
+        a, v = m.jnt_qposadr[joint], m.jnt_dofadr[joint]
+        d.qpos[a : a + 7] = (1.5, -1.5, self.task.config.ball_radius_m, 1.0, 0.0, 0.0, 0.0)
+        d.qvel[v : v + 6] = 0.0
+        mujoco.mj_forward(m, d)
 
 
 class PouringRunner:
@@ -233,6 +253,19 @@ class PouringRunner:
     def metadata(self) -> dict:
         return {"name": self.name, "drinks_per_bottle": self.drinks_per_bottle, "drink_ml": 100.0,
                 "action": ACTIONS[self.name]}
+
+    def empty(self) -> None:
+        """The empty bottle at the start pose (it is identified empty); the first drink refills it."""
+        self.task.reset(fill_ml=0.0, seed=self.seed)
+
+
+def _check_payload_config(c: TeachConfig) -> None:
+    from .calibrate import IdentifiedPayload, IdentifyConfig
+
+    if c.payload is not None and not isinstance(c.payload, (str, Path, IdentifiedPayload)):
+        raise ConfigError(f"payload must be a payload file path or an IdentifiedPayload, got {type(c.payload).__name__}")
+    if c.identify is not None and not isinstance(c.identify, IdentifyConfig):
+        raise ConfigError(f"identify must be an IdentifyConfig, got {type(c.identify).__name__}")
 
 
 def _jsonable(d):
@@ -350,11 +383,50 @@ class TeachSession:
 
     def _payload(self) -> PayloadParams:
         """The payload the sensor carries rigidly (the empty container) and the sensor's
-        unloaded offset: what a lab identifies before teaching (``forcelfd.payload.identify``).
-        The simulated default takes both from the model instead of identifying them."""
-        pi = self.world.payload_params_true()
-        bias = self.sensor.wrench(np.zeros(6))  # tared host reading of zero gauges = -offset
-        return PayloadParams(pi=pi, bias=-bias)
+        offset, as the driver is tared now: from ``config.payload``, else identified first
+        in the simulated world through the F/T node and driver (:attr:`identified`)."""
+        from .calibrate import IdentifiedPayload
+
+        c = self.config
+        if c.payload is None and c.ft_bus:
+            raise ConfigError("a hardware F/T sensor needs its identified payload: identify it on the arm "
+                              "(forcelfd identify) and pass --payload FILE")
+        if c.payload is None:
+            self.identified, self.payload_source = self._identify(), "identified in simulation before teaching"
+        else:
+            given = c.payload if isinstance(c.payload, IdentifiedPayload) else IdentifiedPayload.load(c.payload)
+            self.payload_source = given.source or "the given payload"
+            self.identified = given.check(task=c.task, serial=self.ft.serial, source=self.payload_source)
+        return self.identified.params_for(self.ft.calibration, self.ft.bias)
+
+    def _identify(self):
+        """The lab's procedure on the simulated default: the container emptied, the arm driven
+        through still poses on a simulated clock of its own (the session's starts at zero),
+        the wrench read through the F/T node and driver.  The sensor's time runs on."""
+        from .calibrate import IdentifyConfig, identify_payload, truth_errors
+
+        clock = SimClock(self.clock.period_ns)
+
+        def step(t_ns: int) -> None:
+            self.world.step()
+            self._t_session_ns += clock.period_ns
+            self._gauges.value = self.sensor.gauges(self.world.sample.wrench_sensor, self._t_session_ns)
+
+        truth = {}
+
+        def observe(i: int) -> None:  # the start pose, settled and empty: the true payload there
+            if i == 0:
+                drift = np.asarray(self.sensor.config.drift_per_s) * (self._t_session_ns * 1e-9)
+                truth.update(pi=self.world.payload_params_true(), bias=drift - self.sensor.wrench(np.zeros(6)))
+
+        self.runner.empty()
+        clock.add_stepper(step)
+        self._gauges.value = self.sensor.gauges(self.world.sample.wrench_sensor, self._t_session_ns)
+        ident = identify_payload(self.ft, self.arm, clock, self.arm_model, self.config.identify or IdentifyConfig(),
+                                 task=self.config.task, seed=self.config.seed, observe=observe)
+        ident.summary["truth"] = truth_errors(ident, truth["pi"], truth["bias"] + self.ft.calibration.gauges_to_wrench(
+            -self.ft.bias))
+        return ident
 
     def metadata(self) -> dict:
         c = self.config
@@ -371,7 +443,8 @@ class TeachSession:
             },
             "calibration": self.ft.calibration.to_dict() | {"host_bias_gauges": self.ft.bias.tolist()},
             "filter": c.filter.to_dict() | {"taps": list(map(float, design.taps))},
-            "payload": self.payload.to_dict() | {"source": "simulation model (not identified)", "mode": "dynamic"},
+            "payload": self.payload.to_dict() | {"source": self.payload_source, "mode": "dynamic",
+                                                 "identification": self.identified.summary},
             "teleop": _jsonable({k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in asdict(self.teleop_config).items()}),
             "rendering": asdict(c.render),
             "safety": asdict(c.safety),

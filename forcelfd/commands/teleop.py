@@ -4,10 +4,12 @@ Examples::
 
     forcelfd teleop --task ball-in-box --sim --demos 40 --out sessions/    # the paper's training set
     forcelfd teleop --task ball-in-box --demos 2 --realtime --out sessions/ # wall clock, threaded nodes
-    forcelfd teleop --realtime --ft-bus socketcan:can0 --haptic-bus socketcan:can1 --out sessions/
+    forcelfd teleop --realtime --ft-bus socketcan:can0 --haptic-bus socketcan:can1 --payload box.json --out sessions/
 
 The simulated default (no bus arguments) runs the simulated CAN nodes, the MuJoCo UR5 and
-the scripted teacher on the fast simulated clock.  ``--ft-bus`` / ``--haptic-bus`` point the
+the scripted teacher on the fast simulated clock, after identifying the empty container
+through the F/T node (``--payload FILE`` uses one identified before by ``forcelfd identify``;
+with ``--ft-bus`` it is required).  ``--ft-bus`` / ``--haptic-bus`` point the
 same drivers at hardware (python-can INTERFACE:CHANNEL); the arm stays the simulated UR5,
 because there is no hardware arm driver yet.  Ctrl-C or SIGTERM: force to zero, arm held,
 session file closed cleanly, exit code 130 / 143.
@@ -46,6 +48,9 @@ def add_arguments(p) -> None:
     p.add_argument("--rt-priority", type=int, default=None, metavar="PRIO",
                    help="with --realtime: ask for SCHED_FIFO at this priority (1-99)")
     p.add_argument("--cpu", type=int, default=None, help="with --realtime: pin the loop to this CPU")
+    p.add_argument("--payload", metavar="FILE", default=None,
+                   help="identified payload (forcelfd identify); default: identify the empty container in "
+                        "simulation first (needed with --ft-bus)")
 
 
 DEFAULT_DEMOS = {"ball-in-box": 40, "pouring": 12}
@@ -70,8 +75,14 @@ def run(args) -> int:
     if args.sim and (args.ft_bus or args.haptic_bus):
         raise ConfigError("--sim and --ft-bus/--haptic-bus exclude each other: drop --sim to use hardware")
     n = args.demos or DEFAULT_DEMOS[args.task]
+    payload = None
+    if args.payload is not None:
+        from ..calibrate import load_payload
+
+        payload = load_payload(args.payload).check(task=args.task, source=f"payload file {args.payload}")  # before the world is built
     cfg = TeachConfig(task=args.task, realtime=args.realtime, ft_bus=args.ft_bus, haptic_bus=args.haptic_bus,
-                      seed=args.seed, max_demo_s=args.max_demo_s, rt_priority=args.rt_priority, cpu=args.cpu)
+                      seed=args.seed, max_demo_s=args.max_demo_s, rt_priority=args.rt_priority, cpu=args.cpu,
+                      payload=payload)
     path = session_path(args.out, args.task, args.seed, args.overwrite)
     session = TeachSession(cfg, out=path)
     try:
