@@ -190,6 +190,20 @@ def test_dynamic_mode_adds_the_inertia(arm, truth):
     assert rel < 0.2 and ident.summary["motion_samples"] > 200 and ident.summary["physically_consistent"]
 
 
+def test_the_pouring_bottle_is_identified_empty_and_clear_of_the_glass():
+    """The session's own world: the bottle emptied, lifted clear of the glass (unlifted, two
+    tilted poses pressed it onto the glass: 100 % errors), the fluid parked on its tray."""
+    with TeachSession(TeachConfig(task="pouring", seed=2), out=None) as s:
+        truth = s.identified.summary["truth"]
+        noise = np.array(s.identified.summary["window_noise_rms"])
+    print(f"pouring: mass {1e3 * truth['mass_error_kg']:+.2f} g, com {1e3 * truth['com_error_norm_m']:.2f} mm")
+    assert abs(truth["mass_error_pct"]) < 1.0 and truth["com_error_norm_m"] < 2e-3
+    assert truth["mass_kg"] == pytest.approx(0.33, abs=0.01)  # bottle and sensor plate, no fluid
+    # nothing touches: the windows hold the noise and a little ringing of the mount (its hinge
+    # is about sensor x here: 2.4 times the noise on Tx, averaged out over whole periods)
+    assert np.all(noise < 3 * NOISE)
+
+
 # ------------------------------------------------------------------ the command and the session
 
 
