@@ -52,8 +52,8 @@ class IdentifyConfig:
     ``mode``: "static" (still poses, the paper's) or "dynamic" (the poses, then an exciting
     motion; all 10 dynamic parameters).  ``lift_m``: first lift the container this far
     (clear of the scene below it); ``n_poses``: that pose and ``n_poses - 1`` poses tilted
-    by ``tilt_rad`` about horizontal world axes spread evenly in direction (wrist joints).  ``move_s``: minimum-jerk move
-    between poses; ``settle_s``: wait after arriving; ``window_periods``: averaging window in
+    by ``tilt_rad`` about horizontal world axes spread evenly in direction (wrist joints).
+    ``move_s``: minimum-jerk move between poses; ``settle_s``: wait after arriving; ``window_periods``: averaging window in
     periods of the mount's vibration ``mount_hz`` (the paper measured 7.5 Hz; ``forcelfd
     cutoff`` estimates it).  ``min_valid``: fraction of valid F/T samples a window needs.
     Dynamic mode: ``motion_s`` of a multi-sine on the wrist joints (``motion_rad`` amplitude,
@@ -88,8 +88,8 @@ class IdentifyConfig:
             raise ConfigError(f"window_periods must be an integer in 1..20, got {self.window_periods!r}")
         if not (isinstance(self.decimate, int) and 1 <= self.decimate <= 100):
             raise ConfigError(f"decimate must be an integer in 1..100, got {self.decimate!r}")
-        for name, lo, hi in (("tilt_rad", 0.0, 1.2), ("lift_m", 0.0, 0.3), ("move_s", 0.05, 10.0), ("settle_s", 0.0, 10.0),
-                             ("mount_hz", 0.5, 100.0), ("min_valid", 0.1, 1.0), ("motion_s", 1.0, 60.0),
+        for name, lo, hi in (("tilt_rad", 0.0, 1.2), ("lift_m", 0.0, 0.3), ("move_s", 0.05, 10.0),
+                             ("settle_s", 0.0, 10.0), ("mount_hz", 0.5, 100.0), ("min_valid", 0.1, 1.0), ("motion_s", 1.0, 60.0),
                              ("motion_rad", 0.01, 1.0), ("motion_hz", 0.05, 5.0), ("ramp_s", 0.05, 5.0),
                              ("lowpass_hz", 0.2, 50.0), ("cond_max", 1.0 + 1e-9, 1e12)):
             v = getattr(self, name)
@@ -132,7 +132,8 @@ class IdentifiedPayload:
         shift = calibration.gauges_to_wrench(np.asarray(self.host_bias_gauges) - np.asarray(host_bias_gauges, float))
         return PayloadParams(pi=self.params.pi, bias=self.params.bias + shift)
 
-    def check(self, *, task: str | None = None, serial: str | None = None, source: str = "payload") -> "IdentifiedPayload":
+    def check(self, *, task: str | None = None, serial: str | None = None,
+              source: str = "payload") -> "IdentifiedPayload":
         """Refuse a payload identified for another task's container or another sensor."""
         mine = self.summary.get("task")
         if task is not None and mine not in (None, task):
@@ -194,6 +195,7 @@ class IdentifiedPayload:
 
     @classmethod
     def load(cls, path) -> "IdentifiedPayload":
+        """Read and validate a payload file; ConfigError (one line) when it is unusable."""
         path = Path(path)
         source = f"payload file {path}"
         try:
@@ -201,7 +203,8 @@ class IdentifiedPayload:
         except OSError as err:
             raise ConfigError(f"cannot read the {source}: {err.strerror or err}") from err
         except UnicodeDecodeError as err:
-            raise ConfigError(f"{source} is not valid JSON (not UTF-8 text); write a new one with forcelfd identify") from err
+            raise ConfigError(f"{source} is not valid JSON (not UTF-8 text); "
+                              "write a new one with forcelfd identify") from err
         try:
             d = json.loads(text, parse_constant=_no_constant)
         except ValueError as err:

@@ -263,7 +263,8 @@ def _check_payload_config(c: TeachConfig) -> None:
     from .calibrate import IdentifiedPayload, IdentifyConfig
 
     if c.payload is not None and not isinstance(c.payload, (str, Path, IdentifiedPayload)):
-        raise ConfigError(f"payload must be a payload file path or an IdentifiedPayload, got {type(c.payload).__name__}")
+        raise ConfigError(f"payload must be a payload file path or an IdentifiedPayload, "
+                          f"got {type(c.payload).__name__}")
     if c.identify is not None and not isinstance(c.identify, IdentifyConfig):
         raise ConfigError(f"identify must be an IdentifyConfig, got {type(c.identify).__name__}")
 

@@ -31,7 +31,8 @@ def add_arguments(p) -> None:
                 "forcelfd teleop --payload FILE uses (without it, teleop identifies in simulation by itself).")
     p.add_argument("--task", choices=("ball-in-box", "pouring"), default="ball-in-box",
                    help="whose container: the box without its ball, or the empty bottle (default ball-in-box)")
-    p.add_argument("--sim", action="store_true", help="simulated devices and world (the default; no hardware arm driver yet)")
+    p.add_argument("--sim", action="store_true",
+                   help="simulated devices and world (the default; there is no hardware arm driver yet)")
     p.add_argument("--mode", choices=("static", "dynamic"), default="static",
                    help="static: still poses, mass and centre of mass (the paper's); dynamic: also an exciting "
                         "motion, all 10 inertial parameters (default static)")
@@ -74,15 +75,17 @@ def _print(r: dict) -> None:
     motion = f" and {r['motion_samples']} motion samples" if r["motion_samples"] else ""
     print(f"{r['task']} container, {r['mode']} identification ({len(r['poses'])} still poses{motion}, "
           f"{r['duration_s']:.2f} s on the loop clock) -> {r['payload']}")
-    print(f"  mass {r['mass_kg'] * 1e3:.2f} g, centre of mass [{mm[0]:.2f}, {mm[1]:.2f}, {mm[2]:.2f}] mm (sensor frame)")
+    print(f"  mass {r['mass_kg'] * 1e3:.2f} g, centre of mass [{mm[0]:.2f}, {mm[1]:.2f}, {mm[2]:.2f}] mm "
+          "(sensor frame)")
     print(f"  bias F [{_fmt(r['bias'][:3], 4)}] N, T [{_fmt(r['bias'][3:], 5)}] N m")
     print(f"  residual F [{_fmt(r['residual_rms'][:3], 4)}] N, T [{_fmt(r['residual_rms'][3:], 5)}] N m; "
           f"condition number {r['condition_number']:.2f}")
     t = r.get("truth")
     if t:
         err = np.asarray(t["com_error_m"]) * 1e3
-        print(f"  against the simulation's true payload ({t['mass_kg'] * 1e3:.2f} g): mass {t['mass_error_kg'] * 1e3:+.3f} g "
-              f"({t['mass_error_pct']:+.3f} %), centre of mass [{_fmt(err, 3)}] mm (|e| {t['com_error_norm_m'] * 1e3:.3f} mm), "
+        print(f"  against the simulation's true payload ({t['mass_kg'] * 1e3:.2f} g): "
+              f"mass {t['mass_error_kg'] * 1e3:+.3f} g ({t['mass_error_pct']:+.3f} %), "
+              f"centre of mass [{_fmt(err, 3)}] mm (|e| {t['com_error_norm_m'] * 1e3:.3f} mm), "
               f"bias F [{_fmt(t['bias_error'][:3], 4)}] N")
     sys.stdout.flush()
 

@@ -79,7 +79,8 @@ def run(args) -> int:
     if args.payload is not None:
         from ..calibrate import load_payload
 
-        payload = load_payload(args.payload).check(task=args.task, source=f"payload file {args.payload}")  # before the world is built
+        # a bad file or another task's fails now, before the world is built
+        payload = load_payload(args.payload).check(task=args.task, source=f"payload file {args.payload}")
     cfg = TeachConfig(task=args.task, realtime=args.realtime, ft_bus=args.ft_bus, haptic_bus=args.haptic_bus,
                       seed=args.seed, max_demo_s=args.max_demo_s, rt_priority=args.rt_priority, cpu=args.cpu,
                       payload=payload)
