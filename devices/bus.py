@@ -106,6 +106,27 @@ class Frame(can.Message):
 _new_frame = object.__new__
 
 
+def empty_check(bus: can.BusABC):
+    """``waiting()``: False only when ``recv(0)`` on ``bus`` would return None right now; or
+    None when that cannot be known cheaply (then always call ``recv``).
+
+    For python-can's virtual bus (its receive ``queue.Queue`` is its ``queue`` attribute): an
+    empty ``recv(0)`` costs about 3 us (a lock, a timed wait, an exception), the check 0.2 us,
+    and a serviced cycle polls empty queues seven times.  A closed bus counts as waiting, so
+    ``recv`` still raises there."""
+    from can.interfaces.virtual import VirtualBus
+
+    rx = getattr(bus, "queue", None) if isinstance(bus, VirtualBus) else None
+    items = getattr(rx, "queue", None)  # the deque queue.Queue keeps its items in
+    if items is None or not hasattr(bus, "_open"):
+        return None
+
+    def waiting() -> bool:
+        return len(items) > 0 or not bus._open
+
+    return waiting
+
+
 def frame(arbitration_id: int, data: bytes = b"") -> Frame:
     """A standard-ID data frame (what ``can.Message(arbitration_id=..., data=...,
     is_extended_id=False)`` makes, in a fifth of the time)."""
@@ -153,6 +174,7 @@ class ServicedBus(can.BusABC):
 
     def __init__(self, bus: can.BusABC, nodes=(), own_bus: bool = True):
         self._bus = bus
+        self._waiting = empty_check(bus)  # frames waiting in the host queue (None: unknown)
         self._own = own_bus
         self._nodes: list[ServicedNode] = list(nodes)
         self._fail_sends = 0
@@ -190,9 +212,9 @@ class ServicedBus(can.BusABC):
     def recv(self, timeout: float | None = None) -> can.Message | None:
         # BusABC.recv would spin until the timeout on an empty queue; here empty means done.
         # (_recv_internal inlined: this runs several times per 1 kHz cycle)
-        bus = self._bus
+        bus, waiting = self._bus, self._waiting
         while True:
-            msg = bus.recv(0)
+            msg = bus.recv(0) if waiting is None or waiting() else None
             if msg is None and self.service():
                 msg = bus.recv(0)
             if msg is None or self._filters is None or self._matches_filters(msg):

@@ -25,7 +25,7 @@ from forcelfd.errors import ConfigError
 from forcelfd.ftcal import FTCalibration
 
 from . import ati, haptic
-from .bus import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED, ServicedBus
+from .bus import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED, ServicedBus, empty_check
 from .bus import frame as _frame
 from .faults import FaultInjector, error_frame
 
@@ -40,6 +40,7 @@ class SimNode:
         self.clock_ns = clock_ns or time.monotonic_ns
         self.faults = faults
         self.serviced_by: ServicedBus | None = None
+        self._waiting = None  # see attach()
         self.requests = 0
         self.frames_sent = 0
         self._held: list[tuple[int, can.Message]] = []
@@ -53,6 +54,7 @@ class SimNode:
         """Register with a ServicedBus (the host side of the same channel)."""
         sbus.register(self)
         self.serviced_by = sbus
+        self._waiting = empty_check(self.bus)  # serviced: one thread, the check is exact
         return self
 
     def service(self) -> int:
@@ -61,8 +63,8 @@ class SimNode:
         sent = self.frames_sent
         if self._held:
             self._release_due()
-        recv, handle = self.bus.recv, self._handle
-        while (msg := recv(0)) is not None:
+        recv, handle, waiting = self.bus.recv, self._handle, self._waiting
+        while (waiting is None or waiting()) and (msg := recv(0)) is not None:
             handle(msg)
         self._tick()
         return self.frames_sent - sent

@@ -110,7 +110,9 @@ class Loop:
         self._rec = new_record()
         self._v = {name: self._rec[name] for name in self._rec.dtype.names}  # writable 0-d / (n,) views
         self._q_hold: np.ndarray | None = None
-        self._filtered = np.zeros(12)
+        self._filtered = np.zeros(12)  # the FIR's output buffer (kept when a wrench is skipped)
+        self._fir_in = np.zeros(12)
+        self._R_handle = self._v["R_device_handle"].reshape(3, 3)  # row-major view of the record
         self._zero6 = np.zeros(6)
         self.tick: Tick | None = None
         self.last_force = np.zeros(6)
@@ -261,8 +263,10 @@ class Loop:
         if not flags & _NONFINITE:
             ddq = p.accel.update(arm.dq, arm.t_ns)
             payload = p.compensator.payload_reading(arm.q, arm.dq, ddq) + p.bias
-            x = np.concatenate((ft.wrench_sensor, ft.wrench_sensor - payload))
-            self._filtered = p.fir.step(x)
+            x = self._fir_in
+            x[:6] = ft.wrench_sensor
+            np.subtract(ft.wrench_sensor, payload, out=x[6:])
+            p.fir.step(x, out=self._filtered)
             v["payload"][...] = payload
         v["wrench_filtered"][...] = self._filtered[:6]
         v["wrench_ext"][...] = self._filtered[6:]
@@ -278,7 +282,7 @@ class Loop:
         v["haptic_t_ns"][...] = hs.t_ns
         v["haptic_stale"][...] = hs.stale
         v["p_device_handle"][...] = hs.p_device_handle
-        v["R_device_handle"][...] = np.reshape(hs.R_device_handle, 9)
+        self._R_handle[...] = hs.R_device_handle
         v["buttons"][...] = hs.buttons
         v["q"][...] = arm.q
         v["dq"][...] = arm.dq

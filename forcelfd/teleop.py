@@ -142,8 +142,8 @@ class TeleopMapping:
                 "use a smaller margin"
             )
         self._dq_max = config.velocity_limit_fraction * arm.dq_max
-        self._neg_dq_max = -self._dq_max
         self._inv_dq_max = 1.0 / self._dq_max
+        self._lo_l, self._hi_l, self._dq_max_l = self._lo.tolist(), self._hi.tolist(), self._dq_max.tolist()
         self._dt, self._inv_dt = config.dt_s, 1.0 / config.dt_s
         self._gain_per_dt = config.ik_gain / config.dt_s
         self._pos_map = config.position_scale * config.R_world_device
@@ -231,19 +231,31 @@ class TeleopMapping:
         dq = J.T @ _solve_spd(np.dot(J, J.T) + self._damping2_eye, err * self._gain_per_dt)
         ratio = _MAX(np.abs(dq) * self._inv_dq_max)
         saturated = ratio > 1.0
-        if saturated:
-            dq *= 1.0 / ratio
-        q1 = q0 + dq * self._dt
-        if self._outside:
-            q1 = np.minimum(np.maximum(q1, np.minimum(self._lo, q0)), np.maximum(self._hi, q0))
-            self._outside = bool(np.any(q1 < self._lo) or np.any(q1 > self._hi))
-        else:
-            q1 = np.minimum(np.maximum(q1, self._lo), self._hi)
-        # Re-derived from the clamped target; the clamp only removes rounding (<1 ulp of the bound).
-        dq_cmd = np.minimum(np.maximum((q1 - q0) * self._inv_dt, self._neg_dq_max), self._dq_max)
-        self._q = q1
+        q1, dq_cmd = self._integrate(q0.tolist(), dq.tolist(), 1.0 / ratio if saturated else None)
+        self._q = np.array(q1)
         self._hold_fresh = False
-        return TeleopCommand(q1.copy(), dq_cmd, True, p_t, R_t, err, bool(saturated), float(tracking))
+        return TeleopCommand(np.array(q1), np.array(dq_cmd), True, p_t, R_t, err, bool(saturated), float(tracking))
+
+    def _integrate(self, q0: list, dq: list, k: float | None) -> tuple[list, list]:
+        """q1 = clamp(q0 + k dq dt) and dq_cmd = clamp((q1 - q0) / dt) on Python floats: the
+        same IEEE operations, in the same order, as the numpy expressions they replace, at a
+        fraction of the cost of a dozen numpy calls on 6 numbers."""
+        dt, inv_dt, lo, hi, vmax = self._dt, self._inv_dt, self._lo_l, self._hi_l, self._dq_max_l
+        q1, v = [], []
+        outside = self._outside
+        for i, a in enumerate(q0):
+            d = dq[i] if k is None else dq[i] * k
+            x = a + d * dt
+            if outside:  # may only move inwards: the bound is the nearer of the limit and q0
+                x = min(max(x, min(lo[i], a)), max(hi[i], a))
+            else:
+                x = min(max(x, lo[i]), hi[i])
+            q1.append(x)
+            # re-derived from the clamped target; the clamp only removes rounding (<1 ulp)
+            v.append(min(max((x - a) * inv_dt, -vmax[i]), vmax[i]))
+        if outside:
+            self._outside = any(x < lo[i] or x > hi[i] for i, x in enumerate(q1))
+        return q1, v
 
 
 def _solve_spd(A, b):
