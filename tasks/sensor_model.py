@@ -37,12 +37,14 @@ def _six(name: str, value, nonneg: bool = False) -> np.ndarray:
 class SensorModelConfig:
     """``noise_std``: (6,) white-noise std per axis, N and N m (a small ATI/Schunk sensor
     through its 16-bit ADC is about 0.03 N and 1.5 mN m); ``bias_gauges``: (6,) counts of the
-    unloaded offset; ``drift_per_s``: (6,) N/s and N m/s; ``saturation_wrench``: (6,) N and
-    N m, None = the calibration's rated range; ``seed`` of the noise."""
+    unloaded offset; ``drift_per_s``: (6,) N/s and N m/s (default: a warmed-up sensor,
+    about 0.02 N and 0.3 mN m per minute, so a 40-demonstration session of a few minutes drifts
+    by a few percent of the ball's weight; raise it to study drift); ``saturation_wrench``:
+    (6,) N and N m, None = the calibration's rated range; ``seed`` of the noise."""
 
     noise_std: tuple = (0.03, 0.03, 0.05, 0.0015, 0.0015, 0.0015)
     bias_gauges: tuple = (120, -85, 40, 210, -150, 60)
-    drift_per_s: tuple = (2e-3, -1e-3, 3e-3, 5e-5, -5e-5, 2e-5)
+    drift_per_s: tuple = (2e-4, -1e-4, 3e-4, 5e-6, -5e-6, 2e-6)
     saturation_wrench: tuple | None = None
     seed: int = 0
 
