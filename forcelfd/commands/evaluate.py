@@ -1,0 +1,87 @@
+"""``forcelfd evaluate``: the paper's experiments (section 6) in the simulation.
+
+Examples::
+
+    forcelfd evaluate --out results/                       # records the paper's 40 demonstrations first
+    forcelfd evaluate sessions/ --out results/ --jobs 2    # from recorded sessions
+    forcelfd evaluate sessions/ --experiments ball-in-box --random-trials 200 --out results/
+    forcelfd evaluate --quick --out /tmp/quick             # a small run (minutes), same code path
+
+Writes ``results.md`` (tables), ``results_*.png`` (figures), ``results.json`` (every trial),
+``policy.json`` with its training report, the fixed-size policies and the sessions of the
+failed trials (``--keep-sessions``).  Trials run in parallel (``--jobs``, joblib ``--backend``)
+with seeds from ``--seed``, the experiment and the trial index: any ``--jobs`` gives the same
+numbers.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+HELP = "reproduce the paper's experiments as tables and figures"
+
+QUICK = {"trials_per_position": 1, "random_trials": 10, "baseline_random_trials": 2, "state_counts": (2, 5),
+         "state_random_trials": 2}
+
+
+def add_arguments(p) -> None:
+    from ..evaluate import BACKENDS, EXPERIMENTS, KEEP
+
+    p.add_argument("sessions", nargs="*", help="training sessions (.mcap files or folders); none: record them")
+    p.add_argument("--out", default="results", help="output folder (default results/)")
+    p.add_argument("--experiments", default=",".join(EXPERIMENTS), help=f"comma list of {', '.join(EXPERIMENTS)}")
+    p.add_argument("--demos", type=int, default=40, help="demonstrations to record when no sessions are given (40)")
+    p.add_argument("--trials-per-position", type=int, default=4, help="trials per controller and position (4)")
+    p.add_argument("--random-trials", type=int, default=100, help="random starts for GMRa, GMR and the teacher (100)")
+    p.add_argument("--baseline-random-trials", type=int, default=20, help="random starts for the baselines (20)")
+    p.add_argument("--states", default="2-9", help="HMM sizes of the model-size experiment (2-9)")
+    p.add_argument("--state-random-trials", type=int, default=10, help="random starts per model size (10)")
+    p.add_argument("--max-trial-s", type=float, default=20.0, help="time limit of a trial (20 s)")
+    p.add_argument("--quick", action="store_true", help="a small run: 1 trial per position, 10 random, 2 and 5 states")
+    p.add_argument("--jobs", type=int, default=2, help="parallel trials (default 2)")
+    p.add_argument("--backend", default="loky", choices=BACKENDS, help="joblib backend (ray, dask when installed)")
+    p.add_argument("--keep-sessions", default="failures", choices=KEEP, help="trial sessions to keep (failures)")
+    p.add_argument("--k", type=int, help="MIFS-U: keep exactly K inputs (default: phi = 0.3)")
+    p.add_argument("--phi", type=float, help="MIFS-U threshold (default 0.3)")
+
+
+def config_from_args(args):
+    from ..commands.train import TrainSettings, parse_states
+    from ..evaluate import EvalConfig
+    from ..hmm import HMMConfig
+    from ..mifs import MIFSConfig
+
+    kw = dict(experiments=tuple(e.strip() for e in args.experiments.split(",") if e.strip()),
+              trials_per_position=args.trials_per_position, random_trials=args.random_trials,
+              baseline_random_trials=args.baseline_random_trials, state_counts=parse_states(args.states),
+              state_random_trials=args.state_random_trials)
+    if args.quick:
+        kw |= QUICK
+    return EvalConfig(**kw, max_trial_s=args.max_trial_s, n_jobs=args.jobs, backend=args.backend, seed=args.seed,
+                      sessions=args.keep_sessions,
+                      train=TrainSettings(mifs=MIFSConfig(k=args.k, phi=0.3 if args.k is None and args.phi is None
+                                                          else args.phi),
+                                          hmm=HMMConfig(n_jobs=args.jobs), seed=args.seed))
+
+
+def run(args) -> int:
+    import sys
+
+    from ..cli import print_json
+    from ..evaluate import evaluate, record_training_set, targets_table
+
+    config = config_from_args(args)
+    say = (lambda *a: None) if args.json else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    sessions = args.sessions
+    if not sessions:
+        folder = Path(args.out) / "sessions"
+        say(f"recording {args.demos} demonstrations with the scripted teacher into {folder} ...")
+        sessions = [str(p) for p in record_training_set(folder, args.demos, args.seed, args.jobs)[0]]
+    res = evaluate(sessions, args.out, config, say=say)
+    if args.json:
+        print_json({k: v for k, v in res.items() if k != "trials"})
+        return 0
+    print(f"results: {Path(args.out) / 'results.md'} ({len(res['trials'])} trials in {res['wall_s']:.0f} s)")
+    if res["targets"]:
+        print(targets_table(res["targets"]))
+    return 0

@@ -1,0 +1,112 @@
+"""``forcelfd replay``: a policy in closed loop on the simulated arm, trial by trial, scored.
+
+Examples::
+
+    forcelfd replay policy.json --task ball-in-box --sim --trials 10                 # positions 1..10
+    forcelfd replay policy.json --trials 100 --positions random --jobs 2 --out replay/
+    forcelfd replay --controller hand-coded --trials 10                              # a baseline
+    forcelfd replay policy.json --regression gmr --positions 3,4 --trials 4
+
+Each trial runs the teleoperation loop (simulated CAN nodes, compensation, CLS FIR, safety
+supervisor) with the policy in the teacher's place and is recorded as one session file in
+``--out`` (``--no-record``: none).  Trials cycle through ``--positions``; each has its own seed
+from ``--seed`` and its index, so any ``--jobs`` gives the same results.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..errors import ConfigError
+
+HELP = "reproduce: run a policy in closed loop on the simulated arm"
+
+
+def parse_positions(text: str) -> list:
+    """``"1-10"``, ``"3,4,9"`` or ``"random"`` -> list of starts."""
+    if text == "random":
+        return ["random"]
+    try:
+        if "-" in text:
+            lo, hi = (int(v) for v in text.split("-", 1))
+            out = list(range(lo, hi + 1))
+        else:
+            out = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise ConfigError(f"--positions takes 1-10, a list like 3,4,9 or random; got {text!r}") from None
+    if not out or min(out) < 1 or max(out) > 10:
+        raise ConfigError(f"--positions must lie in 1..10, got {text!r}")
+    return out
+
+
+def add_arguments(p) -> None:
+    p.add_argument("policy", nargs="?", help="policy file (from forcelfd train)")
+    p.add_argument("--task", default="ball-in-box", choices=["ball-in-box"], help="task (default ball-in-box)")
+    p.add_argument("--sim", action="store_true", help="on the simulated arm (the only arm there is; the default)")
+    p.add_argument("--controller", default="policy", choices=["policy", "teacher", "hand-coded", "random"],
+                   help="what acts: the policy (default), the scripted teacher or a baseline")
+    p.add_argument("--regression", choices=["gmra", "gmr"], help="override the policy's regression")
+    p.add_argument("--trials", type=int, default=10, help="number of trials (default 10)")
+    p.add_argument("--positions", default="1-10", help="initial positions the trials cycle through: 1-10, 3,4 or random")
+    p.add_argument("--max-trial-s", type=float, default=20.0, help="time limit of a trial (default 20 s)")
+    p.add_argument("--confidence-threshold", type=float, default=1e-3,
+                   help="hold the arm when the policy's confidence stays below this (default 0.001; 0: never)")
+    p.add_argument("--out", default="replay", help="folder for the trial sessions (default replay/)")
+    p.add_argument("--no-record", action="store_true", help="record no session files")
+    p.add_argument("--jobs", type=int, default=1, help="parallel trials (default 1)")
+    p.add_argument("--backend", default="loky", choices=["loky", "ray", "dask"], help="joblib backend")
+
+
+def specs_from_args(args) -> list:
+    from ..evaluate import trial_seed
+    from ..replay import ControllerSpec, ReplayConfig, TrialSpec
+
+    if args.trials < 1:
+        raise ConfigError(f"--trials must be at least 1, got {args.trials}")
+    if (args.controller == "policy") != bool(args.policy):
+        raise ConfigError("give a policy file for --controller policy (and none for the others)")
+    if args.regression and args.controller != "policy":
+        raise ConfigError("--regression applies to a policy only")
+    ctrl = ControllerSpec(args.controller, policy=args.policy, regression=args.regression)
+    cfg = ReplayConfig(task=args.task, max_trial_s=args.max_trial_s, confidence_threshold=args.confidence_threshold)
+    starts = parse_positions(args.positions)
+    out = None if args.no_record else Path(args.out)
+    specs = []
+    for i in range(args.trials):
+        start = starts[i % len(starts)]
+        name = f"{ctrl.label.replace(':', '-')}-{'random' if start == 'random' else f'p{start}'}-{i}.mcap"
+        specs.append(TrialSpec(ctrl, start, trial_seed(args.seed, "replay", i), cfg,
+                               out=None if out is None else str(out / name), labels={"start": str(start), "index": i}))
+    return specs
+
+
+def run(args) -> int:
+    from ..cli import print_json
+    from ..evaluate import run_parallel, summarize
+    from ..policy import Policy
+
+    specs = specs_from_args(args)
+    if args.policy:
+        Policy.load(args.policy)  # a corrupt file: one clear line before any trial starts
+    results = run_parallel(specs, args.jobs, args.backend, progress=not args.json, label="replay trials")
+    summary = summarize(results, keys=("start",))
+    if args.json:
+        print_json({"trials": results, "summary": summary})
+        return 0
+    print_summary(results, summary)
+    return 0
+
+
+def print_summary(results: list[dict], summary: list[dict]) -> None:
+    ok = sum(r["success"] for r in results)
+    held = sum(r["outcome"] == "held" for r in results)
+    print(f"{results[0]['controller']}: {ok}/{len(results)} trials took the ball out"
+          + (f", {held} held (confidence too low)" if held else ""))
+    print(f"{'start':>7} {'trials':>6} {'success':>8} {'mean time':>10} {'std':>6}")
+    for r in summary:
+        mean = "-" if r["mean_s"] is None else f"{r['mean_s']:.2f} s"
+        std = "-" if r["std_s"] is None else f"{r['std_s']:.2f}"
+        print(f"{r['start']:>7} {r['n']:>6} {100 * r['success']:>7.0f}% {mean:>10} {std:>6}")
+    kept = [r["session"] for r in results if r.get("session")]
+    if kept:
+        print(f"sessions: {len(kept)} files in {Path(kept[0]).parent}")

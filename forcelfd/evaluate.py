@@ -1,0 +1,668 @@
+"""The paper's experiments (section 6) in the simulation: trials, tables and figures.
+
+Trials run through :func:`forcelfd.replay.run_trial`, in parallel with joblib (local loky
+processes by default; ``backend="ray"`` or ``"dask"`` when installed).  Every trial's seed
+comes from ``(seed, experiment, trial index)`` through a numpy ``SeedSequence`` spawn key,
+never from worker order, so the results are the same for any number of workers.
+"""
+
+from __future__ import annotations
+
+import sys
+import zlib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .commands.train import TrainSettings
+from .errors import ConfigError
+from .replay import ControllerSpec, ReplayConfig, TrialSpec
+
+BACKENDS = ("loky", "ray", "dask")
+EXPERIMENTS = ("mifs", "ball-in-box", "states")
+KEEP = ("all", "failures", "none")
+
+
+def trial_seed(seed: int, experiment: str, index: int) -> int:
+    """A 31-bit seed for trial ``index`` of ``experiment`` (stable across runs and machines)."""
+    key = (zlib.crc32(experiment.encode()), int(index))
+    return int(np.random.SeedSequence(int(seed), spawn_key=key).generate_state(1)[0] >> 1)
+
+
+def run_parallel(specs: list, n_jobs: int = 2, backend: str = "loky", progress: bool = True,
+                 label: str = "trials") -> list[dict]:
+    """Run :class:`forcelfd.replay.TrialSpec` s; results in the order of ``specs``.
+
+    ``progress``: a rich bar on stderr (only when stderr is a terminal).
+    """
+    from .replay import run_trial
+
+    if not isinstance(n_jobs, int) or n_jobs < 1:
+        raise ConfigError(f"--jobs must be a positive integer, got {n_jobs!r}")
+    if not specs:
+        return []
+    if n_jobs == 1:
+        return list(_with_bar(((i, run_trial(s)) for i, s in enumerate(specs)), len(specs), progress, label))
+    import joblib
+
+    with _backend(backend, n_jobs):
+        par = joblib.Parallel(n_jobs=n_jobs, return_as="generator_unordered")
+        done = par(joblib.delayed(_indexed)(i, s) for i, s in enumerate(specs))
+        return list(_with_bar(done, len(specs), progress, label))
+
+
+def _indexed(i: int, spec) -> tuple[int, dict]:
+    from .replay import run_trial
+
+    return i, run_trial(spec)
+
+
+def _with_bar(pairs, total: int, progress: bool, label: str):
+    """Collect ``(index, result)`` pairs in index order, ticking a progress bar."""
+    out: list = [None] * total
+    if not (progress and sys.stderr.isatty()):
+        for i, r in pairs:
+            out[i] = r
+        return out
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  TimeRemainingColumn(), console=Console(stderr=True), transient=True) as bar:
+        job = bar.add_task(label, total=total)
+        for i, r in pairs:
+            out[i] = r
+            bar.advance(job)
+    return out
+
+
+class _backend:
+    """joblib's backend for the ``with`` block: loky, or Ray / Dask when installed."""
+
+    def __init__(self, name: str, n_jobs: int):
+        if name not in BACKENDS:
+            raise ConfigError(f"--backend must be one of {', '.join(BACKENDS)}, got {name!r}")
+        self.name, self.n_jobs, self._client = name, n_jobs, None
+
+    def __enter__(self):
+        import joblib
+
+        if self.name == "ray":
+            try:
+                from ray.util.joblib import register_ray
+            except ImportError:
+                raise ConfigError("--backend ray needs Ray: pip install 'ray[default]'") from None
+            register_ray()
+        elif self.name == "dask":
+            try:
+                from dask.distributed import Client
+            except ImportError:
+                raise ConfigError("--backend dask needs Dask: pip install 'dask[distributed]'") from None
+            self._client = Client(n_workers=self.n_jobs, threads_per_worker=1)
+        self._cfg = joblib.parallel_config(backend=self.name, n_jobs=self.n_jobs)
+        self._cfg.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        self._cfg.__exit__(*exc)
+        if self._client is not None:
+            self._client.close()
+        return False
+
+
+# --------------------------------------------------------------------------- configuration
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """What ``forcelfd evaluate`` runs.
+
+    ``experiments``: any of :data:`EXPERIMENTS`.  ``trials_per_position``: trials per
+    controller and initial position (the paper: four demonstrations per position).
+    ``random_trials``: random starts for the learned policies and the teacher;
+    ``baseline_random_trials``: for the hand-coded and random controllers.
+    ``state_counts``: HMM sizes of the model-size experiment, each replayed from the ten
+    positions and ``state_random_trials`` random starts.  ``max_trial_s``: a trial's time
+    limit.  ``n_jobs`` / ``backend``: joblib.  ``sessions``: which trial sessions to keep
+    ("all", "failures", "none").  ``train``: the training settings (the paper's defaults).
+    """
+
+    experiments: tuple = ("mifs", "ball-in-box", "states")
+    trials_per_position: int = 4
+    random_trials: int = 100
+    baseline_random_trials: int = 20
+    state_counts: tuple = tuple(range(2, 10))
+    state_random_trials: int = 10
+    max_trial_s: float = 20.0
+    n_jobs: int = 2
+    backend: str = "loky"
+    seed: int = 0
+    sessions: str = "failures"
+    train: TrainSettings = field(default_factory=TrainSettings)
+
+    def __post_init__(self):
+        unknown = set(self.experiments) - set(EXPERIMENTS)
+        if unknown:
+            raise ConfigError(f"unknown experiment(s) {', '.join(sorted(unknown))}; choose from {', '.join(EXPERIMENTS)}")
+        for name in ("trials_per_position", "random_trials", "baseline_random_trials", "state_random_trials"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 0):
+                raise ConfigError(f"{name} must be an integer >= 0, got {v!r}")
+        if not self.state_counts or min(self.state_counts) < 1:
+            raise ConfigError(f"state_counts must be positive, got {self.state_counts!r}")
+        if self.sessions not in KEEP:
+            raise ConfigError(f"sessions must be one of {', '.join(KEEP)}, got {self.sessions!r}")
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"--backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+        ReplayConfig(max_trial_s=self.max_trial_s)
+
+
+# --------------------------------------------------------------------------- training
+
+
+def group_key(task: str) -> str:
+    """The label that tells demonstrations' starting conditions apart."""
+    return "initial_position" if task == "ball-in-box" else "fill_level"
+
+
+def train_policy(dataset, settings: TrainSettings, path: Path, regression: str | None = None):
+    """Train (``forcelfd.commands.train.train``) and save the policy; returns the TrainResult."""
+    from .commands.train import train
+
+    if regression is not None:
+        settings = replace(settings, regression=regression)
+    result = train(dataset, settings)
+    result.policy.save(path)
+    return result
+
+
+# --------------------------------------------------------------------------- Fig. 12: MIFS-U assessment
+
+
+MIFS_CASES = ("all inputs", "MIFS-U", "most relevant")
+
+
+def held_out_split(dataset) -> tuple[list, list]:
+    """(train, held out): the first demonstration of every starting condition is held out."""
+    key, seen, train, test = group_key(dataset.task), set(), [], []
+    for d in dataset.demos:
+        g = d.labels.get(key)
+        (train if g in seen else test).append(d)
+        seen.add(g)
+    if not train:
+        raise ConfigError("the MIFS-U assessment needs two demonstrations of some starting condition")
+    return train, test
+
+
+def reproduce_offline(policy, demo) -> tuple[np.ndarray, np.ndarray]:
+    """(predicted, demonstrated) joint trajectories (T, 6) rad of ``demo`` from its recorded
+    wrench.  Ball-in-box: both velocity sequences integrated at the learning rate from 0;
+    pouring: the policy's next targets fed back as its joint-state input (q_1 from the demo)."""
+    policy.reset()
+    if policy.output_signal == "dq_cmd":
+        Y = np.array([policy.step(policy.inputs_from(wrench_ext=w)) for w in demo.wrench])
+        dt = 1.0 / policy.rate_hz
+        return np.cumsum(Y, axis=0) * dt, np.cumsum(demo.outputs, axis=0) * dt
+    q, Y = demo.state[0], np.empty_like(demo.outputs)
+    for t, w in enumerate(demo.wrench):
+        Y[t] = q = policy.step(policy.inputs_from(wrench_ext=w, q=q))
+    return Y, demo.outputs
+
+
+def rmse_deg(policy, demos) -> np.ndarray:
+    """(6,) mean over ``demos`` of each joint's trajectory RMSE, degrees."""
+    per = [np.sqrt(np.mean((a - b) ** 2, axis=0)) for a, b in (reproduce_offline(policy, d) for d in demos)]
+    return np.degrees(np.mean(per, axis=0))
+
+
+def mifs_experiment(dataset, settings: TrainSettings, folder: Path) -> dict:
+    """Fig. 12: RMSE per joint on held-out demonstrations for all six inputs, the MIFS-U
+    subset and the single most relevant input (three HMMs, each chosen by BIC)."""
+    from .mifs import MIFSConfig
+
+    train_demos, test = held_out_split(dataset)
+    ds = replace(dataset, demos=train_demos)
+    m = settings.mifs
+    fixed = [replace(settings, mifs=MIFSConfig(k=k, bins=m.bins, strategy=m.strategy, beta=m.beta,
+                                               conditioning=m.conditioning)) for k in (len(dataset.candidate_names), 1)]
+    cases = {}
+    for case, s in zip(MIFS_CASES, (fixed[0], settings, fixed[1])):
+        result = train_policy(ds, s, folder / f"mifs-{case.replace(' ', '_').lower()}.json")
+        cases[case] = {"inputs": result.mifs.selected_names, "states": result.bic.best.n_states,
+                       "rmse_deg": rmse_deg(result.policy, test).round(4).tolist()}
+    return {"held_out": [f"{d.session} demo {d.index}" for d in test], "n_train": len(train_demos), "cases": cases}
+
+
+# --------------------------------------------------------------------------- trials
+
+
+def controllers(policy_path) -> dict[str, ControllerSpec]:
+    """The five of Fig. 16 (plain GMR added): the teacher, the learned GMRa and GMR on the same
+    HMM, the hand-coded if-then rules and the random controller."""
+    path = str(policy_path)
+    return {
+        "teacher": ControllerSpec("teacher", name="teacher"),
+        "GMRa": ControllerSpec("policy", policy=path, regression="gmra", name="GMRa"),
+        "GMR": ControllerSpec("policy", policy=path, regression="gmr", name="GMR"),
+        "hand-coded": ControllerSpec("hand-coded", name="hand-coded"),
+        "random": ControllerSpec("random", name="random"),
+    }
+
+
+def start_seed(seed: int, start, j: int) -> int:
+    """The seed of trial ``j`` from ``start``: shared by every controller (common random
+    numbers: the same random start, sensor noise and world for each of them)."""
+    return trial_seed(seed, "random" if start == "random" else f"position-{start}", j)
+
+
+def trial_specs(ctrl: ControllerSpec, starts, n: int, config: EvalConfig, folder: Path | None,
+                experiment: str) -> list[TrialSpec]:
+    """``n`` trials of ``ctrl`` from each start (1..10 or "random")."""
+    replay = ReplayConfig(max_trial_s=config.max_trial_s)
+    specs = []
+    for start in starts:
+        for j in range(n):
+            name = f"{ctrl.label}-{'r' if start == 'random' else 'p'}{start if start != 'random' else ''}-{j}"
+            out = None if folder is None or config.sessions == "none" else str(folder / experiment / f"{name}.mcap")
+            specs.append(TrialSpec(ctrl, start, start_seed(config.seed, start, j), replay, out=out,
+                                   keep=config.sessions, labels={"experiment": experiment, "start": str(start),
+                                                                 "index": j}))
+    return specs
+
+
+def ball_in_box_specs(policy_path, config: EvalConfig, folder: Path | None) -> list[TrialSpec]:
+    """Fig. 16 trials: every controller from the ten positions, then random starts."""
+    specs = []
+    for name, ctrl in controllers(policy_path).items():
+        specs += trial_specs(ctrl, POSITIONS, config.trials_per_position, config, folder, "positions")
+        n = config.random_trials if name in ("teacher", "GMRa", "GMR") else config.baseline_random_trials
+        specs += trial_specs(ctrl, ["random"], n, config, folder, "random")
+    return specs
+
+
+def states_specs(policies: dict, config: EvalConfig, folder: Path | None) -> list[TrialSpec]:
+    """Model size: each fixed-size GMRa policy from the ten (trained) positions and random
+    (untrained) starts."""
+    specs = []
+    for n, path in policies.items():
+        ctrl = ControllerSpec("policy", policy=str(path), regression="gmra", name=f"{n} states")
+        specs += trial_specs(ctrl, POSITIONS, 1, config, folder, "states")
+        specs += trial_specs(ctrl, ["random"], config.state_random_trials, config, folder, "states")
+    return specs
+
+
+POSITIONS = tuple(range(1, 11))
+
+
+# --------------------------------------------------------------------------- statistics
+
+
+def summarize(results: list[dict], keys=("controller", "start")) -> list[dict]:
+    """Rows per distinct ``keys``: trials ``n``, ``success`` rate, and of the successful ones
+    ``mean_s``, ``std_s`` (sample std), ``median_s``; ``held`` trials."""
+    groups: dict[tuple, list] = {}
+    for r in results:
+        groups.setdefault(tuple(r[k] for k in keys), []).append(r)
+    rows = []
+    for key, rs in groups.items():
+        t = np.array([r["time_s"] for r in rs if r["success"]], dtype=float)
+        rows.append(dict(zip(keys, key)) | {
+            "n": len(rs), "success": sum(r["success"] for r in rs) / len(rs),
+            "held": sum(r.get("outcome") == "held" for r in rs),
+            "mean_s": float(t.mean()) if len(t) else None,
+            "std_s": float(t.std(ddof=1)) if len(t) > 1 else None,
+            "median_s": float(np.median(t)) if len(t) else None,
+        })
+    return rows
+
+
+def aliasing_index(policy_path, dataset) -> dict:
+    """Per starting position: mean over its demonstrations and samples of the distance between
+    the GMR and the GMRa outputs on the recorded inputs, in output standard deviations.
+    Large where an input is explained by states with different actions (perceptual aliasing:
+    GMR averages them, GMRa follows the state sequence)."""
+    from .policy import Policy
+
+    gmra = Policy.load(policy_path)
+    gmr = replace(gmra, regression="gmr")
+    key, per = group_key(dataset.task), {}
+    for d in dataset.demos:
+        X = np.array([gmra.inputs_from(wrench_ext=w, q=q) for w, q in zip(d.wrench, _state_rows(d))])
+        ys = []
+        for p in (gmra, gmr):
+            p.reset()
+            ys.append(np.array([p.step(x) for x in X]))
+        dist = np.linalg.norm((ys[0] - ys[1]) / gmra.output_scale, axis=1).mean()
+        per.setdefault(d.labels.get(key), []).append(float(dist))
+    return {str(k): round(float(np.mean(v)), 4) for k, v in sorted(per.items(), key=lambda kv: str(kv[0]))}
+
+
+def _state_rows(demo):
+    return demo.state if demo.state.shape[1] else np.zeros((len(demo), 6))
+
+
+# --------------------------------------------------------------------------- the whole run
+
+
+def evaluate(sessions, out, config: EvalConfig = EvalConfig(), say=print) -> dict:
+    """Train on ``sessions`` and run ``config.experiments``; writes into folder ``out``:
+    ``policy.json`` (+ ``training/`` report), ``policies/``, ``trials/`` (kept sessions),
+    ``results.json``, ``results.md`` and ``results_*.png``.  Returns the results dict."""
+    import json
+    import time
+
+    from .dataset import DatasetConfig, load_sessions
+    from .report import write_report
+
+    t0 = time.perf_counter()
+    out = Path(out)
+    (out / "policies").mkdir(parents=True, exist_ok=True)
+    dataset = load_sessions(sessions, DatasetConfig(task="ball-in-box"))
+    say(f"training on {len(dataset.demos)} demonstrations ...")
+    main = train_policy(dataset, config.train, out / "policy.json")
+    write_report(main, out / "training")
+    res = {"config": _config_dict(config), "sessions": dataset.sessions, "training": _training_summary(main)}
+    specs = []
+    if "mifs" in config.experiments:
+        say("MIFS-U assessment (three HMMs on held-out demonstrations) ...")
+        res["mifs"] = mifs_experiment(dataset, config.train, out / "policies")
+    if "ball-in-box" in config.experiments:
+        res["aliasing"] = aliasing_index(out / "policy.json", dataset)
+        specs += ball_in_box_specs(out / "policy.json", config, out / "trials")
+    if "states" in config.experiments:
+        say(f"training HMMs of {', '.join(map(str, config.state_counts))} states ...")
+        policies = {n: out / "policies" / f"states-{n}.json" for n in config.state_counts}
+        for n, path in policies.items():
+            train_policy(dataset, replace(config.train, states=(n,)), path)
+        specs += states_specs(policies, config, out / "trials")
+    say(f"{len(specs)} trials on {config.n_jobs} worker(s) ...")
+    res["trials"] = run_parallel(specs, config.n_jobs, config.backend, label="trials")
+    res["summary"] = {exp: summarize([r for r in res["trials"] if r["experiment"] == exp])
+                      for exp in ("positions", "random", "states")}
+    res["targets"] = targets(res)
+    res["wall_s"] = round(time.perf_counter() - t0, 1)
+    (out / "results.json").write_text(json.dumps(res, indent=1, default=_json_default) + "\n")
+    write_figures(res, out)
+    (out / "results.md").write_text(markdown(res))
+    return res
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def _config_dict(config: EvalConfig) -> dict:
+    from dataclasses import asdict
+
+    d = asdict(config)
+    d["train"] = {"mifs": asdict(config.train.mifs), "hmm": asdict(config.train.hmm),
+                  "states": list(config.train.states), "regression": config.train.regression, "seed": config.train.seed}
+    return d
+
+
+def _training_summary(result) -> dict:
+    bic = result.bic
+    return {"selected": result.mifs.selected_names, "zeta": [round(z, 4) for z in result.mifs.zeta],
+            "states": bic.states, "bic": [round(float(b), 1) for b in bic.bic], "best_states": bic.best.n_states,
+            "demos": len(result.dataset.demos), "samples": result.dataset.n_samples,
+            "timings_s": {k: round(v, 2) for k, v in result.timings_s.items()}}
+
+
+# --------------------------------------------------------------------------- targets
+
+
+def _rows(res: dict, exp: str, controller: str) -> list[dict]:
+    return [r for r in res["trials"] if r["experiment"] == exp and r["controller"] == controller]
+
+
+def _rate(rows) -> float | None:
+    return sum(r["success"] for r in rows) / len(rows) if rows else None
+
+
+def aliased_positions(aliasing: dict) -> list[str]:
+    """The starting positions whose aliasing index is at or above the median."""
+    vals = np.array(list(aliasing.values()))
+    return [k for k, v in aliasing.items() if v >= np.median(vals)] if len(vals) else []
+
+
+def targets(res: dict) -> list[dict]:
+    """The issue's targets, measured: name, measured figure, target, met."""
+    from scipy.stats import fisher_exact
+
+    out = []
+    if "aliasing" not in res:
+        return out
+    rnd = _rows(res, "random", "GMRa")
+    rate = _rate(rnd)
+    out.append({"target": "GMRa success over random starts", "measured": rate, "n": len(rnd),
+                "goal": ">= 0.95 over >= 100 trials", "met": bool(rate is not None and rate >= 0.95 and len(rnd) >= 100)})
+    aliased = aliased_positions(res["aliasing"])
+    a = [r for r in _rows(res, "positions", "GMRa") if r["start"] in aliased]
+    g = [r for r in _rows(res, "positions", "GMR") if r["start"] in aliased]
+    if a and g:
+        sa, sg = sum(r["success"] for r in a), sum(r["success"] for r in g)
+        p = float(fisher_exact([[sa, len(a) - sa], [sg, len(g) - sg]], alternative="greater").pvalue)
+        out.append({"target": f"GMRa beats GMR on the aliased positions {', '.join(aliased)}",
+                    "measured": round(sa / len(a) - sg / len(g), 3), "n": len(a), "p_value": round(p, 4),
+                    "goal": "success margin > 0 with one-sided Fisher exact p < 0.05", "met": bool(sa > sg and p < 0.05)})
+    for exp in ("positions", "random"):
+        ta = [r["time_s"] for r in _rows(res, exp, "GMRa") if r["success"]]
+        tt = [r["time_s"] for r in _rows(res, exp, "teacher") if r["success"]]
+        ratio = float(np.median(ta) / np.median(tt)) if ta and tt else None
+        out.append({"target": f"median time to take the ball out, GMRa / teacher ({exp})",
+                    "measured": None if ratio is None else round(ratio, 3), "n": len(ta),
+                    "goal": "<= 1.5", "met": bool(ratio is not None and ratio <= 1.5)})
+    return out
+
+
+# --------------------------------------------------------------------------- tables
+
+
+def _pct(v) -> str:
+    return "" if v is None else f"{100 * v:.0f} %"
+
+
+def _time(row) -> str:
+    if row is None or row["mean_s"] is None:
+        return "-"
+    std = "" if row["std_s"] is None else f" ± {row['std_s']:.2f}"
+    return f"{row['mean_s']:.2f}{std} s"
+
+
+def _cell(row) -> str:
+    return "-" if row is None else f"{_pct(row['success'])}, {_time(row)}"
+
+
+def _table(header, rows) -> str:
+    from .report import _table as table
+
+    return table(header, rows)
+
+
+def positions_table(summary: list[dict], names: list[str]) -> str:
+    """Fig. 16 as a table: per start, each controller's success rate and mean ± std time."""
+    by = {(r["controller"], r["start"]): r for r in summary}
+    starts = sorted({r["start"] for r in summary}, key=lambda s: (s == "random", int(s) if s.isdigit() else 0))
+    rows = [[s] + [_cell(by.get((n, s))) for n in names] for s in starts]
+    return _table(["start"] + names, rows)
+
+
+def mifs_table(mifs: dict) -> str:
+    cases = mifs["cases"]
+    header = ["joint"] + [f"{c} ({', '.join(v['inputs'])}; {v['states']} states)" for c, v in cases.items()]
+    rows = [[f"q{j + 1}"] + [f"{v['rmse_deg'][j]:.3f}" for v in cases.values()] for j in range(6)]
+    rows.append(["mean"] + [f"{np.mean(v['rmse_deg']):.3f}" for v in cases.values()])
+    return _table(header, rows)
+
+
+def states_table(res: dict) -> str:
+    bic = dict(zip(res["training"]["states"], res["training"]["bic"]))
+    rows = []
+    for n in res["config"]["state_counts"]:
+        trials = _rows(res, "states", f"{n} states")
+        trained = [r for r in trials if r["start"] != "random"]
+        untrained = [r for r in trials if r["start"] == "random"]
+        rows.append([n, bic.get(n, ""), f"{_pct(_rate(trained))} ({len(trained)})",
+                     f"{_pct(_rate(untrained))} ({len(untrained)})"])
+    return _table(["states", "BIC (full sweep)", "success, trained positions", "success, random starts"], rows)
+
+
+def targets_table(items: list[dict]) -> str:
+    rows = [[t["target"], t["measured"] if not isinstance(t["measured"], float) else f"{t['measured']:.3f}",
+             t["n"], t["goal"], "yes" if t["met"] else "**no**"] for t in items]
+    return _table(["target", "measured", "trials", "goal", "met"], rows)
+
+
+def markdown(res: dict) -> str:
+    tr = res["training"]
+    names = list(controllers("policy.json"))
+    lines = ["# forcelfd evaluate: ball-in-box", "",
+             f"Training set: {tr['demos']} demonstrations ({tr['samples']} samples at 50 Hz). "
+             f"MIFS-U selected **{', '.join(tr['selected'])}**; BIC chose **{tr['best_states']} states** "
+             f"from {tr['states'][0]}-{tr['states'][-1]}. Run time {res['wall_s']:.0f} s.", ""]
+    if "mifs" in res:
+        lines += ["## Fig. 12: joint-trajectory RMSE (degrees) on held-out demonstrations", "",
+                  f"Held out: one demonstration per initial position ({len(res['mifs']['held_out'])}); "
+                  f"trained on {res['mifs']['n_train']}.", "", mifs_table(res["mifs"]), "",
+                  "![RMSE](results_mifs.png)", ""]
+    if res["summary"].get("positions"):
+        lines += ["## Fig. 16: success and time to take the ball out", "",
+                  "Each cell: success rate, mean ± std of the time of the successful trials.", "",
+                  positions_table(res["summary"]["positions"] + res["summary"]["random"], names), "",
+                  "![times](results_positions.png)", "",
+                  "## Perceptual aliasing (GMR vs GMRa on the training demonstrations)", "",
+                  _table(["position", "aliasing index"], list(res["aliasing"].items())), "",
+                  f"Aliased positions (index at or above the median): {', '.join(aliased_positions(res['aliasing']))}.", ""]
+    if res["summary"].get("states"):
+        lines += ["## Model size", "", states_table(res), "", "![states](results_states.png)", ""]
+    if res["targets"]:
+        lines += ["## Targets", "", targets_table(res["targets"]), ""]
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def _figure(w: float, h: float):
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=(w, h), layout="constrained")
+
+
+def plot_mifs(mifs: dict):
+    """Fig. 12: grouped bars of RMSE per joint for the three input sets."""
+    fig = _figure(7, 3.6)
+    ax = fig.subplots()
+    x, width = np.arange(6), 0.27
+    for k, (case, v) in enumerate(mifs["cases"].items()):
+        ax.bar(x + (k - 1) * width, v["rmse_deg"], width, label=f"{case}: {', '.join(v['inputs'])}")
+    ax.set_xticks(x, [f"q{j + 1}" for j in range(6)])
+    ax.set_ylabel("RMSE (degrees)")
+    ax.set_title("Joint-trajectory RMSE on held-out demonstrations")
+    ax.legend(fontsize=8)
+    return fig
+
+
+def plot_positions(summary: list[dict], names: list[str]):
+    """Fig. 16: success rate (top) and mean ± std time (bottom) per start and controller."""
+    by = {(r["controller"], r["start"]): r for r in summary}
+    starts = [str(p) for p in POSITIONS] + ["random"]
+    fig = _figure(10, 5.5)
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    x, width = np.arange(len(starts)), 0.8 / len(names)
+    for k, n in enumerate(names):
+        rows = [by.get((n, s)) for s in starts]
+        xs = x + (k - (len(names) - 1) / 2) * width
+        top.bar(xs, [100 * r["success"] if r else 0 for r in rows], width, label=n)
+        mean = [r["mean_s"] if r and r["mean_s"] is not None else np.nan for r in rows]
+        std = [r["std_s"] if r and r["std_s"] is not None else 0.0 for r in rows]
+        bottom.bar(xs, mean, width, yerr=std, capsize=2, label=n)
+    top.set_ylabel("success (%)")
+    top.legend(ncols=len(names), fontsize=8)
+    bottom.set_ylabel("time to take the ball out (s)")
+    bottom.set_xticks(x, starts)
+    bottom.set_xlabel("initial position")
+    return fig
+
+
+def plot_states(res: dict):
+    counts = res["config"]["state_counts"]
+    fig = _figure(5.5, 3.6)
+    ax = fig.subplots()
+    for label, pick in (("trained positions", lambda r: r["start"] != "random"),
+                        ("random starts", lambda r: r["start"] == "random")):
+        rates = [_rate([r for r in _rows(res, "states", f"{n} states") if pick(r)]) for n in counts]
+        ax.plot(counts, [100 * (v or 0) for v in rates], "o-", label=label)
+    ax.set_xlabel("HMM states")
+    ax.set_ylabel("success (%)")
+    ax.set_ylim(-5, 105)
+    ax.legend()
+    return fig
+
+
+def write_figures(res: dict, out: Path) -> list[Path]:
+    figs = {}
+    if "mifs" in res:
+        figs["mifs"] = plot_mifs(res["mifs"])
+    if res["summary"].get("positions"):
+        figs["positions"] = plot_positions(res["summary"]["positions"] + res["summary"]["random"],
+                                           list(controllers("policy.json")))
+    if res["summary"].get("states"):
+        figs["states"] = plot_states(res)
+    paths = []
+    for name, fig in figs.items():
+        paths.append(out / f"results_{name}.png")
+        fig.savefig(paths[-1], dpi=110)
+    return paths
+
+
+# --------------------------------------------------------------------------- the training set
+
+
+def demo_schedule(n_demos: int, positions=POSITIONS) -> list:
+    """The paper's order: ``n_demos`` split evenly over ``positions``, position by position."""
+    if n_demos < 1:
+        raise ConfigError(f"the training set needs at least one demonstration, got {n_demos}")
+    positions = list(positions)
+    per = -(-n_demos // len(positions))
+    return [positions[i // per] for i in range(n_demos)]
+
+
+def split(items: list, parts: int) -> list[list]:
+    """``items`` in up to ``parts`` consecutive, nearly equal, non-empty chunks."""
+    edges = np.linspace(0, len(items), min(parts, len(items)) + 1).round().astype(int)
+    return [items[a:b] for a, b in zip(edges[:-1], edges[1:]) if b > a]
+
+
+def record_training_set(folder, n_demos: int = 40, seed: int = 0, n_jobs: int = 2, positions=POSITIONS,
+                        max_demo_s: float = 20.0) -> tuple[list[Path], list[dict]]:
+    """Record ``n_demos`` ball-in-box demonstrations with the scripted teacher in the teleop
+    loop (:class:`forcelfd.replay.ReplaySession` with the teacher acting, tail 0.2 s as
+    ``forcelfd teleop``), split over ``n_jobs`` session files recorded in parallel.
+    Returns the files and every demonstration's result (labels, success, time)."""
+    import joblib
+
+    starts = demo_schedule(n_demos, positions)
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    seeds = [trial_seed(seed, "teach", i) for i in range(n_demos)]
+    chunks = split(list(zip(starts, seeds)), n_jobs)
+    jobs = [(folder / f"ball-in-box-part{k}.mcap", chunk, max_demo_s) for k, chunk in enumerate(chunks)]
+    parts = joblib.Parallel(n_jobs=len(jobs))(joblib.delayed(_record_part)(*j) for j in jobs)
+    return [p for p, _ in parts], [r | {"start": str(r["initial_position"])} for _, rs in parts for r in rs]
+
+
+def _record_part(path: Path, chunk: list, max_demo_s: float) -> tuple[Path, list[dict]]:
+    from .replay import ReplaySession
+
+    path.unlink(missing_ok=True)
+    starts, seeds = zip(*chunk)
+    config = ReplayConfig(max_trial_s=max_demo_s, tail_s=0.2)
+    with ReplaySession(ControllerSpec("teacher", name="teacher"), config, seed=seeds[0], out=path) as session:
+        results = session.trials(starts, seeds)
+    return path, results
