@@ -1,12 +1,18 @@
 """Training sets from session files: per demonstration, the task's inputs and outputs at the
 learning rate (paper sections 3 and 4).
 
-- ball-in-box: candidate inputs are the external wrench ``wrench_ext`` (compensated, filtered,
-  sensor frame) ``Fx .. Tz``; outputs are the commanded joint velocities ``dq_cmd``
-  (the teacher's action) ``dq1 .. dq6``.
+- ball-in-box: candidate inputs are the external wrench (compensated, filtered) ``Fx .. Tz``;
+  outputs are the commanded joint velocities ``dq_cmd`` (the teacher's action) ``dq1 .. dq6``.
 - pouring: candidate inputs are the same wrench; the current joint positions ``q(t)`` are
   always inputs too (paper footnote 5: they are left out of the MI analysis); outputs are the
   commanded joint positions of the next tick, ``q_cmd(t + 1)``.
+
+Wrench frame (``wrench_frame``, default ``"base"``): the paper's inputs are "the sensed forces
+and torques in the robot's frame", so that Fz is the vertical force (the ball's weight) and Tx, Ty
+the torques it makes about horizontal axes. The loop records ``wrench_ext`` in the sensor frame;
+the dataset re-expresses it in base axes about the sensor origin with ``R_world_sensor`` from
+the recorded ``q`` (Pinocchio forward kinematics), signal name ``wrench_base``. A policy computes
+the same online (``Policy.inputs_from``). ``"sensor"`` keeps the sensor frame (``wrench_ext``).
 
 Learning rate (``rate_hz``, default 50 Hz, also the policy's tick rate): the recorded wrench
 already went through the 7.5 Hz CLS low-pass, whose stopband (-40 dB) starts near 22 Hz; at
@@ -31,18 +37,21 @@ from .errors import ConfigError, DataError, SessionError
 WRENCH_NAMES = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
 JOINTS = 6
 TASKS = ("ball-in-box", "pouring")
+WRENCH_SIGNALS = {"base": "wrench_base", "sensor": "wrench_ext"}
 
 
 @dataclass(frozen=True)
 class DatasetConfig:
     """``task``: ``"ball-in-box"`` or ``"pouring"``. ``rate_hz``: learning rate (> 0, at most the
     recording rate). ``skip_failed``: leave out demonstrations labelled ``success: false``.
-    ``min_samples``: shortest usable demonstration at the learning rate."""
+    ``min_samples``: shortest usable demonstration at the learning rate. ``wrench_frame``:
+    ``"base"`` (the paper's robot frame, default) or ``"sensor"``."""
 
     task: str = "ball-in-box"
     rate_hz: float = 50.0
     skip_failed: bool = True
     min_samples: int = 5
+    wrench_frame: str = "base"
 
     def __post_init__(self):
         if self.task not in TASKS:
@@ -51,12 +60,20 @@ class DatasetConfig:
             raise ConfigError(f"rate_hz must be in (0, 1000], got {self.rate_hz!r}")
         if not isinstance(self.min_samples, int) or self.min_samples < 2:
             raise ConfigError(f"min_samples must be an integer >= 2, got {self.min_samples!r}")
+        if self.wrench_frame not in WRENCH_SIGNALS:
+            raise ConfigError(f"wrench_frame must be {' or '.join(WRENCH_SIGNALS)}, got {self.wrench_frame!r}")
+
+    @property
+    def wrench_signal(self) -> str:
+        """The loop signal the candidate inputs come from (``Policy.inputs_from`` keyword)."""
+        return WRENCH_SIGNALS[self.wrench_frame]
 
 
 @dataclass
 class DemoData:
     """One demonstration at the learning rate. ``wrench``: (T, 6) candidate inputs;
-    ``state``: (T, 6) always-on inputs (pouring: q(t)) or (T, 0); ``outputs``: (T, 6)."""
+    ``state``: (T, 6) always-on inputs (pouring: q(t)) or (T, 0); ``outputs``: (T, 6).
+    ``wrench_signal``: which loop signal ``wrench`` is (``wrench_base`` or ``wrench_ext``)."""
 
     session: str
     index: int
@@ -65,6 +82,7 @@ class DemoData:
     wrench: np.ndarray
     state: np.ndarray
     outputs: np.ndarray
+    wrench_signal: str = "wrench_base"
 
     def __len__(self) -> int:
         return len(self.t_ns)
@@ -106,6 +124,7 @@ class Dataset:
     output_names: list[str]
     sessions: list[dict] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
+    wrench_signal: str = "wrench_base"
 
     @property
     def lengths(self) -> np.ndarray:
@@ -179,7 +198,7 @@ def make_dataset(demos: list[DemoData], config: DatasetConfig, sessions=(), skip
         else [f"q{j + 1}_next" for j in range(JOINTS)]
     state = [] if config.task == "ball-in-box" else [f"q{j + 1}" for j in range(JOINTS)]
     return Dataset(config.task, float(config.rate_hz), list(demos), list(WRENCH_NAMES), state, outputs,
-                   list(sessions), list(skipped))
+                   list(sessions), list(skipped), config.wrench_signal)
 
 
 def _expand(paths) -> list[Path]:
@@ -225,7 +244,8 @@ def resample(source: str, index: int, labels: dict, t_ns, signals, config: Datas
 
     ``t_ns`` (T,) increasing record times; ``signals`` maps ``wrench_ext``, ``dq_cmd`` (ball-in-box)
     or ``wrench_ext``, ``q``, ``q_cmd`` (pouring) to (T, 6) arrays (a session's record array
-    works as is). Takes the latest record at or before each tick of the ``rate_hz`` grid.
+    works as is), plus ``q`` for the base frame. Takes the latest record at or before each tick
+    of the ``rate_hz`` grid.
     """
     t = np.asarray(t_ns, dtype=np.int64)
     if t.ndim != 1 or len(t) < 2 or np.any(np.diff(t) <= 0):
@@ -233,7 +253,9 @@ def resample(source: str, index: int, labels: dict, t_ns, signals, config: Datas
     source_hz = 1e9 / np.median(np.diff(t))
     if config.rate_hz > source_hz * 1.001:
         raise ConfigError(f"rate_hz {config.rate_hz:g} is above the recording rate ({source_hz:.0f} Hz)")
-    need = ("wrench_ext", "dq_cmd") if config.task == "ball-in-box" else ("wrench_ext", "q", "q_cmd")
+    need = ("wrench_ext", "q", "dq_cmd") if config.task == "ball-in-box" else ("wrench_ext", "q", "q_cmd")
+    if config.task == "ball-in-box" and config.wrench_frame == "sensor":
+        need = ("wrench_ext", "dq_cmd")
     names = list(signals.keys()) if names is None else list(names)
     missing = [n for n in need if n not in names]
     if missing:
@@ -243,6 +265,10 @@ def resample(source: str, index: int, labels: dict, t_ns, signals, config: Datas
     idx = np.searchsorted(t, grid, side="right") - 1
     take = {n: np.asarray(signals[n], dtype=float)[idx] for n in need}
     wrench = take["wrench_ext"]
+    if config.wrench_frame == "base":
+        from .robot import load_arm, sensor_rotations, wrench_in_base
+
+        wrench = wrench_in_base(wrench, sensor_rotations(load_arm(), take["q"]))
     if config.task == "ball-in-box":
         state = np.zeros((len(idx), 0))
         out = take["dq_cmd"]
@@ -253,4 +279,4 @@ def resample(source: str, index: int, labels: dict, t_ns, signals, config: Datas
             raise DataError(f"{source} demo {index}: {name} must be (T, 6), got {a.shape}")
         if not np.all(np.isfinite(a)):
             raise DataError(f"{source} demo {index}: {name} holds NaN or inf")
-    return DemoData(source, int(index), dict(labels), grid, wrench, state, out)
+    return DemoData(source, int(index), dict(labels), grid, wrench, state, out, config.wrench_signal)

@@ -201,12 +201,12 @@ def reproduce_offline(policy, demo) -> tuple[np.ndarray, np.ndarray]:
     pouring: the policy's next targets fed back as its joint-state input (q_1 from the demo)."""
     policy.reset()
     if policy.output_signal == "dq_cmd":
-        Y = np.array([policy.step(policy.inputs_from(wrench_ext=w)) for w in demo.wrench])
+        Y = np.array([policy.step(policy.inputs_from(**{demo.wrench_signal: w})) for w in demo.wrench])
         dt = 1.0 / policy.rate_hz
         return np.cumsum(Y, axis=0) * dt, np.cumsum(demo.outputs, axis=0) * dt
     q, Y = demo.state[0], np.empty_like(demo.outputs)
     for t, w in enumerate(demo.wrench):
-        Y[t] = q = policy.step(policy.inputs_from(wrench_ext=w, q=q))
+        Y[t] = q = policy.step(policy.inputs_from(**{demo.wrench_signal: w}, q=q))
     return Y, demo.outputs
 
 
@@ -328,7 +328,7 @@ def aliasing_index(policy_path, dataset) -> dict:
     gmr = replace(gmra, regression="gmr")
     key, per = group_key(dataset.task), {}
     for d in dataset.demos:
-        X = np.array([gmra.inputs_from(wrench_ext=w, q=q) for w, q in zip(d.wrench, _state_rows(d))])
+        X = np.array([gmra.inputs_from(**{d.wrench_signal: w}, q=q) for w, q in zip(d.wrench, _state_rows(d))])
         ys = []
         for p in (gmra, gmr):
             p.reset()

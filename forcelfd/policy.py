@@ -32,7 +32,7 @@ from .gmr import GMR, GMRa
 FORMAT = "forcelfd.policy"
 FORMAT_VERSION = 1
 REGRESSIONS = ("gmra", "gmr")
-SIGNALS = ("wrench_ext", "q")
+SIGNALS = ("wrench_ext", "wrench_base", "q")
 
 
 @dataclass(eq=False)
@@ -40,7 +40,8 @@ class Policy:
     """A trained policy. Arrays: ``input_mean``/``input_scale`` (Dx,), ``output_mean``/
     ``output_scale`` (Dy,), ``startprob`` (N,), ``transmat`` (N, N), ``means`` (N, D),
     ``covars`` (N, D, D), ``priors`` (N,) with D = Dx + Dy, model in standardised units.
-    ``input_sources``: one ``[signal, index]`` per input, signal in ``wrench_ext`` or ``q``.
+    ``input_sources``: one ``[signal, index]`` per input, signal in ``wrench_ext`` (sensor frame),
+    ``wrench_base`` (the same wrench in base axes, the paper's robot frame) or ``q``.
 
     Use: ``p = Policy.load(path); p.reset(); y = p.step(x)`` once per tick at ``rate_hz``,
     ``x`` (Dx,) in physical units in the order of ``input_names`` (see :meth:`inputs_from`).
@@ -91,12 +92,33 @@ class Policy:
         return self._regressor.weights
 
     def inputs_from(self, **signals) -> np.ndarray:
-        """The input vector from the loop's signals, e.g. ``inputs_from(wrench_ext=w, q=q)``."""
+        """The input vector from the loop's signals, e.g. ``inputs_from(wrench_ext=w, q=q)``.
+
+        ``wrench_base``, when the policy needs it and it is not given, is computed from
+        ``wrench_ext`` and ``R_world_sensor`` (3, 3), or from ``wrench_ext`` and ``q`` by forward
+        kinematics, as the dataset did for training.
+        """
+        if "wrench_base" not in signals and "wrench_ext" in signals and self._needs_base:
+            signals["wrench_base"] = self._to_base(signals["wrench_ext"], signals.get("R_world_sensor"), signals.get("q"))
         try:
             return np.array([float(signals[s][i]) for s, i in self.input_sources])
         except KeyError as err:
             raise DataError(f"this policy needs the signal {err.args[0]!r} "
                             f"(inputs: {', '.join(self.input_names)})") from None
+
+    @property
+    def _needs_base(self) -> bool:
+        return any(s == "wrench_base" for s, _ in self.input_sources)
+
+    @staticmethod
+    def _to_base(wrench_ext, R_world_sensor, q):
+        from .robot import load_arm, sensor_rotations, wrench_in_base
+
+        if R_world_sensor is None:
+            if q is None:
+                raise DataError("this policy reads the wrench in base axes: give R_world_sensor or q with wrench_ext")
+            R_world_sensor = sensor_rotations(load_arm(), q)[0]
+        return wrench_in_base(wrench_ext, R_world_sensor)
 
     @property
     def n_states(self) -> int:

@@ -144,7 +144,7 @@ class PolicyController:
         self.policy.reset()
 
     def step(self, wrench_ext, q, R_world_sensor):
-        x = self.policy.inputs_from(wrench_ext=wrench_ext, q=q)
+        x = self.policy.inputs_from(wrench_ext=wrench_ext, q=q, R_world_sensor=R_world_sensor)
         return self.policy.step(x), self.novelty(x)
 
 
@@ -154,7 +154,7 @@ class BaselineController:
     output = "velocity"
 
     def __init__(self, controller, rate_hz: float):
-        from .tasks.controllers import wrench_in_base
+        from .robot import wrench_in_base
 
         self.controller = controller
         self.rate_hz = float(rate_hz)

@@ -139,3 +139,32 @@ def load_arm(mount: SensorMount = SensorMount()) -> ArmModel:
     )
     sensor = model.addFrame(frame)
     return ArmModel(model=model, sensor_frame_id=sensor, flange_frame_id=flange, urdf_path=path, mount=mount)
+
+
+def wrench_in_base(wrench_sensor, R_world_sensor) -> np.ndarray:
+    """A sensor-frame wrench re-expressed in base (world) axes about the same point, the sensor
+    origin.  ``wrench_sensor``: (6,) or (T, 6); ``R_world_sensor``: (3, 3) or (T, 3, 3).
+
+    The paper's inputs are "the sensed forces and torques in the robot's frame": Fz is then the
+    vertical force (the ball's weight) and Tx, Ty the torques it makes about horizontal axes.
+    """
+    w = np.asarray(wrench_sensor, dtype=float)
+    R = np.asarray(R_world_sensor, dtype=float)
+    if w.ndim == 1:
+        return np.concatenate([R @ w[:3], R @ w[3:]])
+    if R.ndim == 2:
+        return np.concatenate([w[:, :3] @ R.T, w[:, 3:] @ R.T], axis=1)
+    return np.concatenate([np.einsum("tij,tj->ti", R, w[:, :3]), np.einsum("tij,tj->ti", R, w[:, 3:])], axis=1)
+
+
+def sensor_rotations(arm: ArmModel, q) -> np.ndarray:
+    """(T, 3, 3) ``R_world_sensor`` for joint positions ``q`` (T, 6) by Pinocchio forward kinematics."""
+    import pinocchio as pin
+
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    data = arm.new_data()
+    out = np.empty((len(q), 3, 3))
+    for i, qi in enumerate(q):
+        pin.forwardKinematics(arm.model, data, qi)
+        out[i] = pin.updateFramePlacement(arm.model, data, arm.sensor_frame_id).rotation
+    return out

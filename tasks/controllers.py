@@ -21,18 +21,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from forcelfd.errors import ConfigError, DataError
+from forcelfd.robot import wrench_in_base  # noqa: F401  (re-exported: controllers see base axes)
 from .ball_in_box import BallInBoxConfig
 from .sensor_model import SensorModel
 from .world import World
 
 Q5, Q6 = 4, 5
-
-
-def wrench_in_base(wrench_sensor, R_world_sensor) -> np.ndarray:
-    """(6,) a sensor-frame wrench re-expressed in base axes, same point (the sensor origin)."""
-    w = np.asarray(wrench_sensor, dtype=float)
-    R = np.asarray(R_world_sensor, dtype=float)
-    return np.concatenate([R @ w[:3], R @ w[3:]])
 
 
 class WrenchObserver:

@@ -55,7 +55,7 @@ def session(tmp_path):
 
 
 def test_ball_in_box_at_50_hz_takes_the_latest_record_of_each_tick(session):
-    ds = load_sessions([session], DatasetConfig(task="ball-in-box", rate_hz=50.0))
+    ds = load_sessions([session], DatasetConfig(task="ball-in-box", rate_hz=50.0, wrench_frame="sensor"))
     assert [d.index for d in ds.demos] == [0, 4]
     assert list(ds.lengths) == [50, 25]  # 1000 ms and 500 ms of records at 20 ms ticks
     d0 = ds.demos[0]
@@ -80,7 +80,7 @@ def test_failed_demos_can_be_kept(session):
 
 
 def test_pouring_pairs_inputs_at_t_with_the_command_of_the_next_tick(session):
-    ds = load_sessions(session, DatasetConfig(task="pouring", rate_hz=25.0))
+    ds = load_sessions(session, DatasetConfig(task="pouring", rate_hz=25.0, wrench_frame="sensor"))
     (d,) = ds.demos
     # demo 2 holds records 1400-1999: 15 ticks of 40 ms, the last one has no "next"
     assert len(d) == 14
@@ -91,6 +91,44 @@ def test_pouring_pairs_inputs_at_t_with_the_command_of_the_next_tick(session):
     X, names = ds.inputs([3, 5])
     assert names == ["Tx", "Tz", "q1", "q2", "q3", "q4", "q5", "q6"]
     assert X.shape == (14, 8) and np.allclose(X[:, 0], r + 0.3)
+
+
+def test_base_frame_rotates_the_recorded_wrench_with_the_recorded_pose(tmp_path, rng):
+    """The paper's inputs are in the robot's frame: wrench_base = R_world_sensor(q) wrench_ext,
+    with R from the recorded q (checked here against Pinocchio's FK computed in the test)."""
+    import pinocchio as pin
+
+    from forcelfd.policy import SIGNALS
+    from forcelfd.robot import load_arm
+
+    n = 400
+    recs = new_record(n)
+    recs["t_ns"] = np.arange(n) * MS
+    q = np.array([0.0, -1.57, 1.57, -1.57, 0.0, 0.0]) + 0.3 * np.sin(np.arange(n)[:, None] / 50.0 + np.arange(6))
+    recs["q"] = q
+    recs["wrench_ext"] = rng.normal(size=(n, 6))
+    recs["demo"] = 0
+    w = SessionWriter(tmp_path / "r.mcap", block=True)
+    w.event("demo_start", t_ns=0, demo=0, task="ball-in-box")
+    for r in recs:
+        w.put(r)
+    w.event("demo_end", t_ns=int(recs["t_ns"][-1]), demo=0, success=True)
+    w.close()
+    ds = load_sessions(tmp_path / "r.mcap", DatasetConfig(rate_hz=50.0))
+    assert ds.wrench_signal == "wrench_base" and ds.demos[0].wrench_signal == "wrench_base"
+    assert "wrench_base" in SIGNALS
+    arm = load_arm()
+    data = arm.new_data()
+    d = ds.demos[0]
+    idx = (d.t_ns // MS).astype(int)
+    for k in (0, 7, 19):
+        i = idx[k]
+        pin.forwardKinematics(arm.model, data, q[i])
+        R = pin.updateFramePlacement(arm.model, data, arm.sensor_frame_id).rotation
+        assert np.allclose(d.wrench[k, :3], R @ recs["wrench_ext"][i, :3], atol=1e-12)
+        assert np.allclose(d.wrench[k, 3:], R @ recs["wrench_ext"][i, 3:], atol=1e-12)
+        # a rotation keeps the norms: nothing was mixed between force and torque
+        assert np.isclose(np.linalg.norm(d.wrench[k, :3]), np.linalg.norm(recs["wrench_ext"][i, :3]))
 
 
 def test_scaler_standardises_and_inverts(rng):

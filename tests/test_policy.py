@@ -74,6 +74,26 @@ def test_inputs_from_loop_signals(rng):
         p.inputs_from(q=np.zeros(6))
 
 
+def test_base_frame_inputs_are_rotated_as_in_training(rng):
+    """A policy trained on ``wrench_base`` gets the same vector from the sensor-frame wrench
+    and either the pose's rotation or the joint positions (forward kinematics)."""
+    from dataclasses import replace
+
+    from forcelfd.robot import load_arm, sensor_rotations, wrench_in_base
+
+    p = replace(_policy(rng), input_sources=[["wrench_base", 3], ["wrench_base", 4], ["wrench_base", 0]])
+    q = np.array([0.2, -1.4, 1.5, -1.7, 0.3, 0.4])
+    R = sensor_rotations(load_arm(), q)[0]
+    w = rng.normal(size=6)
+    expected = wrench_in_base(w, R)[[3, 4, 0]]
+    assert np.allclose(p.inputs_from(wrench_ext=w, q=q), expected, atol=1e-12)
+    assert np.allclose(p.inputs_from(wrench_ext=w, R_world_sensor=R), expected, atol=1e-12)
+    assert np.allclose(p.inputs_from(wrench_base=wrench_in_base(w, R)), expected, atol=1e-12)
+    assert not np.allclose(expected, w[[3, 4, 0]])  # the rotation is not the identity here
+    with pytest.raises(DataError, match="R_world_sensor or q"):
+        p.inputs_from(wrench_ext=w)
+
+
 def _rewrite(path, edit):
     doc = json.loads(path.read_text())
     edit(doc)

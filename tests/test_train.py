@@ -66,7 +66,7 @@ def test_train_writes_a_policy_that_learned_the_task(trained, sessions):
     assert p.task == "ball-in-box" and p.regression == "gmra" and p.rate_hz == 50.0
     # the ball's position is in the torques: MIFS-U must take T_x and T_y first
     assert set(summary["selected"][:2]) == {"Tx", "Ty"} and p.input_names == summary["selected"]
-    assert [s for s, _ in p.input_sources] == ["wrench_ext"] * len(p.input_names)
+    assert [s for s, _ in p.input_sources] == ["wrench_base"] * len(p.input_names)  # the paper's robot frame
     assert summary["states"] == [2, 3, 4] and p.n_states == summary["best_states"]
     assert [s["sha256"] for s in p.sessions] == [hashlib.sha256(f.read_bytes()).hexdigest() for f in sessions]
     assert p.versions["hmmlearn"] and p.versions["numpy"]

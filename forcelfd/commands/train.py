@@ -105,7 +105,7 @@ def make_policy(dataset, settings: TrainSettings, mifs, scaler, bic, Z):
     # GMR's priors: how much of the data each state explains
     occupancy = best.model.predict_proba(Z, dataset.lengths).mean(axis=0)
     dx = len(mifs.selected) + len(dataset.state_names)
-    sources = [["wrench_ext", int(i)] for i in mifs.selected] + [["q", j] for j in range(len(dataset.state_names))]
+    sources = [[dataset.wrench_signal, int(i)] for i in mifs.selected] + [["q", j] for j in range(len(dataset.state_names))]
     in_names = [dataset.candidate_names[i] for i in mifs.selected] + list(dataset.state_names)
     params = best.params()
     return Policy(
