@@ -13,6 +13,7 @@ involved, and the frames still cross a real python-can bus.
 from __future__ import annotations
 
 import copy
+import time
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -144,6 +145,99 @@ def frame(arbitration_id: int, data: bytes = b"") -> Frame:
     f.bitrate_switch = False
     f.error_state_indicator = False
     return f
+
+
+class PeerBus(can.BusABC):
+    """A member of a shared medium on which every member also hears its own frames (python-can's
+    ``udp_multicast``: multicast loops back to the sending socket too).  A CAN controller does
+    not receive what it sent, so this wrapper tags each sent frame's ``channel`` with ``tag``
+    and drops received frames carrying its own tag.  Members need distinct tags."""
+
+    def __init__(self, bus: can.BusABC, tag: str):
+        self._bus = bus
+        self._tag = tag
+        self.own_dropped = 0
+        self.channel_info = f"{bus.channel_info} as {tag}"
+        super().__init__(channel=getattr(bus, "channel", None))
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        msg.channel = self._tag
+        self._bus.send(msg, timeout)
+
+    def _recv_internal(self, timeout):
+        bus, tag = self._bus, self._tag
+        end = None if timeout is None else time.perf_counter() + timeout
+        while True:
+            msg = bus.recv(None if end is None else max(0.0, end - time.perf_counter()))
+            if msg is None or msg.channel != tag:
+                return msg, False
+            self.own_dropped += 1
+
+    def fileno(self) -> int:
+        return self._bus.fileno()
+
+    def shutdown(self) -> None:
+        self._bus.shutdown()
+        super().shutdown()
+
+
+class DuplexBus(can.BusABC):
+    """One CAN link between two processes made of two one-way buses: frames are sent on ``tx``
+    and received from ``rx``.  Unlike a :class:`PeerBus` no member receives its own frames at
+    all (a ``udp_multicast`` socket hears its own datagrams, and each costs a full receive:
+    select, recvmsg, msgpack, ``Message``), which halves the receives of a 1 kHz cycle."""
+
+    def __init__(self, tx: can.BusABC, rx: can.BusABC):
+        self._tx, self._rx = tx, rx
+        self.channel_info = f"tx {tx.channel_info}, rx {rx.channel_info}"
+        super().__init__(channel=getattr(rx, "channel", None))
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._tx.send(msg, timeout)
+
+    def _recv_internal(self, timeout):
+        return self._rx.recv(timeout), False
+
+    def fileno(self) -> int:
+        return self._rx.fileno()
+
+    def shutdown(self) -> None:
+        self._tx.shutdown()
+        self._rx.shutdown()
+        super().shutdown()
+
+
+def udp_link(group: str, ports: tuple[int, int], side: str) -> DuplexBus:
+    """The ``side`` ("host" or "device") of a :class:`DuplexBus` over python-can's
+    ``udp_multicast`` on ``group``: the host sends on ``ports[0]`` and receives on ``ports[1]``,
+    the device the other way round."""
+    down, up = ports
+    tx, rx = (down, up) if side == "host" else (up, down)
+    return DuplexBus(_udp(group, tx), _udp(group, rx))
+
+
+def _udp(group: str, port: int) -> can.BusABC:
+    try:
+        return can.Bus(interface="udp_multicast", channel=group, port=port, hop_limit=1, fd=False)
+    except (can.CanError, ImportError, OSError) as err:
+        raise DeviceError(f"cannot open the udp_multicast bus {group} port {port}: {err}; it needs IPv6 on the "
+                          "loopback and the msgpack package") from err
+
+
+def udp_bus(group: str, port: int, tag: str) -> PeerBus:
+    """A classic-CAN bus between processes of this host: python-can's ``udp_multicast`` on
+    ``group`` (``ff11::/16``, interface-local: nothing leaves the host) and ``port`` (one
+    port per bus), as a :class:`PeerBus` member ``tag``.  Needs ``msgpack``."""
+    return PeerBus(_udp(group, port), tag)
+
+
+def free_udp_port() -> int:
+    """A UDP port no socket of this host uses now (the kernel's choice)."""
+    import socket
+
+    with socket.socket(socket.AF_INET6, socket.SOCK_DGRAM) as s:
+        s.bind(("::1", 0))
+        return s.getsockname()[1]
 
 
 def open_bus(config: BusConfig, can_filters=None) -> can.BusABC:

@@ -59,6 +59,7 @@ class Exchange:
     send_failed: bool = False
     context: object = None  # protocol data the checks need (e.g. the SYNC counter)
     decoded: object = None
+    deadline: float = 0.0  # time.perf_counter() after which no more replies are waited for
 
     @property
     def complete(self) -> bool:
@@ -201,6 +202,10 @@ class CanDriver:
     def _exchange(self, requests: Iterable[can.Message], expected: dict[int, int],
                   timeout_s: float, context=None) -> Exchange:
         """Drain, send ``requests``, collect the ``expected`` replies until the deadline."""
+        return self._collect(self._send_requests(requests, expected, timeout_s, context))
+
+    def _send_requests(self, requests, expected, timeout_s: float, context=None) -> Exchange:
+        """The first half of an exchange: drain, send, start the reply deadline."""
         bus = self._require_bus()
         ex = Exchange(expected, context=context)
         self._drain()
@@ -212,9 +217,15 @@ class CanDriver:
                 ex.problems.append("send_failed")
                 self.stats.count("send_failed")
                 return ex
-        clock = time.perf_counter
-        deadline = clock() + timeout_s
-        got, want = ex.got, len(expected)
+        ex.deadline = time.perf_counter() + timeout_s
+        return ex
+
+    def _collect(self, ex: Exchange) -> Exchange:
+        """The second half: take replies until all are in or the deadline has passed."""
+        if ex.send_failed:
+            return ex
+        bus, clock, deadline = self._bus, time.perf_counter, ex.deadline
+        got, want = ex.got, len(ex.expected)
         for _ in range(_DRAIN_LIMIT):
             if len(got) == want:
                 break
@@ -243,8 +254,14 @@ class CanDriver:
 
     def _poll(self, requests, expected, context=None) -> Exchange | None:
         """One cyclic transaction with the bookkeeping; the complete exchange or None (stale)."""
+        return self._poll_end(self._poll_start(requests, expected, context))
+
+    def _poll_start(self, requests, expected, context=None) -> Exchange:
         self.stats.requests += 1
-        ex = self._exchange(requests, expected, self.reply_timeout_s, context)
+        return self._send_requests(requests, expected, self.reply_timeout_s, context)
+
+    def _poll_end(self, ex: Exchange) -> Exchange | None:
+        ex = self._collect(ex)
         if ex.complete:
             return ex
         self._settle(ex, used=False)

@@ -2,7 +2,9 @@
 
 Per cycle (stage times in brackets, all from the clock's ``now_ns()``):
 
-1. [read]    ``HapticDevice.read()``, ``Arm.read()``, ``FTSensor.read()`` (the bus I/O);
+1. [read]    ``HapticDevice.read()``, ``Arm.read()``, ``FTSensor.read()`` (the bus I/O); an F/T
+             driver with ``request()`` / ``collect()`` (the ATI driver) is asked first and
+             collected last, so its replies travel while the haptic device answers;
 2. [compute] supervisor input rules; teleop mapping (clutch, scaling, differential IK);
              supervisor command rules and state; payload compensation of the *raw* wrench
              (``wrench_raw - bias - payload_reading(q, dq, ddq)``); the same CLS FIR on the
@@ -117,6 +119,7 @@ class Loop:
         self.tick: Tick | None = None
         self.last_force = np.zeros(6)
         self._clutch_mask = 1 << pipeline.teleop.config.clutch_bit
+        self._ft_split = callable(getattr(ft, "request", None)) and callable(getattr(ft, "collect", None))
 
     # -- control from outside the cycle -------------------------------------------------
     def request_stop(self, reason: str = "stop") -> None:
@@ -199,9 +202,15 @@ class Loop:
         clock, v = self.clock, self._v
         tick = self.tick = clock.wait()
         t0 = clock.now_ns()
-        hs = self.haptic.read()
-        arm = self.arm.read()
-        ft = self.ft.read()
+        if self._ft_split:  # ask the F/T sensor first: its replies come while the haptic device answers
+            self.ft.request()
+            hs = self.haptic.read()
+            arm = self.arm.read()
+            ft = self.ft.collect()
+        else:
+            hs = self.haptic.read()
+            arm = self.arm.read()
+            ft = self.ft.read()
         t1 = clock.now_ns()
         q_cmd, dq_cmd, force = self._compute(tick, hs, arm, ft)
         t2 = clock.now_ns()

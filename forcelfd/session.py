@@ -192,6 +192,8 @@ class SessionWriter:
     every hand-off of the GIL to it can wait for the OS to run it (on a loaded 2-core
     machine, milliseconds; ``forcelfd bench loop`` measures both).
     ``chunk_period_ns``: close and flush a chunk after this much record time (and wall time).
+    ``thread``: False = no writer thread either: the owner calls :meth:`write_pending` when
+    it has time (the wall-clock loop, in each cycle's slack); ``put`` still never blocks.
     ``compression``: ``"zstd"`` (default, see docs/session.md for the measurement), ``"lz4"``
     or ``"none"``.  ``fields``: the record layout (default :data:`CYCLE_FIELDS`).  ``path`` may also be a binary file object (tests use a slow one).
 
@@ -200,7 +202,8 @@ class SessionWriter:
     """
 
     def __init__(self, path, metadata: dict | None = None, *, queue_size: int = 4096, block: bool = False,
-                 chunk_period_ns: int = 500_000_000, compression: str = "zstd", fields=CYCLE_FIELDS):
+                 chunk_period_ns: int = 500_000_000, compression: str = "zstd", fields=CYCLE_FIELDS,
+                 thread: bool = True):
         if queue_size < 1:
             raise ConfigError(f"queue_size must be at least 1, got {queue_size}")
         if compression not in _COMPRESSION:
@@ -236,7 +239,8 @@ class SessionWriter:
         self._closed = False
         self._itemsize = self._dtype.itemsize
         self._thread: threading.Thread | None = None
-        if block:
+        self._inline = block or not thread
+        if self._inline:
             self._guarded(self._open)
         else:
             self._thread = threading.Thread(target=self._run, name="session-writer", daemon=True)
@@ -255,7 +259,7 @@ class SessionWriter:
                             "build it with forcelfd.session.new_record()")
         self.put_count += 1
         q = self._q
-        if self._thread is None:  # block: this thread writes
+        if self._block:  # this thread writes, now
             if self.error is not None:
                 self.dropped += 1
                 return False
@@ -275,6 +279,18 @@ class SessionWriter:
         msg.update(labels)
         self._q.append(msg)
 
+    def write_pending(self, until_ns: int) -> int:
+        """Without a writer thread (``thread=False``): write queued records until
+        ``time.monotonic_ns()`` reaches ``until_ns`` (the wall-clock loop calls this in each
+        cycle's slack, so no other thread takes the interpreter lock at a deadline).
+        Returns how many items were written."""
+        n = 0
+        q, clock = self._q, time.monotonic_ns
+        while q and self.error is None and clock() < until_ns:
+            self._guarded(self._drain, 8)
+            n += 8
+        return n
+
     def add_metadata(self, name: str, values: dict) -> None:
         """Queue a metadata record (for values known only later, e.g. an identified payload)."""
         self._q.append((str(name), _encode_metadata(name, values)))
@@ -287,7 +303,7 @@ class SessionWriter:
         if not self._closed:
             self._closed = True
             self._closing.set()
-            if self._thread is None:
+            if self._inline:
                 self._guarded(self._drain, len(self._q))
                 self._guarded(self._finish)
                 self._close_file()
@@ -422,6 +438,9 @@ class NullRecorder:
 
     def event(self, kind: str, t_ns: int | None = None, **labels) -> None:
         pass
+
+    def write_pending(self, until_ns: int) -> int:
+        return 0
 
     def add_metadata(self, name: str, values: dict) -> None:
         pass

@@ -362,3 +362,29 @@ def test_sigkill_leaves_completed_demos_and_all_but_the_last_second(tmp_path):
     n = len(r.records)
     assert r.records.tobytes() == recs[:n].tobytes()
     assert n - 1 >= last - 1000, f"lost {last - n + 1} records (> 1 s) at the kill"
+
+
+def test_writer_without_thread_writes_in_the_owners_time_budget_and_loses_nothing(tmp_path):
+    """thread=False (the wall-clock loop): nothing is written until write_pending, which stops
+    at its deadline; close writes the rest; the file is the same records and events."""
+    import time
+
+    recs = random_records(1200, seed=5)
+    recs["demo"] = 0
+    path = tmp_path / "slack.mcap"
+    w = SessionWriter(path, thread=False, chunk_period_ns=100 * MS)
+    assert all(t.name != "session-writer" for t in threading.enumerate())
+    w.event("demo_start", t_ns=0, demo=0)
+    for r in recs[:600]:
+        w.put(r)
+    assert w.written == 0 and w.write_pending(time.monotonic_ns() - 1) == 0  # a past deadline: nothing
+    w.write_pending(time.monotonic_ns() + 10**9)
+    assert w.written == 600 and w.events_written == 1
+    for r in recs[600:]:
+        w.put(r)
+    w.event("demo_end", t_ns=int(recs["t_ns"][-1]), demo=0, success=True)
+    summary = w.close()
+    assert summary == {"records": 1200, "dropped": 0, "put": 1200, "events": 2}
+    r = SessionReader(path)
+    assert r.records.tobytes() == recs.tobytes() and not r.truncated
+    assert r.demos[0].complete and len(r.demos[0]) == 1200

@@ -29,6 +29,8 @@ def run(seed: int, quick: bool) -> dict:
             "threaded_over_serviced_ft_poll": _ratio(t["ft_poll"]["p50"], s["ft_poll"]["p50"]),
             "threaded_over_serviced_haptic": _ratio(t["haptic_exchange"]["p50"], s["haptic_exchange"]["p50"]),
             "serviced_ft_poll_over_bare_python_can": _ratio(s["ft_poll"]["p50"], io["python_can_floor"]["p50"]),
+            "python_can_floor_message_over_frame": _ratio(io["python_can_floor"]["p50"],
+                                                          io["python_can_floor_frames"]["p50"]),
         },
         "codec": _codecs(rng, 1000 if quick else 5000, 3 if quick else 5),
     }
@@ -51,6 +53,7 @@ def _bus_io(rounds: int, per_round: int) -> dict:
     sft, shp, sclose = _pair(threaded=False)
     tft, thp, tclose = _pair(threaded=True)
     raw, rclose = _raw_roundtrip()
+    rawf, rfclose = _raw_roundtrip(frames=True)
     zero = np.zeros(6)
     cases = {
         ("serviced", "ft_poll"): sft.read,
@@ -60,6 +63,7 @@ def _bus_io(rounds: int, per_round: int) -> dict:
         ("threaded", "haptic_exchange"): lambda: (thp.read(), thp.send_force(zero)),
         ("threaded", "ft_poll_plus_haptic_exchange"): lambda: (tft.read(), thp.read(), thp.send_force(zero)),
         ("python_can_floor", None): raw,
+        ("python_can_floor_frames", None): rawf,
     }
     lat = {k: [] for k in cases}
     try:
@@ -80,6 +84,7 @@ def _bus_io(rounds: int, per_round: int) -> dict:
         sclose()
         tclose()
         rclose()
+        rfclose()
     return out
 
 
@@ -122,13 +127,20 @@ def _latencies(fn, n: int) -> list[int]:
     return out
 
 
-def _raw_roundtrip():
-    """A request and two replies with python-can alone, all in one thread: the floor."""
+def _raw_roundtrip(frames: bool = False):
+    """A request and two replies with python-can alone, all in one thread: the floor.
+    ``frames``: send ``forcelfd.devices.bus.Frame`` (what the drivers and nodes send: the
+    virtual bus deep-copies every frame, and a Frame copies itself without copy.deepcopy)."""
+    from ..devices.bus import frame
+
     k = next(_channels)
     host, dev = (can.Bus(interface="virtual", channel=f"bench_raw{k}") for _ in range(2))
-    req = can.Message(arbitration_id=0x200, data=b"", is_extended_id=False)
-    a = can.Message(arbitration_id=0x200, data=bytes(8), is_extended_id=False)
-    b = can.Message(arbitration_id=0x201, data=bytes(6), is_extended_id=False)
+    if frames:
+        req, a, b = frame(0x200), frame(0x200, bytes(8)), frame(0x201, bytes(6))
+    else:
+        req = can.Message(arbitration_id=0x200, data=b"", is_extended_id=False)
+        a = can.Message(arbitration_id=0x200, data=bytes(8), is_extended_id=False)
+        b = can.Message(arbitration_id=0x201, data=bytes(6), is_extended_id=False)
 
     def once():
         host.send(req)

@@ -1,17 +1,19 @@
 """Bench section ``loop``: the 1 kHz wall-clock loop with the simulated devices.
 
-Runs ``forcelfd.sim.TeachSession`` on the wall clock (simulated CAN nodes on the python-can
-virtual bus, MuJoCo ball-in-box, scripted teacher, session writer thread) for 60 s
-(``quick``: 5 s) and reports lateness of each cycle start after its deadline, missed
-deadlines, and the per-stage times (read and write = bus I/O, compute).  The main run
-services the nodes in the loop thread; a second run has them answer from their own threads
-(as hardware does; every exchange is then a GIL hand-off).  The alternative measured in
-the same run: pacing with a plain ``time.sleep`` to each deadline (no spin).  Also the
-simulated clock's speed as a multiple of real time, and the machine's load average (the
-machine is shared: read the figures with it).
+Main run (issue 5's benchmark, 60 s; ``quick``: 5 s): ``forcelfd.sim_process.ProcessTeachSession``
+on the wall clock: the MuJoCo ball-in-box world, the sensor model, the scripted teacher and the
+two simulated CAN nodes run in their own process, as hardware would, on python-can's
+``udp_multicast`` buses; the loop's process holds the drivers, the compute stage and the session
+writer (writing in the cycles' slack).  Both processes SCHED_FIFO (loop 50, devices 49), each
+pinned to its own CPU.  It reports lateness of each cycle start after its deadline, missed
+deadlines, and the per-stage times (read and write = bus I/O, compute).
 
-Targets (issue 5, this 2-core machine): compute p99 <= 200 us, lateness p99 <= 50 us,
-missed deadlines <= 0.1 %.
+Measured in the same run: the obvious alternative for pacing (plain ``time.sleep`` to each
+deadline, no spin), the in-process wiring of ``forcelfd.sim.TeachSession`` (nodes serviced in
+the loop's thread, world stepped in the slack, writer thread) at SCHED_FIFO and at normal
+priority, and the simulated clock's speed as a multiple of real time (normal priority, and
+SCHED_FIFO pinned: what the process gets on a quiet machine).  The machine's load average is
+reported with them: it is shared.
 """
 
 from __future__ import annotations
@@ -32,21 +34,29 @@ TARGETS = {"compute_p99_us": 200.0, "lateness_p99_us": 50.0, "missed_pct": 0.1}
 class _SleepOnlyClock(WallClock):
     """The alternative: ``time.sleep`` to the deadline, no spin (spin_ns = 0)."""
 
-    def __init__(self):
-        super().__init__(spin_ns=0)
+    def __init__(self, **kw):
+        super().__init__(spin_ns=0, **kw)
 
 
-def _wall_run(seconds: float, seed: int, threaded: bool, clock=None, fifo: bool = False) -> dict:
+def _rt(fifo: bool) -> dict:
+    return {"rt_priority": 50, "cpu": (os.cpu_count() or 1) - 1} if fifo else {}
+
+
+def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fifo: bool = False,
+              process: bool = False) -> dict:
     from ..sim import TeachConfig, TeachSession
+    from ..sim_process import ProcessTeachSession
 
     n = int(seconds * 1000)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "bench.mcap"
-        rt = {"rt_priority": 50, "cpu": (os.cpu_count() or 1) - 1} if fifo else {}
-        session = TeachSession(TeachConfig(realtime=True, seed=seed, threaded_nodes=threaded, **rt), out=out)
+        cfg = TeachConfig(realtime=True, seed=seed, **({} if process else {"threaded_nodes": threaded}), **_rt(fifo))
+        session = ProcessTeachSession(cfg, out=out) if process else TeachSession(cfg, out=out)
         if clock is not None:
+            steppers = session.loop.clock._steppers
             session.loop.clock = clock
-            clock.add_stepper(session._advance)
+            for step in steppers:
+                clock.add_stepper(step)
         session.loop.stats.timing = np.zeros((n, 4), np.int64)
         try:
             res = session.record(10_000, max_cycles=n)
@@ -54,11 +64,13 @@ def _wall_run(seconds: float, seed: int, threaded: bool, clock=None, fifo: bool 
             summary = session.close()
         timing = session.loop.stats.timing[: session.loop.stats.cycles]
         size = out.stat().st_size if out.exists() else 0
+        stale = {"ft": session.ft.stats.stale, "haptic": session.haptic.stats.stale}
     cycles = len(timing)
     periods = cycles + res["skipped"]
     lat, read, comp, write = (timing[:, i] for i in range(4))
     return {
-        "nodes": "threaded" if threaded else "serviced in the loop thread",
+        "devices": "own process, udp_multicast buses" if process else
+                   ("threaded nodes in the loop's process" if threaded else "nodes serviced in the loop thread"),
         "sched": "SCHED_FIFO 50, pinned to the last CPU" if fifo else "normal priority, any CPU",
         "seconds": seconds,
         "cycles": cycles,
@@ -71,31 +83,60 @@ def _wall_run(seconds: float, seed: int, threaded: bool, clock=None, fifo: bool 
         "compute_us": percentiles_us(comp, (50, 99)),
         "write_bus_io_us": percentiles_us(write, (50, 99)),
         "cycle_work_us": percentiles_us(read + comp + write, (50, 99)),
+        "stale_samples": stale,
+        "demos": res["demos"],
         "writer_dropped": summary["dropped"],
         "session_bytes_per_cycle": round(size / max(cycles, 1), 1),
         "notes": res["notes"],
     }
 
 
-def _sim_speed(seconds: float, seed: int) -> dict:
+def _sim_speed(seconds: float, seed: int, fifo: bool = False) -> dict:
+    """The simulated clock's speed (``forcelfd teleop --sim``), timing ``record`` only."""
     from ..sim import TeachConfig, TeachSession
 
     n = int(seconds * 1000)
+    saved = None
     with tempfile.TemporaryDirectory() as tmp:
         with TeachSession(TeachConfig(seed=seed), out=Path(tmp) / "sim.mcap") as session:
-            t0 = time.perf_counter()
-            session.record(10_000, max_cycles=n)
-            wall = time.perf_counter() - t0
-    return {"sim_seconds": seconds, "wall_s": round(wall, 3), "speed_x_realtime": round(seconds / wall, 3),
-            "us_per_cycle": round(wall / n * 1e6, 1)}
+            if fifo:
+                saved = _fifo_on((os.cpu_count() or 1) - 1)
+            try:
+                t0, c0 = time.perf_counter(), time.process_time()
+                session.record(10_000, max_cycles=n)
+                wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            finally:
+                _fifo_off(saved)
+    return {"sched": "SCHED_FIFO 10, pinned" if fifo else "normal priority", "sim_seconds": seconds,
+            "wall_s": round(wall, 3), "speed_x_realtime": round(seconds / wall, 3),
+            "us_per_cycle": round(wall / n * 1e6, 1), "cpu_us_per_cycle": round(cpu / n * 1e6, 1)}
+
+
+def _fifo_on(cpu: int):
+    try:
+        saved = (os.sched_getaffinity(0), os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        os.sched_setaffinity(0, {cpu})
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        return saved
+    except (OSError, AttributeError):
+        return None
+
+
+def _fifo_off(saved) -> None:
+    if saved is not None:
+        os.sched_setscheduler(0, saved[1], os.sched_param(saved[2]))
+        os.sched_setaffinity(0, saved[0])
 
 
 def run(seed: int = 0, quick: bool = False) -> dict:
-    main = _wall_run(5.0 if quick else 60.0, seed, threaded=False)
-    threaded = _wall_run(3.0 if quick else 20.0, seed, threaded=True)
-    fifo = _wall_run(2.0 if quick else 10.0, seed, threaded=False, fifo=True)
-    alt = _wall_run(2.0 if quick else 10.0, seed, threaded=False, clock=_SleepOnlyClock())
+    load0 = round(os.getloadavg()[0], 2)
+    main = _wall_run(5.0 if quick else 60.0, seed, fifo=True, process=True)
+    alt = _wall_run(2.0 if quick else 10.0, seed, fifo=True, process=True, clock=_SleepOnlyClock(
+        realtime=True, priority=50, cpu=(os.cpu_count() or 1) - 1))
+    inproc_fifo = _wall_run(2.0 if quick else 10.0, seed, fifo=True)
+    inproc = _wall_run(2.0 if quick else 10.0, seed)
     sim = _sim_speed(1.0 if quick else 5.0, seed)
+    sim_fifo = _sim_speed(1.0 if quick else 5.0, seed, fifo=True)
     p99, p99_alt = main["lateness_us"]["p99"], alt["lateness_us"]["p99"]
     met = {
         "compute_p99_us": main["compute_us"]["p99"] <= TARGETS["compute_p99_us"],
@@ -103,13 +144,14 @@ def run(seed: int = 0, quick: bool = False) -> dict:
         "missed_pct": main["missed_pct"] <= TARGETS["missed_pct"],
     }
     return {
-        "wall_clock_sleep_spin": main,
-        "wall_clock_threaded_nodes": threaded,
-        "wall_clock_fifo_pinned": fifo,
+        "wall_clock_device_process": main,
         "alternative_sleep_only": alt,
         "lateness_p99_ratio_sleep_only_over_spin": round(p99_alt / p99, 2) if p99 else None,
+        "wall_clock_in_process_fifo": inproc_fifo,
+        "wall_clock_in_process_normal": inproc,
         "sim_clock": sim,
-        "load_average_1min": round(os.getloadavg()[0], 2),
+        "sim_clock_fifo_pinned": sim_fifo,
+        "load_average_1min": {"start": load0, "end": round(os.getloadavg()[0], 2)},
         "targets": TARGETS,
         "targets_met": met,
     }

@@ -1,0 +1,472 @@
+"""The simulated default on the wall clock with the devices in their own process, as hardware.
+
+On a real bench the F/T sensor, the haptic master and the arm are other machines: the loop's
+process holds only the drivers, the compute stage and the session writer.  Here a child
+process (``multiprocessing`` spawn) holds the MuJoCo world, the sensor model, the scripted
+teacher, the task runner and the two simulated CAN nodes; the loop process does not share
+its interpreter lock with them.  The links:
+
+- the two CAN buses: python-can's ``udp_multicast`` on an interface-local IPv6 group (nothing
+  leaves the host), one UDP port per bus (``forcelfd.devices.bus.udp_bus``);
+- the arm (it has no CAN protocol; a real UR5 is driven over Ethernet): a small
+  shared-memory block with a sequence lock, the state written after every world step and
+  the joint command read before it (:class:`ProxyArm`);
+- demonstrations (start with labels, ended with labels): a ``multiprocessing`` pipe the loop
+  polls once per cycle in ``on_cycle``.
+
+The world steps once per period in real time.  Its steps are placed in the middle of the loop's
+period (``phase``), after the cycle's bus traffic, so the nodes answer at once when a cycle's
+requests come, as sensors do.  A demonstration's reset runs in the child while the loop goes
+on (the arm holds; the records between demonstrations have ``demo = -1``).
+
+The payload is the model's true one (``source: simulation model (not identified)``): this
+mode is for timing the wall-clock loop (``forcelfd bench loop``); the identification the
+in-process default runs first (``forcelfd.calibrate``) is not repeated here.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import select
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .clock import WallClock
+from .errors import ConfigError, DataError, DeviceError
+from .interfaces import Arm, ArmState
+from .sim import RUNNERS, TeachConfig, TeachSession, _jsonable, _Latest
+
+GROUP = "ff11::7079"  # interface-local scope: multicast that never leaves the host
+WRITE_MARGIN_NS = 300_000  # the session writer stops this long before the next deadline
+PHASE = 0.6  # the world steps at deadline + PHASE * period (after the cycle's bus traffic)
+_I64, _F64 = 4, 18  # shared block: [state seq, t_ns, wall_ns, cmd seq] int64; q, dq, q_cmd float64
+
+
+class _Shared:
+    """The arm's shared block: a sequence lock for the state (child writes) and one for the
+    command (parent writes).  Odd sequence = being written."""
+
+    def __init__(self, shm):
+        self.shm = shm
+        self.i = np.ndarray((_I64,), np.int64, shm.buf, 0)
+        self.f = np.ndarray((_F64,), np.float64, shm.buf, 8 * _I64)
+
+    def write_state(self, t_ns: int, q, dq) -> None:
+        i, f = self.i, self.f
+        i[0] += 1
+        i[1], i[2] = t_ns, time.monotonic_ns()
+        f[0:6], f[6:12] = q, dq
+        i[0] += 1
+
+    def read_state(self):
+        i, f = self.i, self.f
+        while True:
+            s = int(i[0])
+            if s & 1:
+                continue
+            t, wall, q, dq = int(i[1]), int(i[2]), f[0:6].copy(), f[6:12].copy()
+            if int(i[0]) == s:
+                return s, t, wall, q, dq
+
+    def write_command(self, q) -> None:
+        i = self.i
+        i[3] += 1
+        self.f[12:18] = q
+        i[3] += 1
+
+    def read_command(self, last: int):
+        """(seq, q) of a command newer than ``last``, or None."""
+        i = self.i
+        s = int(i[3])
+        if s == last or s & 1:
+            return None
+        q = self.f[12:18].copy()
+        return (s, q) if int(i[3]) == s else None
+
+
+class ProxyArm(Arm):
+    """``Arm`` over the shared block: ``read()`` is the state after the world's last step
+    (``stale`` when it is older than ``stale_ns`` of wall time); ``command(q)`` hands the
+    target to the world process, whose ``SimArm`` clamps it (returned: the target as sent)."""
+
+    def __init__(self, shared: _Shared, stale_ns: int = 3_000_000):
+        self._shared = shared
+        self.stale_ns = stale_ns
+        self._connected = False
+
+    def connect(self) -> None:
+        self._connected = True
+
+    def disconnect(self) -> None:
+        self._connected = False
+
+    @property
+    def is_connected(self) -> bool:
+        return self._connected
+
+    def read(self) -> ArmState:
+        _, t, wall, q, dq = self._shared.read_state()
+        return ArmState(t, q, dq, time.monotonic_ns() - wall > self.stale_ns)
+
+    def command(self, q_target) -> np.ndarray:
+        q = np.array(q_target, dtype=np.float64)
+        if q.shape != (6,) or not np.isfinite(q).all():
+            raise DataError(f"q_target must be 6 finite numbers, got {q!r}")
+        self._shared.write_command(q)
+        return q
+
+
+def _realtime(cpu: int | None, priority: int | None) -> list[str]:
+    notes = []
+    try:
+        if cpu is not None:
+            os.sched_setaffinity(0, {cpu})
+        if priority is not None:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as err:
+        notes.append(f"the device process runs without SCHED_FIFO / CPU pinning ({err})")
+    return notes
+
+
+class _World:
+    """The child's side: world, sensor model, teacher, runner, nodes, stepping on time."""
+
+    def __init__(self, config: TeachConfig, teleop, ports: tuple[int, int], shared: _Shared, conn):
+        from .devices import FaultInjector
+        from .devices.bus import udp_link
+        from .devices.sim_nodes import SimFTNode, SimHapticNode
+        from .tasks.sensor_model import SensorModel, SensorModelConfig
+        from .tasks.world import SimArm
+
+        self.config, self.shared, self.conn = config, shared, conn
+        self.runner = RUNNERS[config.task](teleop, config.seed)
+        self.world = self.runner.world
+        self.sensor = SensorModel(config=SensorModelConfig(seed=config.seed))
+        self.arm = SimArm(self.world)
+        self.arm.connect()
+        self.t_session_ns = 0
+        self.gauges = _Latest(self.sensor.gauges(self.world.sample.wrench_sensor, 0))
+        self.handle = _Latest((np.zeros(3), np.eye(3), 0))
+        self.ft_node = SimFTNode(udp_link(GROUP, ports[0], "device"), gauge_source=self.gauges.get,
+                                 faults=FaultInjector(seed=config.seed, rates=config.ft_fault_rates))
+        self.haptic_node = SimHapticNode(udp_link(GROUP, ports[1], "device"), pose_source=self.handle.get,
+                                         faults=FaultInjector(seed=config.seed + 1))
+        self.demo = False
+        self.cmd_seq = 0
+        self.lag_steps = 0
+        self._publish()
+
+    def ready_info(self) -> dict:
+        pi = self.world.payload_params_true()
+        bias = -self.sensor.wrench(np.zeros(6))
+        return {"pi": pi.tolist(), "bias": bias.tolist(), "task": self.runner.metadata()}
+
+    def _publish(self) -> None:
+        s = self.world.sample
+        self.shared.write_state(s.t_ns, s.q, s.dq)
+
+    def _teach(self) -> None:
+        h = self.runner.teacher_step()
+        self.handle.value = (h.p_device_handle, h.R_device_handle, h.buttons)
+
+    def step(self) -> None:
+        cmd = self.shared.read_command(self.cmd_seq)
+        if cmd is not None:
+            self.cmd_seq, q = cmd
+            self.arm.command(q)
+        self.world.step()
+        self.t_session_ns += 1_000_000
+        self.gauges.value = self.sensor.gauges(self.world.sample.wrench_sensor, self.t_session_ns)
+        self._teach()
+        self._publish()
+        if self.demo:
+            end = self.runner.check(self.config.max_demo_s, self.config.tail_s)
+            if end is not None:
+                self.demo = False
+                self.conn.send(("end", end))
+
+    def start(self, labels: dict) -> None:
+        self.runner.start(labels)
+        self.gauges.value = self.sensor.gauges(self.world.sample.wrench_sensor, self.t_session_ns)
+        self._teach()
+        self._publish()
+        self.demo = True
+        self.conn.send(("started", labels, self.world.sample.q.tolist()))
+
+    def run(self, period_ns: int = 1_000_000) -> None:
+        fds = [self.ft_node.bus.fileno(), self.haptic_node.bus.fileno(), self.conn.fileno()]
+        nodes = {fds[0]: self.ft_node, fds[1]: self.haptic_node}
+        self.period_ns = period_ns
+        self.next_ns = time.monotonic_ns() + period_ns
+        while True:
+            wait = (self.next_ns - time.monotonic_ns()) / 1e9
+            ready, _, _ = select.select(fds, [], [], max(0.0, wait))
+            for fd in ready:
+                if fd in nodes:
+                    nodes[fd].service()
+                elif not self._control():
+                    return
+            now = time.monotonic_ns()
+            if now >= self.next_ns:
+                self.step()
+                self.next_ns += period_ns
+                behind = (time.monotonic_ns() - self.next_ns) // period_ns
+                if behind > 0:  # fell behind: real time does not wait for the world
+                    self.lag_steps += behind
+                    self.next_ns += behind * period_ns
+
+    def _control(self) -> bool:
+        msg = self.conn.recv()
+        kind = msg[0]
+        if kind == "phase":  # step on the loop's grid, PHASE into its period
+            now, t = time.monotonic_ns(), msg[1]
+            self.next_ns = t + max(0, -(-(now - t) // self.period_ns)) * self.period_ns
+        elif kind == "start":
+            self.start(msg[1])
+        elif kind == "schedule":
+            self.conn.send(("schedule", self.runner.schedule(msg[1])))
+        elif kind == "stop":
+            return False
+        return True
+
+    def close(self) -> None:
+        for node in (self.ft_node, self.haptic_node):
+            node.close()
+
+
+def _device_main(conn, config: TeachConfig, teleop, ports, shm_name: str, cpu, priority) -> None:
+    from multiprocessing import shared_memory
+
+    shm = shared_memory.SharedMemory(name=shm_name)
+    world = None
+    try:
+        notes = _realtime(cpu, priority)
+        world = _World(config, teleop, ports, _Shared(shm), conn)
+        conn.send(("ready", world.ready_info(), notes))
+        world.run()
+        conn.send(("bye", {"lag_steps": world.lag_steps}))
+    except BaseException as err:  # noqa: BLE001 - reported to the parent as one line
+        try:
+            conn.send(("error", f"{type(err).__name__}: {err}"))
+        except OSError:
+            pass
+    finally:
+        if world is not None:
+            world.close()
+        shm.close()
+
+
+class DeviceProcess:
+    """Start the world process; ``ft_bus`` / ``haptic_bus`` are the host ends of the two
+    buses, ``arm`` the :class:`ProxyArm`; ``payload_pi``, ``payload_bias``, ``task_metadata``
+    come from the world."""
+
+    def __init__(self, config: TeachConfig, teleop, cpu: int | None = None, priority: int | None = None,
+                 start_timeout_s: float = 120.0):
+        from multiprocessing import shared_memory
+
+        from .devices.bus import free_udp_port, udp_link
+
+        self.ports = ((free_udp_port(), free_udp_port()), (free_udp_port(), free_udp_port()))
+        self._shm = shared_memory.SharedMemory(create=True, size=8 * (_I64 + _F64))
+        np.ndarray((_I64 + _F64,), np.int64, self._shm.buf)[:] = 0
+        self.shared = _Shared(self._shm)
+        self.ft_bus = udp_link(GROUP, self.ports[0], "host")
+        self.haptic_bus = udp_link(GROUP, self.ports[1], "host")
+        ctx = mp.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_device_main, name="forcelfd-devices", daemon=True,
+                                args=(child, config, teleop, self.ports, self._shm.name, cpu, priority))
+        self.proc.start()
+        child.close()
+        self.bye: dict = {}
+        kind, *rest = self._expect(start_timeout_s, "ready")
+        info, self.notes = rest
+        self.payload_pi, self.payload_bias = np.array(info["pi"]), np.array(info["bias"])
+        self.task_metadata = info["task"]
+        self.arm = ProxyArm(self.shared)
+
+    def _expect(self, timeout_s: float, kind: str):
+        if not self.conn.poll(timeout_s):
+            raise DeviceError(f"the simulated device process did not answer within {timeout_s:g} s")
+        msg = self.conn.recv()
+        if msg[0] == "error":
+            raise DeviceError(f"the simulated device process failed: {msg[1]}")
+        if msg[0] != kind:
+            raise DeviceError(f"the simulated device process sent {msg[0]!r}, expected {kind!r}")
+        return msg
+
+    def schedule(self, n: int) -> list[dict]:
+        self.conn.send(("schedule", n))
+        return self._expect(30.0, "schedule")[1]
+
+    def close(self) -> None:
+        try:
+            self.conn.send(("stop",))
+            if self.conn.poll(10.0):
+                msg = self.conn.recv()
+                if msg[0] == "bye":
+                    self.bye = msg[1]
+        except (OSError, EOFError):
+            pass
+        self.proc.join(10.0)
+        if self.proc.is_alive():
+            self.proc.terminate()
+            self.proc.join(5.0)
+        for bus in (self.ft_bus, self.haptic_bus):
+            bus.shutdown()
+        self._shm.close()
+        self._shm.unlink()
+
+
+class ProcessTeachSession:
+    """Like :class:`forcelfd.sim.TeachSession` on the wall clock (``config.realtime``), with the
+    simulated devices in a :class:`DeviceProcess`.  ``device_cpu`` / ``device_priority``: CPU
+    and SCHED_FIFO priority of the world process (default: the CPU the loop does not use,
+    one priority below the loop's, when the loop asks for them)."""
+
+    def __init__(self, config: TeachConfig, out: Path | None = None, device_cpu: int | None = None,
+                 device_priority: int | None = None):
+        from .devices import ATIFTConfig, ATIFTDriver, HapticConfig, HapticDriver
+        from .devices.bus import BusConfig
+        from .loop import Loop, Pipeline
+        from .payload import AccelerationEstimator, Compensator, PayloadParams
+        from .rendering import ForceRenderer
+        from .robot import load_arm
+        from .safety import Supervisor
+        from .session import NullRecorder, SessionWriter
+        from .teleop import TeleopMapping
+
+        c = self.config = config
+        if not c.realtime or c.ft_bus or c.haptic_bus:
+            raise ConfigError("the device process is for the wall clock with simulated devices (realtime, no bus arguments)")
+        self.teleop_config = c.teleop or RUNNERS[c.task].default_teleop()
+        self.clock = WallClock(realtime=c.rt_priority is not None, priority=c.rt_priority or 80, cpu=c.cpu)
+        if device_cpu is None and c.cpu is not None and (os.cpu_count() or 1) > 1:
+            device_cpu = next(k for k in sorted(os.sched_getaffinity(0)) if k != c.cpu)
+        if device_priority is None and c.rt_priority is not None:
+            device_priority = max(1, c.rt_priority - 1)
+        self.recorder = NullRecorder()
+        self._closers: list[Callable[[], None]] = []
+        self.devices = DeviceProcess(c, self.teleop_config, device_cpu, device_priority)
+        self._closers.append(self.devices.close)
+        try:
+            self.clock.notes.extend(self.devices.notes)
+            link = BusConfig("udp_multicast", GROUP)
+            self.ft = ATIFTDriver(ATIFTConfig(bus=link), bus=self.devices.ft_bus, clock_ns=self.clock.now_ns)
+            self.haptic = HapticDriver(HapticConfig(bus=link), bus=self.devices.haptic_bus, clock_ns=self.clock.now_ns)
+            self.ft.connect()
+            self._closers.append(self.ft.disconnect)
+            self.haptic.connect()
+            self._closers.append(self.haptic.disconnect)
+            self.arm = self.devices.arm
+            self.arm.connect()
+            self.arm_model = load_arm()
+            self.payload = PayloadParams(pi=self.devices.payload_pi, bias=self.devices.payload_bias)
+            if out is not None:
+                # No writer thread: it would take the interpreter lock at deadlines (a run of
+                # forcelfd bench loop misses a quarter of them so); the loop writes in its slack,
+                # in chunks of 0.1 s that compress in well under the slack.
+                self.recorder = SessionWriter(out, self.metadata(), thread=False, chunk_period_ns=100_000_000)
+                self.clock.add_stepper(self._write)
+            self.pipeline = Pipeline(
+                arm_model=self.arm_model, teleop=TeleopMapping(self.arm_model, self.teleop_config),
+                compensator=Compensator(self.arm_model, self.payload, "dynamic"),
+                accel=AccelerationEstimator(self.arm_model.model.nv), fir=c.filter.streaming(12),
+                renderer=ForceRenderer(c.render),
+                supervisor=Supervisor(self.arm_model.q_lower, self.arm_model.q_upper, self.arm_model.dq_max, c.safety,
+                                      on_event=self.recorder.event))
+            self.loop = Loop(self.clock, self.ft, self.haptic, self.arm, self.pipeline, self.recorder,
+                             on_cycle=self._on_cycle)
+        except BaseException:
+            self.close()
+            raise
+        self.results: list[dict] = []
+
+    def metadata(self) -> dict:
+        c = self.config
+        return {
+            "task": self.devices.task_metadata | {"seed": c.seed, "max_demo_s": c.max_demo_s, "tail_s": c.tail_s},
+            "devices": {
+                "ft": {"bus": str(self.ft.config.bus), "port": self.devices.ports[0], "serial": self.ft.serial,
+                       "firmware": list(self.ft.firmware), "simulated": True, "process": "device process"},
+                "haptic": {"bus": str(self.haptic.config.bus), "port": self.devices.ports[1],
+                           "node_id": self.haptic.config.node_id, "simulated": True, "process": "device process"},
+                "arm": {"kind": "simulated UR5 (MuJoCo), shared memory", "urdf": str(self.arm_model.urdf_path)},
+            },
+            "calibration": self.ft.calibration.to_dict() | {"host_bias_gauges": self.ft.bias.tolist()},
+            "filter": c.filter.to_dict() | {"taps": list(map(float, c.filter.design().taps))},
+            "payload": self.payload.to_dict() | {"source": "simulation model (not identified)", "mode": "dynamic"},
+            "teleop": _jsonable({k: v.tolist() if isinstance(v, np.ndarray) else v
+                                 for k, v in asdict(self.teleop_config).items()}),
+            "rendering": asdict(c.render),
+            "safety": asdict(c.safety),
+            "clock": {"kind": "wall", "period_ns": self.clock.period_ns, "devices": "own process"},
+        }
+
+    def _write(self, next_deadline_ns: int) -> None:
+        self.recorder.write_pending(next_deadline_ns - WRITE_MARGIN_NS)
+
+    # -- demonstrations -------------------------------------------------------------------
+    def _on_cycle(self, loop, rec) -> None:
+        if self._phase_sent is False:
+            self._phase_sent = True
+            self.devices.conn.send(("phase", loop.t_ns + int(PHASE * self.clock.period_ns)))
+        conn = self.devices.conn
+        while conn.poll():
+            msg = conn.recv()
+            if msg[0] == "end":
+                self._finish(msg[1])
+            elif msg[0] == "started":
+                self._begin(msg[1], msg[2])
+            elif msg[0] == "error":
+                raise DeviceError(f"the simulated device process failed: {msg[1]}")
+
+    def _begin(self, labels: dict, q0) -> None:
+        i = len(self.results)
+        self.loop.hold_at(np.array(q0))
+        self._demo = {"index": i, "labels": labels}
+        self.loop.begin_demo(i, **labels)
+
+    def _finish(self, end: dict) -> None:
+        d = self._demo
+        self.loop.end_demo(**end)
+        self.results.append({**d["labels"], "demo": d["index"], **end})
+        if self._progress is not None:
+            self._progress(len(self.results), len(self._schedule), self.results[-1])
+        if len(self.results) >= len(self._schedule):
+            self.loop.request_stop("done")
+        else:
+            self.devices.conn.send(("start", self._schedule[len(self.results)]))
+
+    def record(self, n_demos: int, progress: Callable | None = None, max_cycles: int | None = None) -> dict:
+        """As :meth:`forcelfd.sim.TeachSession.record`."""
+        if n_demos < 1:
+            raise ConfigError(f"--demos must be at least 1, got {n_demos}")
+        self._schedule = self.devices.schedule(n_demos)
+        self._progress = progress
+        self._phase_sent = False
+        self.devices.conn.send(("start", self._schedule[0]))
+        _, labels, q0 = self.devices._expect(30.0, "started")
+        self._begin(labels, q0)
+        t0 = time.perf_counter()
+        stats = self.loop.run(max_cycles=max_cycles)
+        wall = time.perf_counter() - t0
+        return {
+            "demos": len(self.results), "successes": sum(r["success"] for r in self.results),
+            "cycles": stats.cycles, "overruns": stats.overruns, "skipped": stats.skipped, "faults": stats.faults,
+            "stopped_by": stats.stopped_by, "wall_s": round(wall, 3),
+            "speed_x_realtime": round(stats.cycles * self.clock.period_ns * 1e-9 / wall, 2) if wall > 0 else None,
+            "notes": list(self.clock.notes),
+        }
+
+    # the same closing as the in-process session: the file first, then every link in reverse
+    close, __enter__, __exit__ = TeachSession.close, TeachSession.__enter__, TeachSession.__exit__
+
+
+__all__ = ["DeviceProcess", "ProcessTeachSession", "ProxyArm", "GROUP"]

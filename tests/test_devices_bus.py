@@ -1,0 +1,118 @@
+"""The fast path's bus pieces: Frame copies, the empty-queue check, request/collect, and the
+cross-process udp_multicast link (real python-can buses throughout)."""
+
+from __future__ import annotations
+
+import copy
+
+import can
+import numpy as np
+import pytest
+
+from forcelfd.devices import ATIFTDriver, HapticDriver
+from forcelfd.devices.bus import Frame, empty_check, frame, free_udp_port, udp_bus, udp_link
+from forcelfd.devices.sim_nodes import serviced_ft, serviced_haptic
+
+FIELDS = [a for a in can.Message.__slots__ if not a.startswith("_")]
+
+
+def test_frame_is_the_message_python_can_builds_and_copies_the_same():
+    m = can.Message(arbitration_id=0x123, data=b"\x01\x02\x03", is_extended_id=False)
+    f = frame(0x123, b"\x01\x02\x03")
+    assert all(getattr(f, a) == getattr(m, a) for a in FIELDS) and f.equals(m)
+    f.channel = "ft0"
+    c = copy.deepcopy(f)
+    assert type(c) is Frame and c.equals(f) and all(getattr(c, a) == getattr(f, a) for a in FIELDS)
+    assert c.data is not f.data and isinstance(c.data, bytearray)  # a real copy of the payload
+    c.data[0] = 0xFF
+    assert f.data[0] == 0x01
+    # through python-can's virtual bus (which deep-copies for each receiver)
+    a, b = can.Bus(interface="virtual", channel="frame-t"), can.Bus(interface="virtual", channel="frame-t")
+    try:
+        a.send(f)
+        got = b.recv(0)
+        assert type(got) is Frame and got.arbitration_id == 0x123 and bytes(got.data) == b"\x01\x02\x03"
+        assert got is not f and got.channel == "frame-t"
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_empty_check_says_empty_exactly_when_recv_finds_nothing():
+    a, b = can.Bus(interface="virtual", channel="empty-t"), can.Bus(interface="virtual", channel="empty-t")
+    waiting = empty_check(b)
+    try:
+        assert waiting() is False and b.recv(0) is None
+        a.send(frame(0x10, b"\x01"))
+        a.send(frame(0x11, b"\x02"))
+        assert waiting() is True
+        assert b.recv(0).arbitration_id == 0x10 and waiting() is True
+        assert b.recv(0).arbitration_id == 0x11 and waiting() is False and b.recv(0) is None
+    finally:
+        a.shutdown()
+        b.shutdown()
+    assert waiting() is True  # a closed bus: recv must run (and raise)
+    with pytest.raises(can.CanOperationError):
+        b.recv(0)
+    other = udp_bus("ff11::7079", free_udp_port(), "x")
+    try:
+        assert empty_check(other) is None  # other interfaces: unknown, always recv
+    finally:
+        other.shutdown()
+
+
+def test_request_then_collect_is_a_read():
+    """Two serviced F/T sensors fed the same gauges: request()/collect() around a haptic read
+    gives the sample read() gives, and the same counters."""
+    gauges = [np.array([100, -200, 300, -400, 500, -600]) + k for k in range(5)]
+    pairs = [serviced_ft(f"rc-ft{i}", gauge_source=iter(gauges).__next__) for i in range(2)]
+    sh, _ = serviced_haptic("rc-hap")
+    a, b = (ATIFTDriver(bus=bus) for bus, _ in pairs)
+    hap = HapticDriver(bus=sh)
+    try:
+        for d in (a, b, hap):
+            d.connect()
+        for _ in range(5):
+            s1 = a.read()
+            b.request()
+            hap.read()
+            s2 = b.collect()
+            assert not s1.stale and not s2.stale
+            np.testing.assert_array_equal(s1.gauges, s2.gauges)
+            np.testing.assert_array_equal(s1.wrench_sensor, s2.wrench_sensor)
+        assert (a.stats.requests, a.stats.good, a.frames_used) == (b.stats.requests, b.stats.good, b.frames_used)
+        with pytest.raises(Exception, match="collect"):
+            b.collect()
+    finally:
+        for d in (a, b, hap):
+            d.disconnect()
+        for bus, node in [*pairs, (sh, None)]:
+            bus.shutdown()
+            if node is not None:
+                node.close()
+
+
+def test_udp_link_carries_frames_between_members_but_never_back_to_the_sender():
+    ports = (free_udp_port(), free_udp_port())
+    host, dev = udp_link("ff11::7079", ports, "host"), udp_link("ff11::7079", ports, "device")
+    try:
+        host.send(frame(0x200))
+        got = dev.recv(1.0)
+        assert got.arbitration_id == 0x200 and got.dlc == 0
+        dev.send(frame(0x200, bytes(range(8))))
+        dev.send(frame(0x201, bytes(range(6))))
+        replies = [host.recv(1.0), host.recv(1.0)]
+        assert [(m.arbitration_id, bytes(m.data)) for m in replies] == [(0x200, bytes(range(8))), (0x201, bytes(range(6)))]
+        assert host.recv(0.01) is None and dev.recv(0.01) is None  # no member hears itself
+    finally:
+        host.shutdown()
+        dev.shutdown()
+    port = free_udp_port()
+    p, q = udp_bus("ff11::7079", port, "p"), udp_bus("ff11::7079", port, "q")
+    try:
+        p.send(frame(0x300, b"\x07"))
+        assert q.recv(1.0).arbitration_id == 0x300
+        assert p.recv(0.05) is None and p.own_dropped == 1  # heard its own frame and dropped it
+    finally:
+        p.shutdown()
+        q.shutdown()
