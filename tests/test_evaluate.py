@@ -1,0 +1,140 @@
+"""Evaluation: seeds independent of workers, the statistics and targets against scipy/numpy,
+the offline reproduction, the tables.  Budget: about 30 s (six short trials in the loop)."""
+
+import importlib.util
+import zlib
+
+import numpy as np
+import pytest
+from scipy.stats import fisher_exact
+
+from forcelfd.dataset import DatasetConfig, DemoData, make_dataset
+from forcelfd.errors import ConfigError
+from forcelfd.evaluate import (EvalConfig, aliased_positions, demo_schedule, held_out_split, positions_table,
+                               reproduce_offline, rmse_deg, run_parallel, split, summarize, targets, trial_seed,
+                               trial_specs, controllers)
+from forcelfd.policy import Policy
+from forcelfd.replay import ControllerSpec, ReplayConfig, TrialSpec
+
+
+def test_results_do_not_depend_on_the_number_of_workers():
+    cfg = ReplayConfig(max_trial_s=1.5)
+    specs = [TrialSpec(ControllerSpec("hand-coded"), 4, trial_seed(0, "w", 0), cfg),
+             TrialSpec(ControllerSpec("hand-coded"), "random", trial_seed(0, "w", 1), cfg),
+             TrialSpec(ControllerSpec("random"), "random", trial_seed(0, "w", 2), cfg)]
+    one = run_parallel(specs, n_jobs=1, progress=False)
+    two = run_parallel(specs, n_jobs=2, progress=False)
+    for a, b in zip(one, two):
+        a.pop("wall_s"), b.pop("wall_s")
+        assert a == b
+    assert one[1]["start_xy"] != one[2]["start_xy"]  # different seeds, different random starts
+    assert one[0]["outcome"] in ("success", "timeout") and one[0]["duration_s"] <= 1.5
+
+
+def test_trial_seeds_come_from_seed_experiment_and_index():
+    seeds = {trial_seed(s, e, i) for s in (0, 1) for e in ("a", "b") for i in range(50)}
+    assert len(seeds) == 200 and all(0 <= v < 2**31 for v in seeds)
+    ref = np.random.SeedSequence(5, spawn_key=(zlib.crc32(b"positions"), 3)).generate_state(1)[0] >> 1
+    assert trial_seed(5, "positions", 3) == ref
+    # every controller replays the same start from the same seed (common random numbers)
+    cfg = EvalConfig(sessions="none")
+    a = trial_specs(ControllerSpec("hand-coded"), [3, "random"], 2, cfg, None, "x")
+    b = trial_specs(ControllerSpec("random"), [3, "random"], 2, cfg, None, "x")
+    assert [s.seed for s in a] == [s.seed for s in b] and len({s.seed for s in a}) == 4
+
+
+def test_summary_statistics_match_numpy():
+    rng = np.random.default_rng(0)
+    times = rng.uniform(1, 5, 12)
+    rows = [{"controller": "c", "start": "1", "success": bool(i % 3), "time_s": float(t) if i % 3 else None,
+             "outcome": "success" if i % 3 else ("held" if i == 3 else "timeout")} for i, t in enumerate(times)]
+    (s,) = summarize(rows)
+    ok = times[[i for i in range(12) if i % 3]]
+    assert s["n"] == 12 and s["success"] == pytest.approx(8 / 12) and s["held"] == 1
+    assert s["mean_s"] == pytest.approx(ok.mean()) and s["std_s"] == pytest.approx(ok.std(ddof=1))
+    assert s["median_s"] == pytest.approx(np.median(ok))
+
+
+def _trials(controller, exp, start, successes, n, time_s=2.0):
+    return [{"controller": controller, "experiment": exp, "start": start, "success": i < successes,
+             "time_s": time_s if i < successes else None, "outcome": "success" if i < successes else "timeout"}
+            for i in range(n)]
+
+
+def test_targets_measure_rate_margin_and_time_ratio():
+    aliasing = {"1": 0.1, "2": 0.5, "3": 0.4, "4": 0.05}
+    trials = (_trials("GMRa", "random", "random", 97, 100, 3.0) + _trials("teacher", "random", "random", 100, 100, 2.5)
+              + _trials("GMRa", "positions", "2", 8, 8, 3.0) + _trials("GMR", "positions", "2", 2, 8)
+              + _trials("GMRa", "positions", "3", 7, 8, 3.0) + _trials("GMR", "positions", "3", 4, 8)
+              + _trials("GMR", "positions", "1", 0, 8) + _trials("teacher", "positions", "2", 8, 8, 1.0))
+    rate, margin, *ratios = targets({"aliasing": aliasing, "trials": trials})
+    assert aliased_positions(aliasing) == ["2", "3"]
+    assert rate["measured"] == 0.97 and rate["n"] == 100 and rate["met"]
+    assert "2, 3" in margin["target"] and margin["measured"] == pytest.approx(15 / 16 - 6 / 16, abs=1e-3)
+    p = fisher_exact([[15, 1], [6, 10]], alternative="greater").pvalue
+    assert margin["p_value"] == pytest.approx(p, abs=1e-4) and margin["met"] == (p < 0.05)
+    assert [r["measured"] for r in ratios] == [3.0, 1.2] and [r["met"] for r in ratios] == [False, True]
+
+
+def _demo(i, position, rng, T=30):
+    return DemoData("s.mcap", i, {"initial_position": position}, np.arange(T) * 20_000_000,
+                    rng.normal(size=(T, 6)), np.zeros((T, 0)), rng.normal(size=(T, 6)))
+
+
+def test_held_out_split_keeps_one_demonstration_per_position():
+    rng = np.random.default_rng(1)
+    demos = [_demo(i, 1 + i // 3, rng) for i in range(9)]
+    ds = make_dataset(demos, DatasetConfig())
+    train, test = held_out_split(ds)
+    assert [d.index for d in test] == [0, 3, 6] and [d.index for d in train] == [1, 2, 4, 5, 7, 8]
+    with pytest.raises(ConfigError):
+        held_out_split(make_dataset(demos[::3], DatasetConfig()))
+
+
+def _linear_policy(A):
+    """A one-state GMRa whose regression is exactly y = A x (x: Tx, Ty; y: six velocities)."""
+    A = np.asarray(A, float)
+    cov = np.block([[np.eye(2), A.T], [A, A @ A.T + 0.01 * np.eye(6)]])
+    return Policy("ball-in-box", "gmra", 50.0, ["Tx", "Ty"], [["wrench_base", 3], ["wrench_base", 4]],
+                  [f"dq{j + 1}" for j in range(6)], "dq_cmd", np.zeros(2), np.ones(2), np.zeros(6), np.ones(6),
+                  np.ones(1), np.ones((1, 1)), np.zeros((1, 8)), cov[None], np.ones(1))
+
+
+def test_offline_reproduction_integrates_the_predicted_velocities():
+    rng = np.random.default_rng(2)
+    A = rng.normal(size=(6, 2))
+    demo = _demo(0, 1, rng)
+    policy = _linear_policy(A)
+    q_hat, q_true = reproduce_offline(policy, demo)
+    assert np.allclose(q_hat, np.cumsum(demo.wrench[:, [3, 4]] @ A.T, axis=0) * 0.02, atol=1e-12)
+    assert np.allclose(q_true, np.cumsum(demo.outputs, axis=0) * 0.02)
+    exact = _demo(1, 1, rng)
+    exact.outputs = exact.wrench[:, [3, 4]] @ A.T
+    assert np.allclose(rmse_deg(policy, [exact]), 0.0, atol=1e-9)
+    err = np.degrees(np.sqrt(np.mean((q_hat - q_true) ** 2, axis=0)))
+    assert np.allclose(rmse_deg(policy, [demo]), err)
+
+
+def test_schedule_and_split():
+    assert demo_schedule(40) == [p for p in range(1, 11) for _ in range(4)]
+    assert demo_schedule(5, [4, 9]) == [4, 4, 4, 9, 9]
+    assert [len(c) for c in split(list(range(7)), 2)] == [4, 3] and split([1], 4) == [[1]]
+    with pytest.raises(ConfigError):
+        demo_schedule(0)
+
+
+def test_positions_table_cells():
+    rows = summarize(_trials("GMRa", "positions", "1", 3, 4, 2.0) + _trials("teacher", "positions", "1", 4, 4, 1.5))
+    table = positions_table(rows, ["teacher", "GMRa", "GMR"])
+    assert "| 1 | 100 %, 1.50 ± 0.00 s | 75 %, 2.00 ± 0.00 s | - |" in table
+    assert list(controllers("p.json")) == ["teacher", "GMRa", "GMR", "hand-coded", "random"]
+
+
+def test_evaluation_settings_are_checked():
+    with pytest.raises(ConfigError, match="unknown experiment"):
+        EvalConfig(experiments=("fig99",))
+    if importlib.util.find_spec("ray") is None:
+        with pytest.raises(ConfigError, match="needs Ray"):
+            run_parallel([TrialSpec(ControllerSpec("hand-coded"), 4, 0)], n_jobs=2, backend="ray", progress=False)
+    with pytest.raises(ConfigError, match="jobs"):
+        run_parallel([], n_jobs=0)

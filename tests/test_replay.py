@@ -1,0 +1,172 @@
+"""Replay: a policy in the teacher's place in the real teleop loop (simulated CAN nodes, MuJoCo,
+compensation, FIR, supervisor), the 1 kHz interpolation and clamps, the confidence hold.
+
+Budget: about 40 s on the 2-core machine (one small training set of four demonstrations)."""
+
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.distance import mahalanobis
+from scipy.stats import chi2
+
+from forcelfd.commands.train import TrainSettings
+from forcelfd.dataset import load_sessions
+from forcelfd.errors import ConfigError
+from forcelfd.evaluate import record_training_set, train_policy
+from forcelfd.hmm import HMMConfig
+from forcelfd.policy import Policy
+from forcelfd.replay import (ControllerSpec, InputNovelty, PolicySource, ReplayConfig, TrialSpec, run_trial)
+from forcelfd.robot import load_arm
+from forcelfd.session import SessionReader
+from forcelfd.teleop import TeleopConfig
+
+
+@pytest.fixture(scope="module")
+def trained():
+    """Four scripted-teacher demonstrations from position 4 and a small GMRa policy (in a
+    folder of its own: pytest prunes old tmp_path folders when other sessions start)."""
+    with tempfile.TemporaryDirectory(prefix="forcelfd-replay-") as tmp:
+        folder = Path(tmp)
+        files, teacher = record_training_set(folder / "sessions", 4, seed=1, n_jobs=2, positions=[4], max_demo_s=6)
+        train_policy(load_sessions(files), TrainSettings(states=(2, 3), hmm=HMMConfig(n_jobs=1)),
+                     folder / "policy.json")
+        yield folder, teacher
+
+
+def test_policy_takes_the_ball_out_from_a_trained_position(trained):
+    folder, teacher = trained
+    assert all(r["success"] for r in teacher)
+    out = folder / "trial.mcap"
+    r = run_trial(TrialSpec(ControllerSpec("policy", policy=str(folder / "policy.json")), 4, seed=7,
+                            config=ReplayConfig(max_trial_s=4.0), out=str(out)))
+    t_teacher = np.median([d["time_s"] for d in teacher])
+    assert r["outcome"] == "success" and r["holds"] == 0
+    assert 0.5 * t_teacher < r["time_s"] < 2.0 * t_teacher
+    # the trial is a session: one demonstration labelled with the outcome, the policy's
+    # 50 Hz velocities integrated at 1 kHz (dq_cmd constant over each 20-cycle tick)
+    s = SessionReader(out)
+    assert s.metadata["replay"]["controller"]["kind"] == "policy"
+    (demo,) = s.demos
+    assert demo.labels["outcome"] == "success" and demo.labels["time_s"] == r["time_s"]
+    q, dq = demo.array("q_cmd"), demo.array("dq_cmd")
+    assert np.allclose(np.diff(q, axis=0), dq[1:] * 1e-3, atol=1e-12)
+    moving = np.flatnonzero(np.abs(dq).max(axis=1) > 0)
+    first = moving[0]
+    blocks = dq[first: first + 20 * ((len(moving) - 40) // 20)].reshape(-1, 20, 6)
+    assert np.abs(blocks - blocks[:, :1]).max() < 1e-12
+    assert r["ticks"] == pytest.approx(r["time_s"] * 50, abs=2)
+
+
+def test_confidence_hold_when_the_box_is_pushed(trained):
+    """A 20 N downward push on the container (no demonstration had one) from 0.2 s: the
+    confidence drops, the arm holds after the hold delay, and the trial reports it."""
+    folder, _ = trained
+    cfg = ReplayConfig(max_trial_s=4.0, hold_after_s=0.3, give_up_s=1.0, push_world_n=(0.0, 0.0, -20.0),
+                       push_s=(0.2, 4.0))
+    out = folder / "pushed.mcap"
+    r = run_trial(TrialSpec(ControllerSpec("policy", policy=str(folder / "policy.json")), 4, seed=7, config=cfg,
+                            out=str(out)))
+    assert r["outcome"] == "held" and not r["success"] and r["holds"] >= 1
+    # 0.3 s of ticks below threshold once the push shows in the filtered wrench (FIR delay
+    # 37.5 ms; ticks every 20 ms)
+    assert 0.2 + 0.3 - 0.02 <= r["first_hold_s"] <= 0.2 + 0.3 + 0.1
+    assert r["duration_s"] == pytest.approx(r["first_hold_s"] + cfg.give_up_s, abs=0.03)
+    assert r["min_confidence"] < cfg.confidence_threshold
+    (demo,) = SessionReader(out).demos
+    t = (demo.t_ns - demo.t_ns[0]) * 1e-9
+    q = demo.array("q_cmd")
+    held = t > r["first_hold_s"] + 0.002
+    assert np.abs(q[held] - q[held][0]).max() == 0.0  # the arm holds its target
+
+
+def test_confidence_is_the_chi_square_tail_of_the_nearest_state(trained):
+    folder, _ = trained
+    policy = Policy.load(folder / "policy.json")
+    nov = InputNovelty(policy)
+    dx = len(policy.input_names)
+    s, m = policy.input_scale, policy.input_mean
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        x = m + s * rng.normal(0.0, 3.0, dx)
+        d2 = [mahalanobis(x, policy.means[i, :dx] * s + m,
+                          np.linalg.inv(policy.covars[i, :dx, :dx] * np.outer(s, s))) ** 2
+              for i in range(policy.n_states)]
+        assert np.allclose(nov.distance2(x), d2, rtol=1e-9)
+        assert nov(x) == pytest.approx(chi2.sf(min(d2), dx), rel=1e-9)
+
+
+class _Constant:
+    """A controller that always returns ``y`` (what the source must interpolate and clamp)."""
+
+    def __init__(self, y, output, rate_hz=50.0):
+        self.y, self.output, self.rate_hz = np.asarray(y, float), output, rate_hz
+
+    def reset(self):
+        pass
+
+    def step(self, wrench, q, R):
+        return self.y, None
+
+
+def _source(controller, q0, **kw):
+    arm = load_arm()
+    src = PolicySource(controller, arm, TeleopConfig(), ReplayConfig(**kw), lambda q: np.eye(3))
+    src.new_trial()
+    src.reset(q0)
+    src.observe(np.zeros(6), q0)
+    return src, arm
+
+
+def test_velocity_commands_are_integrated_and_scaled_as_a_whole_vector():
+    q0 = np.array([0.0, -1.5, 0.5, -1.5, 0.0, 0.0])
+    src, arm = _source(_Constant([0, 0, 0, 0, 0.1, -0.05], "velocity"), q0)
+    steps = np.array([src.step(None, q0).q_target for _ in range(40)])
+    assert np.allclose(np.diff(np.vstack([q0, steps]), axis=0), [0, 0, 0, 0, 1e-4, -5e-5], atol=1e-15)
+    fast = np.array([0, 0, 0, 0, 30.0, -15.0])  # far above the limits: scaled, direction kept
+    src, arm = _source(_Constant(fast, "velocity"), q0)
+    cmd = src.step(None, q0)
+    bound = TeleopConfig().velocity_limit_fraction * arm.dq_max
+    assert np.max(np.abs(cmd.dq_cmd) / bound) == pytest.approx(1.0)
+    assert cmd.dq_cmd[4] / cmd.dq_cmd[5] == pytest.approx(-2.0)
+
+
+def test_workspace_and_joint_limits_clamp_the_target():
+    q0 = np.array([0.0, -1.5, 0.5, -1.5, 0.0, 0.0])
+    src, _ = _source(_Constant([0, 0, 0, 0, 1.0, 0], "velocity"), q0, workspace_rad=0.05)
+    for _ in range(200):
+        q = src.step(None, q0).q_target
+    assert q[4] == pytest.approx(0.05) and np.allclose(q[[0, 1, 2, 3, 5]], q0[[0, 1, 2, 3, 5]])
+
+
+def test_target_commands_are_reached_linearly_at_the_next_tick():
+    q0 = np.array([0.0, -1.5, 0.5, -1.5, 0.0, 0.0])
+    y = q0 + np.array([0, 0, 0, 0, 0, 0.02])
+    src, _ = _source(_Constant(y, "target"), q0)
+    qs = np.array([src.step(None, q0).q_target for _ in range(20)])
+    assert np.allclose(qs[-1], y, atol=1e-15)
+    assert np.allclose(qs[:, 5], np.linspace(0.001, 0.02, 20), atol=1e-15)
+
+
+def test_corrupt_policy_file_is_one_clear_line(tmp_path):
+    bad = tmp_path / "policy.json"
+    bad.write_text('{"format": "forcelfd.policy", "format_version": 1, "checksum": "00"}')
+    p = subprocess.run([sys.executable, "-m", "forcelfd", "replay", str(bad), "--trials", "1"],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode != 0 and "Traceback" not in p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(bad) in lines[0] and "checksum" in lines[0]
+
+
+def test_bad_replay_arguments_are_config_errors():
+    with pytest.raises(ConfigError, match="needs a policy file"):
+        ControllerSpec("policy")
+    with pytest.raises(ConfigError, match="divide 1000"):
+        ControllerSpec("hand-coded", rate_hz=30.0)
+    with pytest.raises(ConfigError, match="confidence_threshold"):
+        ReplayConfig(confidence_threshold=1.5)
+    with pytest.raises(ConfigError, match="push_world_n"):
+        ReplayConfig(push_world_n=(1.0, 2.0))
