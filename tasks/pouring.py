@@ -43,11 +43,13 @@ import numpy as np
 from forcelfd.errors import ConfigError
 from forcelfd.tasks.world import BuildContext, MountConfig, PayloadBuilder, World, WorldConfig, build_world
 
-# The pouring start pose: forearm level, wrist_2 axis vertical, so the tool axis (q6) is
-# horizontal along world +x and no other joint's axis is parallel to it: a tilt about the
-# tool axis is q6 alone (at the ball-in-box home pose wrist_1 is parallel to wrist_3 and
-# differential IK would share the tilt between them).
-POUR_HOME_Q = (0.0, -math.pi / 2, math.pi / 2, 0.0, math.pi / 2, 0.0)
+# The pouring start pose: base turned a quarter, forearm level, wrist_2 axis vertical, so
+# the tool axis (q6) is horizontal along world +y and no other joint's axis is parallel to
+# it: a tilt about the tool axis is q6 alone (at the ball-in-box home pose wrist_1 is
+# parallel to wrist_3 and differential IK would share the tilt between them).  With the
+# bottle in front of the flange along world +y, its weight acts on the sensor as Fz and Tx
+# of the world frame (the paper's robot frame) and the fluid's sideways motion as Ty.
+POUR_HOME_Q = (math.pi / 2, -math.pi / 2, math.pi / 2, 0.0, math.pi / 2, 0.0)
 # At that pose sensor x is horizontal and perpendicular to the tool axis: the mount nods.
 POUR_MOUNT_AXIS = (1.0, 0.0, 0.0)
 
@@ -68,7 +70,8 @@ class BottleConfig:
     """A carafe made of box geoms, in metres.
 
     ``inner_radius_m``: radius of the body's inner polygon (inscribed circle).
-    ``body_height_m``: inner floor to shoulder; ``neck_radius_m`` / ``neck_height_m``: the
+    ``body_height_m``: inner floor to shoulder; ``shoulder_height_m``: the conical shoulder
+    from the body's radius to the neck's; ``neck_radius_m`` / ``neck_height_m``: the
     opening (inscribed radius) and the neck's length above the shoulder.
     ``wall_m``: wall thickness; ``n_sides``: polygon sides of the rings.
     ``floor_below_axis_m``: the inner floor's distance below the q6 axis at home.
@@ -77,18 +80,20 @@ class BottleConfig:
     """
 
     inner_radius_m: float = 0.045
-    body_height_m: float = 0.10
-    neck_radius_m: float = 0.026
-    neck_height_m: float = 0.03
+    body_height_m: float = 0.09
+    shoulder_height_m: float = 0.03
+    neck_radius_m: float = 0.038
+    neck_height_m: float = 0.025
     wall_m: float = 0.004
     floor_m: float = 0.01
     n_sides: int = 8
-    floor_below_axis_m: float = 0.07
+    floor_below_axis_m: float = 0.085
     axis_offset_m: float = 0.06
     mass_kg: float = 0.25
 
     def __post_init__(self):
         _positive("BottleConfig", inner_radius_m=self.inner_radius_m, body_height_m=self.body_height_m,
+                  shoulder_height_m=self.shoulder_height_m,
                   neck_radius_m=self.neck_radius_m, neck_height_m=self.neck_height_m, wall_m=self.wall_m, floor_m=self.floor_m,
                   floor_below_axis_m=self.floor_below_axis_m, axis_offset_m=self.axis_offset_m,
                   mass_kg=self.mass_kg)
@@ -102,7 +107,7 @@ class BottleConfig:
     @property
     def mouth_height_m(self) -> float:
         """The mouth's height above the inner floor."""
-        return self.body_height_m + self.wall_m + self.neck_height_m
+        return self.body_height_m + self.shoulder_height_m + self.neck_height_m
 
 
 @dataclass(frozen=True)
@@ -114,15 +119,24 @@ class FluidConfig:
     ``radius_m``: sphere radius; ``density_kg_m3``: of the sphere material (glass beads by
     default: the paper's metal spheres would be 7850).
     ``jitter_m``: random offset of the initial lattice (the seeded packing).
+    ``size_spread``: radii are spread uniformly over ``radius_m * (1 +- size_spread)`` (fixed
+    per model, drawn from ``size_seed``): a monodisperse packing crystallises, jams and then
+    leaves the bottle in avalanches.  Every particle keeps the same volume and mass (it
+    stands for a parcel of fluid; its sphere is a modelling device), so the density of the
+    sphere material varies around ``density_kg_m3``.
     """
 
-    n_particles: int = 100
+    n_particles: int = 75
     full_ml: float = 500.0
-    radius_m: float = 0.009
+    radius_m: float = 0.0099
     density_kg_m3: float = 2500.0
     jitter_m: float = 0.0015
+    size_spread: float = 0.15
+    size_seed: int = 0
 
     def __post_init__(self):
+        if not (0.0 <= self.size_spread <= 0.4):
+            raise ConfigError(f"FluidConfig.size_spread must be in [0, 0.4], got {self.size_spread!r}")
         if not (isinstance(self.n_particles, int) and 1 <= self.n_particles <= 2000):
             raise ConfigError(f"FluidConfig.n_particles must be an integer in 1..2000, got {self.n_particles!r}")
         _positive("FluidConfig", full_ml=self.full_ml, radius_m=self.radius_m, density_kg_m3=self.density_kg_m3)
@@ -136,6 +150,15 @@ class FluidConfig:
     @property
     def particle_mass_kg(self) -> float:
         return self.density_kg_m3 * 4.0 / 3.0 * math.pi * self.radius_m**3
+
+    def radii_m(self) -> np.ndarray:
+        """(n_particles,) the spheres' radii, m."""
+        u = np.random.default_rng(self.size_seed).uniform(-1.0, 1.0, self.n_particles)
+        return self.radius_m * (1.0 + self.size_spread * u)
+
+    @property
+    def max_radius_m(self) -> float:
+        return self.radius_m * (1.0 + self.size_spread)
 
     @property
     def packing_fraction(self) -> float:
@@ -155,7 +178,7 @@ class GlassConfig:
     inner_radius_m: float = 0.05
     height_m: float = 0.10
     offset_x_m: float = 0.09
-    rim_below_axis_m: float = 0.09
+    rim_below_axis_m: float = 0.11
     wall_m: float = 0.004
     base_m: float = 0.02
     n_sides: int = 10
@@ -177,8 +200,8 @@ class SolverConfig:
     """MuJoCo options this scene sets on the world (see the module docstring)."""
 
     solver: str = "CG"
-    iterations: int = 30
-    tolerance: float = 1e-6
+    iterations: int = 20
+    tolerance: float = 1e-4
     sleep: bool = True
     midphase: bool = False
 
@@ -241,34 +264,45 @@ def _polygon_ring(body, inner_r, z0, z1, wall, n, **kw) -> None:
                       quat=[math.cos(a / 2), 0, 0, math.sin(a / 2)], **kw)
 
 
-def _polygon_annulus(body, inner_r, outer_r, z0, z1, n, **kw) -> None:
-    """A flat ring between inscribed radii ``inner_r`` and ``outer_r`` (the shoulder)."""
-    half_w = outer_r * math.tan(math.pi / n)
-    r = (inner_r + outer_r) / 2
+def _polygon_cone(body, r0, r1, z0, z1, wall, n, **kw) -> None:
+    """A conical ring (the shoulder): ``n`` plates whose inner faces run from inscribed radius
+    ``r0`` at ``z0`` to ``r1`` at ``z1``; each as wide as the wider end, so neighbours overlap
+    towards the narrow end (outside the opening)."""
+    length = math.hypot(r0 - r1, z1 - z0)
+    slope = np.array([r1 - r0, z1 - z0]) / length  # along the face, (radial, z)
+    normal = np.array([slope[1], -slope[0]])  # outwards
+    half_w = (max(r0, r1) + wall) * math.tan(math.pi / n) + wall / 2
+    mid = np.array([(r0 + r1) / 2, (z0 + z1) / 2]) + normal * wall / 2
     for k in range(n):
         a = 2 * math.pi * k / n
-        body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[(outer_r - inner_r) / 2, half_w, (z1 - z0) / 2],
-                      pos=[r * math.cos(a), r * math.sin(a), (z0 + z1) / 2],
-                      quat=[math.cos(a / 2), 0, 0, math.sin(a / 2)], **kw)
+        radial, tangent = np.array([math.cos(a), math.sin(a), 0.0]), np.array([-math.sin(a), math.cos(a), 0.0])
+        ez = np.array([0.0, 0.0, 1.0])
+        R = np.column_stack([normal[0] * radial + normal[1] * ez, tangent, slope[0] * radial + slope[1] * ez])
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, R.flatten())
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[wall / 2, half_w, length / 2],
+                      pos=list(mid[0] * radial + mid[1] * ez), quat=list(quat), **kw)
 
 
 def _geom_volume(g) -> float:
     return 8.0 * float(np.prod(g.size))  # boxes only
 
 
-def _lattice(radius_inner, z_floor, z_top, r, gap, n):
-    """Up to ``n`` sphere centres (bottle frame) in hexagonal layers, floor upwards."""
+def _lattice(radius_at, z_floor, z_top, r, gap, n):
+    """Up to ``n`` sphere centres (bottle frame) in hexagonal layers from ``z_floor`` up to
+    ``z_top``, inside the inner radius ``radius_at(z)`` at the layer's top."""
     pitch = 2 * r + gap
     dz = pitch * math.sqrt(2.0 / 3.0)
     pts, layer, z = [], 0, z_floor + r + gap
     while len(pts) < n and z <= z_top - r:
+        radius = radius_at(z + r)
         off = (pitch / 2, pitch / (2 * math.sqrt(3))) if layer % 2 else (0.0, 0.0)
-        rows = int(2 * radius_inner / (pitch * math.sqrt(3) / 2)) + 2
+        rows = int(2 * radius / (pitch * math.sqrt(3) / 2)) + 2
         for j in range(-rows, rows + 1):
             y = j * pitch * math.sqrt(3) / 2 + off[1]
             for i in range(-rows, rows + 1):
                 x = i * pitch + (pitch / 2 if j % 2 else 0.0) + off[0]
-                if math.hypot(x, y) <= radius_inner - r - gap:
+                if math.hypot(x, y) <= radius - r - gap:
                     pts.append((x, y, z))
         layer += 1
         z += dz
@@ -287,6 +321,7 @@ class PouringScene(PayloadBuilder):
         if not isinstance(self.config, PouringConfig):
             raise ConfigError(f"config must be a PouringConfig, got {type(self.config).__name__}")
         self.next_fill_ml = self.config.fluid.full_ml
+        self.radii = self.config.fluid.radii_m()
         self.R_world_glass = np.eye(3)
         self.p_world_glass = np.zeros(3)
 
@@ -338,14 +373,15 @@ class PouringScene(PayloadBuilder):
         outer = (b.inner_radius_m + t) / math.cos(math.pi / n)
         body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[outer, outer, b.floor_m / 2],
                       pos=[0, 0, z_floor - b.floor_m / 2], **look)
-        _polygon_annulus(body, b.neck_radius_m, b.inner_radius_m + t, z_sh, z_sh + t, n, **look)
-        _polygon_ring(body, b.neck_radius_m, z_sh + t, z_sh + t + b.neck_height_m, t, n, **look)
+        z_neck = z_sh + b.shoulder_height_m
+        _polygon_cone(body, b.inner_radius_m, b.neck_radius_m, z_sh, z_neck, t, n, **look)
+        _polygon_ring(body, b.neck_radius_m, z_neck, z_neck + b.neck_height_m, t, n, **look)
         geoms = list(body.geoms)
         density = b.mass_kg / sum(_geom_volume(g) for g in geoms)
         for g in geoms:
             g.density = density
-        self._z_floor, self._z_shoulder = z_floor, z_sh
-        self._z_mouth = z_sh + t + b.neck_height_m
+        self._z_floor, self._z_shoulder, self._z_neck = z_floor, z_sh, z_neck
+        self._z_mouth = z_neck + b.neck_height_m
 
     def _add_glass(self, worldbody) -> None:
         g = self.config.glass
@@ -366,15 +402,15 @@ class PouringScene(PayloadBuilder):
     def _tray_grid(self) -> np.ndarray:
         f = self.config.fluid
         k = int(math.ceil(math.sqrt(f.n_particles)))
-        pitch = 3.0 * f.radius_m
+        pitch = 3.0 * f.max_radius_m
         ij = np.array([(i % k, i // k) for i in range(f.n_particles)], dtype=float)
         xy = self._tray_xy + (ij - (k - 1) / 2) * pitch
-        return np.column_stack([xy, np.full(f.n_particles, self._tray_top + f.radius_m)])
+        return np.column_stack([xy, self._tray_top + self.radii])
 
     def _add_tray(self, worldbody) -> None:
         f = self.config.fluid
         k = int(math.ceil(math.sqrt(f.n_particles)))
-        half = (k * 3.0 * f.radius_m) / 2 + 0.01
+        half = (k * 3.0 * f.max_radius_m) / 2 + 0.01
         self._tray_xy = np.array([-0.8, -0.8])  # behind the arm's base, out of its way
         self._tray_top = 0.01
         worldbody.add_geom(name="parking_tray", type=mujoco.mjtGeom.mjGEOM_BOX, size=[half, half, 0.005],
@@ -386,7 +422,7 @@ class PouringScene(PayloadBuilder):
         for i, p in enumerate(self._tray_grid()):
             body = worldbody.add_body(name=f"fluid{i}", pos=list(p))
             body.add_freejoint()
-            body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[f.radius_m, 0, 0], density=f.density_kg_m3,
+            body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[self.radii[i], 0, 0], mass=f.particle_mass_kg,
                           condim=1, rgba=[0.85, 0.65, 0.2, 1])
 
     def bind(self, world: World) -> None:
@@ -402,9 +438,11 @@ class PouringScene(PayloadBuilder):
         # nothing else would stop them (rolling persists, and a spinning sphere never sleeps).
         # Time constant 20 ms; explicit damping is stable while c dt / I << 2.
         f = self.config.fluid
-        inertia = 0.4 * f.particle_mass_kg * f.radius_m**2
-        m.dof_damping[self._vadr[:, None] + np.arange(3, 6)] = inertia / 0.02
+        inertia = 0.4 * f.particle_mass_kg * self.radii**2
+        m.dof_damping[self._vadr[:, None] + np.arange(3, 6)] = (inertia / 0.02)[:, None]
         self.active = np.zeros(n, dtype=bool)
+        self._circ_bottle = 1.0 / math.cos(math.pi / self.config.bottle.n_sides)
+        self._r2_glass = (self.config.glass.inner_radius_m / math.cos(math.pi / self.config.glass.n_sides)) ** 2
         self._rest_bottle = None
         self.removed_poured = 0
         self.removed_spilled = 0
@@ -433,7 +471,7 @@ class PouringScene(PayloadBuilder):
         placed, z_start = 0, self._z_floor
         gap = 0.3 * f.jitter_m + 1e-4
         while placed < n:
-            pts = _lattice(b.inner_radius_m, z_start, self._z_shoulder, f.radius_m, gap, n - placed)
+            pts = _lattice(self.inner_radius_at, z_start, self._z_neck, f.max_radius_m, gap, n - placed)
             if len(pts) == 0:
                 raise ConfigError(f"{self.next_fill_ml:g} ml does not fit in the bottle ({placed} particles do)")
             pts[:, :2] += rng.uniform(-0.3, 0.3, (len(pts), 2)) * f.jitter_m
@@ -442,7 +480,7 @@ class PouringScene(PayloadBuilder):
             placed += len(pts)
             self.active[:placed] = True
             self._run(0.15)
-            z_start = float(self.bottle_coordinates()[:placed, 2].max()) + f.radius_m
+            z_start = float(self.bottle_coordinates()[:placed, 2].max()) + f.max_radius_m
         self.initial_count = n
         self.removed_poured = self.removed_spilled = 0
         self._run(self.config.settle_s)  # the world's servos hold q0 meanwhile
@@ -471,28 +509,32 @@ class PouringScene(PayloadBuilder):
         R_wb, p_wb = d.xmat[self.bottle_body_id].reshape(3, 3), d.xpos[self.bottle_body_id]
         return (d.xpos[self._pbody] - p_wb) @ R_wb
 
+    def inner_radius_at(self, z):
+        """Inscribed inner radius (m) of the bottle at height ``z`` of the bottle frame (body,
+        then the cone of the shoulder, then the neck)."""
+        b = self.config.bottle
+        frac = np.clip((np.asarray(z) - self._z_shoulder) / b.shoulder_height_m, 0.0, 1.0)
+        return b.inner_radius_m + (b.neck_radius_m - b.inner_radius_m) * frac
+
     def particle_positions(self) -> np.ndarray:
         """(n, 3) world positions of every particle, m."""
         return self.world.data.xpos[self._pbody]
 
     def classify(self):
-        """Boolean masks (in_bottle, in_glass, spilled, in_flight) over the active particles."""
+        """Boolean masks (in_bottle, in_glass, spilled, in_flight) over the active particles.
+        Radii are compared with the polygons' circumscribed circles (no particle centre can
+        be between the polygon and that circle: walls are thicker than that gap)."""
         c = self.config
-        d = self.world.data
-        x = d.xpos[self._pbody]
         xb = self.bottle_coordinates()
-        rb = np.hypot(xb[:, 0], xb[:, 1])
-        circ_b = 1.0 / math.cos(math.pi / c.bottle.n_sides)
-        in_body = (xb[:, 2] >= self._z_floor) & (xb[:, 2] <= self._z_shoulder) & (rb <= c.bottle.inner_radius_m * circ_b)
-        in_neck = (xb[:, 2] > self._z_shoulder) & (xb[:, 2] <= self._z_mouth) & (rb <= c.bottle.neck_radius_m * circ_b)
-        in_bottle = (in_body | in_neck) & self.active
-        g = c.glass
-        xg = x - self.p_world_glass
-        rg = np.hypot(xg[:, 0], xg[:, 1])
-        in_glass = (xg[:, 2] >= 0.0) & (xg[:, 2] <= g.height_m) & (rg <= g.inner_radius_m / math.cos(math.pi / g.n_sides))
+        z = xb[:, 2]
+        r2 = xb[:, 0] ** 2 + xb[:, 1] ** 2
+        r_lim = self.inner_radius_at(z) * self._circ_bottle  # body, cone, then the neck
+        in_bottle = (z >= self._z_floor) & (z <= self._z_mouth) & (r2 <= r_lim * r_lim) & self.active
+        xg = self.world.data.xpos[self._pbody] - self.p_world_glass
+        below_rim = xg[:, 2] < c.glass.height_m
+        in_glass = below_rim & (xg[:, 2] >= 0.0) & (xg[:, 0] ** 2 + xg[:, 1] ** 2 <= self._r2_glass)
         in_glass &= self.active & ~in_bottle
         out = self.active & ~in_bottle & ~in_glass
-        below_rim = xg[:, 2] < g.height_m
         return in_bottle, in_glass, out & below_rim, out & ~below_rim
 
     def levels(self) -> Levels:
@@ -504,17 +546,12 @@ class PouringScene(PayloadBuilder):
         in_bottle, in_glass, _, _ = self.classify()
         v = self.config.fluid.ml_per_particle
         d = self.world.data
-        R_wb, p_wb = d.xmat[self.bottle_body_id].reshape(3, 3), d.xpos[self.bottle_body_id]
-        up_b = R_wb[2]  # world up in bottle axes
-        down_in_mouth = -np.array([up_b[0], up_b[1], 0.0])
-        norm = float(np.linalg.norm(down_in_mouth))
-        lip_b = np.array([0.0, 0.0, self._z_mouth])
-        if norm > 1e-9:
-            lip_b += down_in_mouth / norm * self.config.bottle.neck_radius_m
-        lip_z = float(p_wb[2] + R_wb[2] @ lip_b)
-        top = float(d.xpos[self._pbody[in_bottle], 2].max()) + self.config.fluid.radius_m if np.any(in_bottle) else -math.inf
+        u0, u1, u2 = (float(x) for x in d.xmat[self.bottle_body_id][6:9])  # world up in bottle axes
+        # The mouth's lowest point: its centre, then the neck radius down the mouth's plane.
+        lip_z = float(d.xpos[self.bottle_body_id, 2]) + u2 * self._z_mouth - self.config.bottle.neck_radius_m * math.hypot(u0, u1)
+        top = float((d.xpos[self._pbody[in_bottle], 2] + self.radii[in_bottle]).max()) if in_bottle.any() else -math.inf
         left = (self.initial_count - int(np.count_nonzero(in_bottle))) * v
-        tilt = math.acos(max(-1.0, min(1.0, float(R_wb[2, 2]))))
+        tilt = math.acos(max(-1.0, min(1.0, u2)))
         return PouringView(left - self.removed_ml, float(np.count_nonzero(in_glass)) * v, lip_z - top, tilt)
 
     @property
@@ -533,13 +570,13 @@ class PouringScene(PayloadBuilder):
         """Inertia (kg m^2) of a full bottle's fluid about the mount hinge, lumped as if rigid
         at its initial packing (the hinge axis passes through the payload frame's origin)."""
         f, b = self.config.fluid, self.config.bottle
-        pts = _lattice(b.inner_radius_m, self._z_floor, self._z_shoulder, f.radius_m, 1e-4, f.n_particles)
+        pts = _lattice(self.inner_radius_at, self._z_floor, self._z_neck, f.max_radius_m, 1e-4, f.n_particles)
         p = np.array([0.0, 0.0, b.axis_offset_m]) + pts @ self._R_pb.T
         a = np.asarray(world.config.mount.axis_sensor, dtype=float)
         a = a / np.linalg.norm(a)
         d2 = np.sum(p * p, axis=1) - (p @ a) ** 2
         m = f.particle_mass_kg
-        return float(m * d2.sum() + len(p) * 0.4 * m * f.radius_m**2)
+        return float(m * d2.sum() + 0.4 * m * np.sum(self.radii[: len(p)] ** 2))
 
     def resting_loads(self, world: World) -> list:
         """The settled fluid's weight on the bottle: at rest the contacts pass on exactly the

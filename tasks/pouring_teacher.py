@@ -9,8 +9,8 @@ below the lip, the tilt), seen one reaction delay late, so it has to anticipate 
 does:
 
 * approach: tilt quickly while the fluid is far below the lip, slowing as it nears it;
-* pour: keep tilting slowly while the flow it sees is below its target flow, hold when at
-  or above it, tilt back a little when well above it;
+* pour: once fluid leaves, tilt on slowly and steadily (the volume out grows with the
+  tilt beyond the onset), holding while the flow looks too strong;
 * return: once what it has seen leave the bottle plus the flow it sees times its
   anticipation time reaches the drink (the fluid already in the air, what the neck still
   lets out while the bottle comes back, and its own delay), tilt back to the start pose.
@@ -38,26 +38,31 @@ class PouringStrategy:
     """Rates (rad/s at speed 1), flows and times of the pouring teacher.
 
     ``approach_rate``: tilt rate while the fluid is more than ``slow_headroom_m`` below the
-    lip; below that it slows in proportion, to no less than ``pour_rate``.
-    ``pour_rate``: tilt rate while the seen flow is below ``target_flow_ml_s``; above
-    ``1.5 x`` the target it tilts back at that rate.  ``flow_time_s``: time constant of the
-    eye's flow estimate.  ``anticipation_s``: (min, max) drawn per demonstration, see the
-    module docstring; ``drink_ml``: the drink.  ``return_rate``: tilt rate back to the start.
-    ``max_tilt_rad``: the most it tilts (the bottle upside down is pi).
+    lip; closer, it slows in proportion to no less than ``near_rate``.
+    ``pour_rate``: the steady tilt rate once fluid is leaving (the volume out grows with the
+    tilt beyond the onset, so a steady slow tilt gives a steady flow); it holds the tilt
+    while the flow it sees exceeds ``hold_flow_ml_s``, and tilts at ``finish_factor`` times
+    that rate once half the drink is out (topping off).  ``flow_time_s``: time constant of
+    the eye's flow estimate.  ``anticipation_s``: (min, max) drawn per demonstration, see
+    the module docstring; ``drink_ml``: the drink.  ``return_rate``: tilt rate back to the
+    start.  ``max_tilt_rad``: the most it tilts (the bottle upside down is pi).
     """
 
-    approach_rate: float = 0.8
+    approach_rate: float = 1.0
     slow_headroom_m: float = 0.03
-    pour_rate: float = 0.12
-    target_flow_ml_s: float = 60.0
-    flow_time_s: float = 0.12
-    anticipation_s: tuple = (0.33, 0.39)
+    near_rate: float = 0.15
+    pour_rate: float = 0.04
+    hold_flow_ml_s: float = 60.0
+    finish_factor: float = 0.3
+    flow_time_s: float = 0.2
+    anticipation_s: tuple = (0.2, 0.26)
     drink_ml: float = 100.0
-    return_rate: float = 1.2
+    return_rate: float = 2.5
     max_tilt_rad: float = 2.9
 
     def __post_init__(self):
-        for name in ("approach_rate", "slow_headroom_m", "pour_rate", "target_flow_ml_s", "flow_time_s",
+        for name in ("approach_rate", "slow_headroom_m", "near_rate", "pour_rate", "hold_flow_ml_s", "finish_factor",
+                     "flow_time_s",
                      "drink_ml", "return_rate", "max_tilt_rad"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -92,6 +97,8 @@ class PouringTeacher(ScriptedTeacher):
         self.phase = "approach"
         self.flow_ml_s = 0.0
         self._last_seen: tuple | None = None  # (t_ns of the view, left_ml)
+        self.phase_t_ns: dict = {"approach": 0}  # when each phase began
+        self.decision: dict = {}  # what it saw when it decided to return
         self._t_prev: int | None = None
 
     def _update_flow(self, t_view_ns: int, left_ml: float) -> None:
@@ -110,13 +117,15 @@ class PouringTeacher(ScriptedTeacher):
         if self.phase in ("approach", "pour"):
             if seen.left_ml + self.flow_ml_s * self.anticipation_s >= s.drink_ml or self.tilt >= s.max_tilt_rad:
                 self.phase = "return"
+                self.decision = {"left_seen_ml": seen.left_ml, "flow_ml_s": self.flow_ml_s, "tilt_rad": self.tilt}
         if self.phase == "approach":
             near = max(0.0, min(1.0, seen.headroom_m / s.slow_headroom_m))
-            return s.pour_rate + (s.approach_rate - s.pour_rate) * near
+            return s.near_rate + (s.approach_rate - s.near_rate) * near
         if self.phase == "pour":
-            if self.flow_ml_s > 1.5 * s.target_flow_ml_s:
-                return -s.pour_rate
-            return s.pour_rate if self.flow_ml_s < s.target_flow_ml_s else 0.0
+            if self.flow_ml_s > s.hold_flow_ml_s:
+                return 0.0
+            # Topping off: the second half of the drink at a gentler tilt.
+            return s.pour_rate * (s.finish_factor if seen.left_ml >= 0.5 * s.drink_ml else 1.0)
         return -s.return_rate
 
     def step(self, t_ns: int, view) -> HandleCommand:
@@ -132,6 +141,7 @@ class PouringTeacher(ScriptedTeacher):
             self.tilt = min(max(self.tilt + rate * dt_s, 0.0), self.strategy.max_tilt_rad)
             if self.phase == "return" and self.tilt == 0.0:
                 self.phase = "done"
+            self.phase_t_ns.setdefault(self.phase, t_ns)
         return self.handle(t_ns, self.tilt * self.axis_world)
 
 
@@ -163,7 +173,8 @@ class PourRecord:
 
 
 def demonstrate(task: PouringTask, teacher: PouringTeacher, mapping, arm: SimArm, seed: int = 0,
-                max_s: float = 20.0, tail_s: float = 0.6, view_every: int = 10, record: bool = True) -> PourRecord:
+                max_s: float = 20.0, tail_s: float = 0.6, view_every: int = 10, record: bool = True,
+                on_tick=None) -> PourRecord:
     """One drink from the bottle's current state: teacher -> TeleopMapping -> SimArm -> world.
 
     The world is not reset (consecutive drinks keep their fluid: call ``task.reset`` for a
@@ -171,12 +182,13 @@ def demonstrate(task: PouringTask, teacher: PouringTeacher, mapping, arm: SimArm
     demonstration.  The eye takes a new view every ``view_every`` ticks.  The episode ends
     ``tail_s`` after the teacher's return, once no fluid is in the air, or at ``max_s``.
     Time restarts at 0 for the teacher; the record's ``t_ns`` is the world's time.
+    ``on_tick(k)``, if given, is called at each tick before the world steps (pictures).
     """
     if not (0 < max_s <= 600) or not (0 <= tail_s <= 10) or not (isinstance(view_every, int) and view_every >= 1):
         raise ConfigError(f"max_s must be in (0, 600], tail_s in [0, 10], view_every >= 1; got {max_s}, {tail_s}, {view_every}")
     world = task.world
     teacher.reset(seed)
-    mapping.reset(world.sample.q)
+    mapping.reset(world.q_target)  # hold the servo targets: the measured q has sagged under the load
     fill_before = task.fill_ml
     dt_ns = world.timestep_ns
     n_max = int(round(max_s * 1e9 / dt_ns))
@@ -196,6 +208,8 @@ def demonstrate(task: PouringTask, teacher: PouringTeacher, mapping, arm: SimArm
         cmd = mapping.step(teacher.step(t, view), arm.read().q)
         q_cmd = arm.command(cmd.q_target)
         rows.put(s, q_cmd, view[1], teacher.tilt)
+        if on_tick is not None:
+            on_tick(k)
         world.step()
     lv = task.levels()
     return rows.done(fill_before, lv.fill_ml, lv.poured_ml, lv.spilled_ml, t_done is not None)

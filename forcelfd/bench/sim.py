@@ -117,7 +117,9 @@ def run(seed: int = 0, quick: bool = False) -> dict:
         "ball_in_box_teleop_meets_target": teleop["rtf_best"] >= TARGET_BALL_IN_BOX_RTF,
     }
     # --- pouring: helper D adds its entry here --------------------------------------------
-    # out["pouring"] = ... (real-time factor dict like the ones above)
-    # out["pouring_meets_target"] = out["pouring"]["rtf_best"] >= TARGET_POURING_RTF
+    from ..tasks import pouring_bench  # candidates, rounds and ratios: see its docstring
+
+    out["pouring"] = pouring_bench.run(seed=seed, quick=quick)
+    out["pouring_meets_target"] = out["pouring"]["teacher"]["rtf_best"] >= TARGET_POURING_RTF
     # ---------------------------------------------------------------------------------------
     return out

@@ -1,0 +1,154 @@
+"""Pouring: the scene, its fluid bookkeeping and the pouring teacher on the real MuJoCo world
+through the real TeleopMapping and SimArm.
+
+Budget: about a minute of simulated time in all (one bottle poured as four drinks, two
+short demonstrations for determinism, five filled resets); see tasks/README.md.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from forcelfd.errors import ConfigError
+from forcelfd.robot import load_arm
+from forcelfd.tasks.pouring import (
+    BottleConfig,
+    FluidConfig,
+    GlassConfig,
+    PouringConfig,
+    PouringTask,
+    SolverConfig,
+)
+from forcelfd.tasks.pouring_teacher import PouringStrategy, PouringTeacher, demonstrate
+from forcelfd.tasks.world import SimArm
+from forcelfd.teleop import TeleopMapping
+
+DRINK_ML = 100.0
+TOLERANCE_ML = 20.0  # three particles of 6.7 ml; the fluid leaves in small avalanches
+G = 9.81
+
+
+@pytest.fixture(scope="module")
+def task():
+    return PouringTask()
+
+
+def _chain(task):
+    teacher = PouringTeacher(axis_world=task.world.sample.R_world_sensor[:, 2])
+    return teacher, TeleopMapping(load_arm()), SimArm(task.world)
+
+
+def _static_wrench_world(task, n=100):
+    """Mean wrench (6,) in world axes over ``n`` steps with the arm held."""
+    acc = np.zeros(6)
+    for _ in range(n):
+        task.step()
+        s = task.world.sample
+        R = s.R_world_sensor
+        acc += np.r_[R @ s.wrench_sensor[:3], R @ s.wrench_sensor[3:]]
+    return acc / n
+
+
+def test_a_full_bottle_pours_four_drinks_of_100_ml(task):
+    task.reset(seed=3)
+    teacher, mapping, arm = _chain(task)
+    scene = task.scene
+    m_p = task.config.fluid.particle_mass_kg
+    q_start = task.world.sample.q.copy()
+    fills = [task.fill_ml]
+    assert fills[0] == pytest.approx(500.0)
+    for k in range(4):
+        fz_before = _static_wrench_world(task, 500)[2]  # the arm held: 3.75 periods of the mount mode
+        rec = demonstrate(task, teacher, mapping, arm, seed=30 + k)
+        fz_after = _static_wrench_world(task, 500)[2]
+        lv = task.levels()
+        assert rec.returned and lv.counts[3] == 0  # the teacher came back, nothing in the air
+        assert abs(rec.poured_ml_final - DRINK_ML) <= TOLERANCE_ML, f"drink {k} poured {rec.poured_ml_final:.1f} ml"
+        assert rec.spilled_ml <= 7.0  # at most one particle missed the glass
+        # Every particle of the bottle is somewhere: in play or taken out with a glass.
+        assert sum(lv.counts) + scene.removed_poured + scene.removed_spilled == scene.initial_count
+        # Back at the start pose; q6 did the pouring, the other joints barely moved.
+        assert np.max(np.abs(task.world.sample.q - q_start)) < 0.01
+        swing = np.max(np.abs(rec.q - q_start), axis=0)
+        assert swing[5] > 1.0 and np.max(swing[:5]) < 0.05
+        # The wrist feels what left: the start pose's weight drops by the particles out (an
+        # independent check of the counting: physics against geometry).
+        n_out = round((rec.fill_before_ml - rec.fill_after_ml) / task.config.fluid.ml_per_particle)
+        assert fz_after - fz_before == pytest.approx(n_out * m_p * G, abs=0.35 * m_p * G)
+        fills.append(lv.fill_ml)
+        task.new_glass()
+        assert task.poured_ml == 0.0 and task.levels().spilled_ml == 0.0
+        assert task.fill_ml == lv.fill_ml
+    assert np.all(np.diff(fills) < 0)
+    assert fills[-1] >= 50.0  # a full bottle holds more than four drinks
+
+
+def test_the_same_seed_gives_the_same_demonstration(task):
+    def run(seed, max_s):
+        task.reset(seed=seed)
+        return demonstrate(task, *_chain(task), seed=seed, max_s=max_s)
+
+    a, b = run(5, 5.0), run(5, 5.0)
+    assert a.left_ml.max() > 0  # fluid was already leaving: the comparison covers the flow
+    for name in ("q", "dq", "q_cmd", "wrench_sensor", "left_ml", "tilt_cmd"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    c = run(6, 1.0)
+    assert not np.array_equal(a.wrench_sensor[: len(c.t_ns)], c.wrench_sensor)
+
+
+def test_the_static_wrench_follows_the_fill_level(task):
+    """The paper's Fig. 17: the start pose's force-torque tells the fill.  In world axes (the
+    paper's robot frame) the load is Fz and its torque about the flange Tx."""
+    rigid_kg = task.world.payload_params_true()[0]
+    m_p = task.config.fluid.particle_mass_kg
+    fz, tx = [], []
+    for fill in (500.0, 400.0, 300.0, 200.0, 100.0):
+        task.reset(fill, seed=1)
+        w = _static_wrench_world(task)
+        n = task.scene.initial_count
+        assert w[2] == pytest.approx(-(rigid_kg + n * m_p) * G, rel=2e-3)
+        fz.append(w[2])
+        tx.append(w[3])
+    step_tx = np.diff(tx)
+    assert np.all(np.diff(fz) > 0.9 * 15 * m_p * G)  # 100 ml less each time
+    assert np.all(step_tx > 0) or np.all(step_tx < 0)
+    assert np.min(np.abs(step_tx)) > 0.01  # N m, far above the resting jitter
+
+
+def test_reset_fills_to_any_level_and_rejects_impossible_ones(task):
+    task.reset(237.0, seed=2)
+    v = task.config.fluid.ml_per_particle
+    assert task.fill_ml == pytest.approx(round(237.0 / v) * v)
+    assert task.levels().counts[1:] == (0, 0, 0)
+    for bad in (-1.0, 600.0, math.nan):
+        with pytest.raises(ConfigError, match="fill_ml"):
+            task.reset(bad)
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: PouringConfig(drink_ml=0),
+        lambda: PouringConfig(fluid="many"),
+        lambda: FluidConfig(n_particles=0),
+        lambda: FluidConfig(size_spread=0.9),
+        lambda: BottleConfig(neck_radius_m=0.05),
+        lambda: BottleConfig(n_sides=3),
+        lambda: GlassConfig(friction=-1.0),
+        lambda: SolverConfig(solver="fast"),
+        lambda: PouringStrategy(anticipation_s=(0.3, 0.1)),
+        lambda: PouringStrategy(max_tilt_rad=4.0),
+        lambda: PouringTeacher(axis_world=(0, 0, 0)),
+    ],
+)
+def test_bad_configuration_is_refused_with_a_config_error(make):
+    with pytest.raises(ConfigError):
+        make()
+
+
+def test_demonstrate_refuses_bad_arguments(task):
+    with pytest.raises(ConfigError, match="max_s"):
+        demonstrate(task, *_chain(task), max_s=0.0)
