@@ -20,7 +20,8 @@ from .errors import ConfigError
 from .replay import ControllerSpec, ReplayConfig, TrialSpec
 
 BACKENDS = ("loky", "ray", "dask")
-EXPERIMENTS = ("mifs", "ball-in-box", "states")
+EXPERIMENTS = ("mifs", "ball-in-box", "states", "pouring")
+BALL_EXPERIMENTS = ("mifs", "ball-in-box", "states")
 KEEP = ("all", "failures", "none")
 
 
@@ -128,13 +129,15 @@ class EvalConfig:
     ("all", "failures", "none").  ``train``: the training settings (the paper's defaults).
     """
 
-    experiments: tuple = ("mifs", "ball-in-box", "states")
+    experiments: tuple = EXPERIMENTS
     trials_per_position: int = 4
     random_trials: int = 100
     baseline_random_trials: int = 20
     state_counts: tuple = tuple(range(2, 10))
     state_random_trials: int = 10
     max_trial_s: float = 20.0
+    pouring_trials: int = 2
+    pouring_max_trial_s: float = 25.0
     n_jobs: int = 2
     backend: str = "loky"
     seed: int = 0
@@ -145,7 +148,8 @@ class EvalConfig:
         unknown = set(self.experiments) - set(EXPERIMENTS)
         if unknown:
             raise ConfigError(f"unknown experiment(s) {', '.join(sorted(unknown))}; choose from {', '.join(EXPERIMENTS)}")
-        for name in ("trials_per_position", "random_trials", "baseline_random_trials", "state_random_trials"):
+        for name in ("trials_per_position", "random_trials", "baseline_random_trials", "state_random_trials",
+                     "pouring_trials"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 0):
                 raise ConfigError(f"{name} must be an integer >= 0, got {v!r}")
@@ -156,6 +160,7 @@ class EvalConfig:
         if self.backend not in BACKENDS:
             raise ConfigError(f"--backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
         ReplayConfig(max_trial_s=self.max_trial_s)
+        ReplayConfig(task="pouring", max_trial_s=self.pouring_max_trial_s)
 
 
 # --------------------------------------------------------------------------- training
@@ -216,7 +221,7 @@ def rmse_deg(policy, demos) -> np.ndarray:
     return np.degrees(np.mean(per, axis=0))
 
 
-def mifs_experiment(dataset, settings: TrainSettings, folder: Path) -> dict:
+def mifs_experiment(dataset, settings: TrainSettings, folder: Path, prefix: str = "") -> dict:
     """Fig. 12: RMSE per joint on held-out demonstrations for all six inputs, the MIFS-U
     subset and the single most relevant input (three HMMs, each chosen by BIC)."""
     from .mifs import MIFSConfig
@@ -228,7 +233,7 @@ def mifs_experiment(dataset, settings: TrainSettings, folder: Path) -> dict:
                                                conditioning=m.conditioning)) for k in (len(dataset.candidate_names), 1)]
     cases = {}
     for case, s in zip(MIFS_CASES, (fixed[0], settings, fixed[1])):
-        result = train_policy(ds, s, folder / f"mifs-{case.replace(' ', '_').lower()}.json")
+        result = train_policy(ds, s, folder / f"{prefix}mifs-{case.replace(' ', '_').lower()}.json")
         cases[case] = {"inputs": result.mifs.selected_names, "states": result.bic.best.n_states,
                        "rmse_deg": rmse_deg(result.policy, test).round(4).tolist()}
     return {"held_out": [f"{d.session} demo {d.index}" for d in test], "n_train": len(train_demos), "cases": cases}
@@ -666,3 +671,166 @@ def _record_part(path: Path, chunk: list, max_demo_s: float) -> tuple[Path, list
     with ReplaySession(ControllerSpec("teacher", name="teacher"), config, seed=seeds[0], out=path) as session:
         results = session.trials(starts, seeds)
     return path, results
+
+
+# --------------------------------------------------------------------------- pouring (Figs. 17, 18)
+
+
+def record_pouring_set(folder, bottles: int = 3, seed: int = 0, n_jobs: int = 2) -> tuple[list[Path], list[dict]]:
+    """The paper's pouring training set: ``bottles`` full bottles of four 100 ml drinks each,
+    poured by the scripted teacher in the teleop loop (``forcelfd teleop --task pouring``'s
+    session), one session file per bottle, recorded in parallel."""
+    import joblib
+
+    if bottles < 1:
+        raise ConfigError(f"the pouring set needs at least one bottle, got {bottles}")
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    jobs = [(folder / f"pouring-bottle{b + 1}.mcap", trial_seed(seed, "bottle", b)) for b in range(bottles)]
+    parts = joblib.Parallel(n_jobs=min(n_jobs, bottles))(joblib.delayed(_pour_bottle)(*j) for j in jobs)
+    return [p for p, _ in parts], [r for _, rs in parts for r in rs]
+
+
+def _pour_bottle(path: Path, seed: int) -> tuple[Path, list[dict]]:
+    from .sim import PouringRunner, TeachConfig, TeachSession
+
+    path.unlink(missing_ok=True)
+    with TeachSession(TeachConfig(task="pouring", seed=seed), out=path) as session:
+        session.record(PouringRunner.drinks_per_bottle)
+    return path, session.results
+
+
+def pouring_levels(dataset) -> dict[int, float]:
+    """Mean starting fill (ml) of the demonstrations at each trained level (drinks already poured)."""
+    fills: dict[int, list] = {}
+    for d in dataset.demos:
+        fills.setdefault(int(d.labels["fill_level"]), []).append(float(d.labels["fill_ml"]))
+    return {k: round(float(np.mean(v)), 1) for k, v in sorted(fills.items())}
+
+
+def pouring_starts(levels: dict[int, float]) -> dict[str, list[float]]:
+    """Fill levels to pour from: the trained ones, the midpoints between them
+    (interpolation) and half a drink and a drink below the lowest (extrapolation)."""
+    trained = sorted(levels.values(), reverse=True)
+    mid = [round((a + b) / 2, 1) for a, b in zip(trained[:-1], trained[1:])]
+    low = [round(trained[-1] - 50.0 * k, 1) for k in (1, 2) if trained[-1] - 50.0 * k > 0]
+    return {"trained": trained, "interpolated": mid, "extrapolated": low}
+
+
+def pouring_specs(policy_path, starts: dict, trials: int, config: EvalConfig, folder: Path | None) -> list[TrialSpec]:
+    ctrl = ControllerSpec("policy", policy=str(policy_path), regression="gmra", name="GMRa")
+    replay = ReplayConfig(task="pouring", max_trial_s=config.pouring_max_trial_s)
+    specs = []
+    for kind, fills in starts.items():
+        for fill in fills:
+            for j in range(trials):
+                out = None if folder is None or config.sessions == "none" else \
+                    str(folder / "pouring" / f"{kind}-{fill:g}ml-{j}.mcap")
+                specs.append(TrialSpec(ctrl, fill, trial_seed(config.seed, f"pour-{fill:g}", j), replay, out=out,
+                                       keep=config.sessions,
+                                       labels={"experiment": "pouring", "condition": kind, "start": f"{fill:g}",
+                                               "index": j}))
+    return specs
+
+
+def pouring_summary(trials: list[dict]) -> list[dict]:
+    """Per condition and fill level: drinks, poured ml (mean, std, each), share within
+    100 +/- 15 ml, share returned to the start pose."""
+    groups: dict[tuple, list] = {}
+    for r in trials:
+        groups.setdefault((r["condition"], r["start"]), []).append(r)
+    rows = []
+    for (cond, start), rs in groups.items():
+        ml = np.array([r["poured_ml"] for r in rs], dtype=float)
+        rows.append({"condition": cond, "start_ml": float(start), "fill_ml": float(np.mean([r["fill_ml"] for r in rs])),
+                     "n": len(rs), "poured_ml": ml.round(1).tolist(), "mean_ml": float(ml.mean()),
+                     "std_ml": float(ml.std(ddof=1)) if len(ml) > 1 else None,
+                     "within": sum(r["success"] for r in rs) / len(rs),
+                     "returned": sum(bool(r.get("returned")) for r in rs) / len(rs)})
+    return rows
+
+
+def pouring_targets(trials: list[dict]) -> list[dict]:
+    out = []
+    for conds, goal in ((("trained", "interpolated"), ">= 0.9 within 100 +/- 15 ml"),
+                        (("extrapolated",), "the paper: fails")):
+        rs = [r for r in trials if r["condition"] in conds]
+        rate = _rate(rs)
+        out.append({"target": f"pours within 100 +/- 15 ml, {' and '.join(conds)} fill levels", "measured": rate,
+                    "n": len(rs), "goal": goal, "met": bool(rate is not None and rate >= 0.9) if len(conds) > 1 else
+                    bool(rate is not None and rate < 0.9)})
+    return out
+
+
+def evaluate_pouring(sessions, out, config: EvalConfig = EvalConfig(), say=print) -> dict:
+    """Figs. 17, 18 (and Fig. 12 b with "mifs"): train a pouring policy on ``sessions`` and
+    pour from trained, interpolated and extrapolated fill levels; writes
+    ``results_pouring.{json,md,png}`` and ``pouring_policy.json`` into ``out``."""
+    import json
+    import time
+
+    from .dataset import DatasetConfig, load_sessions
+    from .report import write_report
+
+    t0 = time.perf_counter()
+    out = Path(out)
+    (out / "policies").mkdir(parents=True, exist_ok=True)
+    dataset = load_sessions(sessions, DatasetConfig(task="pouring"))
+    say(f"pouring: training on {len(dataset.demos)} demonstrations ...")
+    main = train_policy(dataset, config.train, out / "pouring_policy.json")
+    write_report(main, out / "pouring_training")
+    res = {"config": _config_dict(config), "sessions": dataset.sessions, "training": _training_summary(main),
+           "levels": pouring_levels(dataset)}
+    if "mifs" in config.experiments:
+        say("pouring: MIFS-U assessment ...")
+        res["mifs"] = mifs_experiment(dataset, config.train, out / "policies", prefix="pouring-")
+    res["starts"] = pouring_starts(res["levels"])
+    specs = pouring_specs(out / "pouring_policy.json", res["starts"], config.pouring_trials, config, out / "trials")
+    say(f"pouring: {len(specs)} drinks on {config.n_jobs} worker(s) ...")
+    res["trials"] = run_parallel(specs, config.n_jobs, config.backend, label="drinks")
+    res["summary"] = pouring_summary(res["trials"])
+    res["targets"] = pouring_targets(res["trials"])
+    res["wall_s"] = round(time.perf_counter() - t0, 1)
+    (out / "results_pouring.json").write_text(json.dumps(res, indent=1, default=_json_default) + "\n")
+    plot_pouring(res).savefig(out / "results_pouring.png", dpi=110)
+    if "mifs" in res:
+        plot_mifs(res["mifs"]).savefig(out / "results_pouring_mifs.png", dpi=110)
+    (out / "results_pouring.md").write_text(pouring_markdown(res))
+    return res
+
+
+def pouring_table(rows: list[dict]) -> str:
+    body = [[r["condition"], f"{r['fill_ml']:.0f}", r["n"], ", ".join(f"{v:.0f}" for v in r["poured_ml"]),
+             f"{r['mean_ml']:.1f}" + ("" if r["std_ml"] is None else f" ± {r['std_ml']:.1f}"), _pct(r["within"]),
+             _pct(r["returned"])] for r in sorted(rows, key=lambda r: -r["fill_ml"])]
+    return _table(["fill levels", "fill at start (ml)", "drinks", "poured (ml)", "mean ± std (ml)",
+                   "within 100 ± 15 ml", "back at start pose"], body)
+
+
+def pouring_markdown(res: dict) -> str:
+    tr = res["training"]
+    lines = ["# forcelfd evaluate: pouring", "",
+             f"Training set: {tr['demos']} drinks ({tr['samples']} samples at 50 Hz) from fill levels "
+             + ", ".join(f"{v:.0f} ml" for v in res["levels"].values())
+             + f". MIFS-U selected **{', '.join(tr['selected'])}** (plus the joint positions q); "
+             f"BIC chose **{tr['best_states']} states**. Run time {res['wall_s']:.0f} s.", ""]
+    if "mifs" in res:
+        lines += ["## Fig. 12 b: joint-trajectory RMSE (degrees) on held-out drinks", "", mifs_table(res["mifs"]),
+                  "", "![RMSE](results_pouring_mifs.png)", ""]
+    lines += ["## Figs. 17, 18: poured volume per drink", "", pouring_table(res["summary"]), "",
+              "![poured](results_pouring.png)", "", "## Targets", "", targets_table(res["targets"]), ""]
+    return "\n".join(lines)
+
+
+def plot_pouring(res: dict):
+    fig = _figure(6, 3.8)
+    ax = fig.subplots()
+    ax.axhspan(85, 115, color="#dddddd", label="100 ± 15 ml")
+    for k, cond in enumerate(("trained", "interpolated", "extrapolated")):
+        rs = [r for r in res["trials"] if r["condition"] == cond]
+        ax.plot([r["fill_ml"] for r in rs], [r["poured_ml"] for r in rs], "o^s"[k], color=f"C{k}", label=cond)
+    ax.set_xlabel("fill at the start of the drink (ml)")
+    ax.set_ylabel("poured (ml)")
+    ax.invert_xaxis()
+    ax.legend(fontsize=8)
+    return fig

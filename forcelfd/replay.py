@@ -41,6 +41,7 @@ from .errors import ConfigError, DataError
 from .sim import TeachConfig, TeachSession
 
 CONTROLLERS = ("policy", "teacher", "hand-coded", "random")
+WORKSPACE_RAD = {"ball-in-box": 0.5, "pouring": 3.2}  # the teacher tilts the bottle up to 2.9 rad
 STALL_Q_RAD, STALL_BALL_M = 0.02, 0.002
 _ZERO3, _EYE3 = np.zeros(3), np.eye(3)
 
@@ -54,7 +55,8 @@ class ReplayConfig:
     ``confidence_threshold``: in [0, 1); 0 disables the hold.  ``hold_after_s``: how long the
     confidence must stay below it before the arm holds.  ``give_up_s``: a hold this long ends
     the trial (outcome ``held``).  ``workspace_rad``: every joint stays this close to its
-    start (a cell's software limit; the teacher's demonstrations stay within 0.2 rad).
+    start (a cell's software limit; None: the task's, :data:`WORKSPACE_RAD`: the ball-in-box
+    demonstrations stay within 0.2 rad, the pouring teacher tilts up to 2.9 rad).
     ``push_world_n`` (3,) N and ``push_s`` (start, end): an external force on the container
     in world axes during that window (someone pushes the box: an input no demonstration had).
     ``stall_s``: a trial in which the ball moved less than 2 mm and no commanded joint more
@@ -69,14 +71,16 @@ class ReplayConfig:
     confidence_threshold: float = 1e-3
     hold_after_s: float = 0.3
     give_up_s: float = 2.0
-    workspace_rad: float = 0.5
+    workspace_rad: float | None = None
     push_world_n: tuple = (0.0, 0.0, 0.0)
     push_s: tuple = (0.0, 0.0)
     stall_s: float = 5.0
 
     def __post_init__(self):
-        if self.task != "ball-in-box":
-            raise ConfigError(f"replay supports --task ball-in-box only for now, got {self.task!r}")
+        if self.task not in WORKSPACE_RAD:
+            raise ConfigError(f"unknown task {self.task!r}; choose {' or '.join(WORKSPACE_RAD)}")
+        if self.workspace_rad is None:
+            object.__setattr__(self, "workspace_rad", WORKSPACE_RAD[self.task])
         for name in ("max_trial_s", "hold_after_s", "give_up_s", "workspace_rad"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -89,6 +93,8 @@ class ReplayConfig:
         window = np.asarray(self.push_s, dtype=float)
         if push.shape != (3,) or window.shape != (2,) or not np.all(np.isfinite(np.r_[push, window])):
             raise ConfigError("push_world_n must be 3 finite numbers and push_s (start, end) 2")
+        if self.task == "pouring" and window[1] > window[0]:
+            raise ConfigError("the push disturbance is for ball-in-box (it pushes the box)")
 
 
 # --------------------------------------------------------------------------- confidence
@@ -211,6 +217,8 @@ class ControllerSpec:
             return PolicyController(policy)
         from .tasks import controllers as tc
 
+        if session.replay.task != "ball-in-box":
+            raise ConfigError(f"the {self.kind} controller is a ball-in-box baseline")
         dt = 1.0 / self.rate_hz
         if self.kind == "hand-coded":
             ctrl = tc.HandCodedController(tc.HandCodedConfig.for_task(session.world, session.task), dt_s=dt)
@@ -354,8 +362,9 @@ class TrialRunner:
     """The task's runner (the contract of :class:`forcelfd.sim.TeachSession`: ``world``,
     ``schedule``, ``start``, ``teacher_step``, ``check``, ``metadata``) with our trials' order
     and, when a controller acts, a resting handle instead of the teacher.  A trial also ends
-    when the controller gave up (held ``give_up_s``); its end labels gain ``outcome``,
-    ``time_s``, ``start_xy`` and the hold statistics."""
+    when the controller gave up (held ``give_up_s``) or stalled; its end labels gain
+    ``outcome``, ``time_s`` and the hold statistics.  Task specifics: :class:`BallTrials`,
+    :class:`PourTrials`."""
 
     STALL_CHECK_NS = 100_000_000  # look for a stall every 100 ms of world time
 
@@ -384,36 +393,121 @@ class TrialRunner:
         return self.inner.teacher_step() if self.source is None else self._still
 
     def check(self, max_s: float, tail_s: float) -> dict | None:
-        end = self.inner.check(max_s, tail_s)
+        end = self.task_check(max_s, tail_s)
         why = None
         if end is None and self.source is not None:
             why = "held" if self.source.gave_up else ("stalled" if self._stalled() else None)
             if why:
-                end = {"success": False, "duration_s": round(self.world.time_ns * 1e-9, 4)}
+                end = self.give_up()
         if end is None:
             return None
         ok = bool(end["success"])
-        end = end | {"outcome": "success" if ok else (why or "timeout"),
-                     "time_s": end["duration_s"] if ok else None,
-                     "start_xy": [round(float(v), 5) for v in self.inner.task.start_xy]}
+        end = end | {"outcome": "success" if ok else (why or end.pop("why", "timeout")),
+                     "time_s": end["duration_s"] if ok else None} | self.end_labels()
         return end | (asdict(self.source.stats) if self.source is not None else {})
 
     def metadata(self) -> dict:
         return self.inner.metadata()
 
     def _stalled(self) -> bool:
-        """Neither the command nor the ball moved over the last ``stall_s``."""
+        """Neither the command (``STALL_Q_RAD``) nor the scene (``STALL_SCENE``) moved over
+        the last ``stall_s``."""
         t = self.world.time_ns
         if self.stall_s <= 0 or t % self.STALL_CHECK_NS:
             return False
-        snap = np.concatenate([self.source.q_target, self.inner.task.ball_position_box(self.world)])
+        scene = self.scene()
+        snap = np.concatenate([self.source.q_target, scene])
         self._snaps.append((t, snap))
         while self._snaps and self._snaps[0][0] < t - self.stall_s * 1e9 - 1:
             self._snaps.pop(0)
         if self._snaps[0][0] > t - self.stall_s * 1e9 + 1:
             return False
         dev = np.abs(np.array([v for _, v in self._snaps]) - snap).max(axis=0)
-        return bool(dev[:-3].max() < STALL_Q_RAD and dev[-3:].max() < STALL_BALL_M)
+        return bool(dev[:-len(scene)].max() < STALL_Q_RAD and dev[-len(scene):].max() < self.STALL_SCENE)
+
+    # -- task specifics (subclasses) ---------------------------------------------------
+    def task_check(self, max_s: float, tail_s: float) -> dict | None:
+        return self.inner.check(max_s, tail_s)
+
+    def give_up(self) -> dict:
+        return {"success": False, "duration_s": round(self.world.time_ns * 1e-9, 4)}
+
+    def end_labels(self) -> dict:
+        return {}
+
+    def scene(self) -> np.ndarray:
+        raise NotImplementedError
+
+
+class BallTrials(TrialRunner):
+    """Ball-in-box: starts 1..10 or "random"; the end labels carry ``start_xy`` (box frame, m);
+    the scene is the ball's position (a stall: it moved less than 2 mm)."""
+
+    STALL_SCENE = STALL_BALL_M
+
+    def end_labels(self) -> dict:
+        return {"start_xy": [round(float(v), 5) for v in self.inner.task.start_xy]}
+
+    def scene(self) -> np.ndarray:
+        return self.inner.task.ball_position_box(self.world)
+
+
+class PourTrials(TrialRunner):
+    """Pouring, one drink per trial from a given ``fill_ml`` (label; a bottle filled to it
+    from ``bottle_seed``).  With a controller acting, the drink ends once the bottle has
+    tilted past ``POUR_TILT_RAD`` and is back within ``HOME_TILT_RAD`` of upright with no
+    fluid in the air for 0.6 s (``returned``), or at the time limit.  ``success``: returned
+    with ``poured_ml`` within 100 +/- ``TOLERANCE_ML``; otherwise outcome ``missed``.  The
+    scene of the stall rule is the fluid (in the bottle, in the glass; 2 ml)."""
+
+    STALL_SCENE = 2e-3  # litres
+    POUR_TILT_RAD, HOME_TILT_RAD, SETTLE_NS, TOLERANCE_ML = 0.3, 0.05, 600_000_000, 15.0
+    CHECK_NS = 10_000_000
+
+    def start(self, labels: dict) -> None:
+        labels["fill_level"] = 0  # a bottle of its own, then filled to the trial's level
+        self.inner.start(labels)
+        self.inner.task.reset(fill_ml=float(labels["fill_ml"]), seed=labels["bottle_seed"])
+        labels["fill_ml"] = round(self.inner.task.fill_ml, 2)
+        self._t0, self._tilted, self._t_back = self.world.time_ns, False, None
+        self._snaps = []
+        if self.source is not None:
+            self.source.new_trial()
+
+    def task_check(self, max_s: float, tail_s: float) -> dict | None:
+        if self.source is None:
+            return self.inner.check(max_s, tail_s)
+        t = self.world.time_ns - self._t0
+        late = t >= max_s * 1e9
+        if t % self.CHECK_NS and not late:
+            return None
+        tilt = self.inner.task.view().tilt_rad
+        self._tilted |= tilt > self.POUR_TILT_RAD
+        back = self._tilted and tilt < self.HOME_TILT_RAD
+        self._t_back = (self._t_back if self._t_back is not None else t) if back else None
+        lv = self.inner.task.levels()
+        returned = back and t - self._t_back >= self.SETTLE_NS and lv.in_flight_ml == 0
+        if not (returned or late):
+            return None
+        ok = returned and abs(lv.poured_ml - 100.0) <= self.TOLERANCE_ML
+        return self._levels(lv) | {"success": bool(ok), "duration_s": round(t * 1e-9, 4), "returned": bool(returned),
+                                   "why": "missed" if returned else "timeout"}
+
+    def give_up(self) -> dict:
+        t = self.world.time_ns - self._t0
+        return self._levels(self.inner.task.levels()) | {"success": False, "duration_s": round(t * 1e-9, 4),
+                                                          "returned": False}
+
+    @staticmethod
+    def _levels(lv) -> dict:
+        return {"poured_ml": round(lv.poured_ml, 2), "spilled_ml": round(lv.spilled_ml, 2)}
+
+    def scene(self) -> np.ndarray:
+        lv = self.inner.task.levels()
+        return np.array([lv.fill_ml, lv.poured_ml]) * 1e-3
+
+
+TRIALS = {"ball-in-box": BallTrials, "pouring": PourTrials}
 
 
 class ReplaySession:
@@ -450,10 +544,16 @@ class ReplaySession:
         self.world.data.xfrc_applied[self.task.box_body_id, :3] = self.replay.push_world_n if on else 0.0
 
     def trials(self, starts, seeds) -> list[dict]:
-        """Run one trial per ``(start, seed)``: start 1..10 or "random" (drawn from the seed)."""
-        labels = [{"task": self.replay.task, "initial_position": s, "teacher_seed": int(k), "trial": i,
+        """Run one trial per ``(start, seed)``.  Ball-in-box: start 1..10 or "random" (drawn
+        from the seed); pouring: the fill level in ml (a bottle packed from the seed)."""
+        key = "initial_position" if self.replay.task == "ball-in-box" else "fill_ml"
+        labels = [{"task": self.replay.task, key: s, "teacher_seed": int(k), "bottle_seed": int(k), "trial": i,
                    "controller": self.spec.label} for i, (s, k) in enumerate(zip(starts, seeds))]
-        self.session.runner = TrialRunner(self.session.runner, self.source, labels, self.replay.stall_s)
+        if key == "initial_position":
+            for lb in labels:
+                lb.pop("bottle_seed")
+        runner = TRIALS[self.replay.task]
+        self.session.runner = runner(self.session.runner, self.source, labels, self.replay.stall_s)
         self.session.record(len(labels))
         return self.session.results
 

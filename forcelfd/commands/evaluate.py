@@ -21,23 +21,27 @@ from pathlib import Path
 HELP = "reproduce the paper's experiments as tables and figures"
 
 QUICK = {"trials_per_position": 1, "random_trials": 10, "baseline_random_trials": 2, "state_counts": (2, 5),
-         "state_random_trials": 2}
+         "state_random_trials": 2, "pouring_trials": 1}
 
 
 def add_arguments(p) -> None:
     from ..evaluate import BACKENDS, EXPERIMENTS, KEEP
 
-    p.add_argument("sessions", nargs="*", help="training sessions (.mcap files or folders); none: record them")
+    p.add_argument("sessions", nargs="*", help="ball-in-box training sessions (.mcap files or folders); none: record")
+    p.add_argument("--pouring-sessions", nargs="*", default=None, help="pouring training sessions; none: record")
     p.add_argument("--out", default="results", help="output folder (default results/)")
     p.add_argument("--experiments", default=",".join(EXPERIMENTS), help=f"comma list of {', '.join(EXPERIMENTS)}")
     p.add_argument("--demos", type=int, default=40, help="demonstrations to record when no sessions are given (40)")
+    p.add_argument("--bottles", type=int, default=3, help="pouring bottles of four drinks to record (3)")
+    p.add_argument("--pouring-trials", type=int, default=2, help="drinks per fill level (2)")
     p.add_argument("--trials-per-position", type=int, default=4, help="trials per controller and position (4)")
     p.add_argument("--random-trials", type=int, default=100, help="random starts for GMRa, GMR and the teacher (100)")
     p.add_argument("--baseline-random-trials", type=int, default=20, help="random starts for the baselines (20)")
     p.add_argument("--states", default="2-9", help="HMM sizes of the model-size experiment (2-9)")
     p.add_argument("--state-random-trials", type=int, default=10, help="random starts per model size (10)")
     p.add_argument("--max-trial-s", type=float, default=20.0, help="time limit of a trial (20 s)")
-    p.add_argument("--quick", action="store_true", help="a small run: 1 trial per position, 10 random, 2 and 5 states")
+    p.add_argument("--quick", action="store_true",
+                   help="a small run: 1 trial per position, 10 random, 2 and 5 states, 1 drink per fill level")
     p.add_argument("--jobs", type=int, default=2, help="parallel trials (default 2)")
     p.add_argument("--backend", default="loky", choices=BACKENDS, help="joblib backend (ray, dask when installed)")
     p.add_argument("--keep-sessions", default="failures", choices=KEEP, help="trial sessions to keep (failures)")
@@ -54,7 +58,7 @@ def config_from_args(args):
     kw = dict(experiments=tuple(e.strip() for e in args.experiments.split(",") if e.strip()),
               trials_per_position=args.trials_per_position, random_trials=args.random_trials,
               baseline_random_trials=args.baseline_random_trials, state_counts=parse_states(args.states),
-              state_random_trials=args.state_random_trials)
+              state_random_trials=args.state_random_trials, pouring_trials=args.pouring_trials)
     if args.quick:
         kw |= QUICK
     return EvalConfig(**kw, max_trial_s=args.max_trial_s, n_jobs=args.jobs, backend=args.backend, seed=args.seed,
@@ -68,20 +72,32 @@ def run(args) -> int:
     import sys
 
     from ..cli import print_json
-    from ..evaluate import evaluate, record_training_set, targets_table
+    from ..evaluate import BALL_EXPERIMENTS, evaluate, evaluate_pouring, record_pouring_set, record_training_set, \
+        targets_table
 
     config = config_from_args(args)
     say = (lambda *a: None) if args.json else (lambda msg: print(msg, file=sys.stderr, flush=True))
-    sessions = args.sessions
-    if not sessions:
-        folder = Path(args.out) / "sessions"
-        say(f"recording {args.demos} demonstrations with the scripted teacher into {folder} ...")
-        sessions = [str(p) for p in record_training_set(folder, args.demos, args.seed, args.jobs)[0]]
-    res = evaluate(sessions, args.out, config, say=say)
+    out, results = Path(args.out), {}
+    exp = set(config.experiments)
+    if exp & (set(BALL_EXPERIMENTS) - {"mifs"}) or exp == {"mifs"}:  # mifs alone: ball-in-box's Fig. 12 a
+        sessions = args.sessions
+        if not sessions:
+            say(f"recording {args.demos} demonstrations with the scripted teacher into {out / 'sessions'} ...")
+            sessions = [str(p) for p in record_training_set(out / "sessions", args.demos, args.seed, args.jobs)[0]]
+        results["ball-in-box"] = evaluate(sessions, out, config, say=say)
+    if "pouring" in config.experiments:
+        sessions = args.pouring_sessions
+        if not sessions:
+            say(f"recording {args.bottles} bottles of four drinks into {out / 'pouring_sessions'} ...")
+            sessions = [str(p) for p in record_pouring_set(out / "pouring_sessions", args.bottles, args.seed,
+                                                           args.jobs)[0]]
+        results["pouring"] = evaluate_pouring(sessions, out, config, say=say)
     if args.json:
-        print_json({k: v for k, v in res.items() if k != "trials"})
+        print_json({task: {k: v for k, v in r.items() if k != "trials"} for task, r in results.items()})
         return 0
-    print(f"results: {Path(args.out) / 'results.md'} ({len(res['trials'])} trials in {res['wall_s']:.0f} s)")
-    if res["targets"]:
-        print(targets_table(res["targets"]))
+    for task, r in results.items():
+        name = "results.md" if task == "ball-in-box" else "results_pouring.md"
+        print(f"{task}: {out / name} ({len(r['trials'])} trials in {r['wall_s']:.0f} s)")
+        if r["targets"]:
+            print(targets_table(r["targets"]))
     return 0

@@ -6,6 +6,7 @@ Examples::
     forcelfd replay policy.json --trials 100 --positions random --jobs 2 --out replay/
     forcelfd replay --controller hand-coded --trials 10                              # a baseline
     forcelfd replay policy.json --regression gmr --positions 3,4 --trials 4
+    forcelfd replay pour.json --task pouring --fill-ml 500,450,400 --trials 3      # one drink each
 
 Each trial runs the teleoperation loop (simulated CAN nodes, compensation, CLS FIR, safety
 supervisor) with the policy in the teacher's place and is recorded as one session file in
@@ -39,15 +40,29 @@ def parse_positions(text: str) -> list:
     return out
 
 
+def parse_fills(text: str) -> list[float]:
+    """``"500,450"`` -> fill levels in ml (each in (0, 1000])."""
+    try:
+        out = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise ConfigError(f"--fill-ml takes a list of ml like 500,450; got {text!r}") from None
+    if not out or not all(0 < v <= 1000 for v in out):
+        raise ConfigError(f"--fill-ml values must lie in (0, 1000] ml, got {text!r}")
+    return out
+
+
 def add_arguments(p) -> None:
     p.add_argument("policy", nargs="?", help="policy file (from forcelfd train)")
-    p.add_argument("--task", default="ball-in-box", choices=["ball-in-box"], help="task (default ball-in-box)")
+    p.add_argument("--task", default="ball-in-box", choices=["ball-in-box", "pouring"],
+                   help="task (default ball-in-box)")
     p.add_argument("--sim", action="store_true", help="on the simulated arm (the only arm there is; the default)")
     p.add_argument("--controller", default="policy", choices=["policy", "teacher", "hand-coded", "random"],
                    help="what acts: the policy (default), the scripted teacher or a baseline")
     p.add_argument("--regression", choices=["gmra", "gmr"], help="override the policy's regression")
     p.add_argument("--trials", type=int, default=10, help="number of trials (default 10)")
     p.add_argument("--positions", default="1-10", help="initial positions the trials cycle through: 1-10, 3,4 or random")
+    p.add_argument("--fill-ml", default="500,400,300,200",
+                   help="pouring: fill levels (ml) the drinks cycle through (default 500,400,300,200)")
     p.add_argument("--max-trial-s", type=float, default=20.0, help="time limit of a trial (default 20 s)")
     p.add_argument("--confidence-threshold", type=float, default=1e-3,
                    help="hold the arm when the policy's confidence stays below this (default 0.001; 0: never)")
@@ -69,12 +84,13 @@ def specs_from_args(args) -> list:
         raise ConfigError("--regression applies to a policy only")
     ctrl = ControllerSpec(args.controller, policy=args.policy, regression=args.regression)
     cfg = ReplayConfig(task=args.task, max_trial_s=args.max_trial_s, confidence_threshold=args.confidence_threshold)
-    starts = parse_positions(args.positions)
+    starts = parse_positions(args.positions) if args.task == "ball-in-box" else parse_fills(args.fill_ml)
     out = None if args.no_record else Path(args.out)
     specs = []
     for i in range(args.trials):
         start = starts[i % len(starts)]
-        name = f"{ctrl.label.replace(':', '-')}-{'random' if start == 'random' else f'p{start}'}-{i}.mcap"
+        tag = start if start == "random" else (f"p{start}" if args.task == "ball-in-box" else f"{start:g}ml")
+        name = f"{ctrl.label.replace(':', '-')}-{tag}-{i}.mcap"
         specs.append(TrialSpec(ctrl, start, trial_seed(args.seed, "replay", i), cfg,
                                out=None if out is None else str(out / name), labels={"start": str(start), "index": i}))
     return specs
@@ -89,6 +105,9 @@ def run(args) -> int:
     if args.policy:
         Policy.load(args.policy)  # a corrupt file: one clear line before any trial starts
     results = run_parallel(specs, args.jobs, args.backend, progress=not args.json, label="replay trials")
+    if args.task == "pouring":
+        for r in results:
+            r["time_s"] = r["duration_s"]  # the time of the whole drink
     summary = summarize(results, keys=("start",))
     if args.json:
         print_json({"trials": results, "summary": summary})
@@ -100,8 +119,13 @@ def run(args) -> int:
 def print_summary(results: list[dict], summary: list[dict]) -> None:
     ok = sum(r["success"] for r in results)
     held = sum(r["outcome"] == "held" for r in results)
-    print(f"{results[0]['controller']}: {ok}/{len(results)} trials took the ball out"
+    what = "took the ball out" if "poured_ml" not in results[0] else "poured 100 +/- 15 ml"
+    print(f"{results[0]['controller']}: {ok}/{len(results)} trials {what}"
           + (f", {held} held (confidence too low)" if held else ""))
+    for r in results:
+        if "poured_ml" in r:
+            print(f"  drink from {r['fill_ml']:.0f} ml: poured {r['poured_ml']:.0f} ml, {r['outcome']}"
+                  + ("" if r.get("returned") else ", not back at the start pose"))
     print(f"{'start':>7} {'trials':>6} {'success':>8} {'mean time':>10} {'std':>6}")
     for r in summary:
         mean = "-" if r["mean_s"] is None else f"{r['mean_s']:.2f} s"
