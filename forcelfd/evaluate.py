@@ -17,7 +17,7 @@ import numpy as np
 
 from .commands.train import TrainSettings
 from .errors import ConfigError
-from .replay import ControllerSpec, ReplayConfig, TrialSpec
+from .replay import ControllerSpec, ReplayConfig, TrialSpec, identify_payload_file
 
 BACKENDS = ("loky", "ray", "dask")
 EXPERIMENTS = ("mifs", "ball-in-box", "states", "pouring")
@@ -63,8 +63,11 @@ def _with_bar(pairs, total: int, progress: bool, label: str):
     """Collect ``(index, result)`` pairs in index order, ticking a progress bar."""
     out: list = [None] * total
     if not (progress and sys.stderr.isatty()):
-        for i, r in pairs:
+        every = max(1, total // 20)
+        for n, (i, r) in enumerate(pairs, 1):
             out[i] = r
+            if progress and (n % every == 0 or n == total):
+                print(f"{label}: {n}/{total} done", file=sys.stderr, flush=True)
         return out
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -138,6 +141,8 @@ class EvalConfig:
     max_trial_s: float = 20.0
     pouring_trials: int = 2
     pouring_max_trial_s: float = 25.0
+    payload: str | None = None
+    pouring_payload: str | None = None
     n_jobs: int = 2
     backend: str = "loky"
     seed: int = 0
@@ -264,7 +269,7 @@ def start_seed(seed: int, start, j: int) -> int:
 def trial_specs(ctrl: ControllerSpec, starts, n: int, config: EvalConfig, folder: Path | None,
                 experiment: str) -> list[TrialSpec]:
     """``n`` trials of ``ctrl`` from each start (1..10 or "random")."""
-    replay = ReplayConfig(max_trial_s=config.max_trial_s)
+    replay = ReplayConfig(max_trial_s=config.max_trial_s, payload=config.payload)
     specs = []
     for start in starts:
         for j in range(n):
@@ -367,6 +372,9 @@ def evaluate(sessions, out, config: EvalConfig = EvalConfig(), say=print) -> dic
     say(f"training on {len(dataset.demos)} demonstrations ...")
     main = train_policy(dataset, config.train, out / "policy.json")
     write_report(main, out / "training")
+    if config.payload is None and set(config.experiments) & {"ball-in-box", "states"}:
+        say("identifying the empty container once for all trials ...")
+        config = replace(config, payload=str(identify_payload_file(out / "payload.json", "ball-in-box", config.seed)))
     res = {"config": _config_dict(config), "sessions": dataset.sessions, "training": _training_summary(main)}
     specs = []
     if "mifs" in config.experiments:
@@ -719,7 +727,7 @@ def pouring_starts(levels: dict[int, float]) -> dict[str, list[float]]:
 
 def pouring_specs(policy_path, starts: dict, trials: int, config: EvalConfig, folder: Path | None) -> list[TrialSpec]:
     ctrl = ControllerSpec("policy", policy=str(policy_path), regression="gmra", name="GMRa")
-    replay = ReplayConfig(task="pouring", max_trial_s=config.pouring_max_trial_s)
+    replay = ReplayConfig(task="pouring", max_trial_s=config.pouring_max_trial_s, payload=config.pouring_payload)
     specs = []
     for kind, fills in starts.items():
         for fill in fills:
@@ -779,6 +787,10 @@ def evaluate_pouring(sessions, out, config: EvalConfig = EvalConfig(), say=print
     say(f"pouring: training on {len(dataset.demos)} demonstrations ...")
     main = train_policy(dataset, config.train, out / "pouring_policy.json")
     write_report(main, out / "pouring_training")
+    if config.pouring_payload is None:
+        say("pouring: identifying the empty bottle once for all drinks ...")
+        config = replace(config, pouring_payload=str(identify_payload_file(out / "payload_pouring.json", "pouring",
+                                                                          config.seed)))
     res = {"config": _config_dict(config), "sessions": dataset.sessions, "training": _training_summary(main),
            "levels": pouring_levels(dataset)}
     if "mifs" in config.experiments:

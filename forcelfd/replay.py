@@ -62,7 +62,9 @@ class ReplayConfig:
     ``stall_s``: a trial in which the ball moved less than 2 mm and no commanded joint more
     than 0.02 rad (about a degree) for this long ends as ``stalled``: the demonstrations take
     the ball out in 1.5 to 5 s, and a policy creeping this slowly while the ball rests is
-    not going to (0: never).
+    not going to (0: never).  ``payload``: the container's payload file (``forcelfd
+    identify``, or :func:`identify_payload_file`); None: every session identifies it first
+    in the simulated world (about 5 s of simulation).
     """
 
     task: str = "ball-in-box"
@@ -75,6 +77,7 @@ class ReplayConfig:
     push_world_n: tuple = (0.0, 0.0, 0.0)
     push_s: tuple = (0.0, 0.0)
     stall_s: float = 5.0
+    payload: str | None = None
 
     def __post_init__(self):
         if self.task not in WORKSPACE_RAD:
@@ -523,7 +526,7 @@ class ReplaySession:
                  out: Path | None = None):
         self.spec, self.replay, self.seed = spec, config, seed
         self.session = s = TeachSession(TeachConfig(task=config.task, seed=seed, max_demo_s=config.max_trial_s,
-                                                    tail_s=config.tail_s), out)
+                                                    tail_s=config.tail_s, payload=config.payload), out)
         self.world, self.task = s.world, s.runner.task
         controller = spec.build(self)
         self.source = None
@@ -566,6 +569,14 @@ class ReplaySession:
     def __exit__(self, *exc):
         self.close()
         return False
+
+
+def identify_payload_file(path, task: str = "ball-in-box", seed: int = 0) -> Path:
+    """Identify the empty container once in the simulated world (through the F/T node and
+    driver, as :class:`forcelfd.sim.TeachSession` does) and write its payload file, so that
+    a run's trials share one identification as a lab's would."""
+    with TeachSession(TeachConfig(task=task, seed=seed)) as session:
+        return session.identified.save(path)
 
 
 def _jsonable(d: dict) -> dict:
@@ -613,4 +624,4 @@ def run_trial(spec: TrialSpec) -> dict:
 
 
 __all__ = ["CONTROLLERS", "ControllerSpec", "InputNovelty", "PolicySource", "ReplayConfig", "ReplaySession",
-           "TrialSpec", "run_trial"]
+           "TrialSpec", "identify_payload_file", "run_trial"]

@@ -66,13 +66,15 @@ def add_arguments(p) -> None:
     p.add_argument("--max-trial-s", type=float, default=20.0, help="time limit of a trial (default 20 s)")
     p.add_argument("--confidence-threshold", type=float, default=1e-3,
                    help="hold the arm when the policy's confidence stays below this (default 0.001; 0: never)")
+    p.add_argument("--payload", help="payload file of the container (forcelfd identify); default: identify it "
+                                    "once in the simulated world, into OUT/payload.json")
     p.add_argument("--out", default="replay", help="folder for the trial sessions (default replay/)")
     p.add_argument("--no-record", action="store_true", help="record no session files")
     p.add_argument("--jobs", type=int, default=1, help="parallel trials (default 1)")
     p.add_argument("--backend", default="loky", choices=["loky", "ray", "dask"], help="joblib backend")
 
 
-def specs_from_args(args) -> list:
+def specs_from_args(args, payload: str | None = None) -> list:
     from ..evaluate import trial_seed
     from ..replay import ControllerSpec, ReplayConfig, TrialSpec
 
@@ -83,7 +85,8 @@ def specs_from_args(args) -> list:
     if args.regression and args.controller != "policy":
         raise ConfigError("--regression applies to a policy only")
     ctrl = ControllerSpec(args.controller, policy=args.policy, regression=args.regression)
-    cfg = ReplayConfig(task=args.task, max_trial_s=args.max_trial_s, confidence_threshold=args.confidence_threshold)
+    cfg = ReplayConfig(task=args.task, max_trial_s=args.max_trial_s, confidence_threshold=args.confidence_threshold,
+                       payload=payload)
     starts = parse_positions(args.positions) if args.task == "ball-in-box" else parse_fills(args.fill_ml)
     out = None if args.no_record else Path(args.out)
     specs = []
@@ -101,9 +104,11 @@ def run(args) -> int:
     from ..evaluate import run_parallel, summarize
     from ..policy import Policy
 
-    specs = specs_from_args(args)
+    specs_from_args(args)  # every argument checked before anything runs
     if args.policy:
         Policy.load(args.policy)  # a corrupt file: one clear line before any trial starts
+    payload = args.payload or _identify_once(args)
+    specs = specs_from_args(args, payload)
     results = run_parallel(specs, args.jobs, args.backend, progress=not args.json, label="replay trials")
     if args.task == "pouring":
         for r in results:
@@ -114,6 +119,16 @@ def run(args) -> int:
         return 0
     print_summary(results, summary)
     return 0
+
+
+def _identify_once(args) -> str:
+    """One identification of the empty container for all trials (as a lab does once)."""
+    import tempfile
+
+    from ..replay import identify_payload_file
+
+    folder = Path(tempfile.mkdtemp(prefix="forcelfd-payload-")) if args.no_record else Path(args.out)
+    return str(identify_payload_file(folder / "payload.json", args.task, args.seed))
 
 
 def print_summary(results: list[dict], summary: list[dict]) -> None:
