@@ -98,11 +98,9 @@ def plot(task, out: Path, seed: int = 3) -> None:
         axv.plot(t, r.poured_ml, color=f"C{k}", lw=0.8, ls=":")
         ax.text(t[0] + 0.3, 0.1, f"drink {k + 1}\n{r.fill_before_ml:.0f} ml in\npoured {r.poured_ml_final:.0f}",
                 fontsize=8, color=f"C{k}")
-        R = task.world.sample.R_world_sensor  # the start pose's: the arm is back there
-        f_w = r.wrench_sensor[:, :3] @ R.T
-        t_w = r.wrench_sensor[:, 3:] @ R.T
-        ax2.plot(q6, t_w[:, 0], color=f"C{k}", lw=0.8, label=f"Tx, drink {k + 1}")
-        ax2.plot(q6, f_w[:, 2] / 10, color=f"C{k}", lw=0.8, ls="--")
+        fz_world = np.einsum("ti,ti->t", _sensor_z_world_rows(r.q), r.wrench_sensor[:, :3])
+        ax2.plot(q6, r.wrench_sensor[:, 3], color=f"C{k}", lw=0.8, label=f"drink {k + 1}")
+        ax2.plot(q6, fz_world / 10, color=f"C{k}", lw=0.8, ls="--")
         t0 = t[-1] + 0.5
         task.new_glass()
     ax.set_xlabel("time (s), four drinks from one bottle")
@@ -111,12 +109,28 @@ def plot(task, out: Path, seed: int = 3) -> None:
     axv.axhline(100, color="0.6", lw=0.6)
     ax.set_title("Pouring teacher: tilt until 100 ml have left, return")
     ax2.set_xlabel("q6 - q6(start) (rad)")
-    ax2.set_ylabel("Tx (N m, solid) and Fz / 10 (N, dashed), world axes")
+    ax2.set_ylabel("Tx, sensor axes (N m, solid); Fz / 10, world axes (N, dashed)")
     ax2.set_title("Less fluid, more rotation (paper Fig. 17)")
     ax2.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out, dpi=100)
     plt.close(fig)
+
+
+def _sensor_z_world_rows(q) -> np.ndarray:
+    """(T, 3): row t is world up in sensor axes at joint positions q[t] (Pinocchio FK), so
+    its dot product with a sensor-frame force is the force's world z component."""
+    import pinocchio as pin
+
+    from forcelfd.robot import load_arm
+
+    arm = load_arm()
+    data = arm.new_data()
+    rows = np.empty((len(q), 3))
+    for t, qt in enumerate(q):
+        pin.framesForwardKinematics(arm.model, data, qt)
+        rows[t] = data.oMf[arm.sensor_frame_id].rotation[2]
+    return rows
 
 
 def main(argv=None) -> int:
