@@ -5,12 +5,13 @@ The paper's bottle held tiny metal spheres standing in for a liquid; here the fl
 ``full_ml / n_particles`` of bulk fluid.  Every volume the task reports is a particle count
 times that volume:
 
-* ``fill_ml``: particles inside the bottle (centre inside its inner cylinder or neck);
+* ``fill_ml``: particles inside the bottle (centre inside its body, conical shoulder or neck);
 * ``poured_ml``: particles that came into the glass (centre inside its inner cylinder);
 * ``spilled_ml``: particles that left the bottle and fell below the glass rim outside it;
 * ``in_flight_ml``: the rest (out of the bottle, above the rim, not in the glass).
 
-The four always add up to the particles in play (tested).  Between drinks
+The four partition the particles in play; that what the counts say left the bottle did
+leave it is checked against the wrist's static weight (tests).  Between drinks
 :meth:`PouringTask.new_glass` empties the glass and the floor (a fresh glass): those
 particles are parked, resting apart on a tray far from the arm, where MuJoCo's sleeping
 takes them out of the computation; the bottle keeps its particles, so the fill level falls
@@ -21,21 +22,22 @@ Geometry (see tasks/README.md, "Pouring").  The bottle is a child body of the wo
 compliant ``payload`` body (so the sensor carries it, fluid forces enter through contacts);
 its axis is vertical at the home pose and it stands in front of the flange on the tool
 axis, so q6 (the wrist_3 joint, the paper's pouring joint, about the horizontal tool axis)
-tilts it towards +x of the world.  Walls are rings of box geoms with a shoulder and a neck.
+tilts it towards -x of the world.  Walls are rings of box geoms with a conical shoulder and
+a neck.
 The glass is a static body at a fixed pose under the mouth's path.  Particle contacts are
 frictionless (condim 1, a fluid); the glass and the parking tray have friction so what
 lands there comes to rest.
 
-The world's options are changed for this scene (the builder owns them): the CG solver
-(Newton's Hessian over hundreds of particle dofs costs far more), a tolerance of 1e-6, an
-iteration cap and sleeping enabled (resting particles in the glass and on the tray cost
-nothing).  Measured in the ``sim`` bench section.
+The world's options are changed for this scene (the builder owns them, ``SolverConfig``):
+the CG solver (Newton's Hessian over hundreds of particle dofs costs far more), 20
+iterations at most, tolerance 1e-4, midphase off and sleeping on (resting particles in the
+glass and on the tray cost nothing).  Measured in the ``sim`` bench section.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
@@ -322,8 +324,7 @@ class PouringScene(PayloadBuilder):
             raise ConfigError(f"config must be a PouringConfig, got {type(self.config).__name__}")
         self.next_fill_ml = self.config.fluid.full_ml
         self.radii = self.config.fluid.radii_m()
-        self.R_world_glass = np.eye(3)
-        self.p_world_glass = np.zeros(3)
+        self.p_world_glass = np.zeros(3)  # the glass's inner floor centre, set when built
 
     # -- building ------------------------------------------------------------------
     def add_to(self, ctx: BuildContext) -> None:
