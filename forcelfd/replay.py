@@ -468,9 +468,10 @@ class PourTrials(TrialRunner):
     CHECK_NS = 10_000_000
 
     def start(self, labels: dict) -> None:
+        fill = float(labels["fill_ml"])
         labels["fill_level"] = 0  # a bottle of its own, then filled to the trial's level
         self.inner.start(labels)
-        self.inner.task.reset(fill_ml=float(labels["fill_ml"]), seed=labels["bottle_seed"])
+        self.inner.task.reset(fill_ml=fill, seed=labels["bottle_seed"])
         labels["fill_ml"] = round(self.inner.task.fill_ml, 2)
         self._t0, self._tilted, self._t_back = self.world.time_ns, False, None
         self._snaps = []
