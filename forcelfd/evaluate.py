@@ -193,6 +193,15 @@ def train_policy(dataset, settings: TrainSettings, path: Path, regression: str |
 MIFS_CASES = ("all inputs", "MIFS-U", "most relevant")
 
 
+def feasible_states(states, n_samples: int, n_dims: int) -> tuple:
+    """The state counts of ``states`` that ``forcelfd.hmm`` will fit on ``n_samples`` samples
+    of ``n_dims`` dimensions (at least two samples per free parameter); at least the smallest."""
+    from .hmm import n_free_parameters
+
+    ok = tuple(n for n in states if n_samples >= 2 * n_free_parameters(n, n_dims))
+    return ok or (min(states),)
+
+
 def held_out_split(dataset) -> tuple[list, list]:
     """(train, held out): the first demonstration of every starting condition is held out."""
     key, seen, train, test = group_key(dataset.task), set(), [], []
@@ -237,6 +246,9 @@ def mifs_experiment(dataset, settings: TrainSettings, folder: Path, prefix: str 
     fixed = [replace(settings, mifs=MIFSConfig(k=k, bins=m.bins, strategy=m.strategy, beta=m.beta,
                                                conditioning=m.conditioning)) for k in (len(dataset.candidate_names), 1)]
     cases = {}
+    n_out, n_state = len(dataset.output_names), len(dataset.state_names)
+    fixed[0] = replace(fixed[0], states=feasible_states(settings.states, ds.n_samples,
+                                                        len(dataset.candidate_names) + n_state + n_out))
     for case, s in zip(MIFS_CASES, (fixed[0], settings, fixed[1])):
         result = train_policy(ds, s, folder / f"{prefix}mifs-{case.replace(' ', '_').lower()}.json")
         cases[case] = {"inputs": result.mifs.selected_names, "states": result.bic.best.n_states,

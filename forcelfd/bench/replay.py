@@ -1,0 +1,105 @@
+"""Bench section ``replay``: what a policy costs in the 1 kHz loop, and trial throughput.
+
+1. ``PolicySource.step`` per cycle with a GMRa policy (5 states, 3 inputs, 6 outputs; a tick
+   every 20 cycles: the policy step, its confidence and the velocity scaling, then 19
+   interpolated cycles) beside the ``TeleopMapping.step`` it replaces (engaged, differential
+   IK), in interleaved rounds.  Also the tick alone and the confidence alone.
+2. One replay trial (the hand-coded controller, 2 s of simulated time, a shared payload file)
+   beside one scripted-teacher trial in the same loop: simulated seconds per wall second.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+
+def synthetic_policy(seed: int = 0, n_states: int = 5, dx: int = 3, dy: int = 6):
+    """A ball-in-box GMRa policy with random well-conditioned states (the shape a 40-demo set
+    gives)."""
+    from ..policy import Policy
+
+    rng = np.random.default_rng(seed)
+    d = dx + dy
+    covars = []
+    for _ in range(n_states):
+        a = rng.normal(size=(d, d))
+        covars.append(a @ a.T / d + 0.1 * np.eye(d))
+    transmat = rng.dirichlet(np.full(n_states, 0.5), size=n_states) * 0.1 + 0.9 * np.eye(n_states)
+    return Policy("ball-in-box", "gmra", 50.0, ["Tx", "Ty", "Fx"][:dx], [["wrench_base", i] for i in (3, 4, 0)][:dx],
+                  [f"dq{j + 1}" for j in range(dy)], "dq_cmd", np.zeros(dx), np.full(dx, 0.05), np.zeros(dy),
+                  np.full(dy, 0.05), np.full(n_states, 1.0 / n_states), transmat, rng.normal(size=(n_states, d)),
+                  np.array(covars), np.full(n_states, 1.0 / n_states))
+
+
+def _source_and_mapping(seed: int):
+    from ..replay import PolicyController, PolicySource, ReplayConfig
+    from ..robot import load_arm
+    from ..tasks.ball_in_box import recommended_teleop
+    from ..teleop import TeleopMapping
+
+    arm = load_arm()
+    teleop = recommended_teleop()
+    q0 = np.array([0.0, -1.5, 1.0, -1.5, 0.0, 0.0])
+    src = PolicySource(PolicyController(synthetic_policy(seed)), arm, teleop, ReplayConfig(), lambda q: np.eye(3))
+    src.new_trial()
+    src.reset(q0)
+    src.observe(np.array([1.0, 0.0, -1.0, 0.01, -0.02, 0.0]), q0)
+    mapping = TeleopMapping(arm, teleop)
+    mapping.reset(q0)
+    return src, mapping, q0
+
+
+class _Handle:
+    def __init__(self):
+        self.p_device_handle, self.R_device_handle, self.buttons = np.zeros(3), np.eye(3), 1
+
+
+def per_cycle(seed: int, quick: bool) -> dict:
+    from . import time_per_call_us
+
+    src, mapping, q0 = _source_and_mapping(seed)
+    h = _Handle()
+    n, rounds = (2000, 5) if quick else (10000, 9)
+    ours, alt = [], []
+    for _ in range(rounds):  # interleaved: load from other jobs falls on both alike
+        ours.append(time_per_call_us(lambda: src.step(h, q0), n, repeat=1)["best_us"])
+        alt.append(time_per_call_us(lambda: mapping.step(h, q0), n, repeat=1)["best_us"])
+    x = src.controller.policy.inputs_from(wrench_base=np.array([1.0, 0.0, -1.0, 0.01, -0.02, 0.0]))
+    tick = time_per_call_us(lambda: src._tick(), n // 10, repeat=rounds)  # noqa: SLF001 - the tick alone
+    novelty = time_per_call_us(lambda: src.controller.novelty(x), n // 10, repeat=rounds)
+    step = time_per_call_us(lambda: src.controller.policy.step(x), n // 10, repeat=rounds)
+    best, best_alt = min(ours), min(alt)
+    return {"policy_source_step_us": {"best": best, "median": float(np.median(ours))},
+            "teleop_mapping_step_us": {"best": best_alt, "median": float(np.median(alt))},
+            "ratio_teleop_over_policy": round(best_alt / best, 2),
+            "tick_us": tick, "policy_step_us": step, "confidence_us": novelty}
+
+
+def trial_speed(seed: int, quick: bool) -> dict:
+    import tempfile
+    from pathlib import Path
+
+    from ..replay import ControllerSpec, ReplayConfig, TrialSpec, identify_payload_file, run_trial
+
+    sim_s = 1.0 if quick else 2.0
+    with tempfile.TemporaryDirectory() as tmp:
+        payload = str(identify_payload_file(Path(tmp) / "payload.json", "ball-in-box", seed))
+        cfg = ReplayConfig(max_trial_s=sim_s, payload=payload, stall_s=0.0)
+        out = {}
+        for name in ("hand-coded", "teacher"):
+            t0 = time.perf_counter()
+            r = run_trial(TrialSpec(ControllerSpec(name), 5, seed, cfg))
+            wall = time.perf_counter() - t0
+            out[name] = {"sim_s": r["duration_s"], "wall_s": round(wall, 3),
+                         "x_real_time": round(r["duration_s"] / wall, 3)}
+    out["ratio_replay_over_teach"] = round(out["hand-coded"]["x_real_time"] / out["teacher"]["x_real_time"], 2)
+    return out
+
+
+def run(seed: int = 0, quick: bool = False) -> dict:
+    import os
+
+    return {"load_average": [round(v, 2) for v in os.getloadavg()],
+            "per_cycle": per_cycle(seed, quick), "trial": trial_speed(seed, quick)}
