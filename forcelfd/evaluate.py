@@ -539,7 +539,7 @@ def states_table(res: dict) -> str:
 
 def targets_table(items: list[dict]) -> str:
     rows = [[t["target"], t["measured"] if not isinstance(t["measured"], float) else f"{t['measured']:.3f}",
-             t["n"], t["goal"], "yes" if t["met"] else "**no**"] for t in items]
+             t["n"], t["goal"], "-" if t["met"] is None else ("yes" if t["met"] else "**no**")] for t in items]
     return _table(["target", "measured", "trials", "goal", "met"], rows)
 
 
@@ -766,19 +766,22 @@ def pouring_summary(trials: list[dict]) -> list[dict]:
                      "n": len(rs), "poured_ml": ml.round(1).tolist(), "mean_ml": float(ml.mean()),
                      "std_ml": float(ml.std(ddof=1)) if len(ml) > 1 else None,
                      "within": sum(r["success"] for r in rs) / len(rs),
-                     "returned": sum(bool(r.get("returned")) for r in rs) / len(rs)})
+                     "returned": sum(bool(r.get("returned")) for r in rs) / len(rs),
+                     "outcomes": {o: sum(r["outcome"] == o for r in rs) for o in sorted({r["outcome"] for r in rs})}})
     return rows
 
 
 def pouring_targets(trials: list[dict]) -> list[dict]:
+    """The issue's pouring target (trained and interpolated levels) and, as an observation
+    without a target (``met`` None), the extrapolated levels, which the paper reports failing."""
     out = []
-    for conds, goal in ((("trained", "interpolated"), ">= 0.9 within 100 +/- 15 ml"),
-                        (("extrapolated",), "the paper: fails")):
+    for conds in (("trained", "interpolated"), ("extrapolated",)):
         rs = [r for r in trials if r["condition"] in conds]
         rate = _rate(rs)
+        target = len(conds) > 1
         out.append({"target": f"pours within 100 +/- 15 ml, {' and '.join(conds)} fill levels", "measured": rate,
-                    "n": len(rs), "goal": goal, "met": bool(rate is not None and rate >= 0.9) if len(conds) > 1 else
-                    bool(rate is not None and rate < 0.9)})
+                    "n": len(rs), "goal": ">= 0.9" if target else "none (the paper: extrapolation fails)",
+                    "met": bool(rate is not None and rate >= 0.9) if target else None})
     return out
 
 
@@ -826,9 +829,10 @@ def evaluate_pouring(sessions, out, config: EvalConfig = EvalConfig(), say=print
 def pouring_table(rows: list[dict]) -> str:
     body = [[r["condition"], f"{r['fill_ml']:.0f}", r["n"], ", ".join(f"{v:.0f}" for v in r["poured_ml"]),
              f"{r['mean_ml']:.1f}" + ("" if r["std_ml"] is None else f" ± {r['std_ml']:.1f}"), _pct(r["within"]),
-             _pct(r["returned"])] for r in sorted(rows, key=lambda r: -r["fill_ml"])]
+             _pct(r["returned"]), ", ".join(f"{k} {v}" for k, v in r["outcomes"].items())]
+            for r in sorted(rows, key=lambda r: -r["fill_ml"])]
     return _table(["fill levels", "fill at start (ml)", "drinks", "poured (ml)", "mean ± std (ml)",
-                   "within 100 ± 15 ml", "back at start pose"], body)
+                   "within 100 ± 15 ml", "back at start pose", "outcomes"], body)
 
 
 def pouring_markdown(res: dict) -> str:

@@ -138,3 +138,23 @@ def test_evaluation_settings_are_checked():
             run_parallel([TrialSpec(ControllerSpec("hand-coded"), 4, 0)], n_jobs=2, backend="ray", progress=False)
     with pytest.raises(ConfigError, match="jobs"):
         run_parallel([], n_jobs=0)
+
+
+def test_pouring_fill_levels_summary_and_targets():
+    from forcelfd.evaluate import pouring_starts, pouring_summary, pouring_targets
+
+    starts = pouring_starts({0: 500.0, 1: 400.0, 2: 300.0, 3: 200.0})
+    assert starts == {"trained": [500.0, 400.0, 300.0, 200.0], "interpolated": [450.0, 350.0, 250.0],
+                      "extrapolated": [150.0, 100.0]}
+    poured = [100.0, 112.0, 80.0, 0.0]
+    trials = [{"condition": c, "start": "450", "fill_ml": 451.0, "poured_ml": v, "success": abs(v - 100) <= 15,
+               "returned": v > 0, "outcome": "success" if abs(v - 100) <= 15 else ("missed" if v else "held")}
+              for c, v in zip(("interpolated", "interpolated", "interpolated", "extrapolated"), poured)]
+    rows = {r["condition"]: r for r in pouring_summary(trials)}
+    assert rows["interpolated"]["mean_ml"] == pytest.approx(np.mean(poured[:3]))
+    assert rows["interpolated"]["std_ml"] == pytest.approx(np.std(poured[:3], ddof=1))
+    assert rows["interpolated"]["within"] == pytest.approx(2 / 3) and rows["interpolated"]["outcomes"] == {
+        "missed": 1, "success": 2}
+    main, extra = pouring_targets(trials)
+    assert main["measured"] == pytest.approx(2 / 3) and main["met"] is False and main["n"] == 3
+    assert extra["met"] is None and extra["measured"] == 0.0
