@@ -476,11 +476,14 @@ def targets(res: dict) -> list[dict]:
                     "measured": round(sa / len(a) - sg / len(g), 3), "n": len(a), "p_value": round(p, 4),
                     "goal": "success margin > 0 with one-sided Fisher exact p < 0.05", "met": bool(sa > sg and p < 0.05)})
     for exp in ("positions", "random"):
-        ta = [r["time_s"] for r in _rows(res, exp, "GMRa") if r["success"]]
-        tt = [r["time_s"] for r in _rows(res, exp, "teacher") if r["success"]]
-        ratio = float(np.median(ta) / np.median(tt)) if ta and tt else None
-        out.append({"target": f"median time to take the ball out, GMRa / teacher ({exp})",
-                    "measured": None if ratio is None else round(ratio, 3), "n": len(ta),
+        # paired: the same start and seed (common random numbers) taken out by both, so the
+        # ratio is not flattered by the policy succeeding only from the easy starts
+        teacher = {(r["start"], r["index"]): r for r in _rows(res, exp, "teacher") if r["success"]}
+        pairs = [(r["time_s"], teacher[(r["start"], r["index"])]["time_s"]) for r in _rows(res, exp, "GMRa")
+                 if r["success"] and (r["start"], r["index"]) in teacher]
+        ratio = float(np.median([a for a, _ in pairs]) / np.median([b for _, b in pairs])) if pairs else None
+        out.append({"target": f"median time to take the ball out, GMRa / teacher on the same {exp} starts",
+                    "measured": None if ratio is None else round(ratio, 3), "n": len(pairs),
                     "goal": "<= 1.5", "met": bool(ratio is not None and ratio <= 1.5)})
     return out
 

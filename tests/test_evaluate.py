@@ -56,7 +56,7 @@ def test_summary_statistics_match_numpy():
 
 
 def _trials(controller, exp, start, successes, n, time_s=2.0):
-    return [{"controller": controller, "experiment": exp, "start": start, "success": i < successes,
+    return [{"controller": controller, "experiment": exp, "start": start, "index": i, "success": i < successes,
              "time_s": time_s if i < successes else None, "outcome": "success" if i < successes else "timeout"}
             for i in range(n)]
 
@@ -74,6 +74,12 @@ def test_targets_measure_rate_margin_and_time_ratio():
     p = fisher_exact([[15, 1], [6, 10]], alternative="greater").pvalue
     assert margin["p_value"] == pytest.approx(p, abs=1e-4) and margin["met"] == (p < 0.05)
     assert [r["measured"] for r in ratios] == [3.0, 1.2] and [r["met"] for r in ratios] == [False, True]
+    assert [r["n"] for r in ratios] == [8, 97]  # only starts both took the ball out from
+    # GMRa only from position 3 (3 s), the teacher from 2 (1 s) and 3 (6 s): paired 3 / 6, not 3 / 3.5
+    paired = (_trials("GMRa", "positions", "3", 7, 8, 3.0) + _trials("teacher", "positions", "2", 8, 8, 1.0)
+              + _trials("teacher", "positions", "3", 8, 8, 6.0))
+    ratio = next(t for t in targets({"aliasing": aliasing, "trials": paired}) if "same positions" in t["target"])
+    assert ratio["n"] == 7 and ratio["measured"] == pytest.approx(0.5)
 
 
 def _demo(i, position, rng, T=30):
