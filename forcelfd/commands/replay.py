@@ -146,6 +146,8 @@ def print_summary(results: list[dict], summary: list[dict]) -> None:
         mean = "-" if r["mean_s"] is None else f"{r['mean_s']:.2f} s"
         std = "-" if r["std_s"] is None else f"{r['std_s']:.2f}"
         print(f"{r['start']:>7} {r['n']:>6} {100 * r['success']:>7.0f}% {mean:>10} {std:>6}")
+    tally = {o: sum(r["outcome"] == o for r in results) for o in sorted({r["outcome"] for r in results})}
+    print("outcomes: " + ", ".join(f"{k} {v}" for k, v in tally.items()))
     kept = [r["session"] for r in results if r.get("session")]
     if kept:
         print(f"sessions: {len(kept)} files in {Path(kept[0]).parent}")
