@@ -367,6 +367,20 @@ def _state_rows(demo):
 # --------------------------------------------------------------------------- the whole run
 
 
+def learn(sessions, task: str, out: Path, config: EvalConfig, policy_name: str, report_name: str, say):
+    """Load ``sessions`` for ``task``, train the run's policy (``config.train``) into
+    ``out/policy_name`` and its report into ``out/report_name``; returns (dataset, result)."""
+    from .dataset import DatasetConfig, load_sessions
+    from .report import write_report
+
+    (out / "policies").mkdir(parents=True, exist_ok=True)
+    dataset = load_sessions(sessions, DatasetConfig(task=task))
+    say(f"{task}: training on {len(dataset.demos)} demonstrations ...")
+    result = train_policy(dataset, config.train, out / policy_name)
+    write_report(result, out / report_name)
+    return dataset, result
+
+
 def evaluate(sessions, out, config: EvalConfig = EvalConfig(), say=print) -> dict:
     """Train on ``sessions`` and run ``config.experiments``; writes into folder ``out``:
     ``policy.json`` (+ ``training/`` report), ``policies/``, ``trials/`` (kept sessions),
@@ -374,16 +388,9 @@ def evaluate(sessions, out, config: EvalConfig = EvalConfig(), say=print) -> dic
     import json
     import time
 
-    from .dataset import DatasetConfig, load_sessions
-    from .report import write_report
-
     t0 = time.perf_counter()
     out = Path(out)
-    (out / "policies").mkdir(parents=True, exist_ok=True)
-    dataset = load_sessions(sessions, DatasetConfig(task="ball-in-box"))
-    say(f"training on {len(dataset.demos)} demonstrations ...")
-    main = train_policy(dataset, config.train, out / "policy.json")
-    write_report(main, out / "training")
+    dataset, main = learn(sessions, "ball-in-box", out, config, "policy.json", "training", say)
     if config.payload is None and set(config.experiments) & {"ball-in-box", "states"}:
         say("identifying the empty container once for all trials ...")
         config = replace(config, payload=str(identify_payload_file(out / "payload.json", "ball-in-box", config.seed)))
@@ -795,16 +802,9 @@ def evaluate_pouring(sessions, out, config: EvalConfig = EvalConfig(), say=print
     import json
     import time
 
-    from .dataset import DatasetConfig, load_sessions
-    from .report import write_report
-
     t0 = time.perf_counter()
     out = Path(out)
-    (out / "policies").mkdir(parents=True, exist_ok=True)
-    dataset = load_sessions(sessions, DatasetConfig(task="pouring"))
-    say(f"pouring: training on {len(dataset.demos)} demonstrations ...")
-    main = train_policy(dataset, config.train, out / "pouring_policy.json")
-    write_report(main, out / "pouring_training")
+    dataset, main = learn(sessions, "pouring", out, config, "pouring_policy.json", "pouring_training", say)
     if config.pouring_payload is None:
         say("pouring: identifying the empty bottle once for all drinks ...")
         config = replace(config, pouring_payload=str(identify_payload_file(out / "payload_pouring.json", "pouring",
