@@ -221,13 +221,26 @@ def test_haptic_fuzz_through_the_virtual_bus(rng):
        ext=st.booleans(), err=st.booleans(), rtr=st.booleans(), in_exchange=st.booleans())
 def test_any_single_frame_lands_in_exactly_one_bucket(aid, data, dlc, ext, err, rtr, in_exchange):
     for drv, expected in ((ATIFTDriver(), {FT_A: 8, FT_B: 6}), (HapticDriver(), {H["tpdo1"]: 8, H["tpdo2"]: 7})):
+        kept = 0  # replies stored in the exchanges of earlier iterations
         for arb in (aid, aid & 0x7FF, FT_A, H["tpdo2"], H["emcy"]):
             m = can.Message(arbitration_id=arb, data=data, dlc=dlc, is_extended_id=ext and arb > 0x7FF,
                             is_error_frame=err, is_remote_frame=rtr)
             ex = Exchange(dict(expected), context=1) if in_exchange else None
-            before = drv.frames_in - len(ex.got if ex else ())
+            before = drv.frames_in
             drv.offer(m, ex)
             assert drv.frames_in == before + 1
             s = drv.stats
             outside = s.bad_frames + s.unknown_frames + s.error_frames + drv.foreign_frames + drv.async_frames
-            assert drv.frames_in == outside + (len(ex.got) if ex else 0) + drv.frames_used
+            stored = len(ex.got) if ex else 0
+            assert drv.frames_in == outside + kept + stored + drv.frames_used
+            kept += stored
+
+
+def test_a_valid_reply_is_stored_once_and_counted_once():
+    """The case hypothesis rarely draws: a well-formed ATI gauge reply inside an exchange."""
+    drv = ATIFTDriver()
+    ex = Exchange({FT_A: 8, FT_B: 6}, context=1)
+    drv.offer(can.Message(arbitration_id=FT_A, data=bytes(8), dlc=8, is_extended_id=False), ex)
+    s = drv.stats
+    assert list(ex.got) == [FT_A] and drv.frames_in == 1
+    assert s.bad_frames + s.unknown_frames + s.error_frames + drv.foreign_frames + drv.async_frames == 0
