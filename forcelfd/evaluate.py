@@ -21,6 +21,7 @@ from .replay import ControllerSpec, ReplayConfig, TrialSpec, identify_payload_fi
 
 BACKENDS = ("loky", "ray", "dask")
 EXPERIMENTS = ("mifs", "ball-in-box", "states", "pouring")
+POUR_CONDITIONS = ("trained", "interpolated", "extrapolated")
 BALL_EXPERIMENTS = ("mifs", "ball-in-box", "states")
 KEEP = ("all", "failures", "none")
 
@@ -140,6 +141,7 @@ class EvalConfig:
     state_random_trials: int = 10
     max_trial_s: float = 20.0
     pouring_trials: int = 2
+    pouring_conditions: tuple = POUR_CONDITIONS
     pouring_max_trial_s: float = 25.0
     payload: str | None = None
     pouring_payload: str | None = None
@@ -158,6 +160,10 @@ class EvalConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 0):
                 raise ConfigError(f"{name} must be an integer >= 0, got {v!r}")
+        bad = set(self.pouring_conditions) - set(POUR_CONDITIONS)
+        if bad or not self.pouring_conditions:
+            raise ConfigError(f"pouring conditions must be among {', '.join(POUR_CONDITIONS)}, got "
+                              f"{', '.join(self.pouring_conditions) or 'none'}")
         if not self.state_counts or min(self.state_counts) < 1:
             raise ConfigError(f"state_counts must be positive, got {self.state_counts!r}")
         if self.sessions not in KEEP:
@@ -814,7 +820,7 @@ def evaluate_pouring(sessions, out, config: EvalConfig = EvalConfig(), say=print
     if "mifs" in config.experiments:
         say("pouring: MIFS-U assessment ...")
         res["mifs"] = mifs_experiment(dataset, config.train, out / "policies", prefix="pouring-")
-    res["starts"] = pouring_starts(res["levels"])
+    res["starts"] = {k: v for k, v in pouring_starts(res["levels"]).items() if k in config.pouring_conditions}
     specs = pouring_specs(out / "pouring_policy.json", res["starts"], config.pouring_trials, config, out / "trials")
     say(f"pouring: {len(specs)} drinks on {config.n_jobs} worker(s) ...")
     res["trials"] = run_parallel(specs, config.n_jobs, config.backend, label="drinks")

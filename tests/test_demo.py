@@ -57,3 +57,54 @@ def test_demo_argument_errors_are_one_line(capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--positions" in err[0]
     assert main(["demo", "--random-trials", "-1"]) == 2
+
+
+@pytest.fixture(scope="module")
+def pouring_run():
+    with tempfile.TemporaryDirectory(prefix="forcelfd-demo-pour-") as tmp:
+        out = Path(tmp) / "demo"
+        rc = main(["demo", "--task", "pouring", "--bottles", "1", "--conditions", "trained", "--states", "2-3",
+                   "--seed", "0", "--out", str(out), "--json"])
+        yield rc, out, json.loads((out / "results.json").read_text())
+
+
+def test_pouring_demo_teaches_one_bottle_and_pours_from_each_trained_level(pouring_run):
+    rc, out, res = pouring_run
+    assert rc == 0 and res["task"] == "pouring"
+    demos = [d for s in sorted((out / "sessions").glob("*.mcap")) for d in SessionReader(s).demos]
+    # one full bottle: four consecutive drinks, the fill level going down by what was poured
+    assert len(demos) == 4 and [d.labels["fill_level"] for d in demos] == [0, 1, 2, 3]
+    fills = [d.labels["fill_ml"] for d in demos]
+    assert all(a > b for a, b in zip(fills, fills[1:]))
+    te = res["teacher"]
+    assert te["n"] == 4 and all(abs(v - 100.0) <= 20.0 for v in te["poured_ml"])  # the teacher's tolerance
+    assert res["training"]["demos"] == 4 and res["training"]["states"] in (2, 3)
+    # the policy pours once from each trained level, and only from those (--conditions trained)
+    rows = res["summary"]
+    assert {r["condition"] for r in rows} == {"trained"} and sum(r["n"] for r in rows) == 4
+    assert sorted(r["start_ml"] for r in rows) == sorted(round(f, 1) for f in fills)  # the trained levels
+    for r in rows:
+        assert all(v >= 0 for v in r["poured_ml"]) and 0.0 <= r["within"] <= 1.0
+    tg = next(t for t in res["targets"] if t["met"] is not None)
+    within = sum(round(r["within"] * r["n"]) for r in rows) / 4
+    assert tg["n"] == 4 and tg["measured"] == pytest.approx(within) and tg["met"] == (within >= 0.9)
+
+
+def test_pouring_demo_summary_prints_every_drink(pouring_run):
+    _, out, res = pouring_run
+    text = res["text"]
+    assert text == (out / "report.md").read_text().split("```\n")[1].rstrip("\n")
+    assert f"MIFS-U selected inputs: {', '.join(res['training']['selected'])} (+ q1-q6)" in text
+    te = res["teacher"]
+    assert f"teacher: {round(te['within'] * 4)}/4 drinks within 100 +/- 15 ml" in text
+    lines = [l for l in text.splitlines() if l.strip().startswith("trained")]
+    assert len(lines) == 4
+    for r in res["summary"]:
+        assert any(f"{r['fill_ml']:.0f}" in l and ", ".join(f"{v:.0f}" for v in r["poured_ml"]) in l for l in lines)
+
+
+def test_pouring_demo_argument_errors_are_one_line(capsys):
+    for args in (["--bottles", "0"], ["--pour-trials", "0"], ["--conditions", "sideways"]):
+        assert main(["demo", "--task", "pouring", *args]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1, err

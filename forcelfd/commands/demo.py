@@ -2,6 +2,7 @@
 
     forcelfd demo                       # ball-in-box: 40 demonstrations, train, replay, summary
     forcelfd demo --out demo/ --jobs 2 --random-trials 20
+    forcelfd demo --task pouring        # three bottles of four drinks, train, pour, summary
 
 1. teach: the scripted teacher records the paper's training set (four demonstrations from
    each of the ten initial positions) through the 1 kHz teleoperation loop on the simulated
@@ -10,6 +11,13 @@
 3. reproduce: the policy (and plain GMR on the same HMM) in the teacher's place from every
    trained position and from random starts, beside the hand-coded and random controllers;
 4. a summary table on stdout, and ``report.md`` / ``results.json`` in ``--out``.
+
+``--task pouring``: the teacher pours ``--bottles`` full bottles of four 100 ml drinks each
+(one session file per bottle), the pouring policy is trained on them (MIFS-U inputs plus the
+joint positions, HMM by BIC, GMRa), and it pours ``--pour-trials`` drinks from every trained
+fill level, from the midpoints between them (interpolation) and below the lowest
+(extrapolation); the summary gives the poured volume per drink and the share within
+100 +/- 15 ml (:func:`forcelfd.evaluate.evaluate_pouring` does the learning and pouring).
 """
 
 from __future__ import annotations
@@ -26,7 +34,8 @@ ORDER = ("teacher", "GMRa", "GMR", "hand-coded", "random")
 
 
 def add_arguments(p) -> None:
-    p.add_argument("--task", default="ball-in-box", choices=["ball-in-box"], help="task (ball-in-box)")
+    p.add_argument("--task", default="ball-in-box", choices=["ball-in-box", "pouring"],
+                   help="task (default ball-in-box)")
     p.add_argument("--out", default="demo", help="folder for sessions, policy and report (default demo/)")
     p.add_argument("--demos", type=int, default=40, help="demonstrations to record (default 40: 4 per position)")
     p.add_argument("--positions", default="1-10", help="trained initial positions (default 1-10)")
@@ -34,6 +43,12 @@ def add_arguments(p) -> None:
     p.add_argument("--max-trial-s", type=float, default=20.0, help="time limit of a trial (default 20 s)")
     p.add_argument("--states", default="2-10", help="HMM sizes for the BIC sweep (default 2-10)")
     p.add_argument("--jobs", type=int, default=2, help="parallel processes (default 2)")
+    p.add_argument("--bottles", type=int, default=3, help="pouring: full bottles the teacher pours (default 3)")
+    p.add_argument("--pour-trials", type=int, default=1,
+                   help="pouring: drinks the policy pours per fill level (default 1)")
+    p.add_argument("--conditions", default="trained,interpolated,extrapolated",
+                   help="pouring: fill levels to pour from: trained, interpolated (between trained levels), "
+                        "extrapolated (below the lowest); default all three")
 
 
 def run(args) -> int:
@@ -41,6 +56,8 @@ def run(args) -> int:
     from .replay import parse_positions
     from .train import parse_states
 
+    if args.task == "pouring":
+        return _run_pouring(args, print_json)
     positions = parse_positions(args.positions)
     if positions == ["random"]:
         raise ConfigError("--positions names the trained positions: 1-10 or a list such as 3,4")
@@ -56,10 +73,103 @@ def run(args) -> int:
     return 0
 
 
+def _run_pouring(args, print_json) -> int:
+    if args.bottles < 1:
+        raise ConfigError(f"--bottles must be >= 1, got {args.bottles}")
+    if args.pour_trials < 1:
+        raise ConfigError(f"--pour-trials must be >= 1, got {args.pour_trials}")
+    say = (lambda *a: None) if args.json else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    conditions = tuple(c.strip() for c in args.conditions.split(",") if c.strip())
+    res = run_pouring_demo(Path(args.out), args.bottles, args.pour_trials, args.jobs, args.seed, say,
+                           parse_states_arg(args.states), conditions)
+    if args.json:
+        print_json({k: v for k, v in res.items() if k not in ("trials", "text")} | {"text": res["text"]})
+    else:
+        print(res["text"])
+    return 0
+
+
+def parse_states_arg(text: str) -> tuple:
+    from .train import parse_states
+
+    return parse_states(text)
+
+
+def run_pouring_demo(out: Path, bottles: int, trials: int, jobs: int, seed: int, say,
+                     states: tuple = tuple(range(2, 11)), conditions=None) -> dict:
+    """Teach (``bottles`` x 4 drinks), learn and pour (from the fill levels of ``conditions``,
+    default all); returns the results (``text``: the
+    summary) and writes ``report.md``, ``results.json`` and the evaluation's pouring files."""
+    from ..commands.train import TrainSettings
+    from ..evaluate import POUR_CONDITIONS, EvalConfig, evaluate_pouring, record_pouring_set
+    from ..hmm import HMMConfig
+
+    EvalConfig(pouring_conditions=tuple(conditions or POUR_CONDITIONS))  # bad arguments fail before teaching
+
+    t = {"start": time.perf_counter()}
+    say(f"1/3 teach: {bottles} bottle(s) of four drinks with the scripted teacher ...")
+    files, teacher = record_pouring_set(out / "sessions", bottles, seed, jobs)
+    t["teach"] = time.perf_counter()
+    say("2/3 learn and 3/3 pour: MIFS-U, HMM by BIC, GMRa, then drinks from trained, "
+        "interpolated and extrapolated fill levels ...")
+    cfg = EvalConfig(experiments=("pouring",), pouring_trials=trials, n_jobs=jobs, seed=seed, sessions="failures",
+                     pouring_conditions=tuple(conditions or POUR_CONDITIONS),
+                     train=TrainSettings(hmm=HMMConfig(n_jobs=jobs), states=states, seed=seed))
+    ev = evaluate_pouring(files, out, cfg, say=say)
+    t["end"] = time.perf_counter()
+    tr = ev["training"]
+    teacher_ml = [float(r["poured_ml"]) for r in teacher]
+    res = {"task": "pouring",
+           "training": {"selected": tr["selected"], "states": tr["best_states"], "demos": tr["demos"],
+                        "samples": tr["samples"]},
+           "teacher": {"n": len(teacher_ml), "poured_ml": [round(v, 1) for v in teacher_ml],
+                       "within": sum(abs(v - 100.0) <= 15.0 for v in teacher_ml) / max(1, len(teacher_ml))},
+           "summary": ev["summary"], "targets": ev["targets"], "trials": ev["trials"],
+           "timings_s": {"teach": round(t["teach"] - t["start"], 1), "learn_and_pour": round(t["end"] - t["teach"], 1),
+                         "total": round(t["end"] - t["start"], 1)}}
+    res["text"] = pouring_summary_text(res, out)
+    return _write(out, res, "forcelfd demo --task pouring", "Pouring results: [results_pouring.md](results_pouring.md)")
+
+
+def _write(out: Path, res: dict, title: str, link: str) -> dict:
+    """``results.json`` and ``report.md`` (the summary text and a link) into ``out``."""
+    import json
+
+    (out / "results.json").write_text(json.dumps(res, indent=1, default=str) + "\n")
+    (out / "report.md").write_text(f"# {title}\n\n```\n" + res["text"] + "\n```\n\n" + link + "\n")
+    return res
+
+
+def pouring_summary_text(res: dict, out: Path) -> str:
+    """The pouring table: selected inputs, states, poured ml per drink by fill level."""
+    tr, tm, te = res["training"], res["timings_s"], res["teacher"]
+    lines = [f"forcelfd demo: pouring, {tr['demos']} drinks ({tr['samples']} samples at 50 Hz)",
+             f"  MIFS-U selected inputs: {', '.join(tr['selected'])} (+ q1-q6)   (paper: Tx, Fz)",
+             f"  BIC chose {tr['states']} HMM states   (paper: 5)",
+             f"  teacher: {round(te['within'] * te['n'])}/{te['n']} drinks within 100 +/- 15 ml, "
+             + ("" if not te["poured_ml"] else f"{min(te['poured_ml']):.0f}-{max(te['poured_ml']):.0f} ml"),
+             "",
+             f"  {'GMRa':<13} {'fill (ml)':>9} {'poured (ml)':>22} {'within +/-15':>13} {'back at start':>14}"
+             "  outcomes"]
+    for r in sorted(res["summary"], key=lambda r: (("trained", "interpolated", "extrapolated").index(r["condition"]),
+                                                    -r["fill_ml"])):
+        ok = f"{round(r['within'] * r['n'])}/{r['n']}"
+        back = f"{round(r['returned'] * r['n'])}/{r['n']}"
+        lines.append(f"  {r['condition']:<13} {r['fill_ml']:>9.0f} {', '.join(f'{v:.0f}' for v in r['poured_ml']):>22} "
+                     f"{ok:>13} {back:>14}  " + ", ".join(f"{k} {v}" for k, v in r["outcomes"].items()))
+    for tg in res["targets"]:
+        if tg["met"] is not None:
+            lines.append(f"  target: {tg['target']} >= 90 %: measured "
+                         + ("-" if tg["measured"] is None else f"{tg['measured'] * 100:.0f} %")
+                         + (" (met)" if tg["met"] else " (NOT met)"))
+    lines += ["", f"  took {tm['total']:.0f} s: teach {tm['teach']:.0f} s, learn and pour {tm['learn_and_pour']:.0f} s"
+              f"   report: {out / 'report.md'}"]
+    return "\n".join(lines)
+
+
 def run_demo(out: Path, n_demos: int, positions: list, random_trials: int, max_trial_s: float, jobs: int,
              seed: int, say, states: tuple = tuple(range(2, 11))) -> dict:
     """Teach, learn, reproduce; returns the results (``text``: the summary) and writes them."""
-    import json
 
     from ..commands.train import TrainSettings
     from ..dataset import load_sessions
@@ -99,10 +209,7 @@ def run_demo(out: Path, n_demos: int, positions: list, random_trials: int, max_t
            "summary": rows, "trials": teacher + trials}
     res["timings_s"]["total"] = round(t["reproduce"] - t["start"], 1)
     res["text"] = summary_text(res, out)
-    (out / "results.json").write_text(json.dumps(res, indent=1, default=str) + "\n")
-    (out / "report.md").write_text("# forcelfd demo\n\n```\n" + res["text"] + "\n```\n\n"
-                                   "Training report: [training/report.md](training/report.md)\n")
-    return res
+    return _write(out, res, "forcelfd demo", "Training report: [training/report.md](training/report.md)")
 
 
 def summary_text(res: dict, out: Path) -> str:
