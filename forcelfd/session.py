@@ -283,9 +283,15 @@ class SessionWriter:
         """Without a writer thread (``thread=False``): write queued records until
         ``time.monotonic_ns()`` reaches ``until_ns`` (the wall-clock loop calls this in each
         cycle's slack, so no other thread takes the interpreter lock at a deadline).
+        When the queue is more than half full, one batch is written even with no time left:
+        a loop that stays late for seconds then loses no record (a batch costs that cycle tens
+        of microseconds; a chunk's compression, every ``chunk_period_ns``, about a millisecond).
         Returns how many items were written."""
         n = 0
         q, clock = self._q, time.monotonic_ns
+        if len(q) > self._queue_size // 2 and self.error is None:
+            self._guarded(self._drain, 8)
+            n += 8
         while q and self.error is None and clock() < until_ns:
             self._guarded(self._drain, 8)
             n += 8

@@ -388,3 +388,26 @@ def test_writer_without_thread_writes_in_the_owners_time_budget_and_loses_nothin
     r = SessionReader(path)
     assert r.records.tobytes() == recs.tobytes() and not r.truncated
     assert r.demos[0].complete and len(r.demos[0]) == 1200
+
+
+def test_writer_without_thread_loses_nothing_when_the_loop_never_has_slack(tmp_path):
+    """A loop that is late for a long stretch calls write_pending with its deadline already
+    past: once the queue is half full one batch per call is written anyway, so the queue never
+    overflows and every record reaches the file (bench loop at load 3 dropped 7 % before)."""
+    import time
+
+    recs = random_records(3000, seed=6)
+    recs["demo"] = 0
+    path = tmp_path / "late.mcap"
+    w = SessionWriter(path, thread=False, queue_size=64, chunk_period_ns=100 * MS)
+    w.event("demo_start", t_ns=0, demo=0)
+    peak = 0
+    for r in recs:
+        assert w.put(r)
+        w.write_pending(time.monotonic_ns() - 1)  # no slack at all
+        peak = max(peak, len(w._q))
+    assert w.dropped == 0 and peak <= 64 // 2 + 2  # held near the half-way mark
+    w.event("demo_end", t_ns=int(recs["t_ns"][-1]), demo=0, success=True)
+    assert w.close() == {"records": 3000, "dropped": 0, "put": 3000, "events": 2}
+    r = SessionReader(path)
+    assert r.records.tobytes() == recs.tobytes() and len(r.demos[0]) == 3000
