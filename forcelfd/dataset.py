@@ -2,10 +2,19 @@
 learning rate (paper sections 3 and 4).
 
 - ball-in-box: candidate inputs are the external wrench (compensated, filtered) ``Fx .. Tz``;
-  outputs are the commanded joint velocities ``dq_cmd`` (the teacher's action) ``dq1 .. dq6``.
+  outputs are the commanded joint velocities ``dq1 .. dq6`` (the teacher's action). By default
+  (``velocity_target="tick-mean"``) the velocity of a tick is the mean commanded velocity over
+  that tick, ``(q_cmd(t + 1 tick) - q_cmd(t)) / tick``: the policy's velocity is held over the
+  whole tick, and the instantaneous 1 kHz ``dq_cmd`` carries tremor and IK jitter (35-65 % of
+  its variance above 5 Hz on the recorded sessions) that subsampling would alias into the
+  target. ``"instant"`` keeps the subsampled ``dq_cmd``.
 - pouring: candidate inputs are the same wrench; the current joint positions ``q(t)`` are
   always inputs too (paper footnote 5: they are left out of the MI analysis); outputs are the
-  commanded joint positions of the next tick, ``q_cmd(t + 1)``.
+  commanded joint positions of the next tick, ``q_cmd(t + 1)``. By default
+  (``next_target="increment"``) they are learned as the increment over the current position,
+  ``q_cmd(t + 1) - q(t)`` (:meth:`Dataset.targets`), and a policy adds ``q(t)`` back: an
+  absolute target is nearly the identity of ``q(t)``, and the HMM's covariance floor then
+  limits its precision to about the teacher's step per tick (``docs/learning.md``).
 
 Wrench frame (``wrench_frame``, default ``"base"``): the paper's inputs are "the sensed forces
 and torques in the robot's frame", so that Fz is the vertical force (the ball's weight) and Tx, Ty
@@ -27,7 +36,7 @@ Twenty times fewer samples make the BIC sweep twenty times cheaper (``docs/bench
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +47,8 @@ WRENCH_NAMES = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
 JOINTS = 6
 TASKS = ("ball-in-box", "pouring")
 WRENCH_SIGNALS = {"base": "wrench_base", "sensor": "wrench_ext"}
+VELOCITY_TARGETS = ("tick-mean", "instant")
+NEXT_TARGETS = ("increment", "absolute")
 
 
 @dataclass(frozen=True)
@@ -45,13 +56,17 @@ class DatasetConfig:
     """``task``: ``"ball-in-box"`` or ``"pouring"``. ``rate_hz``: learning rate (> 0, at most the
     recording rate). ``skip_failed``: leave out demonstrations labelled ``success: false``.
     ``min_samples``: shortest usable demonstration at the learning rate. ``wrench_frame``:
-    ``"base"`` (the paper's robot frame, default) or ``"sensor"``."""
+    ``"base"`` (the paper's robot frame, default) or ``"sensor"``. ``velocity_target``
+    (ball-in-box): ``"tick-mean"`` (default) or ``"instant"``. ``next_target`` (pouring):
+    ``"increment"`` (default) or ``"absolute"``."""
 
     task: str = "ball-in-box"
     rate_hz: float = 50.0
     skip_failed: bool = True
     min_samples: int = 5
     wrench_frame: str = "base"
+    velocity_target: str = "tick-mean"
+    next_target: str = "increment"
 
     def __post_init__(self):
         if self.task not in TASKS:
@@ -62,6 +77,10 @@ class DatasetConfig:
             raise ConfigError(f"min_samples must be an integer >= 2, got {self.min_samples!r}")
         if self.wrench_frame not in WRENCH_SIGNALS:
             raise ConfigError(f"wrench_frame must be {' or '.join(WRENCH_SIGNALS)}, got {self.wrench_frame!r}")
+        if self.velocity_target not in VELOCITY_TARGETS:
+            raise ConfigError(f"velocity_target must be {' or '.join(VELOCITY_TARGETS)}, got {self.velocity_target!r}")
+        if self.next_target not in NEXT_TARGETS:
+            raise ConfigError(f"next_target must be {' or '.join(NEXT_TARGETS)}, got {self.next_target!r}")
 
     @property
     def wrench_signal(self) -> str:
@@ -96,9 +115,13 @@ class Scaler:
     scale: np.ndarray
 
     @classmethod
-    def fit(cls, A: np.ndarray) -> "Scaler":
+    def fit(cls, A: np.ndarray, min_scale=None) -> "Scaler":
+        """Mean and standard deviation of the columns of ``A`` (T, D). ``min_scale`` (D,) or
+        None: no column is scaled by less than this (its units); 0 leaves a column alone."""
         mean = A.mean(axis=0)
         scale = A.std(axis=0)
+        if min_scale is not None:
+            scale = np.maximum(scale, np.broadcast_to(np.asarray(min_scale, dtype=float), scale.shape))
         # a column that never moves (a joint the teacher never used) keeps its units
         scale = np.where(scale > 1e-12 * np.maximum(1.0, np.abs(mean)), scale, 1.0)
         return cls(mean, scale)
@@ -114,7 +137,10 @@ class Scaler:
 class Dataset:
     """Demonstrations of one task. ``candidate_names`` are the MIFS-U candidates (the wrench),
     ``state_names`` the always-on inputs, ``output_names`` the outputs; ``sessions`` holds
-    ``{"path", "sha256", "demos"}`` per source file; ``skipped`` what was left out and why."""
+    ``{"path", "sha256", "demos"}`` per source file; ``skipped`` what was left out and why.
+    ``relative``: the outputs are learned as increments over the state inputs (pouring,
+    ``next_target="increment"``: output j minus state j; see :meth:`targets`). ``settings``:
+    the :class:`DatasetConfig` it was made with, as a dict (recorded in the policy)."""
 
     task: str
     rate_hz: float
@@ -125,6 +151,8 @@ class Dataset:
     sessions: list[dict] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     wrench_signal: str = "wrench_base"
+    relative: bool = False
+    settings: dict = field(default_factory=dict)
 
     @property
     def lengths(self) -> np.ndarray:
@@ -139,8 +167,19 @@ class Dataset:
         return np.vstack([d.wrench for d in self.demos])
 
     def outputs(self) -> np.ndarray:
-        """(T, n_out) stacked outputs."""
+        """(T, n_out) stacked outputs (what a policy returns: pouring's absolute next targets)."""
         return np.vstack([d.outputs for d in self.demos])
+
+    def targets(self) -> np.ndarray:
+        """(T, n_out) what the model learns: the outputs, or with :attr:`relative` the
+        increments ``output - state`` (pouring: ``q_cmd(t + 1) - q(t)``, rad per tick)."""
+        Y = self.outputs()
+        return Y - np.vstack([d.state for d in self.demos]) if self.relative else Y
+
+    @property
+    def target_names(self) -> list[str]:
+        """Names of the :meth:`targets` columns (``q1_step`` .. for increments)."""
+        return [n.replace("_next", "_step") for n in self.output_names] if self.relative else list(self.output_names)
 
     def inputs(self, selected) -> tuple[np.ndarray, list[str]]:
         """(T, Dx) inputs: the selected candidates (in the given order) then the state inputs."""
@@ -197,8 +236,9 @@ def make_dataset(demos: list[DemoData], config: DatasetConfig, sessions=(), skip
     outputs = [f"dq{j + 1}" for j in range(JOINTS)] if config.task == "ball-in-box" \
         else [f"q{j + 1}_next" for j in range(JOINTS)]
     state = [] if config.task == "ball-in-box" else [f"q{j + 1}" for j in range(JOINTS)]
+    relative = config.task == "pouring" and config.next_target == "increment"
     return Dataset(config.task, float(config.rate_hz), list(demos), list(WRENCH_NAMES), state, outputs,
-                   list(sessions), list(skipped), config.wrench_signal)
+                   list(sessions), list(skipped), config.wrench_signal, relative, asdict(config))
 
 
 def _expand(paths) -> list[Path]:
@@ -242,10 +282,11 @@ def _resample(path: Path, demo, config: DatasetConfig) -> DemoData:
 def resample(source: str, index: int, labels: dict, t_ns, signals, config: DatasetConfig, names=None) -> DemoData:
     """One demonstration at the learning rate from 1 kHz signals.
 
-    ``t_ns`` (T,) increasing record times; ``signals`` maps ``wrench_ext``, ``dq_cmd`` (ball-in-box)
-    or ``wrench_ext``, ``q``, ``q_cmd`` (pouring) to (T, 6) arrays (a session's record array
-    works as is), plus ``q`` for the base frame. Takes the latest record at or before each tick
-    of the ``rate_hz`` grid.
+    ``t_ns`` (T,) increasing record times; ``signals`` maps ``wrench_ext`` and ``q_cmd``
+    (ball-in-box with tick-mean velocities, pouring) or ``dq_cmd`` (instant velocities) to
+    (T, 6) arrays (a session's record array works as is), plus ``q`` (pouring, base frame).
+    Takes the latest record at or before each tick of the ``rate_hz`` grid; a target that
+    needs the next tick (tick-mean velocities, next targets) drops the last tick.
     """
     t = np.asarray(t_ns, dtype=np.int64)
     if t.ndim != 1 or len(t) < 2 or np.any(np.diff(t) <= 0):
@@ -253,9 +294,7 @@ def resample(source: str, index: int, labels: dict, t_ns, signals, config: Datas
     source_hz = 1e9 / np.median(np.diff(t))
     if config.rate_hz > source_hz * 1.001:
         raise ConfigError(f"rate_hz {config.rate_hz:g} is above the recording rate ({source_hz:.0f} Hz)")
-    need = ("wrench_ext", "q", "dq_cmd") if config.task == "ball-in-box" else ("wrench_ext", "q", "q_cmd")
-    if config.task == "ball-in-box" and config.wrench_frame == "sensor":
-        need = ("wrench_ext", "dq_cmd")
+    need = _needed_signals(config)
     names = list(signals.keys()) if names is None else list(names)
     missing = [n for n in need if n not in names]
     if missing:
@@ -269,14 +308,28 @@ def resample(source: str, index: int, labels: dict, t_ns, signals, config: Datas
         from .robot import load_arm, sensor_rotations, wrench_in_base
 
         wrench = wrench_in_base(wrench, sensor_rotations(load_arm(), take["q"]))
-    if config.task == "ball-in-box":
-        state = np.zeros((len(idx), 0))
-        out = take["dq_cmd"]
-    else:  # pouring: inputs at t, target q_cmd at t + 1 tick
+    if config.task == "pouring":  # inputs at t, target q_cmd at t + 1 tick
         wrench, state, out, grid = wrench[:-1], take["q"][:-1], take["q_cmd"][1:], grid[:-1]
+    elif config.velocity_target == "instant":
+        state, out = np.zeros((len(idx), 0)), take["dq_cmd"]
+    else:  # the mean commanded velocity over each tick (the actual records' times: a skipped cycle)
+        dt_s = np.diff(t[idx]).astype(float)[:, None] * 1e-9
+        if np.any(dt_s <= 0):
+            raise DataError(f"{source} demo {index}: no record for more than one {period_ns / 1e6:g} ms tick; "
+                            "the tick-mean velocity is undefined there (velocity_target='instant' subsamples)")
+        out = np.diff(take["q_cmd"], axis=0) / dt_s
+        wrench, grid, state = wrench[:-1], grid[:-1], np.zeros((len(idx) - 1, 0))
     for name, a in (("wrench_ext", wrench), ("q", state), ("outputs", out)):
         if a.ndim != 2 or a.shape[1] not in (JOINTS, 0):
             raise DataError(f"{source} demo {index}: {name} must be (T, 6), got {a.shape}")
         if not np.all(np.isfinite(a)):
             raise DataError(f"{source} demo {index}: {name} holds NaN or inf")
     return DemoData(source, int(index), dict(labels), grid, wrench, state, out, config.wrench_signal)
+
+
+def _needed_signals(config: DatasetConfig) -> tuple:
+    """The record fields ``resample`` reads for ``config``."""
+    if config.task == "pouring":
+        return "wrench_ext", "q", "q_cmd"
+    action = "dq_cmd" if config.velocity_target == "instant" else "q_cmd"
+    return ("wrench_ext", action) + (("q",) if config.wrench_frame == "base" else ())

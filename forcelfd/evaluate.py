@@ -217,16 +217,29 @@ def held_out_split(dataset) -> tuple[list, list]:
 def reproduce_offline(policy, demo) -> tuple[np.ndarray, np.ndarray]:
     """(predicted, demonstrated) joint trajectories (T, 6) rad of ``demo`` from its recorded
     wrench.  Ball-in-box: both velocity sequences integrated at the learning rate from 0;
-    pouring: the policy's next targets fed back as its joint-state input (q_1 from the demo)."""
+    pouring: the policy's next targets fed back as its joint-state input (q_1 from the demo),
+    less the arm's static servo sag (:func:`servo_sag`): the position servos hold a loaded joint
+    short of its target, and a policy that learned ``q_cmd(t + 1) - q(t)`` learned that offset
+    too; fed back undiminished it would integrate into a drift no arm shows."""
     policy.reset()
     if policy.output_signal == "dq_cmd":
         Y = np.array([policy.step(policy.inputs_from(**{demo.wrench_signal: w})) for w in demo.wrench])
         dt = 1.0 / policy.rate_hz
         return np.cumsum(Y, axis=0) * dt, np.cumsum(demo.outputs, axis=0) * dt
-    q, Y = demo.state[0], np.empty_like(demo.outputs)
+    q, Y, sag = demo.state[0], np.empty_like(demo.outputs), servo_sag(demo)
     for t, w in enumerate(demo.wrench):
-        Y[t] = q = policy.step(policy.inputs_from(**{demo.wrench_signal: w}, q=q))
+        Y[t] = policy.step(policy.inputs_from(**{demo.wrench_signal: w}, q=q))
+        q = Y[t] - sag
     return Y, demo.outputs
+
+
+def servo_sag(demo) -> np.ndarray:
+    """(6,) rad: the median over a pouring demonstration of ``q_cmd(t + 1) - q(t + 1)``, how
+    far the arm's servos stayed from their targets (the dynamic lag of a moving joint is
+    brief, so the median is the static part)."""
+    if len(demo) < 2:
+        return np.zeros(demo.outputs.shape[1])
+    return np.median(demo.outputs[:-1] - demo.state[1:], axis=0)
 
 
 def rmse_deg(policy, demos) -> np.ndarray:

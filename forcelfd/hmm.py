@@ -11,15 +11,23 @@ this module decides how it is started, regularised, checked and compared:
   EM iterations; the one with the best log-likelihood then runs to convergence (the "short
   runs" strategy of Biernacki, Celeux & Govaert 2003: EM's ranking of starts is settled after a
   few iterations, and continuing every start would double the cost of the sweep).
-- **Covariance floor**: hmmlearn's ``min_covar`` only acts at initialisation. The lever is the
-  inverse-Wishart prior of its M-step, ``Sigma_k = (Psi + S_k) / (w - D + N_k)`` with ``S_k``
-  the state's scatter and ``N_k`` its occupancy. We set ``w - D = eps * T`` (T samples in all)
-  and ``Psi = T * floor * (1 + eps) * I``, so every eigenvalue of every state covariance is at
-  least ``floor`` whatever the data (``N_k <= T``), while a state holding a fraction ``f_k`` of
-  the samples is widened by about ``floor / f_k`` only. ``floor`` is in the units of the
+- **Covariance floor** (``floor_mode``): hmmlearn's ``min_covar`` only acts at
+  initialisation. ``"clip"`` (default): after hmmlearn's M-step (no prior) every state
+  covariance's eigenvalues are raised to ``floor`` (:class:`FlooredGaussianHMM`). That is the
+  exact M-step under the constraint ``Sigma_k >= floor I``: the Gaussian log-likelihood
+  ``-N_k/2 (log|Sigma| + tr(Sigma^-1 S_k / N_k))`` separates over the eigenvalues of ``S_k`` and
+  each is maximised at ``max(s_i, floor)``, so EM still never decreases the likelihood, and
+  every state, however few samples it holds, is floored by the same ``floor``.
+  ``"prior"``: the inverse-Wishart prior of hmmlearn's M-step, ``Sigma_k = (Psi + S_k) /
+  (w - D + N_k)`` with ``S_k`` the state's scatter and ``N_k`` its occupancy; we set
+  ``w - D = eps * T`` (T samples in all) and ``Psi = T * floor * (1 + eps) * I``, so every
+  eigenvalue is at least ``floor`` whatever the data (``N_k <= T``), but a state holding a
+  fraction ``f_k`` of the samples is widened by about ``floor / f_k``: ten times the floor for
+  a tenth of the data, which blurs the small states of a large model and adds an occupancy
+  term to the likelihood that BIC then compares. ``floor`` is in the units of the
   (standardised) data: 1e-3 means no state is narrower than ~3 % of a variable's spread.
-  Without it a state that captures a stretch of identical samples (an arm at rest commands
-  exactly zero velocity) collapses and its likelihood diverges.
+  Without a floor a state that captures a stretch of identical samples (an arm at rest
+  commands exactly zero velocity) collapses and its likelihood diverges.
 - **Convergence check**: hmmlearn's ``monitor_.converged`` is also true when ``n_iter`` is
   reached, so we test the last log-likelihood gain against ``tol`` ourselves
   (``converged``) and report models that merely hit ``n_iter``. ``tol`` is per sample.
@@ -44,6 +52,8 @@ import numpy as np
 from .errors import ConfigError, DataError, ModelError
 from .mi import check_samples
 
+FLOOR_MODES = ("clip", "prior")
+
 
 @dataclass(frozen=True)
 class HMMConfig:
@@ -51,8 +61,10 @@ class HMMConfig:
     iterations and only the best continues (one start runs to convergence directly).
     ``n_iter``: EM iteration cap (in all). ``tol``: convergence threshold on the log-likelihood gain per
     iteration, in nats per sample. ``covar_floor``: smallest eigenvalue of any state covariance
-    (data units; the data are standardised). ``floor_weight``: eps, the prior's weight as a
-    fraction of all samples. ``n_jobs``: parallel fits (joblib; 1 = in this process)."""
+    (data units; the data are standardised). ``floor_mode``: ``"clip"`` (eigenvalues raised
+    to the floor after each M-step) or ``"prior"`` (the inverse-Wishart prior). ``floor_weight``:
+    eps, the prior's weight as a fraction of all samples (``"prior"`` only). ``n_jobs``: parallel
+    fits (joblib; 1 = in this process)."""
 
     n_restarts: int = 2
     probe_iter: int = 10
@@ -61,6 +73,7 @@ class HMMConfig:
     covar_floor: float = 1e-3
     floor_weight: float = 0.01
     n_jobs: int = 1
+    floor_mode: str = "clip"
 
     def __post_init__(self):
         for name in ("n_restarts", "probe_iter", "n_iter", "n_jobs"):
@@ -73,6 +86,8 @@ class HMMConfig:
             raise ConfigError(f"covar_floor must be >= 0, got {self.covar_floor!r}")
         if not (self.floor_weight > 0):
             raise ConfigError(f"floor_weight must be > 0, got {self.floor_weight!r}")
+        if self.floor_mode not in FLOOR_MODES:
+            raise ConfigError(f"floor_mode must be {' or '.join(FLOOR_MODES)}, got {self.floor_mode!r}")
 
 
 @dataclass
@@ -217,12 +232,59 @@ def _sweep(X, lengths, states, config: HMMConfig, seed: int, progress) -> list[H
     return fits
 
 
-def _new_model(n_states, T, D, config: HMMConfig, seed: int):
-    from hmmlearn.hmm import GaussianHMM
+def clip_eigenvalues(covars: np.ndarray, floor: float) -> np.ndarray:
+    """(N, D, D) symmetric matrices with every eigenvalue raised to at least ``floor``."""
+    w, V = np.linalg.eigh(covars)
+    return np.einsum("nij,nj,nkj->nik", V, np.maximum(w, floor), V)
 
-    prior, weight = make_prior(n_states, D, T, config)
-    return GaussianHMM(n_states, covariance_type="full", covars_prior=prior, covars_weight=weight,
-                       tol=config.tol * T, init_params="c", params="stmc", random_state=seed, implementation="log")
+
+def _floored_class():
+    """:class:`FlooredGaussianHMM`, created on first use (hmmlearn is imported only then)."""
+    global _FLOORED
+    if _FLOORED is None:
+        from hmmlearn.hmm import GaussianHMM
+
+        class FlooredGaussianHMM(GaussianHMM):
+            """hmmlearn's GaussianHMM whose M-step raises every state covariance's
+            eigenvalues to ``covar_floor`` (the constrained maximiser; module docstring)."""
+
+            covar_floor = 0.0
+
+            def _do_mstep(self, stats):
+                means, covars = self.means_.copy(), self._covars_.copy()
+                super()._do_mstep(stats)
+                # without a prior a state no sample visits would get 0/0: it keeps its Gaussian
+                empty = stats["post"] < 1e-12
+                self.means_[empty], self._covars_[empty] = means[empty], covars[empty]
+                if "c" in self.params and self.covar_floor > 0:
+                    self._covars_ = clip_eigenvalues(self._covars_, self.covar_floor)
+
+        FlooredGaussianHMM.__module__, FlooredGaussianHMM.__qualname__ = __name__, "FlooredGaussianHMM"
+        _FLOORED = FlooredGaussianHMM
+    return _FLOORED
+
+
+_FLOORED = None
+
+
+def __getattr__(name):  # pickling (joblib workers) finds the class by name
+    if name == "FlooredGaussianHMM":
+        return _floored_class()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _new_model(n_states, T, D, config: HMMConfig, seed: int):
+    common = dict(covariance_type="full", tol=config.tol * T, init_params="c", params="stmc", random_state=seed,
+                  implementation="log")
+    if config.floor_mode == "prior":
+        from hmmlearn.hmm import GaussianHMM
+
+        prior, weight = make_prior(n_states, D, T, config)
+        return GaussianHMM(n_states, covars_prior=prior, covars_weight=weight, **common)
+    # no prior at all (hmmlearn's default adds 0.01 I to every scatter)
+    model = _floored_class()(n_states, covars_prior=0.0, covars_weight=0.0, **common)
+    model.covar_floor = config.covar_floor
+    return model
 
 
 def _start(X, lengths, run: _Run, config: HMMConfig, n_iter: int) -> _Run:

@@ -2,13 +2,16 @@
 
 The file holds the format name and version, the task, the regression (``gmra`` or ``gmr``),
 the tick rate, input and output names with where each input comes from (a signal of the loop
-and an index into it), the scalers, the HMM (``startprob``, ``transmat``, ``means``, ``covars``
+and an index into it), the output's ``offset`` (format 2: for each output the input added to
+the model's prediction, e.g. pouring learns ``q_cmd(t + 1) - q(t)`` and returns ``q(t)`` plus
+it; null when the model predicts the output itself), the scalers, the HMM (``startprob``, ``transmat``, ``means``, ``covars``
 in standardised units, inputs first, and the state ``priors`` GMR uses), the feature
 selection, the training settings and figures, library versions, the sha256 of every session it
 was trained on, and a sha256 ``checksum`` of all of that. Loading parses JSON only, checks
 every field's type and shape, the checksum, that the covariances are positive definite and the
 probabilities sum to 1, and raises :class:`~forcelfd.errors.PolicyError` with one line saying
-what is wrong. Loading imports numpy and :mod:`forcelfd.gmr` only (never hmmlearn).
+what is wrong. Format 1 files (no ``offset``: every model predicted its outputs directly) load
+as they always did. Loading imports numpy and :mod:`forcelfd.gmr` only (never hmmlearn).
 
 At load the standardisation is folded into the model (means ``m * s + mu``, covariances
 ``S C S``): conditioning commutes with affine maps, so the regression is the same and a step
@@ -30,7 +33,7 @@ from .errors import DataError, PolicyError
 from .gmr import GMR, GMRa
 
 FORMAT = "forcelfd.policy"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: outputs.offset (learned increments over inputs)
 REGRESSIONS = ("gmra", "gmr")
 SIGNALS = ("wrench_ext", "wrench_base", "q")
 
@@ -42,6 +45,9 @@ class Policy:
     ``covars`` (N, D, D), ``priors`` (N,) with D = Dx + Dy, model in standardised units.
     ``input_sources``: one ``[signal, index]`` per input, signal in ``wrench_ext`` (sensor frame),
     ``wrench_base`` (the same wrench in base axes, the paper's robot frame) or ``q``.
+    ``output_offset``: None (the model predicts the outputs) or one input index per output,
+    whose value is added to the model's prediction (the model learned ``y - x[offset]``;
+    ``output_mean``/``output_scale`` and the HMM's output columns are then that increment's).
 
     Use: ``p = Policy.load(path); p.reset(); y = p.step(x)`` once per tick at ``rate_hz``,
     ``x`` (Dx,) in physical units in the order of ``input_names`` (see :meth:`inputs_from`).
@@ -67,6 +73,7 @@ class Policy:
     training: dict = field(default_factory=dict)
     sessions: list = field(default_factory=list)
     versions: dict = field(default_factory=dict)
+    output_offset: list | None = None
 
     def __post_init__(self):
         self._regressor = None
@@ -79,7 +86,10 @@ class Policy:
 
     def step(self, x) -> np.ndarray:
         """Output (Dy,) in physical units for the input ``x`` (Dx,) in physical units."""
-        return self._regressor.step(x)
+        y = self._regressor.step(x)
+        if self._offset is not None:
+            y += np.asarray(x, dtype=float)[self._offset]
+        return y
 
     @property
     def confidence(self) -> float:
@@ -131,7 +141,7 @@ class Policy:
             "task": self.task, "regression": self.regression, "rate_hz": self.rate_hz,
             "inputs": {"names": self.input_names, "sources": self.input_sources,
                        "mean": self.input_mean.tolist(), "scale": self.input_scale.tolist()},
-            "outputs": {"names": self.output_names, "signal": self.output_signal,
+            "outputs": {"names": self.output_names, "signal": self.output_signal, "offset": self.output_offset,
                         "mean": self.output_mean.tolist(), "scale": self.output_scale.tolist()},
             "hmm": {"startprob": self.startprob.tolist(), "transmat": self.transmat.tolist(),
                     "means": self.means.tolist(), "covars": self.covars.tolist(), "priors": self.priors.tolist()},
@@ -208,12 +218,19 @@ class Policy:
             _array(hmm, "means", (n, d), "hmm"), _array(hmm, "covars", (n, d, d), "hmm"),
             _array(hmm, "priors", (n,), "hmm"),
             doc.get("features", {}), doc.get("training", {}), doc.get("sessions", []), doc.get("versions", {}),
+            _offset(out, version, dx, dy),
         )
 
     # -- internals ---------------------------------------------------------------------
     def _build(self) -> None:
         if np.any(self.input_scale <= 0) or np.any(self.output_scale <= 0):
             raise PolicyError("scaler scales must be positive")
+        self._offset = None
+        if self.output_offset is not None:
+            off = [int(i) for i in self.output_offset]
+            if len(off) != len(self.output_names) or not all(0 <= i < len(self.input_names) for i in off):
+                raise PolicyError(f"output_offset must give one input index per output, below {len(self.input_names)}")
+            self.output_offset, self._offset = off, np.array(off)
         s = np.concatenate([self.input_scale, self.output_scale])
         m = np.concatenate([self.input_mean, self.output_mean])
         means = self.means * s + m
@@ -282,6 +299,22 @@ def _sources(d: dict, dx: int) -> list[list]:
     if not ok:
         raise PolicyError(f"field 'inputs.sources' must list one [signal, index] per input, signal in {SIGNALS}")
     return src
+
+
+def _offset(d: dict, version: int, dx: int, dy: int) -> list | None:
+    """``outputs.offset``: absent in format 1 (no offset), required (list or null) from 2."""
+    if version < 2:
+        return None
+    if "offset" not in d:
+        raise PolicyError("field 'outputs.offset' is missing")
+    off = d["offset"]
+    if off is None:
+        return None
+    ok = isinstance(off, list) and len(off) == dy and all(isinstance(i, int) and not isinstance(i, bool)
+                                                          and 0 <= i < dx for i in off)
+    if not ok:
+        raise PolicyError(f"field 'outputs.offset' must be null or list one input index (0..{dx - 1}) per output")
+    return off
 
 
 def _array(d: dict, key: str, shape: tuple, where: str) -> np.ndarray:

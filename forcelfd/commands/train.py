@@ -35,17 +35,23 @@ def _default_hmm():
 class TrainSettings:
     """What ``train`` does: ``mifs`` (:class:`forcelfd.mifs.MIFSConfig`, default phi = 0.3),
     ``hmm`` (:class:`forcelfd.hmm.HMMConfig`), ``states`` for the BIC sweep, ``regression``
-    (``gmra`` or ``gmr``) in the policy, and the ``seed``."""
+    (``gmra`` or ``gmr``) in the policy, and the ``seed``. ``joint_scale_rad``: the smallest
+    scale by which a joint-position input is standardised (rad; 0: its own spread alone), so
+    that a joint the teacher never moved, whose demonstrations differ by servo sag and drift of
+    a milliradian, is not stretched to unit variance (``docs/learning.md``)."""
 
     mifs: object = field(default_factory=_default_mifs)
     hmm: object = field(default_factory=_default_hmm)
     states: tuple = tuple(range(2, 11))
     regression: str = "gmra"
     seed: int = 0
+    joint_scale_rad: float = 0.1
 
     def __post_init__(self):
         if self.regression not in ("gmra", "gmr"):
             raise ConfigError(f"regression must be gmra or gmr, got {self.regression!r}")
+        if not (isinstance(self.joint_scale_rad, (int, float)) and 0 <= self.joint_scale_rad < np.inf):
+            raise ConfigError(f"joint_scale_rad must be a finite number >= 0, got {self.joint_scale_rad!r}")
         if not self.states or min(self.states) < 1:
             raise ConfigError(f"states must be positive counts, got {self.states!r}")
 
@@ -74,14 +80,16 @@ def train(dataset, settings: TrainSettings = TrainSettings(), progress=None) -> 
 
     say = progress or (lambda *a: None)
     t0 = time.perf_counter()
-    Y = dataset.outputs()
+    Y = dataset.targets()  # what the model learns (pouring: increments over q(t))
     mifs = select_inputs(dataset.candidates(), Y, settings.mifs,
-                         dataset.candidate_names, dataset.output_names)
+                         dataset.candidate_names, dataset.target_names)
     t1 = time.perf_counter()
     say("mifs", 1, 1)
     X, _ = dataset.inputs(mifs.selected)
     joint = np.hstack([X, Y])
-    scaler = Scaler.fit(joint)
+    n_wrench, n_state = len(mifs.selected), len(dataset.state_names)
+    min_scale = np.r_[np.zeros(n_wrench), np.full(n_state, settings.joint_scale_rad), np.zeros(Y.shape[1])]
+    scaler = Scaler.fit(joint, min_scale)
     Z = scaler.transform(joint)
     bic = select_by_bic(Z, dataset.lengths, settings.states, settings.hmm, settings.seed,
                         progress=lambda done, total, n: say("hmm", done, total))
@@ -108,17 +116,19 @@ def make_policy(dataset, settings: TrainSettings, mifs, scaler, bic, Z):
     sources = [[dataset.wrench_signal, int(i)] for i in mifs.selected] + [["q", j] for j in range(len(dataset.state_names))]
     in_names = [dataset.candidate_names[i] for i in mifs.selected] + list(dataset.state_names)
     params = best.params()
+    # a relative target is learned over the state inputs, which follow the selected ones
+    offset = [len(mifs.selected) + j for j in range(len(dataset.output_names))] if dataset.relative else None
     return Policy(
         dataset.task, settings.regression, dataset.rate_hz, in_names, sources, list(dataset.output_names),
         "dq_cmd" if dataset.task == "ball-in-box" else "q_cmd(t+1)",
         scaler.mean[:dx], scaler.scale[:dx], scaler.mean[dx:], scaler.scale[dx:],
         params["startprob"], params["transmat"], params["means"], params["covars"], occupancy / occupancy.sum(),
         features=mifs.to_dict(),
-        training={"settings": _settings_dict(settings), "bic": bic.to_dict(), "n_demos": len(dataset.demos),
-                  "n_samples": dataset.n_samples, "skipped": dataset.skipped},
+        training={"settings": _settings_dict(settings), "dataset": dataset.settings, "bic": bic.to_dict(),
+                  "n_demos": len(dataset.demos), "n_samples": dataset.n_samples, "skipped": dataset.skipped},
         sessions=[{"file": s["path"].rsplit("/", 1)[-1], "sha256": s["sha256"], "demos": s["demos"]}
                   for s in dataset.sessions],
-        versions=library_versions(),
+        versions=library_versions(), output_offset=offset,
     )
 
 
@@ -142,7 +152,7 @@ def reproduction_rmse(policy, dataset, selected) -> dict:
 
 def _settings_dict(s: TrainSettings) -> dict:
     return {"mifs": asdict(s.mifs), "hmm": asdict(s.hmm), "states": list(s.states),
-            "regression": s.regression, "seed": s.seed}
+            "regression": s.regression, "seed": s.seed, "joint_scale_rad": s.joint_scale_rad}
 
 
 # --------------------------------------------------------------------------- CLI
