@@ -313,7 +313,7 @@ def _offset(d: dict, version: int, dx: int, dy: int) -> list | None:
     ok = isinstance(off, list) and len(off) == dy and all(isinstance(i, int) and not isinstance(i, bool)
                                                           and 0 <= i < dx for i in off)
     if not ok:
-        raise PolicyError(f"field 'outputs.offset' must be null or list one input index (0..{dx - 1}) per output")
+        raise PolicyError(f"field 'outputs.offset' must be null or a list of one input index (0..{dx - 1}) per output")
     return off
 
 

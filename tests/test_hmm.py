@@ -6,7 +6,7 @@ from hmmlearn.hmm import GaussianHMM
 from scipy.optimize import linear_sum_assignment
 
 from forcelfd.errors import ConfigError, DataError, ModelError
-from forcelfd.hmm import HMMConfig, fit_hmm, make_prior, n_free_parameters, select_by_bic
+from forcelfd.hmm import HMMConfig, clip_eigenvalues, fit_hmm, make_prior, n_free_parameters, select_by_bic
 
 TRUE_MEANS = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 1.0], [3.0, 3.0, -1.0], [0.0, 3.0, 2.0]])
 
@@ -38,6 +38,7 @@ def test_bic_selects_the_true_state_count_and_recovers_the_means(sweep):
     truth, X, lengths, res = sweep
     assert res.states == [2, 3, 4, 5, 6]
     assert res.best.n_states == 4
+    assert type(res.best.model).__name__ == "FlooredGaussianHMM"  # the default floor, clip
     assert np.argmin(res.bic) == 2
     est = res.best.model.means_
     cost = np.linalg.norm(est[:, None, :] - TRUE_MEANS[None, :, :], axis=2)
@@ -60,8 +61,8 @@ def test_bic_is_hmmlearns_with_the_full_covariance_parameter_count(sweep):
         assert fit.log_likelihood == pytest.approx(fit.model.score(X, lengths), rel=1e-12)
 
 
-def test_em_never_decreases_its_objective():
-    """With the covariance prior, EM maximises log p(X) + log prior(Sigma); hmmlearn's M-step
+def test_prior_em_never_decreases_its_objective():
+    """With the covariance prior (floor_mode="prior"), EM maximises log p(X) + log prior(Sigma); hmmlearn's M-step
     Sigma = (Psi + S) / (w - D + N_k) is the maximiser of -(w - D)/2 log|Sigma| - tr(Psi Sigma^-1)/2.
     One EM step at a time from the same start, that objective must never go down."""
     X, lengths = _sample(_known_hmm(), n_seq=4, length=250, seed=1)
@@ -85,24 +86,104 @@ def test_em_never_decreases_its_objective():
     assert objective[-1] > objective[0] + 10.0
 
 
-def test_covariance_floor_prevents_a_degenerate_state():
+def _resting_arm_data():
     rng = np.random.default_rng(0)
     X = rng.standard_normal((2000, 4))
     X[500:900] = X[500]  # an arm at rest: 400 identical samples
+    return X, [1000, 1000]
+
+
+def test_clip_floor_holds_every_state_at_the_floor_and_no_wider():
+    """The default floor ("clip"): after each M-step every eigenvalue of every state covariance
+    is raised to the floor, the same floor for a state of any size."""
+    X, lengths = _resting_arm_data()
     floor = 1e-3
-    fit = fit_hmm(X, [1000, 1000], 4, HMMConfig(covar_floor=floor), seed=0)
+    fit = fit_hmm(X, lengths, 4, HMMConfig(covar_floor=floor), seed=0)
+    assert type(fit.model).__name__ == "FlooredGaussianHMM"
     eig = np.array([np.linalg.eigvalsh(c) for c in fit.model.covars_])
     assert eig.min() >= floor * (1 - 1e-9)
     assert np.isfinite(fit.log_likelihood)
-    # the state that took the identical stretch sits at Psi / (eps T + N_k)
-    occupancy = fit.model.predict_proba(X, [1000, 1000]).sum(axis=0)
+    # the state that took the identical stretch (400 samples) sits exactly at the floor in
+    # every direction (the prior would have widened it to Psi / (eps T + N_k) = 4.8 floor)
+    occupancy = fit.model.predict_proba(X, lengths).sum(axis=0)
     k = int(np.argmin(eig.min(axis=1)))
-    expected = 2000 * floor * 1.01 / (0.01 * 2000 + occupancy[k])
-    assert eig[k].min() == pytest.approx(expected, rel=1e-3)
+    assert occupancy[k] == pytest.approx(400, abs=0.5)
+    assert np.allclose(eig[k], floor, rtol=1e-6)
+    # the other states are the plain maximum-likelihood covariances: unit-variance noise
+    others = np.delete(eig, k, axis=0)
+    assert 0.4 < others.min() and others.max() < 1.4
     # without the floor the same data collapse a state (hmmlearn would score it by silently
     # adding min_covar); every run is rejected and the error says what to do
     with pytest.raises(ModelError, match="collapsed.*raise covar_floor"):
-        fit_hmm(X, [1000, 1000], 4, HMMConfig(covar_floor=0.0), seed=0)
+        fit_hmm(X, lengths, 4, HMMConfig(covar_floor=0.0), seed=0)
+
+
+def test_clip_is_the_constrained_maximiser():
+    """For a scatter S, max over Sigma >= floor I of -log|Sigma| - tr(Sigma^-1 S) is at S's
+    eigenvalues clipped to the floor: no feasible perturbation does better."""
+    rng = np.random.default_rng(1)
+    floor = 0.05
+    a = rng.standard_normal((5, 3))
+    S = a.T @ a / 5 * np.array([1.0, 0.1, 0.01])  # two directions below the floor
+    S = (S + S.T) / 2
+    (C,) = clip_eigenvalues(S[None], floor)
+
+    def q(sigma):
+        return -np.linalg.slogdet(sigma)[1] - np.trace(np.linalg.solve(sigma, S))
+
+    assert np.linalg.eigvalsh(S).min() < floor and np.linalg.eigvalsh(C).min() == pytest.approx(floor)
+    best = q(C)
+    tried = 0
+    for _ in range(400):
+        b = rng.standard_normal((3, 3)) * 0.02
+        cand = C + (b + b.T) / 2
+        if np.linalg.eigvalsh(cand).min() < floor:
+            continue
+        tried += 1
+        assert q(cand) <= best + 1e-12
+    assert tried > 50
+    assert q(S + floor * np.eye(3)) < best  # adding the floor (hmmlearn's prior-like fix) is worse
+
+
+def test_clip_em_never_decreases_the_log_likelihood():
+    """With the clip floor EM maximises the plain log-likelihood (no prior term): one EM step
+    at a time, on data where the floor binds, it must never go down."""
+    from forcelfd.hmm import _floored_class
+
+    X, lengths = _resting_arm_data()
+    T, D = X.shape
+    m = _floored_class()(4, "full", covars_prior=0.0, covars_weight=0.0, n_iter=1, init_params="",
+                         random_state=0, implementation="log")
+    m.covar_floor = 1e-3
+    rng = np.random.default_rng(0)
+    m.n_features = D
+    m.startprob_, m.transmat_ = np.full(4, 0.25), np.full((4, 4), 0.25)
+    m.means_, m.covars_ = X[rng.choice(T, 4, replace=False)], np.array([np.cov(X.T)] * 4)
+    ll, floor_bound = [], False
+    for _ in range(40):
+        m.fit(X, lengths)
+        ll.append(m.monitor_.history[0])
+        floor_bound |= bool(np.isclose(np.linalg.eigvalsh(m.covars_).min(), 1e-3))
+    assert floor_bound  # the check covers steps where the clip acted
+    assert np.diff(ll).min() > -1e-8 * abs(ll[-1])
+    assert ll[-1] > ll[0] + 100.0
+
+
+def test_prior_floor_widens_a_small_state_by_its_occupancy():
+    """The alternative floor ("prior", inverse-Wishart): the same bound, but a state holding
+    N_k samples sits at Psi / (eps T + N_k)."""
+    X, lengths = _resting_arm_data()
+    floor = 1e-3
+    fit = fit_hmm(X, lengths, 4, HMMConfig(covar_floor=floor, floor_mode="prior"), seed=0)
+    assert type(fit.model).__name__ == "GaussianHMM"
+    eig = np.array([np.linalg.eigvalsh(c) for c in fit.model.covars_])
+    assert eig.min() >= floor * (1 - 1e-9)
+    occupancy = fit.model.predict_proba(X, lengths).sum(axis=0)
+    k = int(np.argmin(eig.min(axis=1)))
+    expected = 2000 * floor * 1.01 / (0.01 * 2000 + occupancy[k])
+    assert eig[k].min() == pytest.approx(expected, rel=1e-3)
+    with pytest.raises(ConfigError, match="floor_mode must be clip or prior"):
+        HMMConfig(floor_mode="wishart")
 
 
 def test_hitting_n_iter_is_not_reported_as_convergence():

@@ -123,6 +123,77 @@ def test_bad_files_give_one_clear_policy_error(tmp_path, rng, damage, message):
     assert "\n" not in str(info.value) and str(path) in str(info.value)
 
 
+def _pouring_policy(rng) -> Policy:
+    """Two wrench inputs and the six joint positions in; the six next targets out, learned as
+    increments over the joint positions (inputs 2..7)."""
+    from dataclasses import replace
+
+    n, dx, dy = 3, 8, 6
+    d = dx + dy
+    a = rng.standard_normal((n, d, d))
+    base = _policy(rng)
+    return replace(
+        base, task="pouring", input_names=["Tx", "Fz"] + [f"q{j}" for j in range(1, 7)],
+        input_sources=[["wrench_base", 3], ["wrench_base", 2]] + [["q", j] for j in range(6)],
+        output_names=[f"q{j}_next" for j in range(1, 7)], output_signal="q_cmd(t+1)",
+        input_mean=np.r_[0.1, -3.0, rng.uniform(-2, 2, 6)], input_scale=np.r_[0.05, 0.5, rng.uniform(0.1, 1, 6)],
+        output_mean=rng.normal(0, 1e-3, dy), output_scale=rng.uniform(1e-3, 1e-2, dy),
+        startprob=rng.dirichlet(np.ones(n)), transmat=rng.dirichlet(np.ones(n), size=n),
+        means=rng.standard_normal((n, d)), covars=np.array([x @ x.T / d + 0.2 * np.eye(d) for x in a]),
+        priors=rng.dirichlet(np.ones(n)), output_offset=list(range(2, 8)))
+
+
+def test_offset_round_trip_and_the_output_is_the_increment_plus_the_input(tmp_path, rng):
+    p = _pouring_policy(rng)
+    path = p.save(tmp_path / "p.json")
+    doc = json.loads(path.read_text())
+    assert doc["format_version"] == FORMAT_VERSION == 2 and doc["outputs"]["offset"] == [2, 3, 4, 5, 6, 7]
+    q = Policy.load(path)
+    assert q.output_offset == [2, 3, 4, 5, 6, 7]
+    from dataclasses import replace
+
+    increments = replace(p, output_offset=None)  # the same model, predicting the increment alone
+    X = p.input_mean + p.input_scale * rng.standard_normal((40, 8))
+    q.reset(), increments.reset()
+    for x in X:
+        y, dy = q.step(x).copy(), increments.step(x).copy()
+        assert np.allclose(y, dy + x[2:8], rtol=0, atol=1e-12)
+        assert np.abs(y - x[2:8]).max() < 0.2  # a small step from where the arm is
+    # a policy with no offset saves null and loads as None
+    plain = Policy.load(_policy(rng).save(tmp_path / "plain.json"))
+    assert plain.output_offset is None and json.loads((tmp_path / "plain.json").read_text())["outputs"]["offset"] is None
+
+
+def test_format_1_files_still_load(tmp_path, rng):
+    """Format 1 had no outputs.offset: every model predicted its outputs directly."""
+    p = _policy(rng)
+    path = p.save(tmp_path / "p.json")
+    _rewrite(path, lambda d: (d.update(format_version=1), d["outputs"].pop("offset")))
+    old = Policy.load(path)
+    assert old.output_offset is None
+    X = _inputs(p, rng)
+    p.reset(), old.reset()
+    assert np.array_equal(np.array([p.step(x) for x in X]), np.array([old.step(x) for x in X]))
+    # a format-1 file that somehow carries an offset: ignored, as format 1 never read one
+    _rewrite(path, lambda d: d["outputs"].update(offset=[0, 1, 2, 0, 1, 2]))
+    assert Policy.load(path).output_offset is None
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d: d["outputs"].pop("offset"), "outputs.offset' is missing"),
+    (lambda d: d["outputs"].update(offset=[2, 3, 4, 5, 6]), "outputs.offset' must be null or"),
+    (lambda d: d["outputs"].update(offset=[2, 3, 4, 5, 6, 8]), r"outputs.offset' must be null or .*0\.\.7"),
+    (lambda d: d["outputs"].update(offset=[2, 3, 4, 5, 6, True]), "outputs.offset' must be null or"),
+    (lambda d: d["outputs"].update(offset="q"), "outputs.offset' must be null or"),
+])
+def test_bad_offset_is_one_policy_error(tmp_path, rng, edit, message):
+    path = _pouring_policy(rng).save(tmp_path / "p.json")
+    _rewrite(path, edit)
+    with pytest.raises(PolicyError, match=message) as info:
+        Policy.load(path)
+    assert "\n" not in str(info.value) and str(path) in str(info.value)
+
+
 def test_missing_file(tmp_path):
     with pytest.raises(PolicyError, match="cannot read policy file"):
         Policy.load(tmp_path / "nope.json")
