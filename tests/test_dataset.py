@@ -57,21 +57,33 @@ def session(tmp_path):
 def test_ball_in_box_at_50_hz_takes_the_latest_record_of_each_tick(session):
     ds = load_sessions([session], DatasetConfig(task="ball-in-box", rate_hz=50.0, wrench_frame="sensor"))
     assert [d.index for d in ds.demos] == [0, 4]
-    assert list(ds.lengths) == [50, 25]  # 1000 ms and 500 ms of records at 20 ms ticks
+    # 1000 ms and 500 ms of records at 20 ms ticks; the tick-mean velocity (default) needs the
+    # next tick, so the last tick of each demonstration is dropped
+    assert list(ds.lengths) == [49, 24]
     d0 = ds.demos[0]
-    ticks = np.arange(50) * 20
+    ticks = np.arange(49) * 20
     expected = np.where(ticks == 500, 499, ticks)  # no record at 500 ms: the one before it
     assert np.array_equal(d0.wrench[:, 0], expected)
     assert np.allclose(d0.wrench[:, 5] - d0.wrench[:, 0], 0.5)
-    assert np.array_equal(d0.outputs[:, 3], -expected)
+    # q_cmd = 3 r at record r (1 ms apart): the mean velocity over every tick is 3000 rad/s,
+    # also across the skipped record (divided by the taken records' own times, 19 and 21 ms)
+    assert np.allclose(d0.outputs, 3000.0, rtol=1e-12)
     assert np.array_equal(d0.t_ns, ticks * MS)
-    assert d0.state.shape == (50, 0) and d0.labels["initial_position"] == 3
+    assert d0.state.shape == (49, 0) and d0.labels["initial_position"] == 3
     assert ds.candidate_names == ["Fx", "Fy", "Fz", "Tx", "Ty", "Tz"]
     assert ds.output_names == [f"dq{j}" for j in range(1, 7)]
     assert ds.skipped == ["a.mcap demo 1: labelled success: false", "a.mcap demo 2: task pouring",
                           "a.mcap demo 3: incomplete (no demo_end)"]
     assert ds.sessions == [{"path": str(session), "sha256": hashlib.sha256(session.read_bytes()).hexdigest(),
                             "demos": 2}]
+    # the instantaneous command, subsampled, keeps every tick
+    inst = load_sessions([session], DatasetConfig(task="ball-in-box", rate_hz=50.0, wrench_frame="sensor",
+                                                  velocity_target="instant"))
+    assert list(inst.lengths) == [50, 25]
+    ticks = np.arange(50) * 20
+    expected = np.where(ticks == 500, 499, ticks)
+    assert np.array_equal(inst.demos[0].wrench[:, 0], expected)
+    assert np.array_equal(inst.demos[0].outputs[:, 3], -expected)
 
 
 def test_failed_demos_can_be_kept(session):
@@ -121,7 +133,7 @@ def test_base_frame_rotates_the_recorded_wrench_with_the_recorded_pose(tmp_path,
     data = arm.new_data()
     d = ds.demos[0]
     idx = (d.t_ns // MS).astype(int)
-    for k in (0, 7, 19):
+    for k in (0, 7, 18):  # 19 ticks: the last of the 20 is dropped (tick-mean velocity)
         i = idx[k]
         pin.forwardKinematics(arm.model, data, q[i])
         R = pin.updateFramePlacement(arm.model, data, arm.sensor_frame_id).rotation

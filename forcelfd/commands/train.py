@@ -186,6 +186,12 @@ def add_arguments(p) -> None:
     p.add_argument("--restarts", type=int, default=2, help="EM restarts per state count (default 2)")
     p.add_argument("--jobs", type=int, default=2, help="parallel EM runs (default 2)")
     p.add_argument("--covar-floor", type=float, default=1e-3, help="smallest state variance, standardised units")
+    p.add_argument("--floor-mode", default="clip", choices=["clip", "prior"],
+                   help="how the floor acts: eigenvalues clipped after each M-step (default) or an inverse-Wishart prior")
+    p.add_argument("--joint-scale", type=float, default=0.1,
+                   help="pouring: smallest scale of a joint-position input, rad (default 0.1; 0: its own spread)")
+    p.add_argument("--target", default="increment", choices=["increment", "absolute"],
+                   help="pouring: learn q_cmd(t+1) - q(t) (default) or q_cmd(t+1) itself")
     p.add_argument("--report", default=None, help="report folder (default: next to --out, <name>_report)")
     p.add_argument("--no-report", action="store_true", help="write no report")
     p.add_argument("--include-failed", action="store_true", help="also train on demos labelled success: false")
@@ -203,10 +209,12 @@ def run(args) -> int:
     # everything is validated before any session is read
     settings = TrainSettings(
         mifs=MIFSConfig(k=args.k, phi=0.3 if args.k is None and args.phi is None else args.phi),
-        hmm=HMMConfig(n_restarts=args.restarts, covar_floor=args.covar_floor, n_jobs=args.jobs),
-        states=parse_states(args.states), regression=args.regression, seed=args.seed)
+        hmm=HMMConfig(n_restarts=args.restarts, covar_floor=args.covar_floor, n_jobs=args.jobs,
+                      floor_mode=args.floor_mode),
+        states=parse_states(args.states), regression=args.regression, seed=args.seed,
+        joint_scale_rad=args.joint_scale)
     data = load_sessions(args.sessions, DatasetConfig(task=args.task, rate_hz=args.rate_hz,
-                                                      skip_failed=not args.include_failed))
+                                                      skip_failed=not args.include_failed, next_target=args.target))
     with _Progress(enabled=not args.json) as bar:
         result = train(data, settings, progress=bar.update)
         out = result.policy.save(args.out)
