@@ -58,7 +58,9 @@ class DatasetConfig:
     ``min_samples``: shortest usable demonstration at the learning rate. ``wrench_frame``:
     ``"base"`` (the paper's robot frame, default) or ``"sensor"``. ``velocity_target``
     (ball-in-box): ``"tick-mean"`` (default) or ``"instant"``. ``next_target`` (pouring):
-    ``"increment"`` (default) or ``"absolute"``."""
+    ``"increment"`` (default) or ``"absolute"``. ``start_inputs`` (pouring, default
+    ``("Fz",)``): these wrench components as they were at the demonstration's first tick are
+    inputs too (``Fz@start``: how full the bottle was; :meth:`Dataset.inputs`); ``()``: none."""
 
     task: str = "ball-in-box"
     rate_hz: float = 50.0
@@ -67,6 +69,7 @@ class DatasetConfig:
     wrench_frame: str = "base"
     velocity_target: str = "tick-mean"
     next_target: str = "increment"
+    start_inputs: tuple = ("Fz",)
 
     def __post_init__(self):
         if self.task not in TASKS:
@@ -79,6 +82,9 @@ class DatasetConfig:
             raise ConfigError(f"wrench_frame must be {' or '.join(WRENCH_SIGNALS)}, got {self.wrench_frame!r}")
         if self.velocity_target not in VELOCITY_TARGETS:
             raise ConfigError(f"velocity_target must be {' or '.join(VELOCITY_TARGETS)}, got {self.velocity_target!r}")
+        if not (isinstance(self.start_inputs, (tuple, list)) and all(n in WRENCH_NAMES for n in self.start_inputs)
+                and len(set(self.start_inputs)) == len(self.start_inputs)):
+            raise ConfigError(f"start_inputs must be distinct wrench names of {WRENCH_NAMES}, got {self.start_inputs!r}")
         if self.next_target not in NEXT_TARGETS:
             raise ConfigError(f"next_target must be {' or '.join(NEXT_TARGETS)}, got {self.next_target!r}")
 
@@ -139,7 +145,8 @@ class Dataset:
     ``state_names`` the always-on inputs, ``output_names`` the outputs; ``sessions`` holds
     ``{"path", "sha256", "demos"}`` per source file; ``skipped`` what was left out and why.
     ``relative``: the outputs are learned as increments over the state inputs (pouring,
-    ``next_target="increment"``: output j minus state j; see :meth:`targets`). ``settings``:
+    ``next_target="increment"``: output j minus state j; see :meth:`targets`). ``start_inputs``:
+    candidate indices whose values at each demonstration's first tick are inputs too. ``settings``:
     the :class:`DatasetConfig` it was made with, as a dict (recorded in the policy)."""
 
     task: str
@@ -153,6 +160,7 @@ class Dataset:
     wrench_signal: str = "wrench_base"
     relative: bool = False
     settings: dict = field(default_factory=dict)
+    start_inputs: list = field(default_factory=list)
 
     @property
     def lengths(self) -> np.ndarray:
@@ -182,10 +190,18 @@ class Dataset:
         return [n.replace("_next", "_step") for n in self.output_names] if self.relative else list(self.output_names)
 
     def inputs(self, selected) -> tuple[np.ndarray, list[str]]:
-        """(T, Dx) inputs: the selected candidates (in the given order) then the state inputs."""
+        """(T, Dx) inputs: the selected candidates (in the given order), the
+        :attr:`start_inputs` candidates at the demonstration's first tick (``Fz@start``),
+        then the state inputs."""
         selected = list(selected)
-        X = np.vstack([np.hstack([d.wrench[:, selected], d.state]) for d in self.demos])
-        return X, [self.candidate_names[i] for i in selected] + list(self.state_names)
+        X = np.vstack([self.demo_inputs(d, selected) for d in self.demos])
+        names = [self.candidate_names[i] for i in selected] + [f"{self.candidate_names[i]}@start" for i in self.start_inputs]
+        return X, names + list(self.state_names)
+
+    def demo_inputs(self, demo, selected) -> np.ndarray:
+        """(T, Dx) the inputs of one demonstration (see :meth:`inputs`)."""
+        start = np.broadcast_to(demo.wrench[:1, list(self.start_inputs)], (len(demo), len(self.start_inputs)))
+        return np.hstack([demo.wrench[:, list(selected)], start, demo.state])
 
 
 def file_sha256(path) -> str:
@@ -238,7 +254,8 @@ def make_dataset(demos: list[DemoData], config: DatasetConfig, sessions=(), skip
     state = [] if config.task == "ball-in-box" else [f"q{j + 1}" for j in range(JOINTS)]
     relative = config.task == "pouring" and config.next_target == "increment"
     return Dataset(config.task, float(config.rate_hz), list(demos), list(WRENCH_NAMES), state, outputs,
-                   list(sessions), list(skipped), config.wrench_signal, relative, asdict(config))
+                   list(sessions), list(skipped), config.wrench_signal, relative, asdict(config),
+                   [WRENCH_NAMES.index(n) for n in config.start_inputs] if config.task == "pouring" else [])
 
 
 def _expand(paths) -> list[Path]:

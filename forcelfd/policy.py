@@ -35,7 +35,7 @@ from .gmr import GMR, GMRa
 FORMAT = "forcelfd.policy"
 FORMAT_VERSION = 2  # 2: outputs.offset (learned increments over inputs)
 REGRESSIONS = ("gmra", "gmr")
-SIGNALS = ("wrench_ext", "wrench_base", "q")
+SIGNALS = ("wrench_ext", "wrench_base", "q", "wrench_ext@start", "wrench_base@start")
 
 
 @dataclass(eq=False)
@@ -44,7 +44,9 @@ class Policy:
     ``output_scale`` (Dy,), ``startprob`` (N,), ``transmat`` (N, N), ``means`` (N, D),
     ``covars`` (N, D, D), ``priors`` (N,) with D = Dx + Dy, model in standardised units.
     ``input_sources``: one ``[signal, index]`` per input, signal in ``wrench_ext`` (sensor frame),
-    ``wrench_base`` (the same wrench in base axes, the paper's robot frame) or ``q``.
+    ``wrench_base`` (the same wrench in base axes, the paper's robot frame) or ``q``, or
+    ``wrench_ext@start`` / ``wrench_base@start``: that wrench as it was at the first
+    :meth:`inputs_from` after :meth:`reset` (format 2).
     ``output_offset``: None (the model predicts the outputs) or one input index per output,
     whose value is added to the model's prediction (the model learned ``y - x[offset]``;
     ``output_mean``/``output_scale`` and the HMM's output columns are then that increment's).
@@ -81,8 +83,9 @@ class Policy:
 
     # -- running -----------------------------------------------------------------------
     def reset(self) -> None:
-        """Start an execution (GMRa: alpha back to pi)."""
+        """Start an execution (GMRa: alpha back to pi; ``@start`` inputs are taken afresh)."""
         self._regressor.reset()
+        self._start = None
 
     def step(self, x) -> np.ndarray:
         """Output (Dy,) in physical units for the input ``x`` (Dx,) in physical units."""
@@ -106,19 +109,26 @@ class Policy:
 
         ``wrench_base``, when the policy needs it and it is not given, is computed from
         ``wrench_ext`` and ``R_world_sensor`` (3, 3), or from ``wrench_ext`` and ``q`` by forward
-        kinematics, as the dataset did for training.
+        kinematics, as the dataset did for training. An ``@start`` source (``wrench_base@start``)
+        reads the same signal but keeps the value of the first call after :meth:`reset`: the
+        wrench at the start of the execution (how full the bottle was).
         """
         if "wrench_base" not in signals and "wrench_ext" in signals and self._needs_base:
             signals["wrench_base"] = self._to_base(signals["wrench_ext"], signals.get("R_world_sensor"), signals.get("q"))
         try:
-            return np.array([float(signals[s][i]) for s, i in self.input_sources])
+            x = np.array([float(signals[s.removesuffix("@start")][i]) for s, i in self.input_sources])
         except KeyError as err:
             raise DataError(f"this policy needs the signal {err.args[0]!r} "
                             f"(inputs: {', '.join(self.input_names)})") from None
+        if self._start_idx.size:  # the first call after reset() fixes the @start inputs
+            if self._start is None:
+                self._start = x[self._start_idx].copy()
+            x[self._start_idx] = self._start
+        return x
 
     @property
     def _needs_base(self) -> bool:
-        return any(s == "wrench_base" for s, _ in self.input_sources)
+        return any(s.removesuffix("@start") == "wrench_base" for s, _ in self.input_sources)
 
     @staticmethod
     def _to_base(wrench_ext, R_world_sensor, q):
@@ -225,7 +235,8 @@ class Policy:
     def _build(self) -> None:
         if np.any(self.input_scale <= 0) or np.any(self.output_scale <= 0):
             raise PolicyError("scaler scales must be positive")
-        self._offset = None
+        self._offset, self._start = None, None
+        self._start_idx = np.array([k for k, (s, _) in enumerate(self.input_sources) if s.endswith("@start")], dtype=int)
         if self.output_offset is not None:
             off = [int(i) for i in self.output_offset]
             if len(off) != len(self.output_names) or not all(0 <= i < len(self.input_names) for i in off):

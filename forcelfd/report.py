@@ -155,7 +155,7 @@ def plot_reproduction(result):
     import dataclasses
 
     policy, demo = result.policy, result.dataset.demos[0]
-    X = np.hstack([demo.wrench[:, result.mifs.selected], demo.state])
+    X = result.dataset.demo_inputs(demo, result.mifs.selected)
     t = (demo.t_ns - demo.t_ns[0]) / 1e9
     runs = {}
     for reg in ("gmra", "gmr"):

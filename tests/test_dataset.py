@@ -101,8 +101,21 @@ def test_pouring_pairs_inputs_at_t_with_the_command_of_the_next_tick(session):
     assert np.array_equal(d.outputs[:, 0], 3 * (r + 40))  # q_cmd(t + 1 tick)
     assert np.array_equal(d.wrench[:, 0], r)
     X, names = ds.inputs([3, 5])
-    assert names == ["Tx", "Tz", "q1", "q2", "q3", "q4", "q5", "q6"]
-    assert X.shape == (14, 8) and np.allclose(X[:, 0], r + 0.3)
+    # Fz as it was at the first tick (how full the bottle was) is an input throughout
+    assert names == ["Tx", "Tz", "Fz@start", "q1", "q2", "q3", "q4", "q5", "q6"]
+    assert X.shape == (14, 9) and np.allclose(X[:, 0], r + 0.3)
+    assert np.allclose(X[:, 2], 1400 + 0.2) and np.array_equal(X[:, 3], 2 * r)
+    # the learned target is the increment over q(t); the policy's output stays q_cmd(t + 1)
+    assert ds.relative and np.array_equal(ds.targets()[:, 0], 3 * (r + 40) - 2 * r)
+    assert ds.target_names[0] == "q1_step" and ds.output_names[0] == "q1_next"
+    absolute = load_sessions(session, DatasetConfig(task="pouring", rate_hz=25.0, wrench_frame="sensor",
+                                                    next_target="absolute", start_inputs=()))
+    assert not absolute.relative and np.array_equal(absolute.targets(), absolute.outputs())
+    assert absolute.inputs([3, 5])[1] == ["Tx", "Tz", "q1", "q2", "q3", "q4", "q5", "q6"]
+    with pytest.raises(ConfigError, match="start_inputs must be distinct wrench names"):
+        DatasetConfig(task="pouring", start_inputs=("Fw",))
+    with pytest.raises(ConfigError, match="next_target must be increment or absolute"):
+        DatasetConfig(task="pouring", next_target="delta")
 
 
 def test_base_frame_rotates_the_recorded_wrench_with_the_recorded_pose(tmp_path, rng):

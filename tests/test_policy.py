@@ -164,6 +164,26 @@ def test_offset_round_trip_and_the_output_is_the_increment_plus_the_input(tmp_pa
     assert plain.output_offset is None and json.loads((tmp_path / "plain.json").read_text())["outputs"]["offset"] is None
 
 
+def test_start_inputs_keep_the_first_value_after_reset(tmp_path, rng):
+    """``wrench_ext@start``: the wrench as it was at the first tick of the execution (how full
+    the bottle was), the same through the execution, taken afresh after reset()."""
+    from dataclasses import replace
+
+    p = replace(_pouring_policy(rng), input_names=["Tx", "Fz@start"] + [f"q{j}" for j in range(1, 7)],
+                input_sources=[["wrench_ext", 3], ["wrench_ext@start", 2]] + [["q", j] for j in range(6)])
+    p = Policy.load(p.save(tmp_path / "p.json"))
+    assert p.input_sources[1] == ["wrench_ext@start", 2]
+    q = np.linspace(-1, 1, 6)
+    w = [np.arange(6.0) + 10 * k for k in range(3)]
+    p.reset()
+    x0, x1 = p.inputs_from(wrench_ext=w[0], q=q), p.inputs_from(wrench_ext=w[1], q=q)
+    assert x0[0] == 3.0 and x1[0] == 13.0  # the live torque
+    assert x0[1] == x1[1] == 2.0  # Fz at the start
+    assert np.array_equal(x1[2:], q)
+    p.reset()
+    assert p.inputs_from(wrench_ext=w[2], q=q)[1] == 22.0
+
+
 def test_format_1_files_still_load(tmp_path, rng):
     """Format 1 had no outputs.offset: every model predicted its outputs directly."""
     p = _policy(rng)

@@ -87,7 +87,7 @@ def train(dataset, settings: TrainSettings = TrainSettings(), progress=None) -> 
     say("mifs", 1, 1)
     X, _ = dataset.inputs(mifs.selected)
     joint = np.hstack([X, Y])
-    n_wrench, n_state = len(mifs.selected), len(dataset.state_names)
+    n_wrench, n_state = X.shape[1] - len(dataset.state_names), len(dataset.state_names)  # wrench (and @start)
     min_scale = np.r_[np.zeros(n_wrench), np.full(n_state, settings.joint_scale_rad), np.zeros(Y.shape[1])]
     scaler = Scaler.fit(joint, min_scale)
     Z = scaler.transform(joint)
@@ -112,12 +112,15 @@ def make_policy(dataset, settings: TrainSettings, mifs, scaler, bic, Z):
     best = bic.best
     # GMR's priors: how much of the data each state explains
     occupancy = best.model.predict_proba(Z, dataset.lengths).mean(axis=0)
-    dx = len(mifs.selected) + len(dataset.state_names)
-    sources = [[dataset.wrench_signal, int(i)] for i in mifs.selected] + [["q", j] for j in range(len(dataset.state_names))]
-    in_names = [dataset.candidate_names[i] for i in mifs.selected] + list(dataset.state_names)
+    wrench = [[dataset.wrench_signal, int(i)] for i in mifs.selected]
+    start = [[f"{dataset.wrench_signal}@start", int(i)] for i in dataset.start_inputs]
+    sources = wrench + start + [["q", j] for j in range(len(dataset.state_names))]
+    _, in_names = dataset.inputs(mifs.selected)
+    dx = len(in_names)
     params = best.params()
-    # a relative target is learned over the state inputs, which follow the selected ones
-    offset = [len(mifs.selected) + j for j in range(len(dataset.output_names))] if dataset.relative else None
+    # a relative target is learned over the state inputs, which come last
+    n_state = len(dataset.state_names)
+    offset = [dx - n_state + j for j in range(len(dataset.output_names))] if dataset.relative else None
     return Policy(
         dataset.task, settings.regression, dataset.rate_hz, in_names, sources, list(dataset.output_names),
         "dq_cmd" if dataset.task == "ball-in-box" else "q_cmd(t+1)",
@@ -142,7 +145,7 @@ def reproduction_rmse(policy, dataset, selected) -> dict:
         p = policy if policy.regression == reg else dataclasses.replace(policy, regression=reg)
         err = []
         for d in dataset.demos:
-            X = np.hstack([d.wrench[:, list(selected)], d.state])
+            X = dataset.demo_inputs(d, selected)
             p.reset()
             err.append(np.array([p.step(x) for x in X]) - d.outputs)
         e = np.vstack(err)
@@ -190,6 +193,9 @@ def add_arguments(p) -> None:
                    help="how the floor acts: eigenvalues clipped after each M-step (default) or an inverse-Wishart prior")
     p.add_argument("--joint-scale", type=float, default=0.1,
                    help="pouring: smallest scale of a joint-position input, rad (default 0.1; 0: its own spread)")
+    p.add_argument("--start-inputs", default="Fz",
+                   help="pouring: wrench components also taken as they were at the start of the drink, "
+                        "comma-separated (default Fz: how full the bottle was; 'none')")
     p.add_argument("--target", default="increment", choices=["increment", "absolute"],
                    help="pouring: learn q_cmd(t+1) - q(t) (default) or q_cmd(t+1) itself")
     p.add_argument("--report", default=None, help="report folder (default: next to --out, <name>_report)")
@@ -214,7 +220,8 @@ def run(args) -> int:
         states=parse_states(args.states), regression=args.regression, seed=args.seed,
         joint_scale_rad=args.joint_scale)
     data = load_sessions(args.sessions, DatasetConfig(task=args.task, rate_hz=args.rate_hz,
-                                                      skip_failed=not args.include_failed, next_target=args.target))
+                                                      skip_failed=not args.include_failed, next_target=args.target,
+                                                      start_inputs=_start_inputs(args.start_inputs)))
     with _Progress(enabled=not args.json) as bar:
         result = train(data, settings, progress=bar.update)
         out = result.policy.save(args.out)
@@ -232,6 +239,10 @@ def run(args) -> int:
     else:
         _print_summary(summary)
     return 0
+
+
+def _start_inputs(text: str) -> tuple:
+    return () if text.strip().lower() in ("", "none") else tuple(n.strip() for n in text.split(","))
 
 
 def _summary(result, out, report) -> dict:
