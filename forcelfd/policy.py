@@ -50,6 +50,9 @@ class Policy:
     ``output_offset``: None (the model predicts the outputs) or one input index per output,
     whose value is added to the model's prediction (the model learned ``y - x[offset]``;
     ``output_mean``/``output_scale`` and the HMM's output columns are then that increment's).
+    ``output_range``: None or ``[low, high]`` (two lists of Dy): every output is clipped to it
+    (pouring: the joint targets the teacher commanded, so that a regression extrapolating past
+    the demonstrations cannot command a joint where no demonstration went).
 
     Use: ``p = Policy.load(path); p.reset(); y = p.step(x)`` once per tick at ``rate_hz``,
     ``x`` (Dx,) in physical units in the order of ``input_names`` (see :meth:`inputs_from`).
@@ -76,6 +79,7 @@ class Policy:
     sessions: list = field(default_factory=list)
     versions: dict = field(default_factory=dict)
     output_offset: list | None = None
+    output_range: list | None = None
 
     def __post_init__(self):
         self._regressor = None
@@ -92,6 +96,8 @@ class Policy:
         y = self._regressor.step(x)
         if self._offset is not None:
             y += np.asarray(x, dtype=float)[self._offset]
+        if self._range is not None:
+            np.clip(y, self._range[0], self._range[1], out=y)
         return y
 
     @property
@@ -152,6 +158,7 @@ class Policy:
             "inputs": {"names": self.input_names, "sources": self.input_sources,
                        "mean": self.input_mean.tolist(), "scale": self.input_scale.tolist()},
             "outputs": {"names": self.output_names, "signal": self.output_signal, "offset": self.output_offset,
+                        "range": self.output_range,
                         "mean": self.output_mean.tolist(), "scale": self.output_scale.tolist()},
             "hmm": {"startprob": self.startprob.tolist(), "transmat": self.transmat.tolist(),
                     "means": self.means.tolist(), "covars": self.covars.tolist(), "priors": self.priors.tolist()},
@@ -228,14 +235,19 @@ class Policy:
             _array(hmm, "means", (n, d), "hmm"), _array(hmm, "covars", (n, d, d), "hmm"),
             _array(hmm, "priors", (n,), "hmm"),
             doc.get("features", {}), doc.get("training", {}), doc.get("sessions", []), doc.get("versions", {}),
-            _offset(out, version, dx, dy),
+            _offset(out, version, dx, dy), _range(out, dy),
         )
 
     # -- internals ---------------------------------------------------------------------
     def _build(self) -> None:
         if np.any(self.input_scale <= 0) or np.any(self.output_scale <= 0):
             raise PolicyError("scaler scales must be positive")
-        self._offset, self._start = None, None
+        self._offset, self._start, self._range = None, None, None
+        if self.output_range is not None:
+            r = np.asarray(self.output_range, dtype=float)
+            if r.shape != (2, len(self.output_names)) or not np.all(np.isfinite(r)) or np.any(r[0] > r[1]):
+                raise PolicyError(f"output_range must be [low, high] of {len(self.output_names)} finite numbers, low <= high")
+            self.output_range, self._range = r.tolist(), r
         self._start_idx = np.array([k for k, (s, _) in enumerate(self.input_sources) if s.endswith("@start")], dtype=int)
         if self.output_offset is not None:
             off = [int(i) for i in self.output_offset]
@@ -326,6 +338,18 @@ def _offset(d: dict, version: int, dx: int, dy: int) -> list | None:
     if not ok:
         raise PolicyError(f"field 'outputs.offset' must be null or a list of one input index (0..{dx - 1}) per output")
     return off
+
+
+def _range(d: dict, dy: int) -> list | None:
+    """``outputs.range``: absent or null (no clipping), or [low, high] with ``dy`` numbers each."""
+    r = d.get("range")
+    if r is None:
+        return None
+    ok = (isinstance(r, list) and len(r) == 2 and all(isinstance(v, list) and len(v) == dy for v in r)
+          and all(isinstance(x, (int, float)) and not isinstance(x, bool) for v in r for x in v))
+    if not ok:
+        raise PolicyError(f"field 'outputs.range' must be null or [low, high] with {dy} numbers each")
+    return r
 
 
 def _array(d: dict, key: str, shape: tuple, where: str) -> np.ndarray:

@@ -184,6 +184,24 @@ def test_start_inputs_keep_the_first_value_after_reset(tmp_path, rng):
     assert p.inputs_from(wrench_ext=w[2], q=q)[1] == 22.0
 
 
+def test_output_range_clips_every_output(tmp_path, rng):
+    from dataclasses import replace
+
+    free = _pouring_policy(rng)
+    X = free.input_mean + free.input_scale * rng.standard_normal((60, 8))
+    free.reset()
+    Y = np.array([free.step(x).copy() for x in X])
+    lo, hi = np.quantile(Y, 0.2, axis=0), np.quantile(Y, 0.8, axis=0)
+    clamped = Policy.load(replace(free, output_range=[lo.tolist(), hi.tolist()]).save(tmp_path / "p.json"))
+    assert np.allclose(clamped.output_range, [lo, hi], rtol=0, atol=0)
+    clamped.reset()
+    Yc = np.array([clamped.step(x).copy() for x in X])
+    assert np.array_equal(Yc, np.clip(Y, lo, hi))
+    assert 0.3 < np.mean(Yc != Y) < 0.5  # about 40 % of the values were outside the 20-80 % band
+    with pytest.raises(PolicyError, match="output_range must be"):
+        replace(free, output_range=[hi.tolist(), lo.tolist()])
+
+
 def test_format_1_files_still_load(tmp_path, rng):
     """Format 1 had no outputs.offset: every model predicted its outputs directly."""
     p = _policy(rng)
@@ -205,6 +223,8 @@ def test_format_1_files_still_load(tmp_path, rng):
     (lambda d: d["outputs"].update(offset=[2, 3, 4, 5, 6, 8]), r"outputs.offset' must be null or .*0\.\.7"),
     (lambda d: d["outputs"].update(offset=[2, 3, 4, 5, 6, True]), "outputs.offset' must be null or"),
     (lambda d: d["outputs"].update(offset="q"), "outputs.offset' must be null or"),
+    (lambda d: d["outputs"].update(range=[[0.0] * 6]), "outputs.range' must be null or"),
+    (lambda d: d["outputs"].update(range=[[0.0] * 6, [1.0] * 5 + [True]]), "outputs.range' must be null or"),
 ])
 def test_bad_offset_is_one_policy_error(tmp_path, rng, edit, message):
     path = _pouring_policy(rng).save(tmp_path / "p.json")

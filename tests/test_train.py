@@ -117,12 +117,33 @@ def test_pouring_takes_q_as_input_and_predicts_the_next_command(tmp_path, capsys
                           "--states", "3", "--restarts", "1", "--jobs", "1", "--no-report")
     assert code == 0, out
     p = Policy.load(tmp_path / "pour.json")
-    assert p.input_names[2:] == [f"q{j}" for j in range(1, 7)] and p.input_sources[2:] == [["q", j] for j in range(6)]
+    # the selected wrench, Fz as it was at the start, then q(t)
+    assert p.input_names[2] == "Fz@start" and p.input_sources[2] == ["wrench_base@start", 2]
+    assert p.input_names[3:] == [f"q{j}" for j in range(1, 7)] and p.input_sources[3:] == [["q", j] for j in range(6)]
     assert p.output_names == [f"q{j}_next" for j in range(1, 7)] and p.output_signal == "q_cmd(t+1)"
-    # q(t+1) is nearly q(t): the learned map must reproduce joint positions to a small
-    # fraction of their range (joint 5 and 6 tilt the box by ~0.04 rad)
+    # the model learned the increment q_cmd(t+1) - q(t) and adds q(t) back
+    assert p.output_offset == [3, 4, 5, 6, 7, 8]
+    assert p.training["dataset"]["next_target"] == "increment" and p.training["settings"]["joint_scale_rad"] == 0.1
+    # the increments' scale is the motion per 20 ms tick, not the joints' range
+    assert np.all(np.array(p.output_scale) < 0.01)
+    # replayed on its own demonstrations (inputs from the recording), the policy tracks the
+    # next command to a small fraction of the tilt (joints 5 and 6 tilt the box by ~0.04 rad)
     rmse = json.loads(out)["fit_rmse"]["gmra"]
-    assert max(rmse.values()) < 0.01
+    assert max(rmse.values()) < 0.002
+
+
+def test_pouring_absolute_targets_are_still_available(tmp_path, capsys):
+    demos = synthetic_ball_in_box(seed=4, n_demos=3, speed=1.0)
+    for _, _, labels in demos:
+        labels["task"] = "pouring"
+    path = _write_session(tmp_path / "pour.mcap", demos)
+    code, out, _ = _train(capsys, path, "--task", "pouring", "--out", tmp_path / "abs.json", "--k", "2",
+                          "--states", "3", "--restarts", "1", "--jobs", "1", "--no-report", "--target", "absolute",
+                          "--start-inputs", "none")
+    assert code == 0, out
+    p = Policy.load(tmp_path / "abs.json")
+    assert p.output_offset is None and p.input_names[2:] == [f"q{j}" for j in range(1, 7)]
+    assert np.all(np.array(p.output_scale[4:]) > 0.005)  # the joints' range: the identity of q(t)
 
 
 @pytest.mark.parametrize("args, message", [

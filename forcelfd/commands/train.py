@@ -38,7 +38,9 @@ class TrainSettings:
     (``gmra`` or ``gmr``) in the policy, and the ``seed``. ``joint_scale_rad``: the smallest
     scale by which a joint-position input is standardised (rad; 0: its own spread alone), so
     that a joint the teacher never moved, whose demonstrations differ by servo sag and drift of
-    a milliradian, is not stretched to unit variance (``docs/learning.md``)."""
+    a milliradian, is not stretched to unit variance (``docs/learning.md``). ``clamp_outputs``
+    (pouring): the policy clips its joint targets to the range the teacher commanded
+    (:attr:`forcelfd.policy.Policy.output_range`)."""
 
     mifs: object = field(default_factory=_default_mifs)
     hmm: object = field(default_factory=_default_hmm)
@@ -46,6 +48,7 @@ class TrainSettings:
     regression: str = "gmra"
     seed: int = 0
     joint_scale_rad: float = 0.1
+    clamp_outputs: bool = True
 
     def __post_init__(self):
         if self.regression not in ("gmra", "gmr"):
@@ -132,7 +135,14 @@ def make_policy(dataset, settings: TrainSettings, mifs, scaler, bic, Z):
         sessions=[{"file": s["path"].rsplit("/", 1)[-1], "sha256": s["sha256"], "demos": s["demos"]}
                   for s in dataset.sessions],
         versions=library_versions(), output_offset=offset,
+        output_range=_output_range(dataset) if settings.clamp_outputs and dataset.task == "pouring" else None,
     )
+
+
+def _output_range(dataset) -> list:
+    """[low, high] per output: the joint targets the teacher commanded (pouring)."""
+    Y = dataset.outputs()
+    return [Y.min(axis=0).tolist(), Y.max(axis=0).tolist()]
 
 
 def reproduction_rmse(policy, dataset, selected) -> dict:
@@ -155,7 +165,8 @@ def reproduction_rmse(policy, dataset, selected) -> dict:
 
 def _settings_dict(s: TrainSettings) -> dict:
     return {"mifs": asdict(s.mifs), "hmm": asdict(s.hmm), "states": list(s.states),
-            "regression": s.regression, "seed": s.seed, "joint_scale_rad": s.joint_scale_rad}
+            "regression": s.regression, "seed": s.seed, "joint_scale_rad": s.joint_scale_rad,
+            "clamp_outputs": s.clamp_outputs}
 
 
 # --------------------------------------------------------------------------- CLI
@@ -196,6 +207,8 @@ def add_arguments(p) -> None:
     p.add_argument("--start-inputs", default="Fz",
                    help="pouring: wrench components also taken as they were at the start of the drink, "
                         "comma-separated (default Fz: how full the bottle was; 'none')")
+    p.add_argument("--no-clamp", action="store_true",
+                   help="pouring: do not clip the policy's joint targets to the range the teacher commanded")
     p.add_argument("--target", default="increment", choices=["increment", "absolute"],
                    help="pouring: learn q_cmd(t+1) - q(t) (default) or q_cmd(t+1) itself")
     p.add_argument("--report", default=None, help="report folder (default: next to --out, <name>_report)")
@@ -218,7 +231,7 @@ def run(args) -> int:
         hmm=HMMConfig(n_restarts=args.restarts, covar_floor=args.covar_floor, n_jobs=args.jobs,
                       floor_mode=args.floor_mode),
         states=parse_states(args.states), regression=args.regression, seed=args.seed,
-        joint_scale_rad=args.joint_scale)
+        joint_scale_rad=args.joint_scale, clamp_outputs=not args.no_clamp)
     data = load_sessions(args.sessions, DatasetConfig(task=args.task, rate_hz=args.rate_hz,
                                                       skip_failed=not args.include_failed, next_target=args.target,
                                                       start_inputs=_start_inputs(args.start_inputs)))
