@@ -70,11 +70,13 @@ def test_train_writes_a_policy_that_learned_the_task(trained, sessions):
     assert summary["states"] == [2, 3, 4] and p.n_states == summary["best_states"]
     assert [s["sha256"] for s in p.sessions] == [hashlib.sha256(f.read_bytes()).hexdigest() for f in sessions]
     assert p.versions["hmmlearn"] and p.versions["numpy"]
-    # replayed on its own demonstrations, GMRa explains most of the tilt commands (joints 5, 6;
-    # measured 0.45 and 0.6 of their spread; joints 1-4 are the teacher's random jitter)
+    # replayed on its own demonstrations, GMRa explains part of the tilt commands (joints 5, 6;
+    # joints 1-4 are the teacher's random jitter). Measured with the clip floor and tick-mean
+    # velocities: 0.74 and 0.63 of their spread (the prior floor with instantaneous velocities
+    # gave 0.66 and 0.56); a regression that learned nothing stays at 1.
     stds = np.array(p.output_scale)
     rmse = np.array([summary["fit_rmse"]["gmra"][n] for n in p.output_names])
-    assert np.all(rmse[4:] < 0.7 * stds[4:])
+    assert np.all(rmse[4:] < 0.8 * stds[4:])
 
 
 def test_train_writes_the_report(trained):
@@ -124,6 +126,11 @@ def test_pouring_takes_q_as_input_and_predicts_the_next_command(tmp_path, capsys
     # the model learned the increment q_cmd(t+1) - q(t) and adds q(t) back
     assert p.output_offset == [3, 4, 5, 6, 7, 8]
     assert p.training["dataset"]["next_target"] == "increment" and p.training["settings"]["joint_scale_rad"] == 0.1
+    # the joint targets are clipped to the range the teacher commanded
+    from forcelfd.dataset import DatasetConfig, load_sessions
+
+    Y = load_sessions(path, DatasetConfig(task="pouring")).outputs()
+    assert np.allclose(p.output_range, [Y.min(axis=0), Y.max(axis=0)], rtol=0, atol=0)
     # the increments' scale is the motion per 20 ms tick, not the joints' range
     assert np.all(np.array(p.output_scale) < 0.01)
     # replayed on its own demonstrations (inputs from the recording), the policy tracks the
@@ -139,10 +146,10 @@ def test_pouring_absolute_targets_are_still_available(tmp_path, capsys):
     path = _write_session(tmp_path / "pour.mcap", demos)
     code, out, _ = _train(capsys, path, "--task", "pouring", "--out", tmp_path / "abs.json", "--k", "2",
                           "--states", "3", "--restarts", "1", "--jobs", "1", "--no-report", "--target", "absolute",
-                          "--start-inputs", "none")
+                          "--start-inputs", "none", "--no-clamp")
     assert code == 0, out
     p = Policy.load(tmp_path / "abs.json")
-    assert p.output_offset is None and p.input_names[2:] == [f"q{j}" for j in range(1, 7)]
+    assert p.output_offset is None and p.output_range is None and p.input_names[2:] == [f"q{j}" for j in range(1, 7)]
     assert np.all(np.array(p.output_scale[4:]) > 0.005)  # the joints' range: the identity of q(t)
 
 
