@@ -164,3 +164,21 @@ def test_pouring_fill_levels_summary_and_targets():
     main, extra = pouring_targets(trials)
     assert main["measured"] == pytest.approx(2 / 3) and main["met"] is False and main["n"] == 3
     assert extra["met"] is None and extra["measured"] == 0.0
+
+
+def test_servo_sag_is_the_median_lag_of_the_arm_behind_its_targets():
+    """Pouring: the servos hold a loaded joint short of its target; the offline reproduction
+    feeds the policy's targets back less that static sag (the median of q_cmd(t+1) - q(t+1)),
+    which a brief dynamic lag of a moving joint does not shift."""
+    from forcelfd.evaluate import servo_sag
+
+    rng = np.random.default_rng(2)
+    T = 200
+    sag = np.array([0.0, -3e-4, -6e-4, -5e-4, 0.0, 1.2e-3])
+    q = np.cumsum(rng.normal(0, 1e-3, (T + 1, 6)), axis=0)
+    q_cmd = q + sag
+    q_cmd[80:90, 5] += 0.03  # a fast move: the joint lags its target for ten ticks
+    demo = DemoData("s", 0, {}, np.arange(T) * 20_000_000, np.zeros((T, 6)), q[:-1], q_cmd[1:])
+    assert np.allclose(servo_sag(demo), sag, atol=1e-12)
+    short = DemoData("s", 0, {}, np.zeros(1, dtype=np.int64), np.zeros((1, 6)), q[:1], q_cmd[1:2])
+    assert np.array_equal(servo_sag(short), np.zeros(6))

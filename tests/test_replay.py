@@ -19,7 +19,8 @@ from forcelfd.errors import ConfigError
 from forcelfd.evaluate import record_training_set, train_policy
 from forcelfd.hmm import HMMConfig
 from forcelfd.policy import Policy
-from forcelfd.replay import (ControllerSpec, InputNovelty, PolicySource, ReplayConfig, TrialSpec, run_trial)
+from forcelfd.replay import (ControllerSpec, InputNovelty, PolicyController, PolicySource, ReplayConfig, TrialSpec,
+                             run_trial)
 from forcelfd.robot import load_arm
 from forcelfd.session import SessionReader
 from forcelfd.teleop import TeleopConfig
@@ -149,6 +150,52 @@ def test_target_commands_are_reached_linearly_at_the_next_tick():
     qs = np.array([src.step(None, q0).q_target for _ in range(20)])
     assert np.allclose(qs[-1], y, atol=1e-15)
     assert np.allclose(qs[:, 5], np.linspace(0.001, 0.02, 20), atol=1e-15)
+
+
+def _pouring_policy(rng):
+    """A pouring-shaped policy: Fz, Fz@start and q in, next joint targets out as increments
+    over q, clipped to a range."""
+    n, dx, dy = 3, 8, 6
+    d = dx + dy
+    a = rng.standard_normal((n, d, d))
+    q0 = np.array([0.0, -1.5, 0.5, -1.5, 0.0, 0.0])
+    return Policy(
+        task="pouring", regression="gmra", rate_hz=50.0,
+        input_names=["Fz", "Fz@start"] + [f"q{j}" for j in range(1, 7)],
+        input_sources=[["wrench_ext", 2], ["wrench_ext@start", 2]] + [["q", j] for j in range(6)],
+        output_names=[f"q{j}_next" for j in range(1, 7)], output_signal="q_cmd(t+1)",
+        input_mean=np.r_[-5.0, -5.0, q0], input_scale=np.r_[1.0, 1.0, np.full(6, 0.1)],
+        output_mean=np.zeros(dy), output_scale=np.full(dy, 0.01),
+        startprob=np.full(n, 1 / n), transmat=np.full((n, n), 1 / n),
+        means=rng.standard_normal((n, d)) * 0.3, covars=np.array([x @ x.T / d + 0.5 * np.eye(d) for x in a]),
+        priors=np.full(n, 1 / n), output_offset=list(range(2, 8)),
+        output_range=[(q0 - 0.05).tolist(), (q0 + 0.05).tolist()])
+
+
+def test_pouring_policy_in_the_loop_sees_the_start_weight_and_its_clamped_targets():
+    """PolicyController: the @start input is the first tick's Fz for the policy and for the
+    confidence alike; the targets are q plus the learned step, within the policy's range."""
+    rng = np.random.default_rng(5)
+    p = _pouring_policy(rng)
+    ctrl = PolicyController(p)
+    nov = InputNovelty(p)
+    q0 = np.array([0.0, -1.5, 0.5, -1.5, 0.0, 0.0])
+    ctrl.reset()
+    w = np.zeros(6)
+    seen = []
+    for k, fz in enumerate([-7.0, -6.5, -6.0, -5.0]):
+        w[2] = fz
+        y, conf = ctrl.step(w, q0, np.eye(3))
+        x = np.r_[fz, -7.0, q0]  # Fz@start stays the first tick's -7 N
+        assert conf == pytest.approx(nov(x), rel=1e-12)
+        seen.append(y.copy())
+    Y = np.array(seen)
+    assert np.all(Y >= q0 - 0.05 - 1e-12) and np.all(Y <= q0 + 0.05 + 1e-12)
+    assert np.abs(Y - q0).max() > 1e-4  # it moves
+    ctrl.reset()
+    w[2] = -3.0
+    ctrl.step(w, q0, np.eye(3))
+    assert p.inputs_from(wrench_ext=w, q=q0)[1] == -3.0  # a new execution takes its own start
 
 
 def test_corrupt_policy_file_is_one_clear_line(tmp_path):
