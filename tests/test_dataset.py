@@ -57,21 +57,33 @@ def session(tmp_path):
 def test_ball_in_box_at_50_hz_takes_the_latest_record_of_each_tick(session):
     ds = load_sessions([session], DatasetConfig(task="ball-in-box", rate_hz=50.0, wrench_frame="sensor"))
     assert [d.index for d in ds.demos] == [0, 4]
-    assert list(ds.lengths) == [50, 25]  # 1000 ms and 500 ms of records at 20 ms ticks
+    # 1000 ms and 500 ms of records at 20 ms ticks; the tick-mean velocity (default) needs the
+    # next tick, so the last tick of each demonstration is dropped
+    assert list(ds.lengths) == [49, 24]
     d0 = ds.demos[0]
-    ticks = np.arange(50) * 20
+    ticks = np.arange(49) * 20
     expected = np.where(ticks == 500, 499, ticks)  # no record at 500 ms: the one before it
     assert np.array_equal(d0.wrench[:, 0], expected)
     assert np.allclose(d0.wrench[:, 5] - d0.wrench[:, 0], 0.5)
-    assert np.array_equal(d0.outputs[:, 3], -expected)
+    # q_cmd = 3 r at record r (1 ms apart): the mean velocity over every tick is 3000 rad/s,
+    # also across the skipped record (divided by the taken records' own times, 19 and 21 ms)
+    assert np.allclose(d0.outputs, 3000.0, rtol=1e-12)
     assert np.array_equal(d0.t_ns, ticks * MS)
-    assert d0.state.shape == (50, 0) and d0.labels["initial_position"] == 3
+    assert d0.state.shape == (49, 0) and d0.labels["initial_position"] == 3
     assert ds.candidate_names == ["Fx", "Fy", "Fz", "Tx", "Ty", "Tz"]
     assert ds.output_names == [f"dq{j}" for j in range(1, 7)]
     assert ds.skipped == ["a.mcap demo 1: labelled success: false", "a.mcap demo 2: task pouring",
                           "a.mcap demo 3: incomplete (no demo_end)"]
     assert ds.sessions == [{"path": str(session), "sha256": hashlib.sha256(session.read_bytes()).hexdigest(),
                             "demos": 2}]
+    # the instantaneous command, subsampled, keeps every tick
+    inst = load_sessions([session], DatasetConfig(task="ball-in-box", rate_hz=50.0, wrench_frame="sensor",
+                                                  velocity_target="instant"))
+    assert list(inst.lengths) == [50, 25]
+    ticks = np.arange(50) * 20
+    expected = np.where(ticks == 500, 499, ticks)
+    assert np.array_equal(inst.demos[0].wrench[:, 0], expected)
+    assert np.array_equal(inst.demos[0].outputs[:, 3], -expected)
 
 
 def test_failed_demos_can_be_kept(session):
@@ -89,8 +101,21 @@ def test_pouring_pairs_inputs_at_t_with_the_command_of_the_next_tick(session):
     assert np.array_equal(d.outputs[:, 0], 3 * (r + 40))  # q_cmd(t + 1 tick)
     assert np.array_equal(d.wrench[:, 0], r)
     X, names = ds.inputs([3, 5])
-    assert names == ["Tx", "Tz", "q1", "q2", "q3", "q4", "q5", "q6"]
-    assert X.shape == (14, 8) and np.allclose(X[:, 0], r + 0.3)
+    # Fz as it was at the first tick (how full the bottle was) is an input throughout
+    assert names == ["Tx", "Tz", "Fz@start", "q1", "q2", "q3", "q4", "q5", "q6"]
+    assert X.shape == (14, 9) and np.allclose(X[:, 0], r + 0.3)
+    assert np.allclose(X[:, 2], 1400 + 0.2) and np.array_equal(X[:, 3], 2 * r)
+    # the learned target is the increment over q(t); the policy's output stays q_cmd(t + 1)
+    assert ds.relative and np.array_equal(ds.targets()[:, 0], 3 * (r + 40) - 2 * r)
+    assert ds.target_names[0] == "q1_step" and ds.output_names[0] == "q1_next"
+    absolute = load_sessions(session, DatasetConfig(task="pouring", rate_hz=25.0, wrench_frame="sensor",
+                                                    next_target="absolute", start_inputs=()))
+    assert not absolute.relative and np.array_equal(absolute.targets(), absolute.outputs())
+    assert absolute.inputs([3, 5])[1] == ["Tx", "Tz", "q1", "q2", "q3", "q4", "q5", "q6"]
+    with pytest.raises(ConfigError, match="start_inputs must be distinct wrench names"):
+        DatasetConfig(task="pouring", start_inputs=("Fw",))
+    with pytest.raises(ConfigError, match="next_target must be increment or absolute"):
+        DatasetConfig(task="pouring", next_target="delta")
 
 
 def test_base_frame_rotates_the_recorded_wrench_with_the_recorded_pose(tmp_path, rng):
@@ -121,7 +146,7 @@ def test_base_frame_rotates_the_recorded_wrench_with_the_recorded_pose(tmp_path,
     data = arm.new_data()
     d = ds.demos[0]
     idx = (d.t_ns // MS).astype(int)
-    for k in (0, 7, 19):
+    for k in (0, 7, 18):  # 19 ticks: the last of the 20 is dropped (tick-mean velocity)
         i = idx[k]
         pin.forwardKinematics(arm.model, data, q[i])
         R = pin.updateFramePlacement(arm.model, data, arm.sensor_frame_id).rotation

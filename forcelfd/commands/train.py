@@ -35,17 +35,26 @@ def _default_hmm():
 class TrainSettings:
     """What ``train`` does: ``mifs`` (:class:`forcelfd.mifs.MIFSConfig`, default phi = 0.3),
     ``hmm`` (:class:`forcelfd.hmm.HMMConfig`), ``states`` for the BIC sweep, ``regression``
-    (``gmra`` or ``gmr``) in the policy, and the ``seed``."""
+    (``gmra`` or ``gmr``) in the policy, and the ``seed``. ``joint_scale_rad``: the smallest
+    scale by which a joint-position input is standardised (rad; 0: its own spread alone), so
+    that a joint the teacher never moved, whose demonstrations differ by servo sag and drift of
+    a milliradian, is not stretched to unit variance (``docs/learning.md``). ``clamp_outputs``
+    (pouring): the policy clips its joint targets to the range the teacher commanded
+    (:attr:`forcelfd.policy.Policy.output_range`)."""
 
     mifs: object = field(default_factory=_default_mifs)
     hmm: object = field(default_factory=_default_hmm)
     states: tuple = tuple(range(2, 11))
     regression: str = "gmra"
     seed: int = 0
+    joint_scale_rad: float = 0.1
+    clamp_outputs: bool = True
 
     def __post_init__(self):
         if self.regression not in ("gmra", "gmr"):
             raise ConfigError(f"regression must be gmra or gmr, got {self.regression!r}")
+        if not (isinstance(self.joint_scale_rad, (int, float)) and 0 <= self.joint_scale_rad < np.inf):
+            raise ConfigError(f"joint_scale_rad must be a finite number >= 0, got {self.joint_scale_rad!r}")
         if not self.states or min(self.states) < 1:
             raise ConfigError(f"states must be positive counts, got {self.states!r}")
 
@@ -74,14 +83,16 @@ def train(dataset, settings: TrainSettings = TrainSettings(), progress=None) -> 
 
     say = progress or (lambda *a: None)
     t0 = time.perf_counter()
-    Y = dataset.outputs()
+    Y = dataset.targets()  # what the model learns (pouring: increments over q(t))
     mifs = select_inputs(dataset.candidates(), Y, settings.mifs,
-                         dataset.candidate_names, dataset.output_names)
+                         dataset.candidate_names, dataset.target_names)
     t1 = time.perf_counter()
     say("mifs", 1, 1)
     X, _ = dataset.inputs(mifs.selected)
     joint = np.hstack([X, Y])
-    scaler = Scaler.fit(joint)
+    n_wrench, n_state = X.shape[1] - len(dataset.state_names), len(dataset.state_names)  # wrench (and @start)
+    min_scale = np.r_[np.zeros(n_wrench), np.full(n_state, settings.joint_scale_rad), np.zeros(Y.shape[1])]
+    scaler = Scaler.fit(joint, min_scale)
     Z = scaler.transform(joint)
     bic = select_by_bic(Z, dataset.lengths, settings.states, settings.hmm, settings.seed,
                         progress=lambda done, total, n: say("hmm", done, total))
@@ -104,22 +115,34 @@ def make_policy(dataset, settings: TrainSettings, mifs, scaler, bic, Z):
     best = bic.best
     # GMR's priors: how much of the data each state explains
     occupancy = best.model.predict_proba(Z, dataset.lengths).mean(axis=0)
-    dx = len(mifs.selected) + len(dataset.state_names)
-    sources = [[dataset.wrench_signal, int(i)] for i in mifs.selected] + [["q", j] for j in range(len(dataset.state_names))]
-    in_names = [dataset.candidate_names[i] for i in mifs.selected] + list(dataset.state_names)
+    wrench = [[dataset.wrench_signal, int(i)] for i in mifs.selected]
+    start = [[f"{dataset.wrench_signal}@start", int(i)] for i in dataset.start_inputs]
+    sources = wrench + start + [["q", j] for j in range(len(dataset.state_names))]
+    _, in_names = dataset.inputs(mifs.selected)
+    dx = len(in_names)
     params = best.params()
+    # a relative target is learned over the state inputs, which come last
+    n_state = len(dataset.state_names)
+    offset = [dx - n_state + j for j in range(len(dataset.output_names))] if dataset.relative else None
     return Policy(
         dataset.task, settings.regression, dataset.rate_hz, in_names, sources, list(dataset.output_names),
         "dq_cmd" if dataset.task == "ball-in-box" else "q_cmd(t+1)",
         scaler.mean[:dx], scaler.scale[:dx], scaler.mean[dx:], scaler.scale[dx:],
         params["startprob"], params["transmat"], params["means"], params["covars"], occupancy / occupancy.sum(),
         features=mifs.to_dict(),
-        training={"settings": _settings_dict(settings), "bic": bic.to_dict(), "n_demos": len(dataset.demos),
-                  "n_samples": dataset.n_samples, "skipped": dataset.skipped},
+        training={"settings": _settings_dict(settings), "dataset": dataset.settings, "bic": bic.to_dict(),
+                  "n_demos": len(dataset.demos), "n_samples": dataset.n_samples, "skipped": dataset.skipped},
         sessions=[{"file": s["path"].rsplit("/", 1)[-1], "sha256": s["sha256"], "demos": s["demos"]}
                   for s in dataset.sessions],
-        versions=library_versions(),
+        versions=library_versions(), output_offset=offset,
+        output_range=_output_range(dataset) if settings.clamp_outputs and dataset.task == "pouring" else None,
     )
+
+
+def _output_range(dataset) -> list:
+    """[low, high] per output: the joint targets the teacher commanded (pouring)."""
+    Y = dataset.outputs()
+    return [Y.min(axis=0).tolist(), Y.max(axis=0).tolist()]
 
 
 def reproduction_rmse(policy, dataset, selected) -> dict:
@@ -132,7 +155,7 @@ def reproduction_rmse(policy, dataset, selected) -> dict:
         p = policy if policy.regression == reg else dataclasses.replace(policy, regression=reg)
         err = []
         for d in dataset.demos:
-            X = np.hstack([d.wrench[:, list(selected)], d.state])
+            X = dataset.demo_inputs(d, selected)
             p.reset()
             err.append(np.array([p.step(x) for x in X]) - d.outputs)
         e = np.vstack(err)
@@ -142,7 +165,8 @@ def reproduction_rmse(policy, dataset, selected) -> dict:
 
 def _settings_dict(s: TrainSettings) -> dict:
     return {"mifs": asdict(s.mifs), "hmm": asdict(s.hmm), "states": list(s.states),
-            "regression": s.regression, "seed": s.seed}
+            "regression": s.regression, "seed": s.seed, "joint_scale_rad": s.joint_scale_rad,
+            "clamp_outputs": s.clamp_outputs}
 
 
 # --------------------------------------------------------------------------- CLI
@@ -176,6 +200,17 @@ def add_arguments(p) -> None:
     p.add_argument("--restarts", type=int, default=2, help="EM restarts per state count (default 2)")
     p.add_argument("--jobs", type=int, default=2, help="parallel EM runs (default 2)")
     p.add_argument("--covar-floor", type=float, default=1e-3, help="smallest state variance, standardised units")
+    p.add_argument("--floor-mode", default="clip", choices=["clip", "prior"],
+                   help="how the floor acts: eigenvalues clipped after each M-step (default) or an inverse-Wishart prior")
+    p.add_argument("--joint-scale", type=float, default=0.1,
+                   help="pouring: smallest scale of a joint-position input, rad (default 0.1; 0: its own spread)")
+    p.add_argument("--start-inputs", default="Fz",
+                   help="pouring: wrench components also taken as they were at the start of the drink, "
+                        "comma-separated (default Fz: how full the bottle was; 'none')")
+    p.add_argument("--no-clamp", action="store_true",
+                   help="pouring: do not clip the policy's joint targets to the range the teacher commanded")
+    p.add_argument("--target", default="increment", choices=["increment", "absolute"],
+                   help="pouring: learn q_cmd(t+1) - q(t) (default) or q_cmd(t+1) itself")
     p.add_argument("--report", default=None, help="report folder (default: next to --out, <name>_report)")
     p.add_argument("--no-report", action="store_true", help="write no report")
     p.add_argument("--include-failed", action="store_true", help="also train on demos labelled success: false")
@@ -193,10 +228,13 @@ def run(args) -> int:
     # everything is validated before any session is read
     settings = TrainSettings(
         mifs=MIFSConfig(k=args.k, phi=0.3 if args.k is None and args.phi is None else args.phi),
-        hmm=HMMConfig(n_restarts=args.restarts, covar_floor=args.covar_floor, n_jobs=args.jobs),
-        states=parse_states(args.states), regression=args.regression, seed=args.seed)
+        hmm=HMMConfig(n_restarts=args.restarts, covar_floor=args.covar_floor, n_jobs=args.jobs,
+                      floor_mode=args.floor_mode),
+        states=parse_states(args.states), regression=args.regression, seed=args.seed,
+        joint_scale_rad=args.joint_scale, clamp_outputs=not args.no_clamp)
     data = load_sessions(args.sessions, DatasetConfig(task=args.task, rate_hz=args.rate_hz,
-                                                      skip_failed=not args.include_failed))
+                                                      skip_failed=not args.include_failed, next_target=args.target,
+                                                      start_inputs=_start_inputs(args.start_inputs)))
     with _Progress(enabled=not args.json) as bar:
         result = train(data, settings, progress=bar.update)
         out = result.policy.save(args.out)
@@ -214,6 +252,10 @@ def run(args) -> int:
     else:
         _print_summary(summary)
     return 0
+
+
+def _start_inputs(text: str) -> tuple:
+    return () if text.strip().lower() in ("", "none") else tuple(n.strip() for n in text.split(","))
 
 
 def _summary(result, out, report) -> dict:
