@@ -213,36 +213,66 @@ class BallInBoxView:
 
 @dataclass(frozen=True)
 class BallInBoxStrategy:
-    """How the ball-in-box teacher tilts the box (rad, m, s).
+    """How the ball-in-box teacher turns what it sees into hand motion (rad, m, s).
 
-    ``push_rad``: roll that drives the ball to the hole wall; ``hold_rad``: roll that keeps
-    it against that wall while it rolls along it.  Along the wall the teacher steers the
-    ball's speed: it wants ``speed_gain`` * (distance to the hole), at most ``speed_max``
-    (slowing down as the ball nears the hole), and changes the pitch by ``pitch_i`` rad/s
-    per m/s of speed error plus ``pitch_p`` rad per m/s, starting from ``pitch_start_rad``
-    (what it knows a resting ball needs), never beyond ``pitch_max_rad``.  ``tilt_rate``:
-    rad/s of the hand at speed 1.
+    The hand's intended angular velocity is a function of the seen ball position: a rate
+    command (integral action on the tilt) proportional to the ball's distance from the
+    strategy's current goal, saturated.  First the goal is the hole wall: roll at
+    ``roll_gain`` rad/s per m of distance, at most ``roll_rate`` rad/s.  Once the ball is
+    within ``wall_margin_m`` of touching that wall (and until it is ``leave_margin_m`` away
+    again) the goal is the hole along the wall: pitch at ``pitch_gain`` rad/s per m between
+    ball and hole, at most ``pitch_rate``, with the sign of the ball's side, while the roll
+    aims ``press_m`` beyond the wall at ``press_gain`` (a light push keeps the ball on it).
+    ``brake_m``: within this distance of the hole (on the side the ball came from) the pitch
+    rate turns back, so the ball reaches the hole slowly; past the hole the pitch comes back
+    by itself (the error changed sign).  The hand keeps the tilts within ``roll_max_rad``
+    and ``pitch_max_rad`` (slowing over the last ``soft_rad``).  Gains and rates vary by
+    ``gain_spread`` (relative, per demonstration) and scale with the teacher's speed factor;
+    the hand follows the intended rate with a lag of ``hand_lag_s`` (min, max) s.
     """
 
-    push_rad: float = 0.07
-    hold_rad: float = 0.035
-    pitch_start_rad: float = 0.03
-    pitch_max_rad: float = 0.08
-    speed_gain: float = 2.0
-    speed_max: float = 0.06
-    pitch_i: float = 0.6
-    pitch_p: float = 0.3
-    tilt_rate: float = 0.25
+    roll_gain: float = 2.0
+    roll_rate: float = 0.12
+    press_gain: float = 2.0
+    press_m: float = 0.01
+    pitch_gain: float = 1.5
+    pitch_rate: float = 0.08
+    brake_m: float = 0.0
+    wall_margin_m: float = 0.008
+    leave_margin_m: float = 0.02
+    roll_max_rad: float = 0.06
+    pitch_max_rad: float = 0.10
+    soft_rad: float = 0.01
+    gain_spread: float = 0.25
+    hand_lag_s: tuple = (0.06, 0.12)
+
+    def __post_init__(self):
+        for name in ("roll_gain", "roll_rate", "press_gain", "pitch_gain", "pitch_rate", "roll_max_rad",
+                     "pitch_max_rad", "soft_rad", "wall_margin_m", "leave_margin_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"BallInBoxStrategy.{name} must be > 0, got {v!r}")
+        for name in ("press_m", "brake_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f"BallInBoxStrategy.{name} must be >= 0, got {v!r}")
+        if self.leave_margin_m <= self.wall_margin_m:
+            raise ConfigError("BallInBoxStrategy.leave_margin_m must exceed wall_margin_m (hysteresis)")
+        if not (0 <= self.gain_spread < 1):
+            raise ConfigError(f"BallInBoxStrategy.gain_spread must be in [0, 1), got {self.gain_spread}")
+        _range("hand_lag_s", self.hand_lag_s, 1e-3, 1.0)
 
 
 class BallInBoxTeacher(ScriptedTeacher):
-    """Drive the ball to the wall with the hole (roll, joint q6), then roll it along that wall
-    to the hole (pitch, joint q5), as the paper's teacher did.
+    """Drive the ball to the wall with the hole (roll, joint q6), then along that wall to the
+    hole (pitch, joint q5), as the paper's teacher did, with rates set by where it sees the ball.
 
     Box frame and tilts: a roll +phi about box y (the tool axis) lowers the hole wall (+x);
     a pitch +theta about box x raises the far wall (+y), so the ball runs to -y.  At the
-    home pose box and world axes coincide, so the desired end-effector rotation is
-    ``(theta, phi, 0)`` in world axes.  ``box``: the ``BallInBoxConfig`` (where the hole is).
+    home pose box and world axes coincide, so the end-effector rotation is ``(theta, phi, 0)``
+    in world axes.  ``box``: the ``BallInBoxConfig`` (where the hole is).  It never reads the
+    wrench.  ``rate`` (2,) is the intended (pitch, roll) rate of the last decision, ``omega``
+    the hand's, ``tilt`` the hand's (pitch, roll) so far.
     """
 
     def __init__(self, config: TeacherConfig | None = None, teleop=None, strategy: BallInBoxStrategy | None = None, box=None):
@@ -255,52 +285,58 @@ class BallInBoxTeacher(ScriptedTeacher):
         super().__init__(config, teleop)
 
     def reset_task(self) -> None:
-        self.tilt = [0.0, 0.0]  # the hand's current (theta, phi), rad
+        s, rng = self.strategy, self.rng  # drawn after the shared traits: their draws stay as they were
+        self.gains = 1.0 + s.gain_spread * rng.uniform(-1, 1, size=3)  # roll, pitch, press
+        self.hand_lag_s = float(rng.uniform(*s.hand_lag_s))
+        self.tilt = np.zeros(2)  # the hand's (theta, phi), rad
+        self.omega = np.zeros(2)
+        self.rate = np.zeros(2)
         self.phase = "wait"
-        self._last_y = None
-        self._vy = 0.0
-        self._pitch = 0.0
+        self._side = 1.0
         self._t_prev = None
         self._decided_on = None
-        self._decided_t_ns = None
-        self._target = (0.0, 0.0)
 
-    def _desired(self, seen: BallInBoxView, dt_s: float) -> tuple[float, float]:
-        s = self.strategy
-        x, y = float(seen.ball_box[0]), float(seen.ball_box[1])
-        if self._last_y is not None and dt_s > 0:
-            self._vy += min(1.0, dt_s / 0.02) * ((y - self._last_y) / dt_s - self._vy)  # the eye smooths
-        self._last_y = y
+    def _decide(self, seen: BallInBoxView) -> np.ndarray:
+        """Intended (pitch, roll) rates, rad/s at speed 1, from the seen ball position."""
+        s, g = self.strategy, self.gains
         if seen.ball_out:
             self.phase = "done"
-            return 0.0, 0.0
-        margin = 0.014 if self.phase == "along_wall" else 0.008  # hysteresis
-        at_wall = x > self.wall_x_m - margin
-        err = y - self.hole_y_m
-        if not at_wall:
-            self.phase = "to_wall"
-            return 0.0, s.push_rad
-        if self.phase != "along_wall":
+            return np.zeros(2)
+        x, y = float(seen.ball_box[0]), float(seen.ball_box[1])
+        gap = self.wall_x_m - x  # how far the ball is from touching the hole wall
+        if self.phase != "along_wall" and gap < s.wall_margin_m:
             self.phase = "along_wall"
-            self._pitch = math.copysign(s.pitch_start_rad, err)
-        v_want = -_clip(s.speed_gain * err, s.speed_max)
-        self._pitch = _clip(self._pitch + s.pitch_i * (self._vy - v_want) * dt_s, s.pitch_max_rad)
-        theta = _clip(self._pitch + s.pitch_p * (self._vy - v_want), s.pitch_max_rad)
-        return theta, s.hold_rad
+            self._side = 1.0 if y >= self.hole_y_m else -1.0
+        elif self.phase != "along_wall" or gap > s.leave_margin_m:
+            self.phase = "to_wall"
+        if self.phase == "to_wall":
+            return np.array([0.0, _clip(g[0] * s.roll_gain * gap, s.roll_rate * g[0])])
+        e = self._side * (y - self.hole_y_m)  # > 0: still short of the hole
+        if s.brake_m > 0 and e > 0:
+            e -= 2.0 * s.brake_m * math.tanh(e / s.brake_m)
+        pitch = self._side * _clip(g[1] * s.pitch_gain * e, s.pitch_rate * g[1])
+        roll = _clip(g[2] * s.press_gain * (gap + s.press_m), s.roll_rate * g[0])
+        return np.array([pitch, roll])
+
+    def _limit(self, rate: np.ndarray) -> np.ndarray:
+        """The hand slows as a tilt nears its limit (only in the direction of that limit)."""
+        s = self.strategy
+        out = rate.copy()
+        for i, lim in enumerate((s.pitch_max_rad, s.roll_max_rad)):
+            room = lim - self.tilt[i] * math.copysign(1.0, rate[i])
+            out[i] *= min(1.0, max(0.0, room / s.soft_rad))
+        return out
 
     def step(self, t_ns: int, view: BallInBoxView | None = None) -> HandleCommand:
         """One 1 ms tick: look (``view``, or None when the eye takes no new look this tick),
-        decide on each new delayed view, move the hand towards the decided tilt."""
+        decide on each new delayed view, move the hand towards the decided rates."""
         seen = self.observe(t_ns, view)
         dt_s = 1e-3 if self._t_prev is None else (t_ns - self._t_prev) * 1e-9
         self._t_prev = t_ns
-        if seen is None:
-            return self.handle(t_ns, np.array([self.tilt[0], self.tilt[1], 0.0]))
-        if seen is not self._decided_on:
-            last = self._decided_t_ns
-            dt_view = 1e-3 if last is None else max(self.seen_t_ns - last, 1) * 1e-9
-            self._target = self._desired(seen, dt_view)
-            self._decided_on, self._decided_t_ns = seen, self.seen_t_ns
-        rate = self.strategy.tilt_rate * self.speed_at(t_ns * 1e-9) * dt_s
-        self.tilt = [a + _clip(b - a, rate) for a, b in zip(self.tilt, self._target)]
+        if seen is not None and seen is not self._decided_on:
+            self.rate = self._decide(seen)
+            self._decided_on = seen
+        want = self._limit(self.rate * self.speed_at(t_ns * 1e-9))
+        self.omega += min(1.0, dt_s / self.hand_lag_s) * (want - self.omega)
+        self.tilt += self.omega * dt_s
         return self.handle(t_ns, np.array([self.tilt[0], self.tilt[1], 0.0]))
