@@ -215,47 +215,56 @@ class BallInBoxView:
 class BallInBoxStrategy:
     """How the ball-in-box teacher turns what it sees into hand motion (rad, m, s).
 
-    The hand's intended angular velocity is a function of the seen ball position: a rate
-    command (integral action on the tilt) proportional to the ball's distance from the
-    strategy's current goal, saturated.  First the goal is the hole wall: roll at
-    ``roll_gain`` rad/s per m of distance, at most ``roll_rate`` rad/s.  Once the ball is
-    within ``wall_margin_m`` of touching that wall (and until it is ``leave_margin_m`` away
-    again) the goal is the hole along the wall: pitch at ``pitch_gain`` rad/s per m between
-    ball and hole, at most ``pitch_rate``, with the sign of the ball's side, while the roll
-    aims ``press_m`` beyond the wall at ``press_gain`` (a light push keeps the ball on it).
-    ``brake_m``: within this distance of the hole (on the side the ball came from) the pitch
-    rate turns back, so the ball reaches the hole slowly; past the hole the pitch comes back
-    by itself (the error changed sign).  The hand keeps the tilts within ``roll_max_rad``
-    and ``pitch_max_rad`` (slowing over the last ``soft_rad``).  Gains and rates vary by
-    ``gain_spread`` (relative, per demonstration) and scale with the teacher's speed factor;
-    the hand follows the intended rate with a lag of ``hand_lag_s`` (min, max) s.
+    The hand's angular velocity is a saturated rate command towards a tilt the teacher wants
+    for where it sees the ball (and how it sees it move): ``rate = sat(hand_gain * (wanted
+    tilt - hand tilt), rate_max)`` per axis, the hand's own tilt being what the person
+    feels.  First the goal is the hole wall: the wanted roll is ``hold_rad`` plus
+    ``push_gain`` rad per m the ball is from touching that wall, at most ``push_rad``; the
+    wanted pitch is level.  Once the ball is within ``wall_margin_m`` of touching that wall
+    (and until it is ``leave_margin_m`` away again) the goal is the hole along the wall: the
+    wanted roll is ``hold_rad`` (a light push keeps the ball on the wall and takes it out
+    through the hole), the wanted pitch drives the ball towards the hole, ``pitch_gain`` rad
+    per m of distance beyond ``brake_m`` from the hole on top of ``pitch_min_rad`` (what the
+    person knows a resting ball needs to start rolling), at most ``pitch_max_rad``, minus
+    ``damping_s`` s times the gain times the ball's seen speed towards the hole (the eye
+    smooths it over ``eye_smooth_s``); within ``brake_m`` of the hole only that damping
+    acts (the ball coasts into the hole against its rolling resistance).  Past the hole the
+    distance changes sign and so does the pitch.  ``rate_max``, ``hand_gain`` and the
+    pitch gain vary by ``gain_spread`` (relative, per demonstration) and the rate scales
+    with the teacher's speed factor; the hand follows the rate command with a lag of
+    ``hand_lag_s`` (min, max) s.
     """
 
-    roll_gain: float = 2.0
-    roll_rate: float = 0.12
-    press_gain: float = 2.0
-    press_m: float = 0.01
-    pitch_gain: float = 1.5
-    pitch_rate: float = 0.08
-    brake_m: float = 0.0
+    push_rad: float = 0.07
+    push_gain: float = 1.0
+    hold_rad: float = 0.04
+    pitch_gain: float = 1.0
+    pitch_min_rad: float = 0.03
+    pitch_max_rad: float = 0.05
+    brake_m: float = 0.005
+    damping_s: float = 0.0
+    eye_smooth_s: float = 0.05
+    hand_gain: float = 4.0
+    rate_max: float = 0.15
     wall_margin_m: float = 0.008
     leave_margin_m: float = 0.02
-    roll_max_rad: float = 0.06
-    pitch_max_rad: float = 0.10
-    soft_rad: float = 0.01
     gain_spread: float = 0.25
     hand_lag_s: tuple = (0.06, 0.12)
 
     def __post_init__(self):
-        for name in ("roll_gain", "roll_rate", "press_gain", "pitch_gain", "pitch_rate", "roll_max_rad",
-                     "pitch_max_rad", "soft_rad", "wall_margin_m", "leave_margin_m"):
+        for name in ("push_rad", "push_gain", "hold_rad", "pitch_gain", "pitch_min_rad", "pitch_max_rad", "eye_smooth_s",
+                     "hand_gain", "rate_max", "wall_margin_m", "leave_margin_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ConfigError(f"BallInBoxStrategy.{name} must be > 0, got {v!r}")
-        for name in ("press_m", "brake_m"):
+        for name in ("brake_m", "damping_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ConfigError(f"BallInBoxStrategy.{name} must be >= 0, got {v!r}")
+        if self.push_rad < self.hold_rad:
+            raise ConfigError("BallInBoxStrategy.push_rad must be at least hold_rad")
+        if self.pitch_max_rad < self.pitch_min_rad:
+            raise ConfigError("BallInBoxStrategy.pitch_max_rad must be at least pitch_min_rad")
         if self.leave_margin_m <= self.wall_margin_m:
             raise ConfigError("BallInBoxStrategy.leave_margin_m must exceed wall_margin_m (hysteresis)")
         if not (0 <= self.gain_spread < 1):
@@ -271,8 +280,8 @@ class BallInBoxTeacher(ScriptedTeacher):
     a pitch +theta about box x raises the far wall (+y), so the ball runs to -y.  At the
     home pose box and world axes coincide, so the end-effector rotation is ``(theta, phi, 0)``
     in world axes.  ``box``: the ``BallInBoxConfig`` (where the hole is).  It never reads the
-    wrench.  ``rate`` (2,) is the intended (pitch, roll) rate of the last decision, ``omega``
-    the hand's, ``tilt`` the hand's (pitch, roll) so far.
+    wrench.  ``wanted`` (2,) is the (pitch, roll) tilt of the last decision, ``rate`` the
+    rate command, ``omega`` the hand's angular rate and ``tilt`` the hand's (pitch, roll).
     """
 
     def __init__(self, config: TeacherConfig | None = None, teleop=None, strategy: BallInBoxStrategy | None = None, box=None):
@@ -286,23 +295,35 @@ class BallInBoxTeacher(ScriptedTeacher):
 
     def reset_task(self) -> None:
         s, rng = self.strategy, self.rng  # drawn after the shared traits: their draws stay as they were
-        self.gains = 1.0 + s.gain_spread * rng.uniform(-1, 1, size=3)  # roll, pitch, press
+        self.gains = 1.0 + s.gain_spread * rng.uniform(-1, 1, size=3)  # rate_max, hand_gain, pitch_gain
         self.hand_lag_s = float(rng.uniform(*s.hand_lag_s))
         self.tilt = np.zeros(2)  # the hand's (theta, phi), rad
         self.omega = np.zeros(2)
         self.rate = np.zeros(2)
+        self.wanted = np.zeros(2)
         self.phase = "wait"
         self._side = 1.0
         self._t_prev = None
         self._decided_on = None
+        self._last_seen = None  # (t_ns, y) of the previous decision
+        self._vy = 0.0
 
-    def _decide(self, seen: BallInBoxView) -> np.ndarray:
-        """Intended (pitch, roll) rates, rad/s at speed 1, from the seen ball position."""
-        s, g = self.strategy, self.gains
+    @property
+    def rate_max(self) -> float:
+        """This demonstration's saturation of the hand's rate command at speed 1, rad/s."""
+        return self.strategy.rate_max * self.gains[0]
+
+    def _decide(self, seen: BallInBoxView, t_seen_ns: int) -> np.ndarray:
+        """The (pitch, roll) tilt wanted for the seen ball position (and speed), rad."""
+        s = self.strategy
+        x, y = float(seen.ball_box[0]), float(seen.ball_box[1])
+        if self._last_seen is not None and t_seen_ns > self._last_seen[0]:
+            dt = (t_seen_ns - self._last_seen[0]) * 1e-9
+            self._vy += min(1.0, dt / s.eye_smooth_s) * ((y - self._last_seen[1]) / dt - self._vy)
+        self._last_seen = (t_seen_ns, y)
         if seen.ball_out:
             self.phase = "done"
-            return np.zeros(2)
-        x, y = float(seen.ball_box[0]), float(seen.ball_box[1])
+            return self.tilt.copy()  # hold still
         gap = self.wall_x_m - x  # how far the ball is from touching the hole wall
         if self.phase != "along_wall" and gap < s.wall_margin_m:
             self.phase = "along_wall"
@@ -310,33 +331,28 @@ class BallInBoxTeacher(ScriptedTeacher):
         elif self.phase != "along_wall" or gap > s.leave_margin_m:
             self.phase = "to_wall"
         if self.phase == "to_wall":
-            return np.array([0.0, _clip(g[0] * s.roll_gain * gap, s.roll_rate * g[0])])
-        e = self._side * (y - self.hole_y_m)  # > 0: still short of the hole
-        if s.brake_m > 0 and e > 0:
-            e -= 2.0 * s.brake_m * math.tanh(e / s.brake_m)
-        pitch = self._side * _clip(g[1] * s.pitch_gain * e, s.pitch_rate * g[1])
-        roll = _clip(g[2] * s.press_gain * (gap + s.press_m), s.roll_rate * g[0])
-        return np.array([pitch, roll])
-
-    def _limit(self, rate: np.ndarray) -> np.ndarray:
-        """The hand slows as a tilt nears its limit (only in the direction of that limit)."""
-        s = self.strategy
-        out = rate.copy()
-        for i, lim in enumerate((s.pitch_max_rad, s.roll_max_rad)):
-            room = lim - self.tilt[i] * math.copysign(1.0, rate[i])
-            out[i] *= min(1.0, max(0.0, room / s.soft_rad))
-        return out
+            return np.array([0.0, s.hold_rad + _clip(s.push_gain * max(gap, 0.0), s.push_rad - s.hold_rad)])
+        k = s.pitch_gain * self.gains[2]
+        e = y - self.hole_y_m  # > 0: the ball is on the +y side, a +pitch sends it to -y
+        beyond = abs(e) - s.brake_m
+        drive = 0.0 if beyond <= 0 else math.copysign(min(s.pitch_min_rad + k * beyond, s.pitch_max_rad), e)
+        pitch = _clip(drive + k * s.damping_s * self._vy, s.pitch_max_rad)
+        return np.array([pitch, s.hold_rad])
 
     def step(self, t_ns: int, view: BallInBoxView | None = None) -> HandleCommand:
         """One 1 ms tick: look (``view``, or None when the eye takes no new look this tick),
-        decide on each new delayed view, move the hand towards the decided rates."""
+        decide on each new delayed view, move the hand by the saturated rate command."""
+        s = self.strategy
         seen = self.observe(t_ns, view)
         dt_s = 1e-3 if self._t_prev is None else (t_ns - self._t_prev) * 1e-9
         self._t_prev = t_ns
         if seen is not None and seen is not self._decided_on:
-            self.rate = self._decide(seen)
+            self.wanted = self._decide(seen, self.seen_t_ns)
             self._decided_on = seen
-        want = self._limit(self.rate * self.speed_at(t_ns * 1e-9))
-        self.omega += min(1.0, dt_s / self.hand_lag_s) * (want - self.omega)
+        if seen is not None:
+            lim = self.rate_max * self.speed_at(t_ns * 1e-9)
+            g = s.hand_gain * self.gains[1]
+            self.rate = np.array([_clip(g * (w - a), lim) for w, a in zip(self.wanted, self.tilt)])
+        self.omega += min(1.0, dt_s / self.hand_lag_s) * (self.rate - self.omega)
         self.tilt += self.omega * dt_s
         return self.handle(t_ns, np.array([self.tilt[0], self.tilt[1], 0.0]))
