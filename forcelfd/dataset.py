@@ -16,9 +16,13 @@ learning rate (paper sections 3 and 4).
   absolute target is nearly the identity of ``q(t)``, and the HMM's covariance floor then
   limits its precision to about the teacher's step per tick (``docs/learning.md``).
 
-Wrench frame (``wrench_frame``, default ``"base"``): the paper's inputs are "the sensed forces
-and torques in the robot's frame", so that Fz is the vertical force (the ball's weight) and Tx, Ty
-the torques it makes about horizontal axes. The loop records ``wrench_ext`` in the sensor frame;
+Wrench frame (``wrench_frame``; default per task, ``DEFAULT_WRENCH_FRAME``): the paper's inputs
+are "the sensed forces and torques in the robot's frame", so that Fz is the vertical force (the
+ball's weight) and Tx, Ty the torques it makes about horizontal axes; that is pouring's default.
+Ball-in-box defaults to the sensor frame: there the ball's weight keeps its direction in base
+axes, so the base-frame wrench shows where the ball is but not how the box is tilted, while in
+sensor axes the weight's direction shows the tilt too, which the teacher's action depends on
+(measured in ``docs/learning.md``: random-start success 35 % base, 65-80 % sensor). The loop records ``wrench_ext`` in the sensor frame;
 the dataset re-expresses it in base axes about the sensor origin with ``R_world_sensor`` from
 the recorded ``q`` (Pinocchio forward kinematics), signal name ``wrench_base``. A policy computes
 the same online (``Policy.inputs_from``). ``"sensor"`` keeps the sensor frame (``wrench_ext``).
@@ -47,6 +51,7 @@ WRENCH_NAMES = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
 JOINTS = 6
 TASKS = ("ball-in-box", "pouring")
 WRENCH_SIGNALS = {"base": "wrench_base", "sensor": "wrench_ext"}
+DEFAULT_WRENCH_FRAME = {"ball-in-box": "sensor", "pouring": "base"}  # measured: docs/learning.md
 VELOCITY_TARGETS = ("tick-mean", "instant")
 NEXT_TARGETS = ("increment", "absolute")
 
@@ -56,7 +61,8 @@ class DatasetConfig:
     """``task``: ``"ball-in-box"`` or ``"pouring"``. ``rate_hz``: learning rate (> 0, at most the
     recording rate). ``skip_failed``: leave out demonstrations labelled ``success: false``.
     ``min_samples``: shortest usable demonstration at the learning rate. ``wrench_frame``:
-    ``"base"`` (the paper's robot frame, default) or ``"sensor"``. ``velocity_target``
+    ``"base"`` (the paper's robot frame) or ``"sensor"``; None (default): the task's,
+    :data:`DEFAULT_WRENCH_FRAME` (ball-in-box ``"sensor"``, pouring ``"base"``). ``velocity_target``
     (ball-in-box): ``"tick-mean"`` (default) or ``"instant"``. ``next_target`` (pouring):
     ``"increment"`` (default) or ``"absolute"``."""
 
@@ -64,7 +70,7 @@ class DatasetConfig:
     rate_hz: float = 50.0
     skip_failed: bool = True
     min_samples: int = 5
-    wrench_frame: str = "base"
+    wrench_frame: str | None = None
     velocity_target: str = "tick-mean"
     next_target: str = "increment"
 
@@ -75,6 +81,8 @@ class DatasetConfig:
             raise ConfigError(f"rate_hz must be in (0, 1000], got {self.rate_hz!r}")
         if not isinstance(self.min_samples, int) or self.min_samples < 2:
             raise ConfigError(f"min_samples must be an integer >= 2, got {self.min_samples!r}")
+        if self.wrench_frame is None:
+            object.__setattr__(self, "wrench_frame", DEFAULT_WRENCH_FRAME[self.task])
         if self.wrench_frame not in WRENCH_SIGNALS:
             raise ConfigError(f"wrench_frame must be {' or '.join(WRENCH_SIGNALS)}, got {self.wrench_frame!r}")
         if self.velocity_target not in VELOCITY_TARGETS:

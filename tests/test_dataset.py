@@ -55,7 +55,8 @@ def session(tmp_path):
 
 
 def test_ball_in_box_at_50_hz_takes_the_latest_record_of_each_tick(session):
-    ds = load_sessions([session], DatasetConfig(task="ball-in-box", rate_hz=50.0, wrench_frame="sensor"))
+    ds = load_sessions([session], DatasetConfig(task="ball-in-box", rate_hz=50.0, wrench_frame="sensor",
+                                                velocity_target="instant"))
     assert [d.index for d in ds.demos] == [0, 4]
     assert list(ds.lengths) == [50, 25]  # 1000 ms and 500 ms of records at 20 ms ticks
     d0 = ds.demos[0]
@@ -72,6 +73,36 @@ def test_ball_in_box_at_50_hz_takes_the_latest_record_of_each_tick(session):
                           "a.mcap demo 3: incomplete (no demo_end)"]
     assert ds.sessions == [{"path": str(session), "sha256": hashlib.sha256(session.read_bytes()).hexdigest(),
                             "demos": 2}]
+
+
+def test_ball_in_box_tick_mean_velocity_is_the_command_step_over_the_tick(tmp_path):
+    """The default target: (q_cmd(next tick) - q_cmd(tick)) / (time between the two records);
+    the last tick has no next one and is dropped."""
+    n = 1000
+    recs = new_record(n)
+    t_ms = np.arange(n)
+    recs["t_ns"] = t_ms * MS
+    q_cmd = 0.01 * np.sin(2 * np.pi * 0.7 * t_ms * 1e-3)[:, None] * np.arange(1, 7)
+    recs["q_cmd"], recs["dq_cmd"], recs["demo"] = q_cmd, 99.0, 0
+    w = SessionWriter(tmp_path / "v.mcap", block=True)
+    w.event("demo_start", t_ns=0, demo=0, task="ball-in-box")
+    for i in range(n):
+        if i != 500:  # a skipped cycle: the tick at 500 ms takes the record of 499 ms
+            w.put(recs[i])
+    w.event("demo_end", t_ns=int(recs["t_ns"][-1]), demo=0, success=True)
+    w.close()
+    cfg = DatasetConfig(rate_hz=50.0)
+    assert cfg.velocity_target == "tick-mean"
+    # the default frame is the task's: ball-in-box sensor axes, pouring base axes
+    assert cfg.wrench_frame == "sensor" and DatasetConfig(task="pouring").wrench_frame == "base"
+    (d,) = load_sessions(tmp_path / "v.mcap", cfg).demos
+    assert len(d) == 49 and np.array_equal(d.t_ns, np.arange(49) * 20 * MS)
+    rec_ms = np.where(np.arange(50) * 20 == 500, 499, np.arange(50) * 20)
+    want = np.diff(q_cmd[rec_ms], axis=0) / (np.diff(rec_ms)[:, None] * 1e-3)
+    assert np.allclose(d.outputs, want, rtol=1e-12, atol=1e-12)
+    assert np.all(d.outputs != 99.0)  # not the recorded instantaneous dq_cmd
+    # the tick before the skipped record spans 19 ms, the one after it 21 ms
+    assert np.isclose(d.outputs[24, 5], 6 * (q_cmd[499, 0] - q_cmd[480, 0]) / 0.019)
 
 
 def test_failed_demos_can_be_kept(session):
@@ -114,14 +145,14 @@ def test_base_frame_rotates_the_recorded_wrench_with_the_recorded_pose(tmp_path,
         w.put(r)
     w.event("demo_end", t_ns=int(recs["t_ns"][-1]), demo=0, success=True)
     w.close()
-    ds = load_sessions(tmp_path / "r.mcap", DatasetConfig(rate_hz=50.0))
+    ds = load_sessions(tmp_path / "r.mcap", DatasetConfig(rate_hz=50.0, wrench_frame="base"))
     assert ds.wrench_signal == "wrench_base" and ds.demos[0].wrench_signal == "wrench_base"
     assert "wrench_base" in SIGNALS
     arm = load_arm()
     data = arm.new_data()
     d = ds.demos[0]
     idx = (d.t_ns // MS).astype(int)
-    for k in (0, 7, 19):
+    for k in (0, 7, 18):  # tick-mean targets: 19 ticks (the last has no next one)
         i = idx[k]
         pin.forwardKinematics(arm.model, data, q[i])
         R = pin.updateFramePlacement(arm.model, data, arm.sensor_frame_id).rotation

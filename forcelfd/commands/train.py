@@ -183,6 +183,10 @@ def add_arguments(p) -> None:
     p.add_argument("--states", default="2-10", help="HMM state counts for the BIC sweep (default 2-10)")
     p.add_argument("--regression", default="gmra", choices=["gmra", "gmr"], help="regression in the policy")
     p.add_argument("--rate-hz", type=float, default=50.0, help="learning and policy tick rate (default 50)")
+    p.add_argument("--wrench-frame", default=None, choices=["base", "sensor"],
+                   help="axes of the wrench inputs (default: the dataset's, see docs/learning.md)")
+    p.add_argument("--velocity-target", default=None, choices=["tick-mean", "instant"],
+                   help="ball-in-box velocity targets (default: the dataset's, see docs/learning.md)")
     p.add_argument("--restarts", type=int, default=2, help="EM restarts per state count (default 2)")
     p.add_argument("--jobs", type=int, default=2, help="parallel EM runs (default 2)")
     p.add_argument("--covar-floor", type=float, default=1e-3, help="smallest state variance, standardised units")
@@ -205,8 +209,10 @@ def run(args) -> int:
         mifs=MIFSConfig(k=args.k, phi=0.3 if args.k is None and args.phi is None else args.phi),
         hmm=HMMConfig(n_restarts=args.restarts, covar_floor=args.covar_floor, n_jobs=args.jobs),
         states=parse_states(args.states), regression=args.regression, seed=args.seed)
+    chosen = {k: v for k, v in (("wrench_frame", args.wrench_frame), ("velocity_target", args.velocity_target))
+              if v is not None}
     data = load_sessions(args.sessions, DatasetConfig(task=args.task, rate_hz=args.rate_hz,
-                                                      skip_failed=not args.include_failed))
+                                                      skip_failed=not args.include_failed, **chosen))
     with _Progress(enabled=not args.json) as bar:
         result = train(data, settings, progress=bar.update)
         out = result.policy.save(args.out)
