@@ -66,12 +66,15 @@ def test_train_writes_a_policy_that_learned_the_task(trained, sessions):
     assert p.task == "ball-in-box" and p.regression == "gmra" and p.rate_hz == 50.0
     # the ball's position is in the torques: MIFS-U must take T_x and T_y first
     assert set(summary["selected"][:2]) == {"Tx", "Ty"} and p.input_names == summary["selected"]
-    assert [s for s, _ in p.input_sources] == ["wrench_base"] * len(p.input_names)  # the paper's robot frame
+    # ball-in-box reads the wrench in sensor axes by default (docs/learning.md)
+    assert [s for s, _ in p.input_sources] == ["wrench_ext"] * len(p.input_names)
+    assert p.training["dataset"]["wrench_frame"] == "sensor"
     assert summary["states"] == [2, 3, 4] and p.n_states == summary["best_states"]
     assert [s["sha256"] for s in p.sessions] == [hashlib.sha256(f.read_bytes()).hexdigest() for f in sessions]
     assert p.versions["hmmlearn"] and p.versions["numpy"]
     # replayed on its own demonstrations, GMRa explains most of the tilt commands (joints 5, 6;
-    # measured 0.45 and 0.6 of their spread; joints 1-4 are the teacher's random jitter)
+    # measured 0.57 and 0.61 of their spread with tick-mean targets in sensor axes, 0.74 and
+    # 0.63 in base axes; joints 1-4 are the teacher's random jitter)
     stds = np.array(p.output_scale)
     rmse = np.array([summary["fit_rmse"]["gmra"][n] for n in p.output_names])
     assert np.all(rmse[4:] < 0.7 * stds[4:])
@@ -106,6 +109,18 @@ def test_phi_rule_and_gmr(sessions, tmp_path, capsys):
     taken, stop = summary["zeta"][:-1], summary["zeta"][-1]
     assert len(taken) == len(summary["selected"]) - 1 and all(z >= 0.3 for z in taken) and stop < 0.3
     assert Policy.load(tmp_path / "k.json").regression == "gmr"
+
+
+def test_wrench_frame_option_reads_the_base_frame_wrench(trained, sessions, tmp_path, capsys):
+    code, out, _ = _train(capsys, *sessions, "--out", tmp_path / "b.json", "--k", "2", "--states", "3",
+                          "--restarts", "1", "--jobs", "1", "--wrench-frame", "base", "--velocity-target", "instant",
+                          "--no-report")
+    assert code == 0, out
+    p = Policy.load(tmp_path / "b.json")
+    assert [s for s, _ in p.input_sources] == ["wrench_base", "wrench_base"]
+    assert p.training["dataset"]["wrench_frame"] == "base" and p.training["dataset"]["velocity_target"] == "instant"
+    # instant targets keep each demonstration's last tick, which tick-mean ones drop
+    assert json.loads(out)["samples"] == trained[1]["samples"] + 8
 
 
 def test_pouring_takes_q_as_input_and_predicts_the_next_command(tmp_path, capsys):
