@@ -15,8 +15,9 @@ from forcelfd.session import SessionReader
 def demo_run():
     with tempfile.TemporaryDirectory(prefix="forcelfd-demo-") as tmp:
         out = Path(tmp) / "demo"
-        # seed 1: MIFS-U picks Ty, Tx (seed 0 picks Ty, Fx, and that 2-state policy does not
-        # take the ball out within 3 s: four demonstrations are a small training set)
+        # seed 1: MIFS-U picks Tz, Tx (sensor axes, the ball-in-box default) and the 3-state
+        # GMRa policy takes the ball out from position 4 in 1.76 s, the teacher in 1.83 s
+        # (measured); four demonstrations are a small training set: it fails the random start
         rc = main(["demo", "--demos", "4", "--positions", "4", "--random-trials", "1", "--max-trial-s", "3",
                    "--states", "2-3", "--seed", "1", "--out", str(out)])
         yield rc, out, json.loads((out / "results.json").read_text())
