@@ -213,36 +213,75 @@ class BallInBoxView:
 
 @dataclass(frozen=True)
 class BallInBoxStrategy:
-    """How the ball-in-box teacher tilts the box (rad, m, s).
+    """How the ball-in-box teacher turns what it sees into hand motion (rad, m, s).
 
-    ``push_rad``: roll that drives the ball to the hole wall; ``hold_rad``: roll that keeps
-    it against that wall while it rolls along it.  Along the wall the teacher steers the
-    ball's speed: it wants ``speed_gain`` * (distance to the hole), at most ``speed_max``
-    (slowing down as the ball nears the hole), and changes the pitch by ``pitch_i`` rad/s
-    per m/s of speed error plus ``pitch_p`` rad per m/s, starting from ``pitch_start_rad``
-    (what it knows a resting ball needs), never beyond ``pitch_max_rad``.  ``tilt_rate``:
-    rad/s of the hand at speed 1.
+    The hand's angular velocity is a saturated rate command towards a tilt the teacher wants
+    for where it sees the ball (and how it sees it move): ``rate = sat(hand_gain * (wanted
+    tilt - hand tilt), rate_max)`` per axis, the hand's own tilt being what the person
+    feels.  First the goal is the hole wall: the wanted roll is ``hold_rad`` plus
+    ``push_gain`` rad per m the ball is from touching that wall, at most ``push_rad``; the
+    wanted pitch is level.  Once the ball is within ``wall_margin_m`` of touching that wall
+    (and until it is ``leave_margin_m`` away again) the goal is the hole along the wall: the
+    wanted roll is ``hold_rad`` (a light push keeps the ball on the wall and takes it out
+    through the hole), the wanted pitch drives the ball towards the hole, ``pitch_gain`` rad
+    per m of distance beyond ``brake_m`` from the hole on top of ``pitch_min_rad`` (what the
+    person knows a resting ball needs to start rolling), at most ``pitch_max_rad``, minus
+    ``damping_s`` s times the gain times the ball's seen speed towards the hole (the eye
+    smooths it over ``eye_smooth_s``); within ``brake_m`` of the hole only that damping
+    acts (the ball coasts into the hole against its rolling resistance).  Past the hole the
+    distance changes sign and so does the pitch.  ``rate_max``, ``hand_gain`` and the
+    pitch gain vary by ``gain_spread`` (relative, per demonstration) and the rate scales
+    with the teacher's speed factor; the hand follows the rate command with a lag of
+    ``hand_lag_s`` (min, max) s.
     """
 
     push_rad: float = 0.07
-    hold_rad: float = 0.035
-    pitch_start_rad: float = 0.03
-    pitch_max_rad: float = 0.08
-    speed_gain: float = 2.0
-    speed_max: float = 0.06
-    pitch_i: float = 0.6
-    pitch_p: float = 0.3
-    tilt_rate: float = 0.25
+    push_gain: float = 1.0
+    hold_rad: float = 0.04
+    pitch_gain: float = 1.0
+    pitch_min_rad: float = 0.03
+    pitch_max_rad: float = 0.05
+    brake_m: float = 0.005
+    damping_s: float = 0.0
+    eye_smooth_s: float = 0.05
+    hand_gain: float = 4.0
+    rate_max: float = 0.15
+    wall_margin_m: float = 0.008
+    leave_margin_m: float = 0.02
+    gain_spread: float = 0.25
+    hand_lag_s: tuple = (0.06, 0.12)
+
+    def __post_init__(self):
+        for name in ("push_rad", "push_gain", "hold_rad", "pitch_gain", "pitch_min_rad", "pitch_max_rad", "eye_smooth_s",
+                     "hand_gain", "rate_max", "wall_margin_m", "leave_margin_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"BallInBoxStrategy.{name} must be > 0, got {v!r}")
+        for name in ("brake_m", "damping_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f"BallInBoxStrategy.{name} must be >= 0, got {v!r}")
+        if self.push_rad < self.hold_rad:
+            raise ConfigError("BallInBoxStrategy.push_rad must be at least hold_rad")
+        if self.pitch_max_rad < self.pitch_min_rad:
+            raise ConfigError("BallInBoxStrategy.pitch_max_rad must be at least pitch_min_rad")
+        if self.leave_margin_m <= self.wall_margin_m:
+            raise ConfigError("BallInBoxStrategy.leave_margin_m must exceed wall_margin_m (hysteresis)")
+        if not (0 <= self.gain_spread < 1):
+            raise ConfigError(f"BallInBoxStrategy.gain_spread must be in [0, 1), got {self.gain_spread}")
+        _range("hand_lag_s", self.hand_lag_s, 1e-3, 1.0)
 
 
 class BallInBoxTeacher(ScriptedTeacher):
-    """Drive the ball to the wall with the hole (roll, joint q6), then roll it along that wall
-    to the hole (pitch, joint q5), as the paper's teacher did.
+    """Drive the ball to the wall with the hole (roll, joint q6), then along that wall to the
+    hole (pitch, joint q5), as the paper's teacher did, with rates set by where it sees the ball.
 
     Box frame and tilts: a roll +phi about box y (the tool axis) lowers the hole wall (+x);
     a pitch +theta about box x raises the far wall (+y), so the ball runs to -y.  At the
-    home pose box and world axes coincide, so the desired end-effector rotation is
-    ``(theta, phi, 0)`` in world axes.  ``box``: the ``BallInBoxConfig`` (where the hole is).
+    home pose box and world axes coincide, so the end-effector rotation is ``(theta, phi, 0)``
+    in world axes.  ``box``: the ``BallInBoxConfig`` (where the hole is).  It never reads the
+    wrench.  ``wanted`` (2,) is the (pitch, roll) tilt of the last decision, ``rate`` the
+    rate command, ``omega`` the hand's angular rate and ``tilt`` the hand's (pitch, roll).
     """
 
     def __init__(self, config: TeacherConfig | None = None, teleop=None, strategy: BallInBoxStrategy | None = None, box=None):
@@ -255,52 +294,65 @@ class BallInBoxTeacher(ScriptedTeacher):
         super().__init__(config, teleop)
 
     def reset_task(self) -> None:
-        self.tilt = [0.0, 0.0]  # the hand's current (theta, phi), rad
+        s, rng = self.strategy, self.rng  # drawn after the shared traits: their draws stay as they were
+        self.gains = 1.0 + s.gain_spread * rng.uniform(-1, 1, size=3)  # rate_max, hand_gain, pitch_gain
+        self.hand_lag_s = float(rng.uniform(*s.hand_lag_s))
+        self.tilt = np.zeros(2)  # the hand's (theta, phi), rad
+        self.omega = np.zeros(2)
+        self.rate = np.zeros(2)
+        self.wanted = np.zeros(2)
         self.phase = "wait"
-        self._last_y = None
-        self._vy = 0.0
-        self._pitch = 0.0
+        self._side = 1.0
         self._t_prev = None
         self._decided_on = None
-        self._decided_t_ns = None
-        self._target = (0.0, 0.0)
+        self._last_seen = None  # (t_ns, y) of the previous decision
+        self._vy = 0.0
 
-    def _desired(self, seen: BallInBoxView, dt_s: float) -> tuple[float, float]:
+    @property
+    def rate_max(self) -> float:
+        """This demonstration's saturation of the hand's rate command at speed 1, rad/s."""
+        return self.strategy.rate_max * self.gains[0]
+
+    def _decide(self, seen: BallInBoxView, t_seen_ns: int) -> np.ndarray:
+        """The (pitch, roll) tilt wanted for the seen ball position (and speed), rad."""
         s = self.strategy
         x, y = float(seen.ball_box[0]), float(seen.ball_box[1])
-        if self._last_y is not None and dt_s > 0:
-            self._vy += min(1.0, dt_s / 0.02) * ((y - self._last_y) / dt_s - self._vy)  # the eye smooths
-        self._last_y = y
+        if self._last_seen is not None and t_seen_ns > self._last_seen[0]:
+            dt = (t_seen_ns - self._last_seen[0]) * 1e-9
+            self._vy += min(1.0, dt / s.eye_smooth_s) * ((y - self._last_seen[1]) / dt - self._vy)
+        self._last_seen = (t_seen_ns, y)
         if seen.ball_out:
             self.phase = "done"
-            return 0.0, 0.0
-        margin = 0.014 if self.phase == "along_wall" else 0.008  # hysteresis
-        at_wall = x > self.wall_x_m - margin
-        err = y - self.hole_y_m
-        if not at_wall:
-            self.phase = "to_wall"
-            return 0.0, s.push_rad
-        if self.phase != "along_wall":
+            return self.tilt.copy()  # hold still
+        gap = self.wall_x_m - x  # how far the ball is from touching the hole wall
+        if self.phase != "along_wall" and gap < s.wall_margin_m:
             self.phase = "along_wall"
-            self._pitch = math.copysign(s.pitch_start_rad, err)
-        v_want = -_clip(s.speed_gain * err, s.speed_max)
-        self._pitch = _clip(self._pitch + s.pitch_i * (self._vy - v_want) * dt_s, s.pitch_max_rad)
-        theta = _clip(self._pitch + s.pitch_p * (self._vy - v_want), s.pitch_max_rad)
-        return theta, s.hold_rad
+            self._side = 1.0 if y >= self.hole_y_m else -1.0
+        elif self.phase != "along_wall" or gap > s.leave_margin_m:
+            self.phase = "to_wall"
+        if self.phase == "to_wall":
+            return np.array([0.0, s.hold_rad + _clip(s.push_gain * max(gap, 0.0), s.push_rad - s.hold_rad)])
+        k = s.pitch_gain * self.gains[2]
+        e = y - self.hole_y_m  # > 0: the ball is on the +y side, a +pitch sends it to -y
+        beyond = abs(e) - s.brake_m
+        drive = 0.0 if beyond <= 0 else math.copysign(min(s.pitch_min_rad + k * beyond, s.pitch_max_rad), e)
+        pitch = _clip(drive + k * s.damping_s * self._vy, s.pitch_max_rad)
+        return np.array([pitch, s.hold_rad])
 
     def step(self, t_ns: int, view: BallInBoxView | None = None) -> HandleCommand:
         """One 1 ms tick: look (``view``, or None when the eye takes no new look this tick),
-        decide on each new delayed view, move the hand towards the decided tilt."""
+        decide on each new delayed view, move the hand by the saturated rate command."""
+        s = self.strategy
         seen = self.observe(t_ns, view)
         dt_s = 1e-3 if self._t_prev is None else (t_ns - self._t_prev) * 1e-9
         self._t_prev = t_ns
-        if seen is None:
-            return self.handle(t_ns, np.array([self.tilt[0], self.tilt[1], 0.0]))
-        if seen is not self._decided_on:
-            last = self._decided_t_ns
-            dt_view = 1e-3 if last is None else max(self.seen_t_ns - last, 1) * 1e-9
-            self._target = self._desired(seen, dt_view)
-            self._decided_on, self._decided_t_ns = seen, self.seen_t_ns
-        rate = self.strategy.tilt_rate * self.speed_at(t_ns * 1e-9) * dt_s
-        self.tilt = [a + _clip(b - a, rate) for a, b in zip(self.tilt, self._target)]
+        if seen is not None and seen is not self._decided_on:
+            self.wanted = self._decide(seen, self.seen_t_ns)
+            self._decided_on = seen
+        if seen is not None:
+            lim = self.rate_max * self.speed_at(t_ns * 1e-9)
+            g = s.hand_gain * self.gains[1]
+            self.rate = np.array([_clip(g * (w - a), lim) for w, a in zip(self.wanted, self.tilt)])
+        self.omega += min(1.0, dt_s / self.hand_lag_s) * (self.rate - self.omega)
+        self.tilt += self.omega * dt_s
         return self.handle(t_ns, np.array([self.tilt[0], self.tilt[1], 0.0]))

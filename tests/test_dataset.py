@@ -55,35 +55,54 @@ def session(tmp_path):
 
 
 def test_ball_in_box_at_50_hz_takes_the_latest_record_of_each_tick(session):
-    ds = load_sessions([session], DatasetConfig(task="ball-in-box", rate_hz=50.0, wrench_frame="sensor"))
+    ds = load_sessions([session], DatasetConfig(task="ball-in-box", rate_hz=50.0, wrench_frame="sensor",
+                                                velocity_target="instant"))
     assert [d.index for d in ds.demos] == [0, 4]
-    # 1000 ms and 500 ms of records at 20 ms ticks; the tick-mean velocity (default) needs the
-    # next tick, so the last tick of each demonstration is dropped
-    assert list(ds.lengths) == [49, 24]
+    assert list(ds.lengths) == [50, 25]  # 1000 ms and 500 ms of records at 20 ms ticks
     d0 = ds.demos[0]
-    ticks = np.arange(49) * 20
+    ticks = np.arange(50) * 20
     expected = np.where(ticks == 500, 499, ticks)  # no record at 500 ms: the one before it
     assert np.array_equal(d0.wrench[:, 0], expected)
     assert np.allclose(d0.wrench[:, 5] - d0.wrench[:, 0], 0.5)
-    # q_cmd = 3 r at record r (1 ms apart): the mean velocity over every tick is 3000 rad/s,
-    # also across the skipped record (divided by the taken records' own times, 19 and 21 ms)
-    assert np.allclose(d0.outputs, 3000.0, rtol=1e-12)
+    assert np.array_equal(d0.outputs[:, 3], -expected)
     assert np.array_equal(d0.t_ns, ticks * MS)
-    assert d0.state.shape == (49, 0) and d0.labels["initial_position"] == 3
+    assert d0.state.shape == (50, 0) and d0.labels["initial_position"] == 3
     assert ds.candidate_names == ["Fx", "Fy", "Fz", "Tx", "Ty", "Tz"]
     assert ds.output_names == [f"dq{j}" for j in range(1, 7)]
     assert ds.skipped == ["a.mcap demo 1: labelled success: false", "a.mcap demo 2: task pouring",
                           "a.mcap demo 3: incomplete (no demo_end)"]
     assert ds.sessions == [{"path": str(session), "sha256": hashlib.sha256(session.read_bytes()).hexdigest(),
                             "demos": 2}]
-    # the instantaneous command, subsampled, keeps every tick
-    inst = load_sessions([session], DatasetConfig(task="ball-in-box", rate_hz=50.0, wrench_frame="sensor",
-                                                  velocity_target="instant"))
-    assert list(inst.lengths) == [50, 25]
-    ticks = np.arange(50) * 20
-    expected = np.where(ticks == 500, 499, ticks)
-    assert np.array_equal(inst.demos[0].wrench[:, 0], expected)
-    assert np.array_equal(inst.demos[0].outputs[:, 3], -expected)
+
+
+def test_ball_in_box_tick_mean_velocity_is_the_command_step_over_the_tick(tmp_path):
+    """The default target: (q_cmd(next tick) - q_cmd(tick)) / (time between the two records);
+    the last tick has no next one and is dropped."""
+    n = 1000
+    recs = new_record(n)
+    t_ms = np.arange(n)
+    recs["t_ns"] = t_ms * MS
+    q_cmd = 0.01 * np.sin(2 * np.pi * 0.7 * t_ms * 1e-3)[:, None] * np.arange(1, 7)
+    recs["q_cmd"], recs["dq_cmd"], recs["demo"] = q_cmd, 99.0, 0
+    w = SessionWriter(tmp_path / "v.mcap", block=True)
+    w.event("demo_start", t_ns=0, demo=0, task="ball-in-box")
+    for i in range(n):
+        if i != 500:  # a skipped cycle: the tick at 500 ms takes the record of 499 ms
+            w.put(recs[i])
+    w.event("demo_end", t_ns=int(recs["t_ns"][-1]), demo=0, success=True)
+    w.close()
+    cfg = DatasetConfig(rate_hz=50.0)
+    assert cfg.velocity_target == "tick-mean"
+    # the default frame is the task's: ball-in-box sensor axes, pouring base axes
+    assert cfg.wrench_frame == "sensor" and DatasetConfig(task="pouring").wrench_frame == "base"
+    (d,) = load_sessions(tmp_path / "v.mcap", cfg).demos
+    assert len(d) == 49 and np.array_equal(d.t_ns, np.arange(49) * 20 * MS)
+    rec_ms = np.where(np.arange(50) * 20 == 500, 499, np.arange(50) * 20)
+    want = np.diff(q_cmd[rec_ms], axis=0) / (np.diff(rec_ms)[:, None] * 1e-3)
+    assert np.allclose(d.outputs, want, rtol=1e-12, atol=1e-12)
+    assert np.all(d.outputs != 99.0)  # not the recorded instantaneous dq_cmd
+    # the tick before the skipped record spans 19 ms, the one after it 21 ms
+    assert np.isclose(d.outputs[24, 5], 6 * (q_cmd[499, 0] - q_cmd[480, 0]) / 0.019)
 
 
 def test_failed_demos_can_be_kept(session):
@@ -139,14 +158,14 @@ def test_base_frame_rotates_the_recorded_wrench_with_the_recorded_pose(tmp_path,
         w.put(r)
     w.event("demo_end", t_ns=int(recs["t_ns"][-1]), demo=0, success=True)
     w.close()
-    ds = load_sessions(tmp_path / "r.mcap", DatasetConfig(rate_hz=50.0))
+    ds = load_sessions(tmp_path / "r.mcap", DatasetConfig(rate_hz=50.0, wrench_frame="base"))
     assert ds.wrench_signal == "wrench_base" and ds.demos[0].wrench_signal == "wrench_base"
     assert "wrench_base" in SIGNALS
     arm = load_arm()
     data = arm.new_data()
     d = ds.demos[0]
     idx = (d.t_ns // MS).astype(int)
-    for k in (0, 7, 18):  # 19 ticks: the last of the 20 is dropped (tick-mean velocity)
+    for k in (0, 7, 18):  # tick-mean targets: 19 ticks (the last has no next one)
         i = idx[k]
         pin.forwardKinematics(arm.model, data, q[i])
         R = pin.updateFramePlacement(arm.model, data, arm.sensor_frame_id).rotation

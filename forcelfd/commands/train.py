@@ -197,6 +197,10 @@ def add_arguments(p) -> None:
     p.add_argument("--states", default="2-10", help="HMM state counts for the BIC sweep (default 2-10)")
     p.add_argument("--regression", default="gmra", choices=["gmra", "gmr"], help="regression in the policy")
     p.add_argument("--rate-hz", type=float, default=50.0, help="learning and policy tick rate (default 50)")
+    p.add_argument("--wrench-frame", default=None, choices=["base", "sensor"],
+                   help="axes of the wrench inputs (default: the dataset's, see docs/learning.md)")
+    p.add_argument("--velocity-target", default=None, choices=["tick-mean", "instant"],
+                   help="ball-in-box velocity targets (default: the dataset's, see docs/learning.md)")
     p.add_argument("--restarts", type=int, default=2, help="EM restarts per state count (default 2)")
     p.add_argument("--jobs", type=int, default=2, help="parallel EM runs (default 2)")
     p.add_argument("--covar-floor", type=float, default=1e-3, help="smallest state variance, standardised units")
@@ -232,9 +236,11 @@ def run(args) -> int:
                       floor_mode=args.floor_mode),
         states=parse_states(args.states), regression=args.regression, seed=args.seed,
         joint_scale_rad=args.joint_scale, clamp_outputs=not args.no_clamp)
+    chosen = {k: v for k, v in (("wrench_frame", args.wrench_frame), ("velocity_target", args.velocity_target))
+              if v is not None}
     data = load_sessions(args.sessions, DatasetConfig(task=args.task, rate_hz=args.rate_hz,
                                                       skip_failed=not args.include_failed, next_target=args.target,
-                                                      start_inputs=_start_inputs(args.start_inputs)))
+                                                      start_inputs=_start_inputs(args.start_inputs), **chosen))
     with _Progress(enabled=not args.json) as bar:
         result = train(data, settings, progress=bar.update)
         out = result.policy.save(args.out)
