@@ -109,3 +109,21 @@ def test_pouring_demo_argument_errors_are_one_line(capsys):
         assert main(["demo", "--task", "pouring", *args]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1, err
+
+
+def test_training_schedule_adds_random_starts_after_the_paper_order():
+    from forcelfd.commands.demo import training_schedule
+
+    assert training_schedule(40, list(range(1, 11))) == [p for p in range(1, 11) for _ in range(4)]
+    s = training_schedule(40, list(range(1, 11)), 20)
+    assert s[:20] == [p for p in range(1, 11) for _ in range(2)] and s[20:] == ["random"] * 20
+    assert training_schedule(3, [4], 3) == ["random"] * 3
+    with pytest.raises(Exception, match="at least one demonstration"):
+        training_schedule(0, [4])
+
+
+def test_random_demos_argument_is_checked_before_teaching(capsys):
+    for bad in ("-1", "41"):
+        assert main(["demo", "--demos", "40", "--random-demos", bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--random-demos" in err[0]

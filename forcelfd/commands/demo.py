@@ -39,6 +39,9 @@ def add_arguments(p) -> None:
     p.add_argument("--out", default="demo", help="folder for sessions, policy and report (default demo/)")
     p.add_argument("--demos", type=int, default=40, help="demonstrations to record (default 40: 4 per position)")
     p.add_argument("--positions", default="1-10", help="trained initial positions (default 1-10)")
+    p.add_argument("--random-demos", type=int, default=0,
+                   help="of --demos, how many start from random positions (default 0, the paper's set; "
+                        "the rest are split over --positions)")
     p.add_argument("--random-trials", type=int, default=10, help="random starts for GMRa, GMR and the teacher (10)")
     p.add_argument("--max-trial-s", type=float, default=20.0, help="time limit of a trial (default 20 s)")
     p.add_argument("--states", default="2-10", help="HMM sizes for the BIC sweep (default 2-10)")
@@ -61,11 +64,13 @@ def run(args) -> int:
     positions = parse_positions(args.positions)
     if positions == ["random"]:
         raise ConfigError("--positions names the trained positions: 1-10 or a list such as 3,4")
+    if not 0 <= args.random_demos <= args.demos:
+        raise ConfigError(f"--random-demos must be between 0 and --demos ({args.demos}), got {args.random_demos}")
     if args.random_trials < 0:
         raise ConfigError(f"--random-trials must be >= 0, got {args.random_trials}")
     say = (lambda *a: None) if args.json else (lambda msg: print(msg, file=sys.stderr, flush=True))
     res = run_demo(Path(args.out), args.demos, positions, args.random_trials, args.max_trial_s, args.jobs,
-                   args.seed, say, parse_states(args.states))
+                   args.seed, say, parse_states(args.states), args.random_demos)
     if args.json:
         print_json({k: v for k, v in res.items() if k != "trials"})
     else:
@@ -168,7 +173,7 @@ def pouring_summary_text(res: dict, out: Path) -> str:
 
 
 def run_demo(out: Path, n_demos: int, positions: list, random_trials: int, max_trial_s: float, jobs: int,
-             seed: int, say, states: tuple = tuple(range(2, 11))) -> dict:
+             seed: int, say, states: tuple = tuple(range(2, 11)), random_demos: int = 0) -> dict:
     """Teach, learn, reproduce; returns the results (``text``: the summary) and writes them."""
 
     from ..commands.train import TrainSettings
@@ -180,7 +185,8 @@ def run_demo(out: Path, n_demos: int, positions: list, random_trials: int, max_t
 
     t = {"start": time.perf_counter()}
     say(f"1/3 teach: {n_demos} demonstrations with the scripted teacher ({jobs} session files in parallel) ...")
-    files, teacher = record_training_set(out / "sessions", n_demos, seed, jobs, positions, max_trial_s)
+    schedule = training_schedule(n_demos, positions, random_demos)
+    files, teacher = record_training_set(out / "sessions", len(schedule), seed, jobs, schedule, max_trial_s)
     t["teach"] = time.perf_counter()
     say("2/3 learn: MIFS-U, HMM by BIC, GMRa ...")
     trained = train_policy(load_sessions(files), TrainSettings(hmm=HMMConfig(n_jobs=jobs), states=states, seed=seed),
@@ -199,7 +205,7 @@ def run_demo(out: Path, n_demos: int, positions: list, random_trials: int, max_t
     trials = run_parallel(specs, jobs, label="replay trials")
     t["reproduce"] = time.perf_counter()
     for r in teacher:
-        r["experiment"] = "positions"
+        r["experiment"] = "random" if r["start"] == "random" else "positions"
     rows = summarize(teacher + trials, keys=("controller", "experiment"))
     res = {"training": {"selected": trained.mifs.selected_names, "states": trained.bic.best.n_states,
                         "bic_states": trained.bic.states, "demos": len(trained.dataset.demos),
@@ -210,6 +216,17 @@ def run_demo(out: Path, n_demos: int, positions: list, random_trials: int, max_t
     res["timings_s"]["total"] = round(t["reproduce"] - t["start"], 1)
     res["text"] = summary_text(res, out)
     return _write(out, res, "forcelfd demo", "Training report: [training/report.md](training/report.md)")
+
+
+def training_schedule(n_demos: int, positions: list, random_demos: int = 0) -> list:
+    """The demonstrations' starts: ``n_demos - random_demos`` split evenly over ``positions``
+    (the paper's order, position by position), then ``random_demos`` random starts."""
+    from ..evaluate import demo_schedule
+
+    if n_demos < 1:
+        raise ConfigError(f"the training set needs at least one demonstration, got {n_demos}")
+    fixed = demo_schedule(n_demos - random_demos, positions) if n_demos > random_demos else []
+    return fixed + ["random"] * random_demos
 
 
 def summary_text(res: dict, out: Path) -> str:
