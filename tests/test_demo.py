@@ -127,3 +127,6 @@ def test_random_demos_argument_is_checked_before_teaching(capsys):
         assert main(["demo", "--demos", "40", "--random-demos", bad]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "--random-demos" in err[0]
+    assert main(["demo", "--k", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "k must be a positive integer" in err[0]

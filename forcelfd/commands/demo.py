@@ -42,6 +42,8 @@ def add_arguments(p) -> None:
     p.add_argument("--random-demos", type=int, default=0,
                    help="of --demos, how many start from random positions (default 0, the paper's set; "
                         "the rest are split over --positions)")
+    p.add_argument("--k", type=int, default=None,
+                   help="keep exactly K inputs (MIFS-U) instead of the phi = 0.3 rule")
     p.add_argument("--random-trials", type=int, default=10, help="random starts for GMRa, GMR and the teacher (10)")
     p.add_argument("--max-trial-s", type=float, default=20.0, help="time limit of a trial (default 20 s)")
     p.add_argument("--states", default="2-10", help="HMM sizes for the BIC sweep (default 2-10)")
@@ -66,11 +68,15 @@ def run(args) -> int:
         raise ConfigError("--positions names the trained positions: 1-10 or a list such as 3,4")
     if not 0 <= args.random_demos <= args.demos:
         raise ConfigError(f"--random-demos must be between 0 and --demos ({args.demos}), got {args.random_demos}")
+    if args.k is not None:
+        from ..mifs import MIFSConfig
+
+        MIFSConfig(k=args.k)  # checked before teaching
     if args.random_trials < 0:
         raise ConfigError(f"--random-trials must be >= 0, got {args.random_trials}")
     say = (lambda *a: None) if args.json else (lambda msg: print(msg, file=sys.stderr, flush=True))
     res = run_demo(Path(args.out), args.demos, positions, args.random_trials, args.max_trial_s, args.jobs,
-                   args.seed, say, parse_states(args.states), args.random_demos)
+                   args.seed, say, parse_states(args.states), args.random_demos, args.k)
     if args.json:
         print_json({k: v for k, v in res.items() if k != "trials"})
     else:
@@ -173,7 +179,7 @@ def pouring_summary_text(res: dict, out: Path) -> str:
 
 
 def run_demo(out: Path, n_demos: int, positions: list, random_trials: int, max_trial_s: float, jobs: int,
-             seed: int, say, states: tuple = tuple(range(2, 11)), random_demos: int = 0) -> dict:
+             seed: int, say, states: tuple = tuple(range(2, 11)), random_demos: int = 0, k=None) -> dict:
     """Teach, learn, reproduce; returns the results (``text``: the summary) and writes them."""
 
     from ..commands.train import TrainSettings
@@ -181,6 +187,7 @@ def run_demo(out: Path, n_demos: int, positions: list, random_trials: int, max_t
     from ..evaluate import EvalConfig, controllers, record_training_set, run_parallel, summarize, train_policy, \
         trial_specs
     from ..hmm import HMMConfig
+    from ..mifs import MIFSConfig
     from ..report import write_report
 
     t = {"start": time.perf_counter()}
@@ -189,7 +196,9 @@ def run_demo(out: Path, n_demos: int, positions: list, random_trials: int, max_t
     files, teacher = record_training_set(out / "sessions", len(schedule), seed, jobs, schedule, max_trial_s)
     t["teach"] = time.perf_counter()
     say("2/3 learn: MIFS-U, HMM by BIC, GMRa ...")
-    trained = train_policy(load_sessions(files), TrainSettings(hmm=HMMConfig(n_jobs=jobs), states=states, seed=seed),
+    mifs = MIFSConfig(phi=0.3) if k is None else MIFSConfig(k=k)
+    trained = train_policy(load_sessions(files), TrainSettings(mifs=mifs, hmm=HMMConfig(n_jobs=jobs), states=states,
+                                                               seed=seed),
                            out / "policy.json")
     write_report(trained, out / "training")
     t["learn"] = time.perf_counter()
