@@ -18,6 +18,7 @@ import numpy as np
 from .commands.train import TrainSettings
 from .errors import ConfigError
 from .replay import ControllerSpec, ReplayConfig, TrialSpec, identify_payload_file
+from .sim import demo_schedule
 
 BACKENDS = ("loky", "ray", "dask")
 EXPERIMENTS = ("mifs", "ball-in-box", "states", "pouring")
@@ -676,15 +677,6 @@ def write_figures(res: dict, out: Path) -> list[Path]:
 
 
 # --------------------------------------------------------------------------- the training set
-
-
-def demo_schedule(n_demos: int, positions=POSITIONS) -> list:
-    """The paper's order: ``n_demos`` split evenly over ``positions``, position by position."""
-    if n_demos < 1:
-        raise ConfigError(f"the training set needs at least one demonstration, got {n_demos}")
-    positions = list(positions)
-    per = -(-n_demos // len(positions))
-    return [positions[i // per] for i in range(n_demos)]
 
 
 def split(items: list, parts: int) -> list[list]:

@@ -82,6 +82,7 @@ class TeachConfig:
     threaded_nodes: bool | None = None
     payload: object = None  # str | Path | IdentifiedPayload | None
     identify: object = None  # forcelfd.calibrate.IdentifyConfig | None (its defaults)
+    random_demos: int = 0  # ball-in-box: the last N demonstrations start at random positions
 
     def __post_init__(self):
         if self.task not in TASKS:
@@ -94,6 +95,10 @@ class TeachConfig:
             raise ConfigError(f"SCHED_FIFO priority must be 1-99, got {self.rt_priority}")
         if not (0 < self.max_demo_s <= 600) or not (0 <= self.tail_s <= 10):
             raise ConfigError(f"max_demo_s must be in (0, 600] and tail_s in [0, 10], got {self.max_demo_s}, {self.tail_s}")
+        if not (isinstance(self.random_demos, int) and self.random_demos >= 0):
+            raise ConfigError(f"random_demos must be an integer >= 0, got {self.random_demos!r}")
+        if self.random_demos and self.task != "ball-in-box":
+            raise ConfigError("random starts are a ball-in-box option (pouring starts from the fill level)")
         _check_payload_config(self)
 
 
@@ -105,6 +110,24 @@ class _Latest:
 
     def get(self):
         return self.value
+
+
+def demo_schedule(n_demos: int, positions=tuple(range(1, 11))) -> list:
+    """The paper's order: ``n_demos`` split evenly over ``positions``, position by position."""
+    if n_demos < 1:
+        raise ConfigError(f"the training set needs at least one demonstration, got {n_demos}")
+    positions = list(positions)
+    per = -(-n_demos // len(positions))
+    return [positions[i // per] for i in range(n_demos)]
+
+
+def training_schedule(n_demos: int, positions, random_demos: int = 0) -> list:
+    """The demonstrations' starts: ``n_demos - random_demos`` split evenly over ``positions``
+    (:func:`demo_schedule`), then ``random_demos`` random starts."""
+    if n_demos < 1:
+        raise ConfigError(f"the training set needs at least one demonstration, got {n_demos}")
+    fixed = demo_schedule(n_demos - random_demos, positions) if n_demos > random_demos else []
+    return fixed + ["random"] * random_demos
 
 
 class BallInBoxRunner:
@@ -134,12 +157,14 @@ class BallInBoxRunner:
         self.seed = seed
         self._t_success: int | None = None
 
+    random_demos = 0  # TeachSession sets it from TeachConfig.random_demos
+
     def schedule(self, n_demos: int) -> list[dict]:
-        """The paper's training set order: position 1 four times, then 2, ... (n_demos of them)."""
-        per = max(1, -(-n_demos // self.n_positions))
+        """The paper's training set order: position 1 four times, then 2, ... (n_demos of them);
+        with :attr:`random_demos` the last that many start at random positions instead."""
+        starts = training_schedule(n_demos, list(range(1, self.n_positions + 1)), min(self.random_demos, n_demos))
         seeds = np.random.default_rng(self.seed).integers(0, 2**31 - 1, size=n_demos)
-        return [{"task": self.name, "initial_position": i // per % self.n_positions + 1, "teacher_seed": int(s)}
-                for i, s in enumerate(seeds)]
+        return [{"task": self.name, "initial_position": p, "teacher_seed": int(s)} for p, s in zip(starts, seeds)]
 
     def start(self, labels: dict) -> None:
         self.task.set_start(labels["initial_position"])
@@ -288,6 +313,7 @@ class TeachSession:
         runner = RUNNERS[c.task]
         self.teleop_config = c.teleop or runner.default_teleop()
         self.runner = runner(self.teleop_config, c.seed)
+        self.runner.random_demos = c.random_demos
         self.world = self.runner.world
         self.clock = (WallClock(realtime=c.rt_priority is not None, priority=c.rt_priority or 80, cpu=c.cpu)
                       if c.realtime else SimClock())

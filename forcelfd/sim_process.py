@@ -145,6 +145,7 @@ class _World:
 
         self.config, self.shared, self.conn = config, shared, conn
         self.runner = RUNNERS[config.task](teleop, config.seed)
+        self.runner.random_demos = config.random_demos
         self.world = self.runner.world
         self.sensor = SensorModel(config=SensorModelConfig(seed=config.seed))
         self.arm = SimArm(self.world)

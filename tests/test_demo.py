@@ -112,7 +112,7 @@ def test_pouring_demo_argument_errors_are_one_line(capsys):
 
 
 def test_training_schedule_adds_random_starts_after_the_paper_order():
-    from forcelfd.commands.demo import training_schedule
+    from forcelfd.sim import training_schedule
 
     assert training_schedule(40, list(range(1, 11))) == [p for p in range(1, 11) for _ in range(4)]
     s = training_schedule(40, list(range(1, 11)), 20)
@@ -130,3 +130,18 @@ def test_random_demos_argument_is_checked_before_teaching(capsys):
     assert main(["demo", "--k", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "k must be a positive integer" in err[0]
+
+
+def test_teleop_random_demos_start_the_last_demonstrations_at_random(tmp_path, capsys):
+    """forcelfd teleop --random-demos: the schedule's last demonstrations start at random
+    positions (the ball somewhere on the floor, not at one of the ten), recorded and labelled."""
+    out = tmp_path / "mixed.mcap"
+    assert main(["teleop", "--demos", "3", "--random-demos", "2", "--out", str(out), "--seed", "3", "--json"]) == 0
+    demos = SessionReader(out).demos
+    assert [d.labels["initial_position"] for d in demos] == [1, "random", "random"]
+    assert all(d.labels["success"] for d in demos)  # the teacher takes it out from anywhere
+    assert main(["teleop", "--demos", "3", "--random-demos", "4", "--out", str(tmp_path / "x.mcap")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--random-demos" in err[-1]
+    assert main(["teleop", "--task", "pouring", "--random-demos", "1", "--out", str(tmp_path / "p.mcap")]) == 2
+    assert "ball-in-box option" in capsys.readouterr().err

@@ -192,6 +192,8 @@ def run_demo(out: Path, n_demos: int, positions: list, random_trials: int, max_t
 
     t = {"start": time.perf_counter()}
     say(f"1/3 teach: {n_demos} demonstrations with the scripted teacher ({jobs} session files in parallel) ...")
+    from ..sim import training_schedule
+
     schedule = training_schedule(n_demos, positions, random_demos)
     files, teacher = record_training_set(out / "sessions", len(schedule), seed, jobs, schedule, max_trial_s)
     t["teach"] = time.perf_counter()
@@ -225,17 +227,6 @@ def run_demo(out: Path, n_demos: int, positions: list, random_trials: int, max_t
     res["timings_s"]["total"] = round(t["reproduce"] - t["start"], 1)
     res["text"] = summary_text(res, out)
     return _write(out, res, "forcelfd demo", "Training report: [training/report.md](training/report.md)")
-
-
-def training_schedule(n_demos: int, positions: list, random_demos: int = 0) -> list:
-    """The demonstrations' starts: ``n_demos - random_demos`` split evenly over ``positions``
-    (the paper's order, position by position), then ``random_demos`` random starts."""
-    from ..evaluate import demo_schedule
-
-    if n_demos < 1:
-        raise ConfigError(f"the training set needs at least one demonstration, got {n_demos}")
-    fixed = demo_schedule(n_demos - random_demos, positions) if n_demos > random_demos else []
-    return fixed + ["random"] * random_demos
 
 
 def summary_text(res: dict, out: Path) -> str:

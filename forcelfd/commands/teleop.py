@@ -4,6 +4,7 @@ Examples::
 
     forcelfd teleop --task ball-in-box --sim --demos 40 --out sessions/    # the paper's training set
     forcelfd teleop --task ball-in-box --demos 2 --realtime --out sessions/ # wall clock, threaded nodes
+    forcelfd teleop --demos 40 --random-demos 20 --out mixed/              # 20 from positions 1-10, 20 random
     forcelfd teleop --realtime --ft-bus socketcan:can0 --haptic-bus socketcan:can1 --payload box.json --out sessions/
 
 The simulated default (no bus arguments) runs the simulated CAN nodes, the MuJoCo UR5 and
@@ -44,6 +45,9 @@ def add_arguments(p) -> None:
     p.add_argument("--haptic-bus", metavar="IFACE:CHANNEL", help="hardware haptic device bus, e.g. socketcan:can1")
     p.add_argument("--max-demo-s", type=float, default=20.0,
                    help="end a demonstration that has not succeeded after this many seconds (default 20)")
+    p.add_argument("--random-demos", type=int, default=0,
+                   help="ball-in-box: of --demos, the last N start from random positions (default 0: the "
+                        "paper's ten positions only)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing session file")
     p.add_argument("--rt-priority", type=int, default=None, metavar="PRIO",
                    help="with --realtime: ask for SCHED_FIFO at this priority (1-99)")
@@ -75,6 +79,8 @@ def run(args) -> int:
     if args.sim and (args.ft_bus or args.haptic_bus):
         raise ConfigError("--sim and --ft-bus/--haptic-bus exclude each other: drop --sim to use hardware")
     n = args.demos or DEFAULT_DEMOS[args.task]
+    if not 0 <= args.random_demos <= n:
+        raise ConfigError(f"--random-demos must be between 0 and the number of demos ({n}), got {args.random_demos}")
     payload = None
     if args.payload is not None:
         from ..calibrate import load_payload
@@ -83,7 +89,7 @@ def run(args) -> int:
         payload = load_payload(args.payload).check(task=args.task, source=f"payload file {args.payload}")
     cfg = TeachConfig(task=args.task, realtime=args.realtime, ft_bus=args.ft_bus, haptic_bus=args.haptic_bus,
                       seed=args.seed, max_demo_s=args.max_demo_s, rt_priority=args.rt_priority, cpu=args.cpu,
-                      payload=payload)
+                      payload=payload, random_demos=args.random_demos)
     path = session_path(args.out, args.task, args.seed, args.overwrite)
     session = TeachSession(cfg, out=path)
     try:
