@@ -58,11 +58,21 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     from ..cli import print_json
-    from .replay import parse_positions
     from .train import parse_states
 
-    if args.task == "pouring":
-        return _run_pouring(args, print_json)
+    say = (lambda *a: None) if args.json else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    states = parse_states(args.states)
+    res = _run_pouring(args, say, states) if args.task == "pouring" else _run_ball_in_box(args, say, states)
+    if args.json:
+        print_json({k: v for k, v in res.items() if k != "trials"})
+    else:
+        print(res["text"])
+    return 0
+
+
+def _run_ball_in_box(args, say, states) -> dict:
+    from .replay import parse_positions
+
     positions = parse_positions(args.positions)
     if positions == ["random"]:
         raise ConfigError("--positions names the trained positions: 1-10 or a list such as 3,4")
@@ -74,58 +84,39 @@ def run(args) -> int:
         MIFSConfig(k=args.k)  # checked before teaching
     if args.random_trials < 0:
         raise ConfigError(f"--random-trials must be >= 0, got {args.random_trials}")
-    say = (lambda *a: None) if args.json else (lambda msg: print(msg, file=sys.stderr, flush=True))
-    res = run_demo(Path(args.out), args.demos, positions, args.random_trials, args.max_trial_s, args.jobs,
-                   args.seed, say, parse_states(args.states), args.random_demos, args.k)
-    if args.json:
-        print_json({k: v for k, v in res.items() if k != "trials"})
-    else:
-        print(res["text"])
-    return 0
+    return run_demo(Path(args.out), args.demos, positions, args.random_trials, args.max_trial_s, args.jobs,
+                    args.seed, say, states, args.random_demos, args.k)
 
 
-def _run_pouring(args, print_json) -> int:
+def _run_pouring(args, say, states) -> dict:
     if args.bottles < 1:
         raise ConfigError(f"--bottles must be >= 1, got {args.bottles}")
     if args.pour_trials < 1:
         raise ConfigError(f"--pour-trials must be >= 1, got {args.pour_trials}")
-    say = (lambda *a: None) if args.json else (lambda msg: print(msg, file=sys.stderr, flush=True))
     conditions = tuple(c.strip() for c in args.conditions.split(",") if c.strip())
-    res = run_pouring_demo(Path(args.out), args.bottles, args.pour_trials, args.jobs, args.seed, say,
-                           parse_states_arg(args.states), conditions)
-    if args.json:
-        print_json({k: v for k, v in res.items() if k not in ("trials", "text")} | {"text": res["text"]})
-    else:
-        print(res["text"])
-    return 0
-
-
-def parse_states_arg(text: str) -> tuple:
-    from .train import parse_states
-
-    return parse_states(text)
+    return run_pouring_demo(Path(args.out), args.bottles, args.pour_trials, args.jobs, args.seed, say, states,
+                            conditions)
 
 
 def run_pouring_demo(out: Path, bottles: int, trials: int, jobs: int, seed: int, say,
                      states: tuple = tuple(range(2, 11)), conditions=None) -> dict:
     """Teach (``bottles`` x 4 drinks), learn and pour (from the fill levels of ``conditions``,
-    default all); returns the results (``text``: the
-    summary) and writes ``report.md``, ``results.json`` and the evaluation's pouring files."""
+    default all); returns the results (``text``: the summary) and writes ``report.md``,
+    ``results.json`` and the evaluation's pouring files."""
     from ..commands.train import TrainSettings
     from ..evaluate import POUR_CONDITIONS, EvalConfig, evaluate_pouring, record_pouring_set
     from ..hmm import HMMConfig
 
-    EvalConfig(pouring_conditions=tuple(conditions or POUR_CONDITIONS))  # bad arguments fail before teaching
-
+    # built (and so checked) before teaching
+    cfg = EvalConfig(experiments=("pouring",), pouring_trials=trials, n_jobs=jobs, seed=seed, sessions="failures",
+                     pouring_conditions=tuple(conditions or POUR_CONDITIONS),
+                     train=TrainSettings(hmm=HMMConfig(n_jobs=jobs), states=states, seed=seed))
     t = {"start": time.perf_counter()}
     say(f"1/3 teach: {bottles} bottle(s) of four drinks with the scripted teacher ...")
     files, teacher = record_pouring_set(out / "sessions", bottles, seed, jobs)
     t["teach"] = time.perf_counter()
     say("2/3 learn and 3/3 pour: MIFS-U, HMM by BIC, GMRa, then drinks from trained, "
         "interpolated and extrapolated fill levels ...")
-    cfg = EvalConfig(experiments=("pouring",), pouring_trials=trials, n_jobs=jobs, seed=seed, sessions="failures",
-                     pouring_conditions=tuple(conditions or POUR_CONDITIONS),
-                     train=TrainSettings(hmm=HMMConfig(n_jobs=jobs), states=states, seed=seed))
     ev = evaluate_pouring(files, out, cfg, say=say)
     t["end"] = time.perf_counter()
     tr = ev["training"]
@@ -181,7 +172,6 @@ def pouring_summary_text(res: dict, out: Path) -> str:
 def run_demo(out: Path, n_demos: int, positions: list, random_trials: int, max_trial_s: float, jobs: int,
              seed: int, say, states: tuple = tuple(range(2, 11)), random_demos: int = 0, k=None) -> dict:
     """Teach, learn, reproduce; returns the results (``text``: the summary) and writes them."""
-
     from ..commands.train import TrainSettings
     from ..dataset import load_sessions
     from ..evaluate import EvalConfig, controllers, record_training_set, run_parallel, summarize, train_policy, \
@@ -189,11 +179,10 @@ def run_demo(out: Path, n_demos: int, positions: list, random_trials: int, max_t
     from ..hmm import HMMConfig
     from ..mifs import MIFSConfig
     from ..report import write_report
+    from ..sim import training_schedule
 
     t = {"start": time.perf_counter()}
     say(f"1/3 teach: {n_demos} demonstrations with the scripted teacher ({jobs} session files in parallel) ...")
-    from ..sim import training_schedule
-
     schedule = training_schedule(n_demos, positions, random_demos)
     files, teacher = record_training_set(out / "sessions", len(schedule), seed, jobs, schedule, max_trial_s)
     t["teach"] = time.perf_counter()
