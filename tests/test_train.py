@@ -70,6 +70,8 @@ def test_train_writes_a_policy_that_learned_the_task(trained, sessions):
     assert [s for s, _ in p.input_sources] == ["wrench_ext"] * len(p.input_names)
     assert p.training["dataset"]["wrench_frame"] == "sensor"
     assert summary["states"] == [2, 3, 4] and p.n_states == summary["best_states"]
+    # the summary says when BIC's choice is the top of the sweep (the sweep may be too narrow)
+    assert summary["bic_at_edge"] == (summary["best_states"] == 4)
     assert [s["sha256"] for s in p.sessions] == [hashlib.sha256(f.read_bytes()).hexdigest() for f in sessions]
     assert p.versions["hmmlearn"] and p.versions["numpy"]
     # replayed on its own demonstrations, GMRa explains most of the tilt commands (joints 5, 6;

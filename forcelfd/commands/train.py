@@ -272,6 +272,7 @@ def _summary(result, out, report) -> dict:
         "rate_hz": result.dataset.rate_hz, "skipped": result.dataset.skipped,
         "selected": result.mifs.selected_names, "zeta": [round(z, 4) for z in result.mifs.zeta],
         "states": bic.states, "bic": [round(b, 2) for b in bic.bic.tolist()], "best_states": bic.best.n_states,
+        "bic_at_edge": len(bic.states) > 1 and bic.best.n_states == max(bic.states),
         "not_converged": bic.not_converged, "fit_rmse": result.fit_rmse,
         "timings_s": {k: round(v, 3) for k, v in result.timings_s.items()},
     }
@@ -283,6 +284,9 @@ def _print_summary(s: dict) -> None:
         print(f"  skipped {len(s['skipped'])}: " + "; ".join(s["skipped"][:5]))
     print(f"  inputs (MIFS-U): {', '.join(s['selected'])}   zeta per step: {s['zeta']}")
     print(f"  BIC chose {s['best_states']} states from {s['states'][0]}-{s['states'][-1]}")
+    if s["bic_at_edge"]:
+        print(f"  note: that is the largest size tried; BIC may prefer more (widen --states, "
+              f"e.g. {s['states'][0]}-{2 * max(s['states'])})")
     if s["not_converged"]:
         print(f"  warning: EM reached n_iter without converging for {s['not_converged']} states")
     print(f"  policy: {s['policy']}" + (f"   report: {s['report']}" if s["report"] else ""))
