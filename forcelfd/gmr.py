@@ -161,9 +161,25 @@ class GMRa(GMR):
     Call :meth:`reset` at the start of each execution (alpha goes back to pi), then
     :meth:`step` once per policy tick. :attr:`alpha` is the filtered state posterior and
     :attr:`confidence` is ``log p(x_t | x_1..x_{t-1})``.
+
+    ``transition_floor`` eps in [0, 1): the filter runs on ``(1 - eps) A + eps / N`` and
+    ``(1 - eps) pi + eps / N`` (every state reachable from every state with probability at
+    least eps / N per step).  0 is the HMM as fitted.  An HMM fitted to demonstrations that
+    all end in the same way has an absorbing last state (A_ii = 1: no demonstration ever left
+    it) and a pi on the states the demonstrations started in; with eps = 0 a filter that has
+    entered that state stays there whatever it then sees (the ball rolled past the hole), and
+    one started from a situation no demonstration started in must walk the demonstrated
+    sequence first.  With eps > 0 the evidence moves it once a state explains the input
+    about N / eps times better (``docs/learning.md``).
     """
 
-    def __init__(self, startprob, transmat, means, covars, in_idx, out_idx):
+    def __init__(self, startprob, transmat, means, covars, in_idx, out_idx, transition_floor: float = 0.0):
+        eps = float(transition_floor)
+        if not 0.0 <= eps < 1.0:
+            raise DataError(f"transition_floor must be in [0, 1), got {transition_floor!r}")
+        n = len(np.atleast_1d(startprob))
+        if eps > 0.0:
+            startprob = (1.0 - eps) * np.asarray(startprob, dtype=float) + eps / n
         super().__init__(startprob, means, covars, in_idx, out_idx)
         A = np.asarray(transmat, dtype=float)
         n = self.n_components
@@ -171,6 +187,9 @@ class GMRa(GMR):
             raise DataError(f"transmat must be a ({n}, {n}) matrix of probabilities")
         if not np.allclose(A.sum(axis=1), 1.0, atol=1e-8):
             raise DataError("every row of transmat must sum to 1")
+        if eps > 0.0:
+            A = (1.0 - eps) * A + eps / n
+        self.transition_floor = eps
         self.transmat = np.ascontiguousarray(A)
         self.startprob = self.priors
         # A forbidden transition gets a log of -1e30, not -inf: exp() still gives exactly 0,

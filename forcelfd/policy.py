@@ -33,7 +33,7 @@ from .errors import DataError, PolicyError
 from .gmr import GMR, GMRa
 
 FORMAT = "forcelfd.policy"
-FORMAT_VERSION = 2  # 2: outputs.offset (learned increments over inputs)
+FORMAT_VERSION = 3  # 2: outputs.offset (learned increments over inputs); 3: hmm.transition_floor
 REGRESSIONS = ("gmra", "gmr")
 SIGNALS = ("wrench_ext", "wrench_base", "q", "wrench_ext@start", "wrench_base@start")
 
@@ -53,6 +53,8 @@ class Policy:
     ``output_range``: None or ``[low, high]`` (two lists of Dy): every output is clipped to it
     (pouring: the joint targets the teacher commanded, so that a regression extrapolating past
     the demonstrations cannot command a joint where no demonstration went).
+    ``transition_floor``: GMRa's filter runs on ``(1 - eps) A + eps / N`` (and pi likewise),
+    see :class:`forcelfd.gmr.GMRa`; 0 (files before format 3) is the HMM as fitted.
 
     Use: ``p = Policy.load(path); p.reset(); y = p.step(x)`` once per tick at ``rate_hz``,
     ``x`` (Dx,) in physical units in the order of ``input_names`` (see :meth:`inputs_from`).
@@ -80,6 +82,7 @@ class Policy:
     versions: dict = field(default_factory=dict)
     output_offset: list | None = None
     output_range: list | None = None
+    transition_floor: float = 0.0
 
     def __post_init__(self):
         self._regressor = None
@@ -161,7 +164,8 @@ class Policy:
                         "range": self.output_range,
                         "mean": self.output_mean.tolist(), "scale": self.output_scale.tolist()},
             "hmm": {"startprob": self.startprob.tolist(), "transmat": self.transmat.tolist(),
-                    "means": self.means.tolist(), "covars": self.covars.tolist(), "priors": self.priors.tolist()},
+                    "means": self.means.tolist(), "covars": self.covars.tolist(), "priors": self.priors.tolist(),
+                    "transition_floor": self.transition_floor},
             "features": self.features, "training": self.training, "sessions": self.sessions,
             "versions": self.versions,
         }
@@ -235,7 +239,7 @@ class Policy:
             _array(hmm, "means", (n, d), "hmm"), _array(hmm, "covars", (n, d, d), "hmm"),
             _array(hmm, "priors", (n,), "hmm"),
             doc.get("features", {}), doc.get("training", {}), doc.get("sessions", []), doc.get("versions", {}),
-            _offset(out, version, dx, dy), _range(out, dy),
+            _offset(out, version, dx, dy), _range(out, dy), _transition_floor(hmm, version),
         )
 
     # -- internals ---------------------------------------------------------------------
@@ -262,7 +266,8 @@ class Policy:
         in_idx, out_idx = np.arange(dx), np.arange(dx, dx + len(self.output_names))
         try:
             if self.regression == "gmra":
-                self._regressor = GMRa(self.startprob, self.transmat, means, covars, in_idx, out_idx)
+                self._regressor = GMRa(self.startprob, self.transmat, means, covars, in_idx, out_idx,
+                                       transition_floor=self.transition_floor)
             else:
                 self._regressor = GMR(self.priors, means, covars, in_idx, out_idx)
         except DataError as err:
@@ -338,6 +343,15 @@ def _offset(d: dict, version: int, dx: int, dy: int) -> list | None:
     if not ok:
         raise PolicyError(f"field 'outputs.offset' must be null or a list of one input index (0..{dx - 1}) per output")
     return off
+
+
+def _transition_floor(hmm: dict, version: int) -> float:
+    if version < 3:
+        return 0.0
+    eps = _typed(hmm, "transition_floor", (int, float), "hmm.transition_floor")
+    if not (0.0 <= eps < 1.0):
+        raise PolicyError(f"hmm.transition_floor must be in [0, 1), got {eps!r}")
+    return float(eps)
 
 
 def _range(d: dict, dy: int) -> list | None:

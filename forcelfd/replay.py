@@ -181,7 +181,7 @@ class ControllerSpec:
     """What takes the teacher's place (picklable: built in the worker that runs the trial).
 
     ``kind``: "policy" (``policy``: path of a policy file; ``regression``: override the file's
-    ``gmra``/``gmr``), "teacher" (the scripted teacher through the teleop mapping),
+    ``gmra``/``gmr``; ``transition_floor``: override the file's, :class:`forcelfd.gmr.GMRa`), "teacher" (the scripted teacher through the teleop mapping),
     "hand-coded" or "random" (``rate_hz``: their tick rate).  ``name``: label in tables.
     """
 
@@ -190,6 +190,7 @@ class ControllerSpec:
     regression: str | None = None
     rate_hz: float = 50.0
     name: str = ""
+    transition_floor: float | None = None
 
     def __post_init__(self):
         if self.kind not in CONTROLLERS:
@@ -198,6 +199,11 @@ class ControllerSpec:
             raise ConfigError("a policy controller needs a policy file, and only it takes one")
         if self.regression not in (None, "gmra", "gmr"):
             raise ConfigError(f"regression must be gmra or gmr, got {self.regression!r}")
+        if self.transition_floor is not None:
+            if self.kind != "policy":
+                raise ConfigError("a transition floor applies to a policy only")
+            if not (isinstance(self.transition_floor, (int, float)) and 0 <= self.transition_floor < 1):
+                raise ConfigError(f"transition_floor must be in [0, 1), got {self.transition_floor!r}")
         if not (0 < self.rate_hz <= 1000 and (1000.0 / self.rate_hz).is_integer()):
             raise ConfigError(f"rate_hz must divide 1000 Hz (e.g. 50, 100), got {self.rate_hz!r}")
 
@@ -217,6 +223,8 @@ class ControllerSpec:
                 raise ConfigError(f"{self.policy} is a {policy.task} policy, not {session.replay.task}")
             if self.regression and self.regression != policy.regression:
                 policy = replace(policy, regression=self.regression)
+            if self.transition_floor is not None and self.transition_floor != policy.transition_floor:
+                policy = replace(policy, transition_floor=float(self.transition_floor))
             return PolicyController(policy)
         from .tasks import controllers as tc
 

@@ -120,6 +120,45 @@ def test_far_inputs_keep_alpha_and_confidence_exact(rng):
     assert conf[4:8].max() < -1e6
 
 
+def test_transition_floor_is_hmmlearns_filter_on_the_smoothed_chain(rng):
+    """With eps > 0 GMRa is exactly the forward filter of the HMM whose pi and A are mixed
+    with the uniform distribution: (1 - eps) A + eps / N (hmmlearn on that model agrees)."""
+    priors, means, covars = _mixture(rng)
+    A = rng.dirichlet(np.ones(5) * 0.3, size=5)
+    eps, n = 0.02, 5
+    ref = _marginal_hmm((1 - eps) * priors + eps / n, (1 - eps) * A + eps / n, means, covars, [0, 1, 2])
+    X, _ = ref.sample(30, random_state=4)
+    g = GMRa(priors, A, means, covars, [0, 1, 2], list(range(3, 9)), transition_floor=eps)
+    _, alphas, conf = g.filter(X)
+    for t in range(len(X)):
+        assert np.allclose(alphas[t], ref.predict_proba(X[: t + 1])[-1], atol=1e-9)
+    assert np.sum(conf) == pytest.approx(ref.score(X), rel=1e-10)
+    assert np.allclose(g.transmat.sum(axis=1), 1.0) and g.transmat.min() >= eps / n - 1e-15
+
+
+def test_transition_floor_lets_the_filter_leave_an_absorbing_state():
+    """The demonstrations all ended in state 1, so A_11 = 1.  After 40 steps there, an input
+    that state 0 explains (the ball rolled back past the hole) leaves eps = 0 in state 1 and
+    its output for as long again (the path that stayed in state 0 is e^-1000 behind); with
+    eps = 0.01 the filter moves to state 0 at once."""
+    means = np.array([[0.0, 1.0], [5.0, -1.0]])  # (input, output) per state: outputs +1 and -1
+    covars = np.array([np.eye(2) * 0.5] * 2)
+    A = np.array([[0.9, 0.1], [0.0, 1.0]])
+    start = np.array([1.0, 0.0])
+    X = np.r_[np.zeros(3), np.full(40, 5.0), np.zeros(10)][:, None]
+    stuck = GMRa(start, A, means, covars, [0], [1])
+    free = GMRa(start, A, means, covars, [0], [1], transition_floor=0.01)
+    y0, a0, _ = stuck.filter(X)
+    y1, a1, _ = free.filter(X)
+    back = slice(43, 53)
+    assert np.all(a0[back, 1] > 0.999) and np.allclose(y0[back, 0], -1.0, atol=1e-2)
+    assert np.all(a1[back, 0] > 0.999) and np.allclose(y1[back, 0], 1.0, atol=1e-2)
+    # while the input is what the demonstrations showed, both filters agree to within the floor
+    assert np.allclose(a0[:43], a1[:43], atol=0.02)
+    with pytest.raises(DataError, match="transition_floor"):
+        GMRa(start, A, means, covars, [0], [1], transition_floor=1.0)
+
+
 def _aliased_demos(rng, n_demos=8, k=40):
     """x rises 0 -> 1 with y = +1, visits (1, 2] with y = 0, then falls 1 -> 0 with y = -1:
     every x in [0, 1] is seen twice with opposite outputs (the paper's Fig. 8a in one

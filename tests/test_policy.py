@@ -110,6 +110,8 @@ def _rewrite(path, edit):
     (lambda p: _rewrite(p, lambda d: d["hmm"]["means"].pop()), r"hmm.means' has shape \(3, 9\), expected \(4, 9\)"),
     (lambda p: _rewrite(p, lambda d: d["hmm"].pop("transmat")), "hmm.transmat' is missing"),
     (lambda p: _rewrite(p, lambda d: d.update(regression="lstm")), "unknown regression 'lstm'"),
+    (lambda p: _rewrite(p, lambda d: d["hmm"].pop("transition_floor")), "hmm.transition_floor' is missing"),
+    (lambda p: _rewrite(p, lambda d: d["hmm"].update(transition_floor=1.5)), r"transition_floor must be in \[0, 1\)"),
     (lambda p: _rewrite(p, lambda d: d["hmm"]["covars"][0][0].__setitem__(0, -5.0)), "unusable.*positive definite"),
     (lambda p: _rewrite(p, lambda d: d["hmm"]["transmat"][0].__setitem__(0, 3.0)), "unusable.*sum to 1"),
     (lambda p: _rewrite(p, lambda d: d["inputs"]["sources"][0].__setitem__(0, "joystick")), "sources"),
@@ -147,7 +149,7 @@ def test_offset_round_trip_and_the_output_is_the_increment_plus_the_input(tmp_pa
     p = _pouring_policy(rng)
     path = p.save(tmp_path / "p.json")
     doc = json.loads(path.read_text())
-    assert doc["format_version"] == FORMAT_VERSION == 2 and doc["outputs"]["offset"] == [2, 3, 4, 5, 6, 7]
+    assert doc["format_version"] == FORMAT_VERSION == 3 and doc["outputs"]["offset"] == [2, 3, 4, 5, 6, 7]
     q = Policy.load(path)
     assert q.output_offset == [2, 3, 4, 5, 6, 7]
     from dataclasses import replace
@@ -215,6 +217,28 @@ def test_format_1_files_still_load(tmp_path, rng):
     # a format-1 file that somehow carries an offset: ignored, as format 1 never read one
     _rewrite(path, lambda d: d["outputs"].update(offset=[0, 1, 2, 0, 1, 2]))
     assert Policy.load(path).output_offset is None
+
+
+def test_transition_floor_round_trips_and_format_2_files_run_as_fitted(tmp_path, rng):
+    """Format 3 stores hmm.transition_floor; a format-2 file (none stored) runs on the HMM's
+    transitions as fitted, as it did."""
+    from dataclasses import replace
+
+    p = replace(_policy(rng), transition_floor=0.01)
+    path = p.save(tmp_path / "p.json")
+    q = Policy.load(path)
+    assert json.loads(path.read_text())["hmm"]["transition_floor"] == 0.01 == q.transition_floor
+    X = _inputs(p, rng)
+    p.reset(), q.reset()
+    assert np.array_equal(np.array([p.step(x) for x in X]), np.array([q.step(x) for x in X]))
+    _rewrite(path, lambda d: (d.update(format_version=2), d["hmm"].pop("transition_floor")))
+    old, fitted = Policy.load(path), replace(p, transition_floor=0.0)
+    assert old.transition_floor == 0.0
+    old.reset(), fitted.reset()
+    y_old, y_fit = np.array([old.step(x) for x in X]), np.array([fitted.step(x) for x in X])
+    assert np.array_equal(y_old, y_fit)
+    p.reset()
+    assert not np.allclose(y_fit, np.array([p.step(x) for x in X]), rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize("edit, message", [

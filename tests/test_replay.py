@@ -217,6 +217,10 @@ def test_bad_replay_arguments_are_config_errors():
         ControllerSpec("policy")
     with pytest.raises(ConfigError, match="divide 1000"):
         ControllerSpec("hand-coded", rate_hz=30.0)
+    with pytest.raises(ConfigError, match="transition floor applies to a policy only"):
+        ControllerSpec("teacher", transition_floor=0.01)
+    with pytest.raises(ConfigError, match=r"transition_floor must be in \[0, 1\)"):
+        ControllerSpec("policy", policy="p.json", transition_floor=-0.1)
     with pytest.raises(ConfigError, match="confidence_threshold"):
         ReplayConfig(confidence_threshold=1.5)
     with pytest.raises(ConfigError, match="push_world_n"):

@@ -59,6 +59,8 @@ def add_arguments(p) -> None:
     p.add_argument("--controller", default="policy", choices=["policy", "teacher", "hand-coded", "random"],
                    help="what acts: the policy (default), the scripted teacher or a baseline")
     p.add_argument("--regression", choices=["gmra", "gmr"], help="override the policy's regression")
+    p.add_argument("--transition-floor", type=float, default=None, metavar="EPS",
+                   help="override the policy's GMRa transition floor (0: the HMM's transitions as fitted)")
     p.add_argument("--trials", type=int, default=10, help="number of trials (default 10)")
     p.add_argument("--positions", default="1-10", help="initial positions the trials cycle through: 1-10, 3,4 or random")
     p.add_argument("--fill-ml", default="500,400,300,200",
@@ -82,9 +84,10 @@ def specs_from_args(args, payload: str | None = None) -> list:
         raise ConfigError(f"--trials must be at least 1, got {args.trials}")
     if (args.controller == "policy") != bool(args.policy):
         raise ConfigError("give a policy file for --controller policy (and none for the others)")
-    if args.regression and args.controller != "policy":
-        raise ConfigError("--regression applies to a policy only")
-    ctrl = ControllerSpec(args.controller, policy=args.policy, regression=args.regression)
+    if (args.regression or args.transition_floor is not None) and args.controller != "policy":
+        raise ConfigError("--regression and --transition-floor apply to a policy only")
+    ctrl = ControllerSpec(args.controller, policy=args.policy, regression=args.regression,
+                          transition_floor=args.transition_floor)
     cfg = ReplayConfig(task=args.task, max_trial_s=args.max_trial_s, confidence_threshold=args.confidence_threshold,
                        payload=payload)
     starts = parse_positions(args.positions) if args.task == "ball-in-box" else parse_fills(args.fill_ml)

@@ -31,6 +31,10 @@ def _default_hmm():
     return HMMConfig(n_jobs=2)
 
 
+# GMRa's transition floor (docs/learning.md, "GMRa's transition floor": measured in closed loop)
+TRANSITION_FLOOR = 0.0
+
+
 @dataclass(frozen=True)
 class TrainSettings:
     """What ``train`` does: ``mifs`` (:class:`forcelfd.mifs.MIFSConfig`, default phi = 0.3),
@@ -40,7 +44,9 @@ class TrainSettings:
     that a joint the teacher never moved, whose demonstrations differ by servo sag and drift of
     a milliradian, is not stretched to unit variance (``docs/learning.md``). ``clamp_outputs``
     (pouring): the policy clips its joint targets to the range the teacher commanded
-    (:attr:`forcelfd.policy.Policy.output_range`)."""
+    (:attr:`forcelfd.policy.Policy.output_range`). ``transition_floor``: written into the
+    policy; GMRa's filter then runs on ``(1 - eps) A + eps / N`` (:class:`forcelfd.gmr.GMRa`;
+    0: the HMM's transitions as fitted)."""
 
     mifs: object = field(default_factory=_default_mifs)
     hmm: object = field(default_factory=_default_hmm)
@@ -49,12 +55,15 @@ class TrainSettings:
     seed: int = 0
     joint_scale_rad: float = 0.1
     clamp_outputs: bool = True
+    transition_floor: float = TRANSITION_FLOOR
 
     def __post_init__(self):
         if self.regression not in ("gmra", "gmr"):
             raise ConfigError(f"regression must be gmra or gmr, got {self.regression!r}")
         if not (isinstance(self.joint_scale_rad, (int, float)) and 0 <= self.joint_scale_rad < np.inf):
             raise ConfigError(f"joint_scale_rad must be a finite number >= 0, got {self.joint_scale_rad!r}")
+        if not (isinstance(self.transition_floor, (int, float)) and 0 <= self.transition_floor < 1):
+            raise ConfigError(f"transition_floor must be in [0, 1), got {self.transition_floor!r}")
         if not self.states or min(self.states) < 1:
             raise ConfigError(f"states must be positive counts, got {self.states!r}")
 
@@ -136,6 +145,7 @@ def make_policy(dataset, settings: TrainSettings, mifs, scaler, bic, Z):
                   for s in dataset.sessions],
         versions=library_versions(), output_offset=offset,
         output_range=_output_range(dataset) if settings.clamp_outputs and dataset.task == "pouring" else None,
+        transition_floor=settings.transition_floor,
     )
 
 
@@ -166,7 +176,7 @@ def reproduction_rmse(policy, dataset, selected) -> dict:
 def _settings_dict(s: TrainSettings) -> dict:
     return {"mifs": asdict(s.mifs), "hmm": asdict(s.hmm), "states": list(s.states),
             "regression": s.regression, "seed": s.seed, "joint_scale_rad": s.joint_scale_rad,
-            "clamp_outputs": s.clamp_outputs}
+            "clamp_outputs": s.clamp_outputs, "transition_floor": s.transition_floor}
 
 
 # --------------------------------------------------------------------------- CLI
@@ -215,6 +225,9 @@ def add_arguments(p) -> None:
                    help="pouring: do not clip the policy's joint targets to the range the teacher commanded")
     p.add_argument("--target", default="increment", choices=["increment", "absolute"],
                    help="pouring: learn q_cmd(t+1) - q(t) (default) or q_cmd(t+1) itself")
+    p.add_argument("--transition-floor", type=float, default=TRANSITION_FLOOR,
+                   help=f"GMRa: every HMM transition at least EPS / N per tick, so the filter can leave a state "
+                        f"the demonstrations never left (default {TRANSITION_FLOOR}; 0: as fitted)")
     p.add_argument("--report", default=None, help="report folder (default: next to --out, <name>_report)")
     p.add_argument("--no-report", action="store_true", help="write no report")
     p.add_argument("--include-failed", action="store_true", help="also train on demos labelled success: false")
@@ -235,7 +248,7 @@ def run(args) -> int:
         hmm=HMMConfig(n_restarts=args.restarts, covar_floor=args.covar_floor, n_jobs=args.jobs,
                       floor_mode=args.floor_mode),
         states=parse_states(args.states), regression=args.regression, seed=args.seed,
-        joint_scale_rad=args.joint_scale, clamp_outputs=not args.no_clamp)
+        joint_scale_rad=args.joint_scale, clamp_outputs=not args.no_clamp, transition_floor=args.transition_floor)
     chosen = {k: v for k, v in (("wrench_frame", args.wrench_frame), ("velocity_target", args.velocity_target))
               if v is not None}
     data = load_sessions(args.sessions, DatasetConfig(task=args.task, rate_hz=args.rate_hz,
