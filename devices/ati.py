@@ -235,7 +235,6 @@ class ATIFTDriver(CanDriver, FTSensor):
         self._last_gauges = np.zeros(6)
         self._last_wrench = np.zeros(6)
         self._last_status = 0
-        self._pending = None  # the Exchange of a request() not yet collected
 
     def _owns(self, arbitration_id: int) -> bool:
         return arbitration_id >> 4 == self.config.base_id
@@ -292,17 +291,11 @@ class ATIFTDriver(CanDriver, FTSensor):
     def request(self) -> None:
         """The first half of :meth:`read`: send the gauge request (the replies' deadline runs
         from now).  The loop asks first and reads the haptic device meanwhile."""
-        self._require_bus()
-        if self._pending is not None:  # an unanswered request: its replies count as late
-            self._poll_end(self._pending)
-        self._pending = self._poll_start(self._gauge_request, self._gauge_expect)
+        self._request(self._gauge_request, self._gauge_expect)
 
     def collect(self) -> FTSample:
         """The second half of :meth:`read`: the replies to :meth:`request`, as one sample."""
-        ex, self._pending = self._pending, None
-        if ex is None:
-            raise DeviceError(f"{self.name}: collect() without request(); call read() or request() first")
-        ex = self._poll_end(ex)
+        ex = self._take()
         now = self.clock_ns()
         if ex is None:
             flags = ("bus_off",) if self.bus_off else ()

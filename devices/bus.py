@@ -13,6 +13,7 @@ involved, and the frames still cross a real python-can bus.
 from __future__ import annotations
 
 import copy
+import select
 import time
 from dataclasses import dataclass
 from typing import Protocol
@@ -189,6 +190,11 @@ class DuplexBus(can.BusABC):
 
     def __init__(self, tx: can.BusABC, rx: can.BusABC):
         self._tx, self._rx = tx, rx
+        try:
+            self._fd = rx.fileno()
+        except (NotImplementedError, AttributeError, OSError):
+            self._fd = -1
+        self._fds = (self._fd,)
         self.channel_info = f"tx {tx.channel_info}, rx {rx.channel_info}"
         super().__init__(channel=getattr(rx, "channel", None))
 
@@ -197,6 +203,16 @@ class DuplexBus(can.BusABC):
 
     def _recv_internal(self, timeout):
         return self._rx.recv(timeout), False
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        # Straight to the receiving bus: BusABC.recv's timing and filter loop (nothing to
+        # filter here) around the rx bus's own costs a few microseconds per frame; an empty
+        # poll (``recv(0)``, every drain) is one select on the socket.
+        if self._filters is not None:
+            return super().recv(timeout)
+        if timeout == 0 and self._fd >= 0 and not select.select(self._fds, (), (), 0)[0]:
+            return None
+        return self._rx.recv(timeout)
 
     def fileno(self) -> int:
         return self._rx.fileno()

@@ -85,6 +85,7 @@ class CanDriver:
         self.foreign_frames = 0
         self.async_frames = 0
         self.bus_off = False  # an error frame reported bus-off and no good reply came since
+        self._pending: Exchange | None = None  # the cyclic request not collected yet
 
     # --- protocol hooks -------------------------------------------------------------
     def _owns(self, arbitration_id: int) -> bool:
@@ -259,6 +260,27 @@ class CanDriver:
     def _poll_start(self, requests, expected, context=None) -> Exchange:
         self.stats.requests += 1
         return self._send_requests(requests, expected, self.reply_timeout_s, context)
+
+    def _request(self, requests, expected, context=None) -> None:
+        """Send the cyclic request (the first half of a driver's ``read()``); its replies are
+        taken by :meth:`_take`.  An earlier request still pending is ended first (stale when
+        its replies are not in: they count as late)."""
+        self._require_bus()
+        if self._pending is not None:
+            self._poll_end(self._pending)
+        self._pending = self._poll_start(requests, expected, context)
+
+    def _take(self) -> Exchange | None:
+        """The second half: the pending request's complete exchange, or None (stale)."""
+        ex, self._pending = self._pending, None
+        if ex is None:
+            raise DeviceError(f"{self.name}: collect() without request(); call read() or request() first")
+        return self._poll_end(ex)
+
+    @property
+    def pending(self) -> bool:
+        """A cyclic request was sent (``request()``) and its replies are not collected yet."""
+        return self._pending is not None
 
     def _poll_end(self, ex: Exchange) -> Exchange | None:
         ex = self._collect(ex)

@@ -379,10 +379,20 @@ class HapticDriver(CanDriver, HapticDevice):
     # --- cyclic ---------------------------------------------------------------------
     def read(self) -> HapticState:
         """SYNC and the handle state answering it; stale repeats the last good pose."""
+        self.request()
+        return self.collect()
+
+    def request(self) -> None:
+        """The first half of :meth:`read`: send the SYNC (the replies' deadline runs from now).
+        A cyclic master sends it at the end of a cycle and collects at the start of the next
+        (``forcelfd.loop``), as CANopen masters do."""
         self._require_bus()
         self._sync = self._sync % SYNC_MAX + 1
-        sync = frame(COB_SYNC, bytes((self._sync,)))
-        ex = self._poll([sync], self._expect, context=self._sync)
+        self._request([frame(COB_SYNC, bytes((self._sync,)))], self._expect, context=self._sync)
+
+    def collect(self) -> HapticState:
+        """The second half of :meth:`read`: TPDO1 and TPDO2 answering the last SYNC."""
+        ex = self._take()
         now = self.clock_ns()
         if ex is None:
             p, R, buttons, status = self._last

@@ -14,6 +14,7 @@ before this cycle, so the cycle numbers of the ticks have gaps exactly there.
 from __future__ import annotations
 
 import abc
+import gc
 import math
 import os
 import sys
@@ -132,10 +133,19 @@ class WallClock(Clock):
     thread switch interval (``sys.setswitchinterval``) is lowered to this so the session
     writer thread can never hold the GIL for more than that when a deadline comes (Python's
     default is 5 ms: five whole periods); None leaves it alone.
+
+    ``gc_in_slack``: while running, the garbage collector does not start on its own (it would
+    start inside a cycle whenever an allocation crosses its threshold, and a full collection
+    of this process's heap takes about 20 ms); what exists at :meth:`start` is frozen out of
+    it (``gc.freeze``), and the young generations are collected in the slack, before the
+    sleep, when at least ``gc_margin_ns`` are left (always once ``gc_force_factor`` times the
+    threshold of allocations is pending, so cyclic garbage never piles up).  :meth:`stop`
+    restores the collector.
     """
 
     def __init__(self, period_ns: int = PERIOD_1KHZ_NS, *, spin_ns: int = 200_000, realtime: bool = False,
-                 priority: int = 80, cpu: int | None = None, switch_interval_s: float | None = 2e-4):
+                 priority: int = 80, cpu: int | None = None, switch_interval_s: float | None = 2e-4,
+                 gc_in_slack: bool = True, gc_margin_ns: int = 150_000, gc_force_factor: int = 20):
         super().__init__(period_ns)
         if not (isinstance(spin_ns, int) and 0 <= spin_ns <= period_ns):
             raise ConfigError(f"spin_ns must be an integer in [0, period_ns], got {spin_ns!r}")
@@ -149,6 +159,12 @@ class WallClock(Clock):
         self._saved_switch: float | None = None
         self._saved_sched: tuple | None = None
         self._saved_affinity: set | None = None
+        self.gc_in_slack = gc_in_slack
+        self.gc_margin_ns = gc_margin_ns
+        self.gc_force_factor = gc_force_factor
+        self.gc_collections = 0  # collections run in the slack
+        self._gc_was_enabled: bool | None = None
+        self._gc_threshold = gc.get_threshold()
 
     def now_ns(self) -> int:
         return time.monotonic_ns()
@@ -157,6 +173,8 @@ class WallClock(Clock):
         if self._steppers and self._cycle >= 0:
             self._advance(self._deadline + self.period_ns)  # a simulated world steps in the slack
         cycle, deadline, skipped = self._next(time.monotonic_ns())
+        if self._gc_was_enabled is not None:
+            self._collect_garbage(deadline)
         remain = deadline - time.monotonic_ns()
         if remain > self.spin_ns:
             time.sleep((remain - self.spin_ns) / 1e9)
@@ -166,7 +184,23 @@ class WallClock(Clock):
         self._cycle, self._deadline = cycle, deadline
         return Tick(cycle, deadline, now, skipped)
 
+    def _collect_garbage(self, deadline: int) -> None:
+        """The collector's own schedule (thresholds of ``gc.get_threshold()``), run here."""
+        young, mid, old = gc.get_count()
+        t0, t1, t2 = self._gc_threshold
+        if young < t0:
+            return
+        if young < self.gc_force_factor * t0 and deadline - time.monotonic_ns() < self.gc_margin_ns:
+            return
+        gc.collect(2 if mid >= t1 and old >= t2 else 1 if mid >= t1 else 0)
+        self.gc_collections += 1
+
     def start(self) -> None:
+        if self.gc_in_slack and self._gc_was_enabled is None:
+            self._gc_was_enabled = gc.isenabled()
+            gc.collect()
+            gc.freeze()
+            gc.disable()
         if self.switch_interval_s is not None:
             self._saved_switch = sys.getswitchinterval()
             sys.setswitchinterval(self.switch_interval_s)
@@ -176,6 +210,11 @@ class WallClock(Clock):
             self._set_fifo()
 
     def stop(self) -> None:
+        if self._gc_was_enabled is not None:
+            gc.unfreeze()
+            if self._gc_was_enabled:
+                gc.enable()
+            self._gc_was_enabled = None
         if self._saved_switch is not None:
             sys.setswitchinterval(self._saved_switch)
             self._saved_switch = None

@@ -13,6 +13,15 @@ Per cycle (stage times in brackets, all from the clock's ``now_ns()``):
 3. [write]   ``Arm.command(q_cmd)``, ``HapticDevice.send_force(force)``;
 4. the cycle record goes to the recorder's queue (never to the disk from this thread).
 
+``pipelined`` (both drivers with ``request()`` / ``collect()``): the bus I/O of a cyclic
+CANopen master.  The write stage ends with the next cycle's requests (the haptic SYNC, then
+the F/T gauge request), so the replies travel during the slack and the read stage only
+collects frames that are already queued.  The sensor data a cycle uses was sampled at the
+previous cycle's end: one period (1 ms) more latency, no round trip inside the cycle.
+Staleness is unchanged: a reply not in within the driver's ``reply_timeout_s`` of its request
+(at collect time: not queued once that deadline has passed) makes the sample stale.  The
+first cycle of a run sends its own requests; a run leaves none pending when it returns.
+
 When the supervisor is not OK the force is zero in that same cycle and the arm holds the
 last good target; the teleop mapping is reset to it, so resuming re-indexes without a jump.
 A non-finite wrench is never fed to the FIR (it would poison 76 cycles of output).
@@ -33,13 +42,21 @@ import numpy as np
 import pinocchio as pin
 
 from .clock import Clock, Tick
-from .errors import DataError
+from .errors import ConfigError, DataError
 from .safety import Flag, Supervisor
 from .session import new_record
 
 # Flags after which the teleop mapping is not even run (plain ints: cheap per cycle).
 _NO_TELEOP = int(Flag.NONFINITE | Flag.HAPTIC_STALE | Flag.ARM_STALE | Flag.EMERGENCY)
 _NONFINITE = int(Flag.NONFINITE)
+_EYE3 = np.eye(3)  # R_device_sensor when nothing is rendered (the renderer does not read it)
+_EYE3.setflags(write=False)
+_dot = np.dot  # the same products as @ on 3 x 3, with less dispatch
+
+
+def _split(device) -> bool:
+    """The driver has the two halves of ``read()``: ``request()`` and ``collect()``."""
+    return callable(getattr(device, "request", None)) and callable(getattr(device, "collect", None))
 
 
 @dataclass
@@ -98,10 +115,12 @@ class Loop:
     ``on_cycle(loop, record)``: called after each cycle (the orchestrator marks demos,
     checks success, resets tasks); it may call :meth:`request_stop`.
     ``keep_timing``: keep per-cycle stage times for up to that many cycles (benchmarks).
+    ``pipelined``: send the next cycle's requests at the end of the write stage (module
+    docstring); needs both drivers with ``request()`` / ``collect()``.
     """
 
     def __init__(self, clock: Clock, ft, haptic, arm, pipeline: Pipeline, recorder,
-                 on_cycle: Callable | None = None, keep_timing: int = 0):
+                 on_cycle: Callable | None = None, keep_timing: int = 0, pipelined: bool = False):
         self.clock, self.ft, self.haptic, self.arm = clock, ft, haptic, arm
         self.p = pipeline
         self.recorder = recorder
@@ -119,7 +138,10 @@ class Loop:
         self.tick: Tick | None = None
         self.last_force = np.zeros(6)
         self._clutch_mask = 1 << pipeline.teleop.config.clutch_bit
-        self._ft_split = callable(getattr(ft, "request", None)) and callable(getattr(ft, "collect", None))
+        self._ft_split = _split(ft)
+        if pipelined and not all(_split(d) and hasattr(d, "pending") for d in (ft, haptic)):
+            raise ConfigError("a pipelined loop needs F/T and haptic drivers with request() and collect()")
+        self.pipelined = pipelined
 
     # -- control from outside the cycle -------------------------------------------------
     def request_stop(self, reason: str = "stop") -> None:
@@ -176,6 +198,8 @@ class Loop:
             if restore is not None:
                 restore()
             self._safe_outputs()
+            if self.pipelined:
+                self._drop_pending()
         return self.stats
 
     def _install_signals(self):
@@ -196,13 +220,30 @@ class Loop:
             except Exception:  # noqa: BLE001
                 pass
 
+    def _drop_pending(self) -> None:
+        """Collect (and drop) the requests the last cycle sent for a cycle that will not run."""
+        for dev in (self.haptic, self.ft):
+            try:
+                if dev.pending:
+                    dev.collect()
+            except Exception:  # noqa: BLE001 - best effort on the way out
+                pass
+
     # -- one cycle ----------------------------------------------------------------------
     def cycle(self) -> np.ndarray:
         """Run one cycle; returns the cycle record (a view reused by the next cycle)."""
         clock, v = self.clock, self._v
         tick = self.tick = clock.wait()
         t0 = clock.now_ns()
-        if self._ft_split:  # ask the F/T sensor first: its replies come while the haptic device answers
+        if self.pipelined:  # the replies to the requests sent at the end of the last cycle
+            if not self.haptic.pending:  # the first cycle of a run
+                self.haptic.request()
+            if not self.ft.pending:
+                self.ft.request()
+            hs = self.haptic.collect()
+            arm = self.arm.read()
+            ft = self.ft.collect()
+        elif self._ft_split:  # ask the F/T sensor first: its replies come while the haptic device answers
             self.ft.request()
             hs = self.haptic.read()
             arm = self.arm.read()
@@ -216,6 +257,9 @@ class Loop:
         t2 = clock.now_ns()
         self.arm.command(q_cmd)
         sent = self.haptic.send_force(force)
+        if self.pipelined:  # the next cycle's requests: their replies come in the slack
+            self.haptic.request()
+            self.ft.request()
         t3 = clock.now_ns()
         self.last_force = sent
         v["t_ns"][...] = tick.deadline_ns
@@ -258,7 +302,7 @@ class Loop:
         ext = self._wrench(arm, ft, flags)
         engaged = cmd is not None and cmd.engaged
         active = verdict.active and engaged and not ft.stale
-        R_device_sensor = p.R_device_world @ p.R_world_sensor(arm.q) if active else np.eye(3)
+        R_device_sensor = _dot(p.R_device_world, p.R_world_sensor(arm.q)) if active else _EYE3
         force = p.renderer.render(ext, R_device_sensor, active)
         v["q_cmd"][...] = q_cmd
         v["dq_cmd"][...] = dq_cmd

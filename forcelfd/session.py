@@ -240,6 +240,13 @@ class SessionWriter:
         self._itemsize = self._dtype.itemsize
         self._thread: threading.Thread | None = None
         self._inline = block or not thread
+        # Without a thread, the owner's slack: a chunk is closed (compressed, written) only when
+        # the time left covers what closing one took (``_flush_cost_ns``: the slowest close,
+        # forgotten by 1/32 per cycle it defers),
+        # else it stays open into a later cycle's slack (up to twice ``chunk_period_ns``).
+        self._defer = not block and not thread
+        self._flush_due = False
+        self._flush_cost_ns = 200_000
         if self._inline:
             self._guarded(self._open)
         else:
@@ -285,16 +292,27 @@ class SessionWriter:
         cycle's slack, so no other thread takes the interpreter lock at a deadline).
         When the queue is more than half full, one batch is written even with no time left:
         a loop that stays late for seconds then loses no record (a batch costs that cycle tens
-        of microseconds; a chunk's compression, every ``chunk_period_ns``, about a millisecond).
-        Returns how many items were written."""
+        of microseconds).  A chunk due to close is closed only when the time left covers what
+        the slowest recent close took (or once it has stayed open twice ``chunk_period_ns``);
+        until then no more records are written either.  Returns how many items were written."""
         n = 0
         q, clock = self._q, time.monotonic_ns
         if len(q) > self._queue_size // 2 and self.error is None:
             self._guarded(self._drain, 8)
             n += 8
-        while q and self.error is None and clock() < until_ns:
-            self._guarded(self._drain, 8)
-            n += 8
+        while self.error is None:
+            if self._flush_due:
+                t0 = clock()
+                if t0 + self._flush_cost_ns > until_ns and t0 - self._chunk_wall0 < 2 * self._chunk_period_ns:
+                    self._flush_cost_ns = self._flush_cost_ns * 31 // 32  # one slow close is forgotten
+                    break
+                self._guarded(self._flush)
+                self._flush_cost_ns = max(clock() - t0, self._flush_cost_ns)
+            elif q and clock() < until_ns:
+                self._guarded(self._drain, 8)
+                n += 8
+            else:
+                break
         return n
 
     def add_metadata(self, name: str, values: dict) -> None:
@@ -408,7 +426,7 @@ class SessionWriter:
                 if self._chunk_t0 is None:
                     self._chunk_t0 = t
                 elif t - self._chunk_t0 >= self._chunk_period_ns:
-                    self._flush()
+                    self._chunk_full()
             elif isinstance(item, dict):
                 if item["t_ns"] is None:
                     item["t_ns"] = self._last_t
@@ -416,7 +434,7 @@ class SessionWriter:
                 w.add_message(self._ev, log_time=max(item["t_ns"], 0), publish_time=max(item["t_ns"], 0), data=data)
                 self.events_written += 1
                 if item["kind"] == "demo_end":
-                    self._flush()  # a completed demonstration must survive a kill
+                    self._chunk_full()  # a completed demonstration must survive a kill
             else:
                 self._flush()
                 w.add_metadata(*item)
@@ -425,10 +443,18 @@ class SessionWriter:
 
     def _maybe_flush(self) -> None:
         if time.monotonic_ns() - self._chunk_wall0 >= self._chunk_period_ns:
+            self._chunk_full()
+
+    def _chunk_full(self) -> None:
+        """Close the chunk now, or (in the owner's slack) when :meth:`write_pending` has time."""
+        if self._defer:
+            self._flush_due = True
+        else:
             self._flush()
 
     def _flush(self) -> None:
         self._w.flush()  # closes the chunk and flushes Python's buffer to the OS
+        self._flush_due = False
         self._chunk_t0 = None
         self._chunk_wall0 = time.monotonic_ns()
 

@@ -63,6 +63,10 @@ class TeachConfig:
     ``payload``: an identified payload (a file from ``forcelfd identify`` or a
     ``forcelfd.calibrate.IdentifiedPayload``); None = identify it first in the simulated
     world through the F/T node and driver (``identify`` says how; docs/payload.md).
+    ``pipelined``: the loop sends each cycle's bus requests at the end of the cycle before
+    and collects the replies at its start (``forcelfd.loop``; one period more sensor latency,
+    no round trip inside the cycle); None = only under the wall clock (the simulated clock's
+    serviced nodes answer at once, and its sessions stay as they were).
     """
 
     task: str = "ball-in-box"
@@ -83,6 +87,12 @@ class TeachConfig:
     payload: object = None  # str | Path | IdentifiedPayload | None
     identify: object = None  # forcelfd.calibrate.IdentifyConfig | None (its defaults)
     random_demos: int = 0  # ball-in-box: the last N demonstrations start at random positions
+    pipelined: bool | None = None
+
+    @property
+    def pipelined_io(self) -> bool:
+        """Whether the loop pipelines its bus I/O (``pipelined``, None: with the wall clock)."""
+        return self.realtime if self.pipelined is None else bool(self.pipelined)
 
     def __post_init__(self):
         if self.task not in TASKS:
@@ -345,7 +355,8 @@ class TeachSession:
             supervisor=Supervisor(self.arm_model.q_lower, self.arm_model.q_upper, self.arm_model.dq_max, c.safety,
                                   on_event=self.recorder.event),
         )
-        self.loop = Loop(self.clock, self.ft, self.haptic, self.arm, self.pipeline, self.recorder, on_cycle=self._on_cycle)
+        self.loop = Loop(self.clock, self.ft, self.haptic, self.arm, self.pipeline, self.recorder, on_cycle=self._on_cycle,
+                         pipelined=c.pipelined_io)
         self.clock.add_stepper(self._advance)
 
     def _build_sensing(self) -> None:
@@ -475,7 +486,8 @@ class TeachSession:
             "teleop": _jsonable({k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in asdict(self.teleop_config).items()}),
             "rendering": asdict(c.render),
             "safety": asdict(c.safety),
-            "clock": {"kind": "wall" if c.realtime else "simulated", "period_ns": self.clock.period_ns},
+            "clock": {"kind": "wall" if c.realtime else "simulated", "period_ns": self.clock.period_ns,
+                      "pipelined_io": c.pipelined_io},
         }
 
     # -- per cycle --------------------------------------------------------------------

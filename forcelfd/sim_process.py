@@ -26,6 +26,7 @@ in-process default runs first (``forcelfd.calibrate``) is not repeated here.
 
 from __future__ import annotations
 
+import gc
 import multiprocessing as mp
 import os
 import select
@@ -43,7 +44,11 @@ from .sim import RUNNERS, TeachConfig, TeachSession, _jsonable, _Latest
 
 GROUP = "ff11::7079"  # interface-local scope: multicast that never leaves the host
 WRITE_MARGIN_NS = 300_000  # the session writer stops this long before the next deadline
-PHASE = 0.6  # the world steps at deadline + PHASE * period (after the cycle's bus traffic)
+# The world steps at deadline + PHASE * period.  Pipelined bus I/O (the default): just after the
+# cycle starts, so the step is done when the cycle's requests for the next cycle come (the nodes
+# answer at once, with this step's data, and the arm state the next cycle reads is the same
+# step's).  Round trips inside the cycle: after the cycle's bus traffic.
+PHASE, PHASE_ROUND_TRIP = 0.05, 0.6
 _I64, _F64 = 4, 18  # shared block: [state seq, t_ns, wall_ns, cmd seq] int64; q, dq, q_cmd float64
 
 
@@ -248,6 +253,9 @@ def _device_main(conn, config: TeachConfig, teleop, ports, shm_name: str, cpu, p
     try:
         notes = _realtime(cpu, priority)
         world = _World(config, teleop, ports, _Shared(shm), conn)
+        gc.collect()
+        gc.freeze()  # the heap built so far (MuJoCo, pinocchio, the world) is never collected again:
+        # a full collection of it takes tens of ms, which would delay the nodes' replies past their deadline
         conn.send(("ready", world.ready_info(), notes))
         world.run()
         conn.send(("bye", {"lag_steps": world.lag_steps}))
@@ -372,8 +380,10 @@ class ProcessTeachSession:
             if out is not None:
                 # No writer thread: it would take the interpreter lock at deadlines (a run of
                 # forcelfd bench loop misses a quarter of them so); the loop writes in its slack,
-                # in chunks of 0.1 s that compress in well under the slack.
-                self.recorder = SessionWriter(out, self.metadata(), thread=False, chunk_period_ns=100_000_000)
+                # in chunks of 0.1 s compressed with lz4 (about 60 us a chunk; zstd's 300-700 us
+                # did not fit the slack and made most of the missed deadlines; 13 % more bytes).
+                self.recorder = SessionWriter(out, self.metadata(), thread=False, chunk_period_ns=100_000_000,
+                                              compression="lz4")
                 self.clock.add_stepper(self._write)
             self.pipeline = Pipeline(
                 arm_model=self.arm_model, teleop=TeleopMapping(self.arm_model, self.teleop_config),
@@ -383,7 +393,7 @@ class ProcessTeachSession:
                 supervisor=Supervisor(self.arm_model.q_lower, self.arm_model.q_upper, self.arm_model.dq_max, c.safety,
                                       on_event=self.recorder.event))
             self.loop = Loop(self.clock, self.ft, self.haptic, self.arm, self.pipeline, self.recorder,
-                             on_cycle=self._on_cycle)
+                             on_cycle=self._on_cycle, pipelined=c.pipelined_io)
         except BaseException:
             self.close()
             raise
@@ -407,7 +417,8 @@ class ProcessTeachSession:
                                  for k, v in asdict(self.teleop_config).items()}),
             "rendering": asdict(c.render),
             "safety": asdict(c.safety),
-            "clock": {"kind": "wall", "period_ns": self.clock.period_ns, "devices": "own process"},
+            "clock": {"kind": "wall", "period_ns": self.clock.period_ns, "devices": "own process",
+                      "pipelined_io": c.pipelined_io},
         }
 
     def _write(self, next_deadline_ns: int) -> None:
@@ -417,7 +428,8 @@ class ProcessTeachSession:
     def _on_cycle(self, loop, rec) -> None:
         if self._phase_sent is False:
             self._phase_sent = True
-            self.devices.conn.send(("phase", loop.t_ns + int(PHASE * self.clock.period_ns)))
+            phase = PHASE if loop.pipelined else PHASE_ROUND_TRIP
+            self.devices.conn.send(("phase", loop.t_ns + int(phase * self.clock.period_ns)))
         conn = self.devices.conn
         while conn.poll():
             msg = conn.recv()

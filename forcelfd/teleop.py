@@ -43,7 +43,7 @@ from scipy.linalg import lapack
 from .errors import ConfigError, DataError
 
 ROTATION_FRAMES = ("world", "sensor")
-_MAX, _MIN = np.maximum.reduce, np.minimum.reduce
+_dot = np.dot
 
 
 @dataclass(frozen=True)
@@ -143,6 +143,7 @@ class TeleopMapping:
             )
         self._dq_max = config.velocity_limit_fraction * arm.dq_max
         self._inv_dq_max = 1.0 / self._dq_max
+        self._inv_dq_max_l = self._inv_dq_max.tolist()
         self._lo_l, self._hi_l, self._dq_max_l = self._lo.tolist(), self._hi.tolist(), self._dq_max.tolist()
         self._dt, self._inv_dt = config.dt_s, 1.0 / config.dt_s
         self._gain_per_dt = config.ik_gain / config.dt_s
@@ -169,6 +170,7 @@ class TeleopMapping:
             self._q = None
             return
         self._q = _finite_vector("q", q, self._model.nq).copy()
+        self._ql = self._q.tolist()  # the same target as Python floats (the per-cycle arithmetic)
         self._hold_fresh = False
         # After a reset outside the shrunk limits the joint may only move inwards; the check
         # is dropped (cheaper cycles) once every joint is back inside.
@@ -182,9 +184,8 @@ class TeleopMapping:
         q = _finite_vector("q", q, self._model.nq)
         if self._q is None:
             self.reset(q)
-        d = q - self._q
-        # max |d_i|, with the ufunc reductions directly (ndarray.max goes through Python wrappers)
-        tracking = max(_MAX(d), -_MIN(d))
+        # max |q_i - q_target_i| on Python floats (a third of the cost of the numpy expression)
+        tracking = max([abs(a - b) for a, b in zip(q.tolist(), self._ql)])
         if not int(handle.buttons) & self._mask:
             self._ref = None
             return self._hold(tracking)
@@ -213,28 +214,29 @@ class TeleopMapping:
     def _target(self, p_h, R_h):
         c = self.config
         p_h0, R_h0_T, p_ref, R_ref = self._ref
-        p_t = p_ref + self._pos_map @ (p_h - p_h0)
+        # np.dot: the same products as @, with less of numpy's dispatch on 3-vectors and 3 x 3
+        p_t = p_ref + _dot(self._pos_map, p_h - p_h0)
         if c.rotation_frame == "world":
             # Log(R dR R^T) = R Log(dR): map the rotation vector instead of conjugating matrices
-            R_t = pin.exp3(self._rot_map @ pin.log3(R_h @ R_h0_T)) @ R_ref
+            R_t = _dot(pin.exp3(_dot(self._rot_map, pin.log3(_dot(R_h, R_h0_T)))), R_ref)
         else:
-            R_t = R_ref @ pin.exp3(c.rotation_scale * pin.log3(R_h0_T @ R_h))
+            R_t = _dot(R_ref, pin.exp3(c.rotation_scale * pin.log3(_dot(R_h0_T, R_h))))
         return p_t, R_t
 
     def _ik_step(self, p_t, R_t, tracking: float) -> TeleopCommand:
-        q0 = self._q
-        J = pin.computeFrameJacobian(self._model, self._data, q0, self._fid, pin.LOCAL_WORLD_ALIGNED)
+        J = pin.computeFrameJacobian(self._model, self._data, self._q, self._fid, pin.LOCAL_WORLD_ALIGNED)
         oMf = self._data.oMf[self._fid]
         err = np.empty(6)
         err[:3] = p_t - oMf.translation
-        err[3:] = pin.log3(R_t @ oMf.rotation.T)
-        dq = J.T @ _solve_spd(np.dot(J, J.T) + self._damping2_eye, err * self._gain_per_dt)
-        ratio = _MAX(np.abs(dq) * self._inv_dq_max)
+        err[3:] = pin.log3(_dot(R_t, oMf.rotation.T))
+        dq = _dot(J.T, _solve_spd(_dot(J, J.T) + self._damping2_eye, err * self._gain_per_dt)).tolist()
+        # max |dq_i| / dq_max_i: the same products and maximum as numpy's, on Python floats
+        ratio = max([abs(v) * k for v, k in zip(dq, self._inv_dq_max_l)])
         saturated = ratio > 1.0
-        q1, dq_cmd = self._integrate(q0.tolist(), dq.tolist(), 1.0 / ratio if saturated else None)
-        self._q = np.array(q1)
+        q1, dq_cmd = self._integrate(self._ql, dq, 1.0 / ratio if saturated else None)
+        self._q, self._ql = np.array(q1), q1
         self._hold_fresh = False
-        return TeleopCommand(np.array(q1), np.array(dq_cmd), True, p_t, R_t, err, bool(saturated), float(tracking))
+        return TeleopCommand(self._q.copy(), np.array(dq_cmd), True, p_t, R_t, err, saturated, tracking)
 
     def _integrate(self, q0: list, dq: list, k: float | None) -> tuple[list, list]:
         """q1 = clamp(q0 + k dq dt) and dq_cmd = clamp((q1 - q0) / dt) on Python floats: the
