@@ -105,3 +105,61 @@ def test_wallclock_steps_a_simulated_world_in_the_slack_before_waiting():
     # one step per cycle after the first, for the coming deadline, run before reaching it
     assert [t for t, _ in seen] == [tk.deadline_ns for tk in ticks[1:]]
     assert all(now <= tk.deadline_ns for (_, now), tk in zip(seen, ticks[1:]))
+
+
+class _Cycle:
+    """A reference cycle: only the garbage collector frees it."""
+
+    def __init__(self):
+        self.me = self
+
+
+def test_wallclock_collects_garbage_only_in_the_slack_and_restores_the_collector():
+    """While it runs the collector does not start on its own (a full collection of a loaded
+    process takes ~20 ms, inside some cycle); the wait collects the young generations before
+    sleeping, and stop() gives the collector back as it was."""
+    import gc
+
+    clock = WallClock(period_ns=20 * MS, gc_margin_ns=100_000)
+    assert gc.isenabled()
+    clock.start()
+    try:
+        assert not gc.isenabled() and gc.get_freeze_count() > 0
+        clock.wait()
+        for _ in range(3):
+            garbage = [_Cycle() for _ in range(2000)]  # 2000 tracked objects: past the 700 threshold
+            del garbage
+            assert gc.get_count()[0] >= 700  # nothing collected them inside the "cycle"
+            clock.wait()  # the slack: collected before the next deadline
+            assert gc.get_count()[0] < 700
+        assert clock.gc_collections == 3
+    finally:
+        clock.stop()
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+    off = WallClock(period_ns=2 * MS, gc_in_slack=False)
+    off.start()
+    try:
+        assert gc.isenabled() and gc.get_freeze_count() == 0
+    finally:
+        off.stop()
+
+
+def test_wallclock_collects_anyway_when_garbage_piles_up_without_slack():
+    """No slack at all (every wait comes after its deadline): past gc_force_factor times the
+    threshold the young generation is collected regardless, so memory cannot grow without bound."""
+    import gc
+
+    clock = WallClock(period_ns=1 * MS, gc_force_factor=5, gc_margin_ns=1 * MS)  # never time enough
+    clock.start()
+    try:
+        clock.wait()
+        counts = []
+        for _ in range(12):
+            junk = [_Cycle() for _ in range(700)]  # one threshold's worth of cyclic garbage per cycle
+            del junk
+            time.sleep(0.0015)  # the cycle runs past its deadline: no slack
+            clock.wait()
+            counts.append(gc.get_count()[0])
+        assert max(counts) < 5 * 700 + 700 and clock.gc_collections >= 2
+    finally:
+        clock.stop()

@@ -193,3 +193,53 @@ def test_bad_input_and_missing_device_give_clear_errors(make_haptic):
                           ({"torque_limit_nm": -1.0}, "0.255")]:
         with pytest.raises(ConfigError, match=match):
             HapticConfig(**kwargs)
+
+
+def test_request_and_collect_split_read_at_the_sync(make_haptic):
+    """A cyclic master sends the SYNC at the end of a cycle and collects at the start of the
+    next: the state is the pose the device sampled when the SYNC came, not the later one."""
+    from forcelfd.errors import DeviceError
+
+    rec = Recorder()
+    drv, node, clock = make_haptic(pose_source=rec.pose)
+    drv.connect()
+    with pytest.raises(DeviceError, match="collect.. without request"):
+        drv.collect()
+    for _ in range(50):
+        drv.request()
+        assert drv.pending
+        sampled = rec.poses[-1]
+        rec.pose()  # the handle moves on before the collect
+        s = drv.collect()
+        assert not drv.pending and not s.stale
+        assert np.max(np.abs(s.p_device_handle - sampled[0])) <= 0.5 * haptic.POS_SCALE + 1e-15
+        assert np.linalg.norm(pin.log3(sampled[1].T @ s.R_device_handle)) <= 1e-4
+        drv.send_force(np.zeros(6))
+    assert drv.stats.good == 50 == drv.stats.requests and drv.stats.bad_frames == 0
+
+
+def test_at_collect_a_missing_reply_is_stale_and_one_already_in_is_used(make_haptic):
+    """Staleness is decided at collect: a reply that is not in (dropped, or held past the
+    deadline and not yet sent) makes the state stale and comes later as a late frame; a reply
+    held 0.7 ms that is in when the next cycle collects (pipelined, 1 ms later) is used."""
+    from forcelfd.devices import FaultInjector
+
+    faults = FaultInjector(seed=0)
+    drv, node, clock = make_haptic(faults=faults)
+    drv.connect()
+    clock.wait()
+    faults.inject("drop", 1)
+    drv.request()
+    clock.wait()
+    assert drv.collect().stale and drv.stats.stale == 1
+    faults.inject("late", 1)
+    drv.request()
+    assert drv.collect().stale and drv.stats.stale == 2  # collected at once: not in yet
+    clock.wait()
+    drv.request()  # the drain before this SYNC takes the held reply as late
+    assert drv.stats.by_reason.get("late", 0) == 2  # TPDO1 and TPDO2 of the older SYNC
+    assert not drv.collect().stale
+    faults.inject("late", 1)
+    drv.request()
+    clock.wait()  # one period: the held reply (0.7 ms) is in by the collect
+    assert not drv.collect().stale and drv.stats.stale == 2 and drv.stats.good == 2

@@ -93,15 +93,19 @@ def test_the_same_seed_gives_the_same_session(tmp_path):
     assert a.records.tobytes() != c.records.tobytes()
 
 
-def test_a_stale_ft_reply_zeroes_the_force_in_that_cycle_and_the_arm_holds(tmp_path):
+@pytest.mark.parametrize("pipelined", [False, True])
+def test_a_stale_ft_reply_zeroes_the_force_in_that_cycle_and_the_arm_holds(tmp_path, pipelined):
+    """Pipelined, cycle k's request goes out at the end of cycle k - 1 (before its on_cycle), so
+    the fault is set up one cycle earlier; what the loop does with the stale sample is the same."""
     k = 700  # well after the engage ramp started: the force is not zero
 
     def hook(s, loop):
-        if loop.tick.cycle == k - 1:
+        if loop.tick.cycle == k - 1 - pipelined:
             s.ft_faults.inject("drop", 1)  # the node will not answer cycle k's request
 
-    _, r, _, _ = record(tmp_path / "stale.mcap", k + 120, hook=hook)
+    _, r, _, _ = record(tmp_path / "stale.mcap", k + 120, hook=hook, pipelined=pipelined)
     rec = r.records
+    assert r.metadata["clock"]["pipelined_io"] is pipelined
     assert np.linalg.norm(rec["force_cmd_device"][k - 1]) > 0.1
     assert rec["ft_stale"][k] == 1 and rec["ft_stale"].sum() == 1
     assert np.all(rec["force_cmd_device"][k] == 0.0)
@@ -118,6 +122,32 @@ def test_a_stale_ft_reply_zeroes_the_force_in_that_cycle_and_the_arm_holds(tmp_p
     # 100 cycles into the 500-cycle ramp: about a fifth of the force
     assert np.linalg.norm(rec["force_cmd_device"][resume + 100, :3]) / before == pytest.approx(0.2, abs=0.08)
     assert [e.data["reasons"] for e in r.supervisor_events] == [["ft_stale"], []]
+
+
+def test_pipelined_bus_io_uses_what_the_devices_sampled_at_the_end_of_the_cycle_before(tmp_path):
+    """Pipelined bus I/O under the simulated clock (nodes serviced in the loop's thread): the
+    SYNC of cycle k goes out at the end of cycle k - 1, before the world and the teacher step,
+    so the handle pose recorded in cycle k is the teacher's pose after step k - 1; round trip,
+    it is the pose after step k.  Either way the same seed gives the same file."""
+    seen = {}
+
+    def hook(s, loop):  # after cycle k's work, before the step into cycle k + 1
+        p, _, buttons = s._handle.value
+        seen.setdefault(s.config.pipelined, []).append((loop.tick.cycle, np.array(p), buttons))
+
+    rt = record(tmp_path / "rt.mcap", 400, hook=hook, pipelined=False)[1].records
+    pl = record(tmp_path / "pl.mcap", 400, hook=hook, pipelined=True)[1].records
+    again = record(tmp_path / "pl2.mcap", 400, hook=hook, pipelined=True)[1].records
+    assert pl.tobytes() == again.tobytes() and pl.tobytes() != rt.tobytes()
+    assert pl["haptic_stale"].sum() == 0 and pl["ft_stale"].sum() == 0
+    quantum = 0.5e-5 + 1e-12  # TPDO1: 10 um per count
+    for recs, lag, key in ((rt, 0, False), (pl, 1, True)):
+        for cycle, p, buttons in seen[key][: 399 - lag]:
+            k = cycle + lag
+            assert np.max(np.abs(recs["p_device_handle"][k] - p)) <= quantum and recs["buttons"][k] == buttons
+    # not vacuous: the handle moves, so the round trip's records do not fit a lag of one cycle
+    misfit = [np.max(np.abs(rt["p_device_handle"][c + 1] - p)) > quantum for c, p, _ in seen[False][:399]]
+    assert sum(misfit) > 100
 
 
 def test_wall_clock_with_threaded_nodes_keeps_the_grid(tmp_path):

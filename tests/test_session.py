@@ -411,3 +411,41 @@ def test_writer_without_thread_loses_nothing_when_the_loop_never_has_slack(tmp_p
     assert w.close() == {"records": 3000, "dropped": 0, "put": 3000, "events": 2}
     r = SessionReader(path)
     assert r.records.tobytes() == recs.tobytes() and len(r.demos[0]) == 3000
+
+
+def test_writer_without_thread_closes_a_chunk_only_when_the_slack_has_time_for_it(tmp_path):
+    """Closing a chunk (compression, the file write) takes longer than a batch of records: in the
+    owner's slack it waits for a call with at least the slowest recent close's time left, and
+    is forced once the chunk has been open twice ``chunk_period_ns`` (a late loop then pays one
+    cycle for it rather than losing the chunk's guarantee)."""
+    import os
+    import time
+
+    recs = random_records(120, seed=7)
+    path = tmp_path / "defer.mcap"
+    w = SessionWriter(path, thread=False, chunk_period_ns=50 * MS, compression="lz4")
+    header = os.path.getsize(path)
+    for r in recs[:60]:  # 60 ms of records: the chunk is due at the 51st
+        w.put(r)
+    w.write_pending(time.monotonic_ns() + 10**9)
+    assert w.written == 60 and os.path.getsize(path) > header  # time enough: closed at once
+    closed = os.path.getsize(path)
+    for r in recs[60:]:
+        w.put(r)
+    w.write_pending(time.monotonic_ns() + 10**9)  # the next chunk is due within these
+    assert w.written == 120 and os.path.getsize(path) > closed
+    closed = os.path.getsize(path)
+    w._flush_cost_ns = 5_000_000  # a slow close was seen: 5 ms
+    for r in random_records(60, seed=8)[:60]:
+        r["t_ns"] += 120 * MS
+        w.put(r)
+    w.write_pending(time.monotonic_ns() + 1_000_000)  # 1 ms left: records, but no close
+    assert w._flush_due and os.path.getsize(path) == closed
+    left = len(w._q)
+    w.write_pending(time.monotonic_ns() + 1_000_000)
+    assert len(w._q) == left and os.path.getsize(path) == closed  # waits for the close first
+    time.sleep(0.101)  # open for twice chunk_period_ns: forced even with no time left
+    w.write_pending(time.monotonic_ns() - 1)
+    assert not w._flush_due and os.path.getsize(path) > closed
+    assert w.close() == {"records": 180, "dropped": 0, "put": 180, "events": 0}
+    assert len(SessionReader(path).records) == 180
