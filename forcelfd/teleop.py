@@ -145,6 +145,7 @@ class TeleopMapping:
         self._inv_dq_max = 1.0 / self._dq_max
         self._inv_dq_max_l = self._inv_dq_max.tolist()
         self._lo_l, self._hi_l, self._dq_max_l = self._lo.tolist(), self._hi.tolist(), self._dq_max.tolist()
+        self._dq_neg_l = [-v for v in self._dq_max_l]
         self._dt, self._inv_dt = config.dt_s, 1.0 / config.dt_s
         self._gain_per_dt = config.ik_gain / config.dt_s
         self._pos_map = config.position_scale * config.R_world_device
@@ -242,21 +243,16 @@ class TeleopMapping:
         """q1 = clamp(q0 + k dq dt) and dq_cmd = clamp((q1 - q0) / dt) on Python floats: the
         same IEEE operations, in the same order, as the numpy expressions they replace, at a
         fraction of the cost of a dozen numpy calls on 6 numbers."""
-        dt, inv_dt, lo, hi, vmax = self._dt, self._inv_dt, self._lo_l, self._hi_l, self._dq_max_l
-        q1, v = [], []
-        outside = self._outside
-        for i, a in enumerate(q0):
-            d = dq[i] if k is None else dq[i] * k
-            x = a + d * dt
-            if outside:  # may only move inwards: the bound is the nearer of the limit and q0
-                x = min(max(x, min(lo[i], a)), max(hi[i], a))
-            else:
-                x = min(max(x, lo[i]), hi[i])
-            q1.append(x)
-            # re-derived from the clamped target; the clamp only removes rounding (<1 ulp)
-            v.append(min(max((x - a) * inv_dt, -vmax[i]), vmax[i]))
-        if outside:
-            self._outside = any(x < lo[i] or x > hi[i] for i, x in enumerate(q1))
+        dt, inv_dt, lo, hi = self._dt, self._inv_dt, self._lo_l, self._hi_l
+        if k is not None:
+            dq = [d * k for d in dq]
+        if self._outside:  # may only move inwards: the bound is the nearer of the limit and q0
+            q1 = [min(max(a + d * dt, min(l, a)), max(h, a)) for a, d, l, h in zip(q0, dq, lo, hi)]
+            self._outside = any(x < l or x > h for x, l, h in zip(q1, lo, hi))
+        else:
+            q1 = [min(max(a + d * dt, l), h) for a, d, l, h in zip(q0, dq, lo, hi)]
+        # re-derived from the clamped target; the clamp only removes rounding (<1 ulp)
+        v = [min(max((x - a) * inv_dt, n), m) for x, a, n, m in zip(q1, q0, self._dq_neg_l, self._dq_max_l)]
         return q1, v
 
 
