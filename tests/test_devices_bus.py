@@ -116,3 +116,29 @@ def test_udp_link_carries_frames_between_members_but_never_back_to_the_sender():
     finally:
         p.shutdown()
         q.shutdown()
+
+
+def test_udp_link_polls_without_waiting_and_keeps_filters():
+    """recv(0) (the drivers' drain and their collect past the deadline) returns a frame that is
+    already queued and None at once on an empty socket; with filters set they still apply."""
+    import time
+
+    ports = (free_udp_port(), free_udp_port())
+    host, dev = udp_link("ff11::7079", ports, "host"), udp_link("ff11::7079", ports, "device")
+    try:
+        t0 = time.perf_counter()
+        assert all(host.recv(0) is None for _ in range(100))
+        assert time.perf_counter() - t0 < 0.05  # 100 empty polls, no waiting
+        dev.send(frame(0x190, bytes(range(8))))
+        deadline = time.perf_counter() + 1.0
+        while (m := host.recv(0)) is None and time.perf_counter() < deadline:
+            time.sleep(0.001)
+        assert m is not None and (m.arbitration_id, bytes(m.data)) == (0x190, bytes(range(8)))
+        host.set_filters([{"can_id": 0x191, "can_mask": 0x7FF, "extended": False}])
+        dev.send(frame(0x190, b"\x01"))
+        dev.send(frame(0x191, b"\x02"))
+        got = host.recv(1.0)
+        assert (got.arbitration_id, bytes(got.data)) == (0x191, b"\x02")  # 0x190 filtered out
+    finally:
+        host.shutdown()
+        dev.shutdown()

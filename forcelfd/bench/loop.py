@@ -5,7 +5,8 @@ on the wall clock: the MuJoCo ball-in-box world, the sensor model, the scripted 
 two simulated CAN nodes run in their own process, as hardware would, on python-can's
 ``udp_multicast`` buses; the loop's process holds the drivers, the compute stage and the session
 writer (writing in the cycles' slack).  Both processes SCHED_FIFO (loop 50, devices 49), each
-pinned to its own CPU.  It reports lateness of each cycle start after its deadline, missed
+pinned to its own CPU.  The bus I/O is pipelined (the wall clock's default, docs/teleop.md):
+each cycle's requests go out at the end of the cycle before, and the read stage collects.  It reports lateness of each cycle start after its deadline, missed
 deadlines, and the per-stage times (read and write = bus I/O, compute).
 
 Measured in the same run: the obvious alternative for pacing (plain ``time.sleep`` to each
@@ -65,6 +66,8 @@ def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fif
         timing = session.loop.stats.timing[: session.loop.stats.cycles]
         size = out.stat().st_size if out.exists() else 0
         stale = {"ft": session.ft.stats.stale, "haptic": session.haptic.stats.stale}
+        pipelined = session.loop.pipelined
+        gc_slack = getattr(session.loop.clock, "gc_collections", None)
     cycles = len(timing)
     periods = cycles + res["skipped"]
     lat, read, comp, write = (timing[:, i] for i in range(4))
@@ -72,6 +75,8 @@ def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fif
         "devices": "own process, udp_multicast buses" if process else
                    ("threaded nodes in the loop's process" if threaded else "nodes serviced in the loop thread"),
         "sched": "SCHED_FIFO 50, pinned to the last CPU" if fifo else "normal priority, any CPU",
+        "bus_io": "pipelined (requests at the end of the cycle before)" if pipelined else "round trip in the cycle",
+        "gc_collections_in_slack": gc_slack,
         "seconds": seconds,
         "cycles": cycles,
         "lateness_us": percentiles_us(lat, (50, 99, 99.9)),
