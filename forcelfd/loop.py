@@ -18,8 +18,9 @@ CANopen master.  The write stage ends with the next cycle's requests (the haptic
 the F/T gauge request), so the replies travel during the slack and the read stage only
 collects frames that are already queued.  The sensor data a cycle uses was sampled at the
 previous cycle's end: one period (1 ms) more latency, no round trip inside the cycle.
-Staleness is unchanged: a reply not in within the driver's ``reply_timeout_s`` of its request
-(at collect time: not queued once that deadline has passed) makes the sample stale.  The
+Staleness is decided at collect time by the same driver code as a round trip: a reply that is
+not queued by then makes the sample stale (a collect that comes before the driver's reply
+deadline, ``reply_timeout_s`` after the request, waits for it up to that deadline).  The
 first cycle of a run sends its own requests; a run leaves none pending when it returns.
 
 When the supervisor is not OK the force is zero in that same cycle and the arm holds the

@@ -240,10 +240,9 @@ class SessionWriter:
         self._itemsize = self._dtype.itemsize
         self._thread: threading.Thread | None = None
         self._inline = block or not thread
-        # Without a thread, the owner's slack: a chunk is closed (compressed, written) only when
-        # the time left covers what closing one took (``_flush_cost_ns``: the slowest close,
-        # forgotten by 1/32 per cycle it defers),
-        # else it stays open into a later cycle's slack (up to twice ``chunk_period_ns``).
+        # Without a thread (the owner's slack): a chunk is closed (compressed, written) only when
+        # the time left covers ``_flush_cost_ns``, the slowest close so far, forgotten by 1/32
+        # per cycle it defers; else it stays open into a later slack (up to twice the period).
         self._defer = not block and not thread
         self._flush_due = False
         self._flush_cost_ns = 200_000
