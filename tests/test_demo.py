@@ -15,11 +15,12 @@ from forcelfd.session import SessionReader
 def demo_run():
     with tempfile.TemporaryDirectory(prefix="forcelfd-demo-") as tmp:
         out = Path(tmp) / "demo"
-        # seed 1: MIFS-U picks Tz, Tx (sensor axes, the ball-in-box default) and the 3-state
-        # GMRa policy takes the ball out from position 4 in 1.76 s, the teacher in 1.83 s
-        # (measured); four demonstrations are a small training set: it fails the random start
+        # seed 1, the paper's kind of set (no random starts) and rule (phi = 0.3): MIFS-U picks
+        # Tz, Tx (sensor axes, the ball-in-box default) and the 3-state GMRa policy takes the
+        # ball out from position 4 in 1.76 s, the teacher in 1.83 s (measured); four
+        # demonstrations are a small training set: it fails the random start
         rc = main(["demo", "--demos", "4", "--positions", "4", "--random-trials", "1", "--max-trial-s", "3",
-                   "--states", "2-3", "--seed", "1", "--out", str(out)])
+                   "--states", "2-3", "--seed", "1", "--random-demos", "0", "--phi", "0.3", "--out", str(out)])
         yield rc, out, json.loads((out / "results.json").read_text())
 
 
@@ -109,6 +110,22 @@ def test_pouring_demo_argument_errors_are_one_line(capsys):
         assert main(["demo", "--task", "pouring", *args]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1, err
+
+
+def test_demo_defaults_are_half_random_starts_and_all_six_inputs():
+    import argparse
+
+    from forcelfd.commands import demo
+
+    p = argparse.ArgumentParser()
+    demo.add_arguments(p)
+    random_demos, mifs = demo.learning_choices(p.parse_args([]))
+    assert random_demos == 20 and mifs.k == 6
+    random_demos, mifs = demo.learning_choices(p.parse_args(["--demos", "10", "--random-demos", "0", "--phi", "0.3"]))
+    assert random_demos == 0 and mifs.k is None and mifs.phi == 0.3
+    assert demo.learning_choices(p.parse_args(["--demos", "7"]))[0] == 3
+    with pytest.raises(SystemExit):  # --k and --phi exclude each other (argparse: exit 2)
+        p.parse_args(["--k", "3", "--phi", "0.3"])
 
 
 def test_training_schedule_adds_random_starts_after_the_paper_order():

@@ -1,13 +1,18 @@
 """``forcelfd demo``: the whole pipeline on the simulated default, end to end.
 
     forcelfd demo                       # ball-in-box: 40 demonstrations, train, replay, summary
+    forcelfd demo --random-demos 0 --phi 0.3   # the paper's training set and input rule
     forcelfd demo --out demo/ --jobs 2 --random-trials 20
     forcelfd demo --task pouring        # three bottles of four drinks, train, pour, summary
 
-1. teach: the scripted teacher records the paper's training set (four demonstrations from
-   each of the ten initial positions) through the 1 kHz teleoperation loop on the simulated
-   CAN devices and MuJoCo arm, in ``--jobs`` session files recorded in parallel;
-2. learn: MIFS-U input selection (phi = 0.3), HMM chosen by BIC, GMRa policy;
+1. teach: the scripted teacher records 40 demonstrations through the 1 kHz teleoperation
+   loop on the simulated CAN devices and MuJoCo arm, in ``--jobs`` session files recorded in
+   parallel: by default two from each of the ten initial positions and 20 from random starts
+   (``--random-demos 0``: the paper's set, four from each position);
+2. learn: MIFS-U ranks the six wrench inputs and keeps ``--k`` of them (default all six;
+   ``--phi 0.3``: the paper's threshold rule), HMM chosen by BIC, GMRa policy.  The defaults
+   are the measured ones: on the paper's set with phi = 0.3 the policy took the ball out 1 of
+   10 times (docs/results.md, docs/learning.md);
 3. reproduce: the policy (and plain GMR on the same HMM) in the teacher's place from every
    trained position and from random starts, beside the hand-coded and random controllers;
 4. a summary table on stdout, and ``report.md`` / ``results.json`` in ``--out``.
@@ -31,6 +36,7 @@ from ..errors import ConfigError
 HELP = "run the whole pipeline (teach, learn, reproduce) on the simulated default"
 
 ORDER = ("teacher", "GMRa", "GMR", "hand-coded", "random")
+DEFAULT_K = 6  # all six wrench inputs: the closed loop needs them (docs/learning.md)
 
 
 def add_arguments(p) -> None:
@@ -39,11 +45,14 @@ def add_arguments(p) -> None:
     p.add_argument("--out", default="demo", help="folder for sessions, policy and report (default demo/)")
     p.add_argument("--demos", type=int, default=40, help="demonstrations to record (default 40: 4 per position)")
     p.add_argument("--positions", default="1-10", help="trained initial positions (default 1-10)")
-    p.add_argument("--random-demos", type=int, default=0,
-                   help="of --demos, how many start from random positions (default 0, the paper's set; "
-                        "the rest are split over --positions)")
-    p.add_argument("--k", type=int, default=None,
-                   help="keep exactly K inputs (MIFS-U) instead of the phi = 0.3 rule")
+    p.add_argument("--random-demos", type=int, default=None,
+                   help="of --demos, how many start from random positions (default half: 20 of 40; the rest are "
+                        "split over --positions; 0: the paper's set)")
+    sel = p.add_mutually_exclusive_group()
+    sel.add_argument("--k", type=int, default=None,
+                     help="keep exactly K of the six wrench inputs, in MIFS-U's order (default 6)")
+    sel.add_argument("--phi", type=float, default=None,
+                     help="keep inputs while MIFS-U's zeta >= PHI instead (the paper's rule: 0.3)")
     p.add_argument("--random-trials", type=int, default=10, help="random starts for GMRa, GMR and the teacher (10)")
     p.add_argument("--max-trial-s", type=float, default=20.0, help="time limit of a trial (default 20 s)")
     p.add_argument("--states", default="2-10", help="HMM sizes for the BIC sweep (default 2-10)")
@@ -76,16 +85,23 @@ def _run_ball_in_box(args, say, states) -> dict:
     positions = parse_positions(args.positions)
     if positions == ["random"]:
         raise ConfigError("--positions names the trained positions: 1-10 or a list such as 3,4")
-    if not 0 <= args.random_demos <= args.demos:
-        raise ConfigError(f"--random-demos must be between 0 and --demos ({args.demos}), got {args.random_demos}")
-    if args.k is not None:
-        from ..mifs import MIFSConfig
-
-        MIFSConfig(k=args.k)  # checked before teaching
+    random_demos, mifs = learning_choices(args)
     if args.random_trials < 0:
         raise ConfigError(f"--random-trials must be >= 0, got {args.random_trials}")
     return run_demo(Path(args.out), args.demos, positions, args.random_trials, args.max_trial_s, args.jobs,
-                    args.seed, say, states, args.random_demos, args.k)
+                    args.seed, say, states, random_demos, mifs)
+
+
+def learning_choices(args) -> tuple:
+    """(random demonstrations, MIFSConfig) from the ball-in-box arguments: by default half of
+    ``--demos`` from random starts and all six inputs; ConfigError (before teaching) when wrong."""
+    from ..mifs import MIFSConfig
+
+    random_demos = args.demos // 2 if args.random_demos is None else args.random_demos
+    if not 0 <= random_demos <= args.demos:
+        raise ConfigError(f"--random-demos must be between 0 and --demos ({args.demos}), got {random_demos}")
+    mifs = MIFSConfig(phi=args.phi) if args.phi is not None else MIFSConfig(k=DEFAULT_K if args.k is None else args.k)
+    return random_demos, mifs
 
 
 def _run_pouring(args, say, states) -> dict:
@@ -170,8 +186,9 @@ def pouring_summary_text(res: dict, out: Path) -> str:
 
 
 def run_demo(out: Path, n_demos: int, positions: list, random_trials: int, max_trial_s: float, jobs: int,
-             seed: int, say, states: tuple = tuple(range(2, 11)), random_demos: int = 0, k=None) -> dict:
-    """Teach, learn, reproduce; returns the results (``text``: the summary) and writes them."""
+             seed: int, say, states: tuple = tuple(range(2, 11)), random_demos: int = 0, mifs=None) -> dict:
+    """Teach, learn, reproduce; returns the results (``text``: the summary) and writes them.
+    ``mifs``: the :class:`forcelfd.mifs.MIFSConfig` (default: keep all six inputs)."""
     from ..commands.train import TrainSettings
     from ..dataset import load_sessions
     from ..evaluate import EvalConfig, controllers, record_training_set, run_parallel, summarize, train_policy, \
@@ -187,7 +204,7 @@ def run_demo(out: Path, n_demos: int, positions: list, random_trials: int, max_t
     files, teacher = record_training_set(out / "sessions", len(schedule), seed, jobs, schedule, max_trial_s)
     t["teach"] = time.perf_counter()
     say("2/3 learn: MIFS-U, HMM by BIC, GMRa ...")
-    mifs = MIFSConfig(phi=0.3) if k is None else MIFSConfig(k=k)
+    mifs = mifs or MIFSConfig(k=DEFAULT_K)
     trained = train_policy(load_sessions(files), TrainSettings(mifs=mifs, hmm=HMMConfig(n_jobs=jobs), states=states,
                                                                seed=seed),
                            out / "policy.json")
