@@ -13,7 +13,10 @@ does:
   tilt beyond the onset), holding while the flow looks too strong;
 * return: once what it has seen leave the bottle plus the flow it sees times its
   anticipation time reaches the drink (the fluid already in the air, what the neck still
-  lets out while the bottle comes back, and its own delay), tilt back to the start pose.
+  lets out while the bottle comes back, and its own delay), tilt back to the start pose;
+* rest (``PouringStrategy.rest_s``, off by default): hold the bottle upright at the start
+  pose for a moment (the last drops land, the person sees the drink is done) before
+  letting go of the handle.
 
 :func:`demonstrate` runs one drink: teacher -> ``forcelfd.teleop.TeleopMapping`` ->
 :class:`~forcelfd.tasks.world.SimArm` -> the world, recording every tick.  The 1 kHz loop
@@ -45,7 +48,14 @@ class PouringStrategy:
     that rate once half the drink is out (topping off).  ``flow_time_s``: time constant of
     the eye's flow estimate.  ``anticipation_s``: (min, max) drawn per demonstration, see
     the module docstring; ``drink_ml``: the drink.  ``return_rate``: tilt rate back to the
-    start.  ``max_tilt_rad``: the most it tilts (the bottle upside down is pi).
+    start.  ``max_tilt_rad``: the most it tilts (the bottle upside down is pi).  ``rest_s``:
+    how long it holds the bottle upright after the return before it is done (0, the
+    default: done on arrival, so a demonstration shows a learner almost no upright rest
+    after a drink).  ``start_before_view``: it starts tilting at ``approach_rate`` as soon
+    as it engages, before its first view arrives (it knows the bottle stands upright, far
+    from pouring); False (default): it waits for that view, a reaction delay.  Measured
+    with a learner in docs/learning.md (Pouring): a rest alone makes the policy stall at the
+    start; both together bring it back upright.
     """
 
     approach_rate: float = 1.0
@@ -59,6 +69,8 @@ class PouringStrategy:
     drink_ml: float = 100.0
     return_rate: float = 2.5
     max_tilt_rad: float = 2.9
+    rest_s: float = 0.0
+    start_before_view: bool = False
 
     def __post_init__(self):
         for name in ("approach_rate", "slow_headroom_m", "near_rate", "pour_rate", "hold_flow_ml_s", "finish_factor",
@@ -72,6 +84,8 @@ class PouringStrategy:
             raise ConfigError(f"PouringStrategy.anticipation_s must be (min, max) within [0, 5] s, got {self.anticipation_s!r}")
         if self.max_tilt_rad >= math.pi:
             raise ConfigError(f"PouringStrategy.max_tilt_rad must be below pi, got {self.max_tilt_rad}")
+        if not (isinstance(self.rest_s, (int, float)) and 0 <= self.rest_s <= 60):
+            raise ConfigError(f"PouringStrategy.rest_s must be in [0, 60] s, got {self.rest_s!r}")
 
 
 class PouringTeacher(ScriptedTeacher):
@@ -114,6 +128,8 @@ class PouringTeacher(ScriptedTeacher):
         s = self.strategy
         if self.phase == "approach" and seen.left_ml > 0:
             self.phase = "pour"
+        if self.phase in ("rest", "done"):
+            return 0.0
         if self.phase in ("approach", "pour"):
             if seen.left_ml + self.flow_ml_s * self.anticipation_s >= s.drink_ml or self.tilt >= s.max_tilt_rad:
                 self.phase = "return"
@@ -134,14 +150,21 @@ class PouringTeacher(ScriptedTeacher):
         seen = self.observe(t_ns, view)
         dt_s = 1e-3 if self._t_prev is None else (t_ns - self._t_prev) * 1e-9
         self._t_prev = t_ns
-        if seen is not None and t_ns * 1e-9 >= self.config.engage_after_s:
-            t_view, v = seen
-            self._update_flow(t_view, v.left_ml)
-            rate = self._rate(v) * self.speed_at(t_ns * 1e-9)
+        if t_ns * 1e-9 >= self.config.engage_after_s:
+            if seen is None:  # its first view is still a reaction delay away
+                rate = self.strategy.approach_rate if self.strategy.start_before_view else 0.0
+            else:
+                t_view, v = seen
+                self._update_flow(t_view, v.left_ml)
+                rate = self._rate(v)
+            rate *= self.speed_at(t_ns * 1e-9)
             self.tilt = min(max(self.tilt + rate * dt_s, 0.0), self.strategy.max_tilt_rad)
             if self.phase == "return" and self.tilt == 0.0:
-                self.phase = "done"
+                self.phase = "rest"
             self.phase_t_ns.setdefault(self.phase, t_ns)
+            if self.phase == "rest" and t_ns - self.phase_t_ns["rest"] >= self.strategy.rest_s * 1e9:
+                self.phase = "done"
+                self.phase_t_ns.setdefault(self.phase, t_ns)
         return self.handle(t_ns, self.tilt * self.axis_world)
 
 

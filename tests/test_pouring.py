@@ -86,6 +86,28 @@ def test_a_full_bottle_pours_four_drinks_of_100_ml(task):
     assert fills[-1] >= 50.0  # a full bottle holds more than four drinks
 
 
+def test_a_resting_teacher_starts_at_once_and_holds_the_bottle_upright(task):
+    """PouringStrategy(rest_s, start_before_view): the variant measured in docs/learning.md."""
+    task.reset(seed=4)
+    _, mapping, arm = _chain(task)
+    teacher = PouringTeacher(axis_world=task.world.sample.R_world_sensor[:, 2],
+                             strategy=PouringStrategy(rest_s=1.0, start_before_view=True))
+    q_start = task.world.sample.q.copy()
+    rec = demonstrate(task, teacher, mapping, arm, seed=40)
+    t = rec.t_ns - rec.t_ns[0]  # (the record starts one step before the teacher's t = 0)
+    assert rec.returned and abs(rec.poured_ml_final - DRINK_ML) <= TOLERANCE_ML
+    # It tilts before its first view (one reaction delay after the start) has arrived.
+    assert rec.tilt_cmd[t < teacher.delay_ns].max() > 0.05
+    at = teacher.phase_t_ns
+    assert at["done"] - at["rest"] == pytest.approx(1e9, abs=2e6)
+    assert np.max(np.abs(rec.tilt_cmd[t > at["rest"]])) == 0.0
+    # The arm follows at its speed limit and stands upright from the last half second of
+    # the rest to the end of the record.
+    settled = t > at["done"] - 5e8
+    assert np.max(np.abs(rec.q_cmd[settled, 5] - q_start[5])) < 0.01
+    assert t[-1] - at["done"] >= 0.6e9 - 2e6  # the record goes on after the teacher is done
+
+
 def test_the_same_seed_gives_the_same_demonstration(task):
     def run(seed, max_s):
         task.reset(seed=seed)
@@ -141,6 +163,7 @@ def test_reset_fills_to_any_level_and_rejects_impossible_ones(task):
         lambda: SolverConfig(solver="fast"),
         lambda: PouringStrategy(anticipation_s=(0.3, 0.1)),
         lambda: PouringStrategy(max_tilt_rad=4.0),
+        lambda: PouringStrategy(rest_s=-1.0),
         lambda: PouringTeacher(axis_world=(0, 0, 0)),
     ],
 )
