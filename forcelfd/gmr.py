@@ -154,6 +154,12 @@ class GMR:
         return X
 
 
+def valid_transition_floor(eps) -> bool:
+    """A transition floor :class:`GMRa` takes: a number in [0, 1) (one rule for every layer
+    that checks one: the policy file, the training settings, the replay override)."""
+    return isinstance(eps, (int, float)) and 0.0 <= eps < 1.0
+
+
 class GMRa(GMR):
     """GMR weighted by the HMM forward variable (eq. 10). ``startprob`` (N,), ``transmat``
     (N, N), ``means`` (N, D), ``covars`` (N, D, D) are the HMM's; ``in_idx``/``out_idx`` as GMR.
@@ -175,7 +181,7 @@ class GMRa(GMR):
 
     def __init__(self, startprob, transmat, means, covars, in_idx, out_idx, transition_floor: float = 0.0):
         eps = float(transition_floor)
-        if not 0.0 <= eps < 1.0:
+        if not valid_transition_floor(eps):
             raise DataError(f"transition_floor must be in [0, 1), got {transition_floor!r}")
         n = len(np.atleast_1d(startprob))
         if eps > 0.0:

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import DataError, PolicyError
-from .gmr import GMR, GMRa
+from .gmr import GMR, GMRa, valid_transition_floor
 
 FORMAT = "forcelfd.policy"
 FORMAT_VERSION = 3  # 2: outputs.offset (learned increments over inputs); 3: hmm.transition_floor
@@ -349,7 +349,7 @@ def _transition_floor(hmm: dict, version: int) -> float:
     if version < 3:
         return 0.0
     eps = _typed(hmm, "transition_floor", (int, float), "hmm.transition_floor")
-    if not (0.0 <= eps < 1.0):
+    if not valid_transition_floor(eps):
         raise PolicyError(f"hmm.transition_floor must be in [0, 1), got {eps!r}")
     return float(eps)
 

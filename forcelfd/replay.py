@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ConfigError, DataError
+from .gmr import valid_transition_floor
 from .sim import TeachConfig, TeachSession
 
 CONTROLLERS = ("policy", "teacher", "hand-coded", "random")
@@ -202,7 +203,7 @@ class ControllerSpec:
         if self.transition_floor is not None:
             if self.kind != "policy":
                 raise ConfigError("a transition floor applies to a policy only")
-            if not (isinstance(self.transition_floor, (int, float)) and 0 <= self.transition_floor < 1):
+            if not valid_transition_floor(self.transition_floor):
                 raise ConfigError(f"transition_floor must be in [0, 1), got {self.transition_floor!r}")
         if not (0 < self.rate_hz <= 1000 and (1000.0 / self.rate_hz).is_integer()):
             raise ConfigError(f"rate_hz must divide 1000 Hz (e.g. 50, 100), got {self.rate_hz!r}")

@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from ..errors import ConfigError
+from ..gmr import valid_transition_floor
 
 HELP = "learn: select inputs (MIFS-U), fit an HMM (BIC), write a GMRa policy"
 
@@ -31,7 +32,8 @@ def _default_hmm():
     return HMMConfig(n_jobs=2)
 
 
-# GMRa's transition floor (docs/learning.md, "GMRa's transition floor": measured in closed loop)
+# GMRa's transition floor: 0, the HMM as fitted (docs/learning.md, "Ball-in-box: GMRa's forward
+# variable in closed loop": a floor of 0.01 was measured and did not help)
 TRANSITION_FLOOR = 0.0
 
 
@@ -62,7 +64,7 @@ class TrainSettings:
             raise ConfigError(f"regression must be gmra or gmr, got {self.regression!r}")
         if not (isinstance(self.joint_scale_rad, (int, float)) and 0 <= self.joint_scale_rad < np.inf):
             raise ConfigError(f"joint_scale_rad must be a finite number >= 0, got {self.joint_scale_rad!r}")
-        if not (isinstance(self.transition_floor, (int, float)) and 0 <= self.transition_floor < 1):
+        if not valid_transition_floor(self.transition_floor):
             raise ConfigError(f"transition_floor must be in [0, 1), got {self.transition_floor!r}")
         if not self.states or min(self.states) < 1:
             raise ConfigError(f"states must be positive counts, got {self.states!r}")
