@@ -76,6 +76,7 @@ class DatasetConfig:
     velocity_target: str = "tick-mean"
     next_target: str = "increment"
     start_inputs: tuple = ("Fz",)
+    action_lag_s: float = 0.0
 
     def __post_init__(self):
         if self.task not in TASKS:
@@ -95,6 +96,16 @@ class DatasetConfig:
             raise ConfigError(f"start_inputs must be distinct wrench names of {WRENCH_NAMES}, got {self.start_inputs!r}")
         if self.next_target not in NEXT_TARGETS:
             raise ConfigError(f"next_target must be {' or '.join(NEXT_TARGETS)}, got {self.next_target!r}")
+        if not (isinstance(self.action_lag_s, (int, float)) and 0 <= self.action_lag_s <= 2.0):
+            raise ConfigError(f"action_lag_s must be in [0, 2] s, got {self.action_lag_s!r}")
+        if self.action_lag_s and self.task != "ball-in-box":
+            raise ConfigError("action_lag_s applies to ball-in-box's velocities; pouring's next targets are "
+                              "increments over q(t), which a lag would change")
+
+    @property
+    def lag_ticks(self) -> int:
+        """:attr:`action_lag_s` in learning ticks (rounded)."""
+        return int(round(self.action_lag_s * self.rate_hz))
 
     @property
     def wrench_signal(self) -> str:
@@ -344,6 +355,9 @@ def resample(source: str, index: int, labels: dict, t_ns, signals, config: Datas
                             "the tick-mean velocity is undefined there (velocity_target='instant' subsamples)")
         out = np.diff(take["q_cmd"], axis=0) / dt_s
         wrench, grid, state = wrench[:-1], grid[:-1], np.zeros((len(idx) - 1, 0))
+    lag = config.lag_ticks
+    if lag:  # inputs at t, the action taken at t + lag (the teacher's reaction to what it saw)
+        wrench, state, grid, out = wrench[:-lag], state[:-lag], grid[:-lag], out[lag:]
     for name, a in (("wrench_ext", wrench), ("q", state), ("outputs", out)):
         if a.ndim != 2 or a.shape[1] not in (JOINTS, 0):
             raise DataError(f"{source} demo {index}: {name} must be (T, 6), got {a.shape}")

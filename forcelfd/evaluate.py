@@ -717,26 +717,30 @@ def _record_part(path: Path, chunk: list, max_demo_s: float) -> tuple[Path, list
 # --------------------------------------------------------------------------- pouring (Figs. 17, 18)
 
 
-def record_pouring_set(folder, bottles: int = 3, seed: int = 0, n_jobs: int = 2) -> tuple[list[Path], list[dict]]:
+def record_pouring_set(folder, bottles: int = 3, seed: int = 0, n_jobs: int = 2,
+                       strategy=None) -> tuple[list[Path], list[dict]]:
     """The paper's pouring training set: ``bottles`` full bottles of four 100 ml drinks each,
     poured by the scripted teacher in the teleop loop (``forcelfd teleop --task pouring``'s
-    session), one session file per bottle, recorded in parallel."""
+    session), one session file per bottle, recorded in parallel.  ``strategy``: the teacher's
+    ``PouringStrategy`` (None: its defaults)."""
     import joblib
 
     if bottles < 1:
         raise ConfigError(f"the pouring set needs at least one bottle, got {bottles}")
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    jobs = [(folder / f"pouring-bottle{b + 1}.mcap", trial_seed(seed, "bottle", b)) for b in range(bottles)]
+    jobs = [(folder / f"pouring-bottle{b + 1}.mcap", trial_seed(seed, "bottle", b), strategy) for b in range(bottles)]
     parts = joblib.Parallel(n_jobs=min(n_jobs, bottles))(joblib.delayed(_pour_bottle)(*j) for j in jobs)
     return [p for p, _ in parts], [r for _, rs in parts for r in rs]
 
 
-def _pour_bottle(path: Path, seed: int) -> tuple[Path, list[dict]]:
+def _pour_bottle(path: Path, seed: int, strategy=None) -> tuple[Path, list[dict]]:
     from .sim import PouringRunner, TeachConfig, TeachSession
 
     path.unlink(missing_ok=True)
     with TeachSession(TeachConfig(task="pouring", seed=seed), out=path) as session:
+        if strategy is not None:
+            session.runner.teacher.strategy = strategy
         session.record(PouringRunner.drinks_per_bottle)
     return path, session.results
 

@@ -105,6 +105,28 @@ def test_ball_in_box_tick_mean_velocity_is_the_command_step_over_the_tick(tmp_pa
     assert np.isclose(d.outputs[24, 5], 6 * (q_cmd[499, 0] - q_cmd[480, 0]) / 0.019)
 
 
+def test_action_lag_pairs_the_inputs_at_t_with_the_action_at_t_plus_the_lag(session):
+    """action_lag_s = 0.1 at 50 Hz: 5 ticks; input tick k keeps its wrench and time, its action
+    is the unlagged set's action of tick k + 5; each demonstration loses its last 5 ticks."""
+    base = dict(task="ball-in-box", rate_hz=50.0, wrench_frame="sensor", velocity_target="instant")
+    plain = load_sessions(session, DatasetConfig(**base))
+    lagged = load_sessions(session, DatasetConfig(**base, action_lag_s=0.1))
+    assert DatasetConfig(**base, action_lag_s=0.1).lag_ticks == 5
+    assert list(lagged.lengths) == [n - 5 for n in plain.lengths] == [45, 20]
+    for a, b in zip(plain.demos, lagged.demos):
+        assert np.array_equal(b.wrench, a.wrench[:-5]) and np.array_equal(b.t_ns, a.t_ns[:-5])
+        assert np.array_equal(b.outputs, a.outputs[5:])
+    # the default tick-mean target is lagged the same way
+    tm0, tm = (load_sessions(session, DatasetConfig(rate_hz=50.0, action_lag_s=lag)) for lag in (0.0, 0.06))
+    assert np.array_equal(tm.demos[0].outputs, tm0.demos[0].outputs[3:])
+    assert np.array_equal(tm.demos[0].wrench, tm0.demos[0].wrench[:-3])
+    assert lagged.settings["action_lag_s"] == 0.1
+    with pytest.raises(ConfigError, match=r"action_lag_s must be in \[0, 2\] s"):
+        DatasetConfig(action_lag_s=-0.1)
+    with pytest.raises(ConfigError, match="action_lag_s applies to ball-in-box"):
+        DatasetConfig(task="pouring", action_lag_s=0.1)
+
+
 def test_failed_demos_can_be_kept(session):
     ds = load_sessions(session, DatasetConfig(rate_hz=50.0, skip_failed=False))
     assert [d.index for d in ds.demos] == [0, 1, 4]

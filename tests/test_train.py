@@ -175,6 +175,8 @@ def test_pouring_absolute_targets_are_still_available(tmp_path, capsys):
     (["{s}", "--phi", "2"], r"phi must be in \(0, 1\]"),
     (["{s}", "--rate-hz", "0"], r"rate_hz must be in \(0, 1000\]"),
     (["{s}", "--task", "pouring"], "no usable pouring demonstrations"),
+    (["{s}", "--action-lag", "-0.1"], r"action_lag_s must be in \[0, 2\] s"),
+    (["{s}", "--task", "pouring", "--action-lag", "0.1"], "action_lag_s applies to ball-in-box"),
 ])
 def test_bad_arguments_end_in_one_line(sessions, tmp_path, capsys, args, message):
     args = [a.replace("{s}", str(sessions[0])) for a in args]

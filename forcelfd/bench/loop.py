@@ -13,7 +13,9 @@ Measured in the same run: the obvious alternative for pacing (plain ``time.sleep
 deadline, no spin), the in-process wiring of ``forcelfd.sim.TeachSession`` (nodes serviced in
 the loop's thread, world stepped in the slack, writer thread) at SCHED_FIFO and at normal
 priority, and the simulated clock's speed as a multiple of real time (normal priority, and
-SCHED_FIFO pinned: what the process gets on a quiet machine).  The machine's load average is
+SCHED_FIFO pinned: what the process gets on a quiet machine), with the compute stage's time
+per cycle there (the same code with no sleep between cycles: how much of the wall-clock
+loop's compute time is the machine rather than the sleeping).  The machine's load average is
 reported with them: it is shared.
 """
 
@@ -96,14 +98,32 @@ def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fif
     }
 
 
+def _timed(fn, out: list):
+    """``fn`` with each call's duration (ns, ``time.perf_counter_ns``) appended to ``out``."""
+    clock = time.perf_counter_ns
+
+    def timed(*args):
+        t0 = clock()
+        r = fn(*args)
+        out.append(clock() - t0)
+        return r
+
+    return timed
+
+
 def _sim_speed(seconds: float, seed: int, fifo: bool = False) -> dict:
-    """The simulated clock's speed (``forcelfd teleop --sim``), timing ``record`` only."""
+    """The simulated clock's speed (``forcelfd teleop --sim``), timing ``record`` only, and the
+    compute stage's time per cycle there: the same code as the wall clock's compute stage, run
+    back to back with the world's steps and no sleep between cycles (the simulated clock's own
+    stage times are zero)."""
     from ..sim import TeachConfig, TeachSession
 
     n = int(seconds * 1000)
     saved = None
+    compute_ns: list = []
     with tempfile.TemporaryDirectory() as tmp:
         with TeachSession(TeachConfig(seed=seed), out=Path(tmp) / "sim.mcap") as session:
+            session.loop._compute = _timed(session.loop._compute, compute_ns)
             if fifo:
                 saved = _fifo_on((os.cpu_count() or 1) - 1)
             try:
@@ -114,7 +134,8 @@ def _sim_speed(seconds: float, seed: int, fifo: bool = False) -> dict:
                 _fifo_off(saved)
     return {"sched": "SCHED_FIFO 10, pinned" if fifo else "normal priority", "sim_seconds": seconds,
             "wall_s": round(wall, 3), "speed_x_realtime": round(seconds / wall, 3),
-            "us_per_cycle": round(wall / n * 1e6, 1), "cpu_us_per_cycle": round(cpu / n * 1e6, 1)}
+            "us_per_cycle": round(wall / n * 1e6, 1), "cpu_us_per_cycle": round(cpu / n * 1e6, 1),
+            "compute_us": percentiles_us(np.array(compute_ns), (50, 99))}
 
 
 def _fifo_on(cpu: int):
@@ -156,6 +177,8 @@ def run(seed: int = 0, quick: bool = False) -> dict:
         "wall_clock_in_process_normal": inproc,
         "sim_clock": sim,
         "sim_clock_fifo_pinned": sim_fifo,
+        # the same compute stage: in the wall-clock loop (sleeps between cycles) over back to back
+        "compute_p50_ratio_wall_over_sim": round(main["compute_us"]["p50"] / sim_fifo["compute_us"]["p50"], 2),
         "load_average_1min": {"start": load0, "end": round(os.getloadavg()[0], 2)},
         "targets": TARGETS,
         "targets_met": met,

@@ -227,6 +227,8 @@ def add_arguments(p) -> None:
                    help="pouring: do not clip the policy's joint targets to the range the teacher commanded")
     p.add_argument("--target", default="increment", choices=["increment", "absolute"],
                    help="pouring: learn q_cmd(t+1) - q(t) (default) or q_cmd(t+1) itself")
+    p.add_argument("--action-lag", type=float, default=0.0, metavar="S",
+                   help="pair the inputs at t with the action at t + S seconds (default 0)")
     p.add_argument("--transition-floor", type=float, default=TRANSITION_FLOOR,
                    help=f"GMRa: every HMM transition at least EPS / N per tick, so the filter can leave a state "
                         f"the demonstrations never left (default {TRANSITION_FLOOR}; 0: as fitted)")
@@ -255,7 +257,8 @@ def run(args) -> int:
               if v is not None}
     data = load_sessions(args.sessions, DatasetConfig(task=args.task, rate_hz=args.rate_hz,
                                                       skip_failed=not args.include_failed, next_target=args.target,
-                                                      start_inputs=_start_inputs(args.start_inputs), **chosen))
+                                                      start_inputs=_start_inputs(args.start_inputs),
+                                                      action_lag_s=args.action_lag, **chosen))
     with _Progress(enabled=not args.json) as bar:
         result = train(data, settings, progress=bar.update)
         out = result.policy.save(args.out)
