@@ -778,9 +778,18 @@ def pouring_specs(policy_path, starts: dict, trials: int, config: EvalConfig, fo
     return specs
 
 
+def volume_ok(trial: dict) -> bool:
+    """The drink's poured volume is within 100 +/- 15 ml (``PourTrials.TOLERANCE_ML``), whether
+    or not the bottle came back; a trial's ``success`` also needs it back upright."""
+    from .replay import PourTrials
+
+    return abs(float(trial["poured_ml"]) - 100.0) <= PourTrials.TOLERANCE_ML
+
+
 def pouring_summary(trials: list[dict]) -> list[dict]:
     """Per condition and fill level: drinks, poured ml (mean, std, each), share within
-    100 +/- 15 ml, share returned to the start pose."""
+    100 +/- 15 ml (``within``, the volume alone), share returned to the start pose
+    (``returned``), share of both (``success``)."""
     groups: dict[tuple, list] = {}
     for r in trials:
         groups.setdefault((r["condition"], r["start"]), []).append(r)
@@ -790,21 +799,26 @@ def pouring_summary(trials: list[dict]) -> list[dict]:
         rows.append({"condition": cond, "start_ml": float(start), "fill_ml": float(np.mean([r["fill_ml"] for r in rs])),
                      "n": len(rs), "poured_ml": ml.round(1).tolist(), "mean_ml": float(ml.mean()),
                      "std_ml": float(ml.std(ddof=1)) if len(ml) > 1 else None,
-                     "within": sum(r["success"] for r in rs) / len(rs),
+                     "within": sum(volume_ok(r) for r in rs) / len(rs),
                      "returned": sum(bool(r.get("returned")) for r in rs) / len(rs),
+                     "success": sum(bool(r["success"]) for r in rs) / len(rs),
                      "outcomes": {o: sum(r["outcome"] == o for r in rs) for o in sorted({r["outcome"] for r in rs})}})
     return rows
 
 
 def pouring_targets(trials: list[dict]) -> list[dict]:
-    """The issue's pouring target (trained and interpolated levels) and, as an observation
-    without a target (``met`` None), the extrapolated levels, which the paper reports failing."""
+    """The issue's pouring target at trained and interpolated levels: the poured volume within
+    100 +/- 15 ml; then the same with the bottle also back at the start pose (a trial's
+    ``success``, the stricter reading), and as an observation without a target (``met``
+    None) the extrapolated levels, which the paper reports failing."""
     out = []
-    for conds in (("trained", "interpolated"), ("extrapolated",)):
+    for conds, back in ((("trained", "interpolated"), False), (("trained", "interpolated"), True),
+                        (("extrapolated",), True)):
         rs = [r for r in trials if r["condition"] in conds]
-        rate = _rate(rs)
+        rate = (_rate(rs) if back else sum(volume_ok(r) for r in rs) / len(rs)) if rs else None
         target = len(conds) > 1
-        out.append({"target": f"pours within 100 +/- 15 ml, {' and '.join(conds)} fill levels", "measured": rate,
+        what = "pours within 100 +/- 15 ml" + (" and back at the start pose" if back else "")
+        out.append({"target": f"{what}, {' and '.join(conds)} fill levels", "measured": rate,
                     "n": len(rs), "goal": ">= 0.9" if target else "none (the paper: extrapolation fails)",
                     "met": bool(rate is not None and rate >= 0.9) if target else None})
     return out
@@ -847,10 +861,10 @@ def evaluate_pouring(sessions, out, config: EvalConfig = EvalConfig(), say=print
 def pouring_table(rows: list[dict]) -> str:
     body = [[r["condition"], f"{r['fill_ml']:.0f}", r["n"], ", ".join(f"{v:.0f}" for v in r["poured_ml"]),
              f"{r['mean_ml']:.1f}" + ("" if r["std_ml"] is None else f" ± {r['std_ml']:.1f}"), _pct(r["within"]),
-             _pct(r["returned"]), ", ".join(f"{k} {v}" for k, v in r["outcomes"].items())]
+             _pct(r["returned"]), _pct(r["success"]), ", ".join(f"{k} {v}" for k, v in r["outcomes"].items())]
             for r in sorted(rows, key=lambda r: -r["fill_ml"])]
     return _table(["fill levels", "fill at start (ml)", "drinks", "poured (ml)", "mean ± std (ml)",
-                   "within 100 ± 15 ml", "back at start pose", "outcomes"], body)
+                   "within 100 ± 15 ml", "back at start pose", "both", "outcomes"], body)
 
 
 def pouring_markdown(res: dict) -> str:

@@ -87,9 +87,12 @@ def test_pouring_demo_teaches_one_bottle_and_pours_from_each_trained_level(pouri
     assert sorted(r["start_ml"] for r in rows) == sorted(round(f, 1) for f in fills)  # the trained levels
     for r in rows:
         assert all(v >= 0 for v in r["poured_ml"]) and 0.0 <= r["within"] <= 1.0
-    tg = next(t for t in res["targets"] if t["met"] is not None)
+    volume, both = (t for t in res["targets"] if t["met"] is not None)
     within = sum(round(r["within"] * r["n"]) for r in rows) / 4
-    assert tg["n"] == 4 and tg["measured"] == pytest.approx(within) and tg["met"] == (within >= 0.9)
+    assert volume["n"] == 4 and volume["measured"] == pytest.approx(within) and volume["met"] == (within >= 0.9)
+    ok = sum(round(r["success"] * r["n"]) for r in rows) / 4
+    assert both["measured"] == pytest.approx(ok) and ok <= within and both["met"] == (ok >= 0.9)
+    assert within == pytest.approx(sum(abs(t["poured_ml"] - 100) <= 15 for t in res["trials"]) / 4)
 
 
 def test_pouring_demo_summary_prints_every_drink(pouring_run):

@@ -152,18 +152,26 @@ def test_pouring_fill_levels_summary_and_targets():
     starts = pouring_starts({0: 500.0, 1: 400.0, 2: 300.0, 3: 200.0})
     assert starts == {"trained": [500.0, 400.0, 300.0, 200.0], "interpolated": [450.0, 350.0, 250.0],
                       "extrapolated": [150.0, 100.0]}
-    poured = [100.0, 112.0, 80.0, 0.0]
-    trials = [{"condition": c, "start": "450", "fill_ml": 451.0, "poured_ml": v, "success": abs(v - 100) <= 15,
-               "returned": v > 0, "outcome": "success" if abs(v - 100) <= 15 else ("missed" if v else "held")}
-              for c, v in zip(("interpolated", "interpolated", "interpolated", "extrapolated"), poured)]
+    poured = [100.0, 112.0, 115.0, 80.0, 0.0]
+    back = [True, False, True, True, False]  # the 112 ml drink timed out short of upright
+    trials = [{"condition": c, "start": "450", "fill_ml": 451.0, "poured_ml": v, "returned": b,
+               "success": b and abs(v - 100) <= 15,
+               "outcome": ("success" if abs(v - 100) <= 15 else "missed") if b else ("timeout" if v else "held")}
+              for c, v, b in zip(["interpolated"] * 4 + ["extrapolated"], poured, back)]
     rows = {r["condition"]: r for r in pouring_summary(trials)}
-    assert rows["interpolated"]["mean_ml"] == pytest.approx(np.mean(poured[:3]))
-    assert rows["interpolated"]["std_ml"] == pytest.approx(np.std(poured[:3], ddof=1))
-    assert rows["interpolated"]["within"] == pytest.approx(2 / 3) and rows["interpolated"]["outcomes"] == {
-        "missed": 1, "success": 2}
-    main, extra = pouring_targets(trials)
-    assert main["measured"] == pytest.approx(2 / 3) and main["met"] is False and main["n"] == 3
+    assert rows["interpolated"]["mean_ml"] == pytest.approx(np.mean(poured[:4]))
+    assert rows["interpolated"]["std_ml"] == pytest.approx(np.std(poured[:4], ddof=1))
+    # the volume alone (115 ml is on the boundary: in), back upright, and both
+    assert rows["interpolated"]["within"] == pytest.approx(3 / 4)
+    assert rows["interpolated"]["returned"] == pytest.approx(3 / 4)
+    assert rows["interpolated"]["success"] == pytest.approx(2 / 4)
+    assert rows["interpolated"]["outcomes"] == {"missed": 1, "success": 2, "timeout": 1}
+    volume, both, extra = pouring_targets(trials)
+    assert volume["measured"] == pytest.approx(3 / 4) and volume["met"] is False and volume["n"] == 4
+    assert both["measured"] == pytest.approx(2 / 4) and both["met"] is False and "back at the start pose" in both["target"]
     assert extra["met"] is None and extra["measured"] == 0.0
+    assert pouring_targets([dict(t, condition="trained", poured_ml=100.0, returned=True, success=True)
+                            for t in trials[:4]])[0]["met"] is True
 
 
 def test_servo_sag_is_the_median_lag_of_the_arm_behind_its_targets():

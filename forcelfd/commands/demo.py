@@ -168,13 +168,14 @@ def pouring_summary_text(res: dict, out: Path) -> str:
              + ("" if not te["poured_ml"] else f"{min(te['poured_ml']):.0f}-{max(te['poured_ml']):.0f} ml"),
              "",
              f"  {'GMRa':<13} {'fill (ml)':>9} {'poured (ml)':>22} {'within +/-15':>13} {'back at start':>14}"
-             "  outcomes"]
+             f" {'both':>5}  outcomes"]
     for r in sorted(res["summary"], key=lambda r: (("trained", "interpolated", "extrapolated").index(r["condition"]),
                                                     -r["fill_ml"])):
         ok = f"{round(r['within'] * r['n'])}/{r['n']}"
         back = f"{round(r['returned'] * r['n'])}/{r['n']}"
+        both = f"{round(r['success'] * r['n'])}/{r['n']}"
         lines.append(f"  {r['condition']:<13} {r['fill_ml']:>9.0f} {', '.join(f'{v:.0f}' for v in r['poured_ml']):>22} "
-                     f"{ok:>13} {back:>14}  " + ", ".join(f"{k} {v}" for k, v in r["outcomes"].items()))
+                     f"{ok:>13} {back:>14} {both:>5}  " + ", ".join(f"{k} {v}" for k, v in r["outcomes"].items()))
     for tg in res["targets"]:
         if tg["met"] is not None:
             lines.append(f"  target: {tg['target']} >= 90 %: measured "
