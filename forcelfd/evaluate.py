@@ -476,6 +476,13 @@ def _rate(rows) -> float | None:
     return sum(r["success"] for r in rows) / len(rows) if rows else None
 
 
+def _volume_rate(rows) -> float | None:
+    """Share of pouring trials whose volume was right (``PourTrials.volume_ok``), back upright or not."""
+    from .replay import PourTrials
+
+    return sum(PourTrials.volume_ok(r["poured_ml"]) for r in rows) / len(rows) if rows else None
+
+
 def aliased_positions(aliasing: dict) -> list[str]:
     """The starting positions whose aliasing index is at or above the median."""
     vals = np.array(list(aliasing.values()))
@@ -778,14 +785,6 @@ def pouring_specs(policy_path, starts: dict, trials: int, config: EvalConfig, fo
     return specs
 
 
-def volume_ok(trial: dict) -> bool:
-    """The drink's poured volume is within 100 +/- 15 ml (``PourTrials.TOLERANCE_ML``), whether
-    or not the bottle came back; a trial's ``success`` also needs it back upright."""
-    from .replay import PourTrials
-
-    return abs(float(trial["poured_ml"]) - 100.0) <= PourTrials.TOLERANCE_ML
-
-
 def pouring_summary(trials: list[dict]) -> list[dict]:
     """Per condition and fill level: drinks, poured ml (mean, std, each), share within
     100 +/- 15 ml (``within``, the volume alone), share returned to the start pose
@@ -799,7 +798,7 @@ def pouring_summary(trials: list[dict]) -> list[dict]:
         rows.append({"condition": cond, "start_ml": float(start), "fill_ml": float(np.mean([r["fill_ml"] for r in rs])),
                      "n": len(rs), "poured_ml": ml.round(1).tolist(), "mean_ml": float(ml.mean()),
                      "std_ml": float(ml.std(ddof=1)) if len(ml) > 1 else None,
-                     "within": sum(volume_ok(r) for r in rs) / len(rs),
+                     "within": _volume_rate(rs),
                      "returned": sum(bool(r.get("returned")) for r in rs) / len(rs),
                      "success": sum(bool(r["success"]) for r in rs) / len(rs),
                      "outcomes": {o: sum(r["outcome"] == o for r in rs) for o in sorted({r["outcome"] for r in rs})}})
@@ -815,7 +814,7 @@ def pouring_targets(trials: list[dict]) -> list[dict]:
     for conds, back in ((("trained", "interpolated"), False), (("trained", "interpolated"), True),
                         (("extrapolated",), True)):
         rs = [r for r in trials if r["condition"] in conds]
-        rate = (_rate(rs) if back else sum(volume_ok(r) for r in rs) / len(rs)) if rs else None
+        rate = _rate(rs) if back else _volume_rate(rs)
         target = len(conds) > 1
         what = "pours within 100 +/- 15 ml" + (" and back at the start pose" if back else "")
         out.append({"target": f"{what}, {' and '.join(conds)} fill levels", "measured": rate,

@@ -476,6 +476,12 @@ class PourTrials(TrialRunner):
     POUR_TILT_RAD, HOME_TILT_RAD, SETTLE_NS, TOLERANCE_ML = 0.3, 0.05, 600_000_000, 15.0
     CHECK_NS = 10_000_000
 
+    @classmethod
+    def volume_ok(cls, poured_ml: float) -> bool:
+        """A drink's volume is right: within 100 +/- ``TOLERANCE_ML`` (whether or not the bottle
+        came back; ``success`` needs both)."""
+        return abs(float(poured_ml) - 100.0) <= cls.TOLERANCE_ML
+
     def start(self, labels: dict) -> None:
         fill = float(labels["fill_ml"])
         labels["fill_level"] = 0  # a bottle of its own, then filled to the trial's level
@@ -502,7 +508,7 @@ class PourTrials(TrialRunner):
         returned = back and t - self._t_back >= self.SETTLE_NS and lv.in_flight_ml == 0
         if not (returned or late):
             return None
-        ok = returned and abs(lv.poured_ml - 100.0) <= self.TOLERANCE_ML
+        ok = returned and self.volume_ok(lv.poured_ml)
         return self._levels(lv) | {"success": bool(ok), "duration_s": round(t * 1e-9, 4), "returned": bool(returned),
                                    "why": "missed" if returned else "timeout"}
 

@@ -10,14 +10,13 @@ read the parts as shares, and a part's figure includes the timers of what it con
 
 import argparse
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
 import forcelfd.teleop as teleop_module
-from forcelfd.bench.loop import _fifo_off, _fifo_on
+from forcelfd.bench.loop import _fifo_off, _fifo_on, _timed
 from forcelfd.sim import TeachConfig, TeachSession
 
 args = argparse.ArgumentParser()
@@ -28,16 +27,7 @@ times: dict[str, list] = {}
 
 
 def wrap(obj, name, label=None):
-    fn, out = getattr(obj, name), times.setdefault(label or name, [])
-    clock = time.perf_counter_ns
-
-    def timed(*a, **k):
-        t0 = clock()
-        r = fn(*a, **k)
-        out.append(clock() - t0)
-        return r
-
-    setattr(obj, name, timed)
+    setattr(obj, name, _timed(getattr(obj, name), times.setdefault(label or name, [])))
 
 
 for name in ("computeFrameJacobian", "log3", "exp3"):  # every caller's, the teleop step's among them

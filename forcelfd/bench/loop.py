@@ -102,9 +102,9 @@ def _timed(fn, out: list):
     """``fn`` with each call's duration (ns, ``time.perf_counter_ns``) appended to ``out``."""
     clock = time.perf_counter_ns
 
-    def timed(*args):
+    def timed(*args, **kwargs):
         t0 = clock()
-        r = fn(*args)
+        r = fn(*args, **kwargs)
         out.append(clock() - t0)
         return r
 
