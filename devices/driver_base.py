@@ -86,6 +86,7 @@ class CanDriver:
         self.async_frames = 0
         self.bus_off = False  # an error frame reported bus-off and no good reply came since
         self._pending: Exchange | None = None  # the cyclic request not collected yet
+        self.prefetched_frames = 0  # frames :meth:`prefetch` took (in the loop's slack)
 
     # --- protocol hooks -------------------------------------------------------------
     def _owns(self, arbitration_id: int) -> bool:
@@ -225,16 +226,23 @@ class CanDriver:
         """The second half: take replies until all are in or the deadline has passed."""
         if ex.send_failed:
             return ex
-        bus, clock, deadline = self._bus, time.perf_counter, ex.deadline
-        got, want = ex.got, len(ex.expected)
-        for _ in range(_DRAIN_LIMIT):
-            if len(got) == want:
+        clock, deadline = time.perf_counter, ex.deadline
+        # Past the deadline, still take what is already queued (recv(0)), wait no more:
+        # a preempted caller must not turn replies that came in time into a stale sample.
+        self._receive(ex, lambda: max(deadline - clock(), 0.0))
+        return ex
+
+    def _receive(self, ex: Exchange, timeout: Callable[[], float | None]) -> int:
+        """Offer frames to ``ex`` until it is complete, a receive times out, or ``timeout()``
+        (each receive's timeout, s) says None (stop).  Returns the frames taken."""
+        bus, got, want = self._bus, ex.got, len(ex.expected)
+        n = 0
+        while len(got) < want and n < _DRAIN_LIMIT:
+            t = timeout()
+            if t is None:
                 break
-            # Past the deadline, still take what is already queued (recv(0)), wait no more:
-            # a preempted caller must not turn replies that came in time into a stale sample.
-            left = deadline - clock()
             try:
-                msg = bus.recv(left if left > 0.0 else 0.0)
+                msg = bus.recv(t)
             except can.CanError:
                 ex.problems.append("recv_failed")
                 self.stats.count("recv_failed")
@@ -242,7 +250,8 @@ class CanDriver:
             if msg is None:
                 break
             self.offer(msg, ex)
-        return ex
+            n += 1
+        return n
 
     def _settle(self, ex: Exchange, used: bool) -> None:
         """Account for the frames an exchange collected: used, or unpaired (bad)."""
@@ -276,6 +285,34 @@ class CanDriver:
         if ex is None:
             raise DeviceError(f"{self.name}: collect() without request(); call read() or request() first")
         return self._poll_end(ex)
+
+    def prefetch(self, until_ns: int, wait: bool = True) -> int:
+        """Take the pending request's replies as they arrive, until its exchange is complete or
+        ``time.monotonic_ns()`` reaches ``until_ns`` (``wait`` False: only the frames already
+        queued).  Returns the frames taken.
+
+        The wall-clock loop calls it in the slack before a deadline (``WallClock``'s slack
+        tasks): the loop then waits for the replies in the slack, and the read stage's
+        :meth:`collect` finds them taken.  The frames and every counter end as they would have
+        had ``collect`` received them, and staleness is still decided at collect time."""
+        ex = self._pending
+        if ex is None or ex.send_failed:
+            return 0
+        clock = time.monotonic_ns
+
+        def timeout():
+            left = until_ns - clock()
+            return None if left <= 0 else (left * 1e-9 if wait else 0.0)
+
+        n = self._receive(ex, timeout)
+        self.prefetched_frames += n
+        return n
+
+    @property
+    def replies_in(self) -> bool:
+        """Every reply to the pending request has been taken (by :meth:`prefetch`)."""
+        ex = self._pending
+        return ex is not None and len(ex.got) == len(ex.expected)
 
     @property
     def pending(self) -> bool:

@@ -134,6 +134,11 @@ class WallClock(Clock):
     writer thread can never hold the GIL for more than that when a deadline comes (Python's
     default is 5 ms: five whole periods); None leaves it alone.
 
+    Slack tasks (:meth:`add_slack_task`; the pipelined loop's bus collection) run after the
+    steppers and the collector: ``task(until_ns)`` may wait (in ``select``, say) but returns
+    by ``until_ns = deadline - slack_margin_ns`` (default: ``spin_ns`` + 50 us, so the spin
+    still starts on time); they too count towards an overrun only.
+
     ``gc_in_slack``: while running, the garbage collector does not start on its own (it would
     start inside a cycle whenever an allocation crosses its threshold, and a full collection
     of this process's heap takes about 20 ms); what exists at :meth:`start` is frozen out of
@@ -145,10 +150,17 @@ class WallClock(Clock):
 
     def __init__(self, period_ns: int = PERIOD_1KHZ_NS, *, spin_ns: int = 200_000, realtime: bool = False,
                  priority: int = 80, cpu: int | None = None, switch_interval_s: float | None = 2e-4,
-                 gc_in_slack: bool = True, gc_margin_ns: int = 150_000, gc_force_factor: int = 20):
+                 gc_in_slack: bool = True, gc_margin_ns: int = 150_000, gc_force_factor: int = 20,
+                 slack_margin_ns: int | None = None):
         super().__init__(period_ns)
         if not (isinstance(spin_ns, int) and 0 <= spin_ns <= period_ns):
             raise ConfigError(f"spin_ns must be an integer in [0, period_ns], got {spin_ns!r}")
+        if slack_margin_ns is None:
+            slack_margin_ns = min(period_ns, 60_000)
+        if not (isinstance(slack_margin_ns, int) and 0 <= slack_margin_ns <= period_ns):
+            raise ConfigError(f"slack_margin_ns must be an integer in [0, period_ns], got {slack_margin_ns!r}")
+        self.slack_margin_ns = slack_margin_ns
+        self._slack_tasks: list[Callable[[int], object]] = []
         if switch_interval_s is not None and not (0 < switch_interval_s <= 0.1):
             raise ConfigError(f"switch_interval_s must be in (0, 0.1] s, got {switch_interval_s!r}")
         self.spin_ns = spin_ns
@@ -169,12 +181,23 @@ class WallClock(Clock):
     def now_ns(self) -> int:
         return time.monotonic_ns()
 
+    def add_slack_task(self, task: Callable[[int], object]) -> None:
+        """``task(until_ns)`` runs on every :meth:`wait` after the first, in the slack before
+        the deadline (class docstring), and must return by ``until_ns``."""
+        self._slack_tasks.append(task)
+
     def wait(self) -> Tick:
         if self._steppers and self._cycle >= 0:
             self._advance(self._deadline + self.period_ns)  # a simulated world steps in the slack
         cycle, deadline, skipped = self._next(time.monotonic_ns())
         if self._gc_was_enabled is not None:
             self._collect_garbage(deadline)
+        if self._slack_tasks and self._cycle >= 0:
+            until = deadline - self.slack_margin_ns
+            for task in self._slack_tasks:
+                if time.monotonic_ns() >= until:
+                    break
+                task(until)
         remain = deadline - time.monotonic_ns()
         if remain > self.spin_ns:
             time.sleep((remain - self.spin_ns) / 1e9)

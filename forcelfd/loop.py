@@ -16,7 +16,10 @@ Per cycle (stage times in brackets, all from the clock's ``now_ns()``):
 ``pipelined`` (both drivers with ``request()`` / ``collect()``): the bus I/O of a cyclic
 CANopen master.  The write stage ends with the next cycle's requests (the haptic SYNC, then
 the F/T gauge request), so the replies travel during the slack and the read stage only
-collects frames that are already queued.  The sensor data a cycle uses was sampled at the
+collects frames that are already queued.  On a clock with slack tasks (``WallClock``) and
+``prefetch`` on (the default), the loop takes those replies as they arrive, in the slack
+before the deadline (``CanDriver.prefetch``, haptic first): the read stage then finds them
+taken, and the bus's receive costs fall in time the loop would otherwise sleep.  The sensor data a cycle uses was sampled at the
 previous cycle's end: one period (1 ms) more latency, no round trip inside the cycle.
 Staleness is decided at collect time by the same driver code as a round trip: a reply that is
 not queued by then makes the sample stale (a collect that comes before the driver's reply
@@ -36,6 +39,7 @@ from __future__ import annotations
 
 import signal
 import threading
+import time
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -98,8 +102,8 @@ class Pipeline:
 
 @dataclass
 class LoopStats:
-    """Counters of a run.  ``timing``: (n, 4) int64 ns per cycle (lateness, read, compute,
-    write) when the loop was built with ``keep_timing``."""
+    """Counters of a run.  ``timing``: (n, 5) int64 per cycle (lateness, read, compute, write
+    in ns; periods skipped before the cycle) when the loop was built with ``keep_timing``."""
 
     cycles: int = 0
     overruns: int = 0
@@ -117,17 +121,20 @@ class Loop:
     checks success, resets tasks); it may call :meth:`request_stop`.
     ``keep_timing``: keep per-cycle stage times for up to that many cycles (benchmarks).
     ``pipelined``: send the next cycle's requests at the end of the write stage (module
-    docstring); needs both drivers with ``request()`` / ``collect()``.
+    docstring); needs both drivers with ``request()`` / ``collect()``.  ``prefetch``: with
+    ``pipelined``, take their replies in the clock's slack (drivers with ``prefetch()``, a
+    clock with ``add_slack_task()``; otherwise it does nothing).
     """
 
     def __init__(self, clock: Clock, ft, haptic, arm, pipeline: Pipeline, recorder,
-                 on_cycle: Callable | None = None, keep_timing: int = 0, pipelined: bool = False):
+                 on_cycle: Callable | None = None, keep_timing: int = 0, pipelined: bool = False,
+                 prefetch: bool = True):
         self.clock, self.ft, self.haptic, self.arm = clock, ft, haptic, arm
         self.p = pipeline
         self.recorder = recorder
         self.on_cycle = on_cycle
         self.demo = -1
-        self.stats = LoopStats(timing=np.zeros((keep_timing, 4), np.int64) if keep_timing else None)
+        self.stats = LoopStats(timing=np.zeros((keep_timing, 5), np.int64) if keep_timing else None)
         self._stop_reason = ""
         self._rec = new_record()
         self._v = {name: self._rec[name] for name in self._rec.dtype.names}  # writable 0-d / (n,) views
@@ -143,6 +150,20 @@ class Loop:
         if pipelined and not all(_split(d) and hasattr(d, "pending") for d in (ft, haptic)):
             raise ConfigError("a pipelined loop needs F/T and haptic drivers with request() and collect()")
         self.pipelined = pipelined
+        self.prefetching = bool(pipelined and prefetch and hasattr(clock, "add_slack_task")
+                                and all(callable(getattr(d, "prefetch", None)) for d in (haptic, ft)))
+        if self.prefetching:
+            clock.add_slack_task(self._prefetch)
+
+    def _prefetch(self, until_ns: int) -> None:
+        """Slack task: the replies to this cycle's requests, taken as they arrive (polling both
+        buses until both are in or ``until_ns``)."""
+        h, f, clock = self.haptic, self.ft, time.monotonic_ns
+        while clock() < until_ns:
+            h.prefetch(until_ns, wait=False)
+            f.prefetch(until_ns, wait=False)
+            if h.replies_in and f.replies_in:
+                return
 
     # -- control from outside the cycle -------------------------------------------------
     def request_stop(self, reason: str = "stop") -> None:
@@ -344,7 +365,7 @@ class Loop:
     def _count(self, tick: Tick, t_read: int, t_compute: int, t_write: int) -> None:
         s = self.stats
         if s.timing is not None and s.cycles < len(s.timing):
-            s.timing[s.cycles] = (tick.lateness_ns, t_read, t_compute, t_write)
+            s.timing[s.cycles] = (tick.lateness_ns, t_read, t_compute, t_write, tick.skipped)
         s.cycles += 1
         s.overruns = self.clock.overruns
         s.skipped = self.clock.skipped

@@ -195,7 +195,10 @@ class SessionWriter:
     ``thread``: False = no writer thread either: the owner calls :meth:`write_pending` when
     it has time (the wall-clock loop, in each cycle's slack); ``put`` still never blocks.
     ``compression``: ``"zstd"`` (default, see docs/session.md for the measurement), ``"lz4"``
-    or ``"none"``.  ``fields``: the record layout (default :data:`CYCLE_FIELDS`).  ``path`` may also be a binary file object (tests use a slow one).
+    or ``"none"``.  ``message_index``: False leaves out MCAP's per-chunk message indexes (optional
+    in the format: readers, ours and Foxglove, find every message through the chunk index; most
+    of a chunk's closing cost is building them in Python, which the wall-clock slack writer
+    cannot afford).  ``fields``: the record layout (default :data:`CYCLE_FIELDS`).  ``path`` may also be a binary file object (tests use a slow one).
 
     Raises SessionError when the file cannot be created; errors while writing (disk full)
     are raised by :meth:`close` (with ``block``, later records are then counted as dropped).
@@ -203,7 +206,7 @@ class SessionWriter:
 
     def __init__(self, path, metadata: dict | None = None, *, queue_size: int = 4096, block: bool = False,
                  chunk_period_ns: int = 500_000_000, compression: str = "zstd", fields=CYCLE_FIELDS,
-                 thread: bool = True):
+                 thread: bool = True, message_index: bool = True):
         if queue_size < 1:
             raise ConfigError(f"queue_size must be at least 1, got {queue_size}")
         if compression not in _COMPRESSION:
@@ -211,6 +214,7 @@ class SessionWriter:
         if not 0 < chunk_period_ns <= 1_000_000_000:
             raise ConfigError("chunk_period_ns must be in (0, 1 s] so a killed session loses at most 1 s")
         self._fields = tuple(fields)
+        self._message_index = bool(message_index)
         self._dtype = _dtype_of(self._fields)
         meta = {META_SESSION: _versions()}
         for name, values in (metadata or {}).items():
@@ -371,10 +375,11 @@ class SessionWriter:
             self._close_file()
 
     def _open(self) -> None:
-        from mcap.writer import CompressionType, Writer
+        from mcap.writer import CompressionType, IndexType, Writer
 
         ctype = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
-        w = Writer(self._file, chunk_size=8 << 20, compression=ctype[self._compression])
+        index = IndexType.ALL if self._message_index else IndexType.ALL & ~IndexType.MESSAGE
+        w = Writer(self._file, chunk_size=8 << 20, compression=ctype[self._compression], index_types=index)
         w.start(profile="", library=f"forcelfd session {FORMAT_VERSION}")
         cyc_schema = w.register_schema(CYCLE_SCHEMA_NAME, "ros1msg", _schema_text(self._fields).encode())
         ev_schema = w.register_schema(EVENT_SCHEMA_NAME, "jsonschema", json.dumps(EVENT_JSONSCHEMA).encode())

@@ -66,7 +66,9 @@ class TeachConfig:
     ``pipelined``: the loop sends each cycle's bus requests at the end of the cycle before
     and collects the replies at its start (``forcelfd.loop``; one period more sensor latency,
     no round trip inside the cycle); None = only under the wall clock (the simulated clock's
-    serviced nodes answer at once, and its sessions stay as they were).
+    serviced nodes answer at once, and its sessions stay as they were).  ``prefetch``: with
+    ``pipelined`` on the wall clock, the loop takes the replies in its slack as they arrive
+    (``forcelfd.loop``); False: the read stage receives them.
     """
 
     task: str = "ball-in-box"
@@ -88,6 +90,7 @@ class TeachConfig:
     identify: object = None  # forcelfd.calibrate.IdentifyConfig | None (its defaults)
     random_demos: int = 0  # ball-in-box: the last N demonstrations start at random positions
     pipelined: bool | None = None
+    prefetch: bool = True
 
     @property
     def pipelined_io(self) -> bool:
@@ -356,7 +359,7 @@ class TeachSession:
                                   on_event=self.recorder.event),
         )
         self.loop = Loop(self.clock, self.ft, self.haptic, self.arm, self.pipeline, self.recorder, on_cycle=self._on_cycle,
-                         pipelined=c.pipelined_io)
+                         pipelined=c.pipelined_io, prefetch=c.prefetch)
         self.clock.add_stepper(self._advance)
 
     def _build_sensing(self) -> None:

@@ -44,6 +44,7 @@ from .sim import RUNNERS, TeachConfig, TeachSession, _jsonable, _Latest
 
 GROUP = "ff11::7079"  # interface-local scope: multicast that never leaves the host
 WRITE_MARGIN_NS = 300_000  # the session writer stops this long before the next deadline
+CHUNK_PERIOD_NS = 100_000_000  # the slack writer's chunks: 0.1 s of records
 # The world steps at deadline + PHASE * period.  Pipelined bus I/O (the default): just after the
 # cycle starts, so the step is done when the cycle's requests for the next cycle come (the nodes
 # answer at once, with this step's data, and the arm state the next cycle reads is the same
@@ -381,9 +382,10 @@ class ProcessTeachSession:
                 # No writer thread: it would take the interpreter lock at deadlines (a run of
                 # forcelfd bench loop misses a quarter of them so); the loop writes in its slack,
                 # in chunks of 0.1 s compressed with lz4 (about 60 us a chunk; zstd's 300-700 us
-                # did not fit the slack and made most of the missed deadlines; 13 % more bytes).
-                self.recorder = SessionWriter(out, self.metadata(), thread=False, chunk_period_ns=100_000_000,
-                                              compression="lz4")
+                # did not fit the slack and made most of the missed deadlines; 13 % more bytes),
+                # without message indexes (building them was most of a chunk's closing cost).
+                self.recorder = SessionWriter(out, self.metadata(), thread=False, chunk_period_ns=CHUNK_PERIOD_NS,
+                                              compression="lz4", message_index=False)
                 self.clock.add_stepper(self._write)
             self.pipeline = Pipeline(
                 arm_model=self.arm_model, teleop=TeleopMapping(self.arm_model, self.teleop_config),
@@ -393,7 +395,7 @@ class ProcessTeachSession:
                 supervisor=Supervisor(self.arm_model.q_lower, self.arm_model.q_upper, self.arm_model.dq_max, c.safety,
                                       on_event=self.recorder.event))
             self.loop = Loop(self.clock, self.ft, self.haptic, self.arm, self.pipeline, self.recorder,
-                             on_cycle=self._on_cycle, pipelined=c.pipelined_io)
+                             on_cycle=self._on_cycle, pipelined=c.pipelined_io, prefetch=c.prefetch)
         except BaseException:
             self.close()
             raise

@@ -107,6 +107,41 @@ def test_wallclock_steps_a_simulated_world_in_the_slack_before_waiting():
     assert all(now <= tk.deadline_ns for (_, now), tk in zip(seen, ticks[1:]))
 
 
+def test_wallclock_runs_slack_tasks_before_the_deadline_and_skips_them_without_slack():
+    """Each wait after the first calls the slack tasks once, with the bound ``deadline -
+    slack_margin_ns``, before the deadline; a wait whose steppers used the slack up to the bound
+    does not call them; a task that waits to its bound does not make the cycle late."""
+    period, margin = 5 * MS, 1 * MS
+    clock = WallClock(period_ns=period, slack_margin_ns=margin)
+    seen, busy = [], [False]
+
+    def task(until):
+        seen.append((until, time.monotonic_ns()))
+        while time.monotonic_ns() < until:  # like the loop's: poll until the bound
+            pass
+
+    def stepper(t):
+        if busy[0]:
+            while time.monotonic_ns() < t - margin // 2:  # slack used past the bound
+                pass
+
+    clock.add_slack_task(task)
+    clock.add_stepper(stepper)
+    clock.start()
+    try:
+        ticks = [clock.wait() for _ in range(4)]
+        busy[0] = True
+        late = [clock.wait() for _ in range(2)]
+    finally:
+        clock.stop()
+    assert [u for u, _ in seen] == [tk.deadline_ns - margin for tk in ticks[1:]]
+    assert all(now < u for u, now in seen)
+    assert all(tk.start_ns >= tk.deadline_ns and tk.skipped == 0 for tk in ticks[1:])
+    assert len(seen) == 3 and all(tk.skipped == 0 for tk in late)
+    with pytest.raises(ConfigError, match="slack_margin_ns"):
+        WallClock(slack_margin_ns=2 * MS)
+
+
 class _Cycle:
     """A reference cycle: only the garbage collector frees it."""
 

@@ -3,6 +3,7 @@ cross-process udp_multicast link (real python-can buses throughout)."""
 
 from __future__ import annotations
 
+import contextlib
 import copy
 
 import can
@@ -64,14 +65,7 @@ def test_empty_check_says_empty_exactly_when_recv_finds_nothing():
 def test_request_then_collect_is_a_read():
     """Two serviced F/T sensors fed the same gauges: request()/collect() around a haptic read
     gives the sample read() gives, and the same counters."""
-    gauges = [np.array([100, -200, 300, -400, 500, -600]) + k for k in range(5)]
-    pairs = [serviced_ft(f"rc-ft{i}", gauge_source=iter(gauges).__next__) for i in range(2)]
-    sh, _ = serviced_haptic("rc-hap")
-    a, b = (ATIFTDriver(bus=bus) for bus, _ in pairs)
-    hap = HapticDriver(bus=sh)
-    try:
-        for d in (a, b, hap):
-            d.connect()
+    with _two_fts_and_a_haptic("rc", 5) as (a, b, hap):
         for _ in range(5):
             s1 = a.read()
             b.request()
@@ -83,6 +77,21 @@ def test_request_then_collect_is_a_read():
         assert (a.stats.requests, a.stats.good, a.frames_used) == (b.stats.requests, b.stats.good, b.frames_used)
         with pytest.raises(Exception, match="collect"):
             b.collect()
+
+
+@contextlib.contextmanager
+def _two_fts_and_a_haptic(tag: str, n: int):
+    """Two serviced F/T sensors fed the same ``n`` gauge vectors and a serviced haptic device,
+    connected; closed on exit."""
+    gauges = [np.array([100, -200, 300, -400, 500, -600]) + k for k in range(n)]
+    pairs = [serviced_ft(f"{tag}-ft{i}", gauge_source=iter(gauges).__next__) for i in range(2)]
+    sh, _ = serviced_haptic(f"{tag}-hap")
+    a, b = (ATIFTDriver(bus=bus) for bus, _ in pairs)
+    hap = HapticDriver(bus=sh)
+    try:
+        for d in (a, b, hap):
+            d.connect()
+        yield a, b, hap
     finally:
         for d in (a, b, hap):
             d.disconnect()
@@ -90,6 +99,68 @@ def test_request_then_collect_is_a_read():
             bus.shutdown()
             if node is not None:
                 node.close()
+
+
+def test_prefetch_takes_the_replies_and_collect_gives_the_sample_read_gives():
+    """Two serviced F/T sensors fed the same gauges and a haptic device: the replies taken by
+    prefetch() (the loop's slack) make the same samples and the same counters as a read(); a
+    bound already passed takes nothing and leaves the replies to collect()."""
+    import time
+
+    far = time.monotonic_ns() + 10**10
+    with _two_fts_and_a_haptic("pf", 7) as (a, b, hap):
+        assert b.prefetch(far) == 0 and not b.replies_in  # nothing pending
+        for _ in range(5):
+            s1 = a.read()
+            b.request()
+            hap.request()
+            assert (b.prefetch(far, wait=False), hap.prefetch(far, wait=False)) == (2, 2)
+            assert b.replies_in and hap.replies_in
+            assert b.prefetch(far) == 0  # complete: nothing more is taken
+            s2, h = b.collect(), hap.collect()
+            assert not s1.stale and not s2.stale and not h.stale
+            np.testing.assert_array_equal(s1.gauges, s2.gauges)
+            np.testing.assert_array_equal(s1.wrench_sensor, s2.wrench_sensor)
+        b.request()
+        a.request()
+        assert b.prefetch(time.monotonic_ns() - 1) == 0 and not b.replies_in
+        s1, s2 = a.collect(), b.collect()
+        assert not s2.stale and np.array_equal(s1.gauges, s2.gauges)
+        assert (a.stats.requests, a.stats.good, a.frames_used, a.frames_in) == \
+            (b.stats.requests, b.stats.good, b.frames_used, b.frames_in)
+        assert (b.prefetched_frames, hap.prefetched_frames, a.prefetched_frames) == (10, 10, 0)
+        assert b.stats.bad_frames == 0 and b.stats.stale == 0
+
+
+def test_prefetch_waits_for_a_reply_from_another_thread_until_its_bound():
+    """A node answering from its own thread (python-can virtual bus): prefetch waits for its
+    replies; when the node drops one it waits until the bound and no longer, and collect()
+    then decides the sample is stale."""
+    import time
+
+    from forcelfd.devices import FaultInjector
+    from forcelfd.devices.sim_nodes import SimFTNode
+
+    faults = FaultInjector(seed=0)
+    node = SimFTNode(can.Bus(interface="virtual", channel="pf-thread"), faults=faults).start()
+    host = can.Bus(interface="virtual", channel="pf-thread")
+    drv = ATIFTDriver(bus=host)
+    try:
+        drv.connect()
+        for _ in range(3):
+            drv.request()
+            assert drv.prefetch(time.monotonic_ns() + 2 * 10**9) == 2 and drv.replies_in
+            assert not drv.collect().stale
+        faults.inject("drop", 1)
+        drv.request()
+        until = time.monotonic_ns() + 30_000_000
+        assert drv.prefetch(until) == 0 and not drv.replies_in
+        assert until <= time.monotonic_ns() < until + 500_000_000  # waited to the bound, then returned
+        assert drv.collect().stale and drv.stats.stale == 1 and drv.stats.good == 3
+    finally:
+        drv.disconnect()
+        host.shutdown()
+        node.close()
 
 
 def test_udp_link_carries_frames_between_members_but_never_back_to_the_sender():

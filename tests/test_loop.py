@@ -161,6 +161,27 @@ def test_wall_clock_with_threaded_nodes_keeps_the_grid(tmp_path):
     assert np.all(rec["t_read_ns"] > 0) and np.all(rec["t_compute_ns"] > 0)
 
 
+def test_wall_clock_takes_the_replies_in_the_slack_and_every_frame_is_counted(tmp_path):
+    """Pipelined on the wall clock (threaded nodes answer from their own threads), the loop takes
+    the replies as they arrive in the slack (``prefetch``); with it off none are taken there.
+    Either way every received frame ends in exactly one of the driver's buckets."""
+    taken = {}
+    for prefetch in (True, False):
+        with TeachSession(TeachConfig(realtime=True, seed=0, prefetch=prefetch), out=tmp_path / f"{prefetch}.mcap") as s:
+            res = s.record(1, max_cycles=300)
+            assert s.loop.pipelined and s.loop.prefetching is prefetch
+            taken[prefetch] = (s.ft.prefetched_frames, s.haptic.prefetched_frames)
+            for d in (s.ft, s.haptic):
+                st = d.stats
+                assert d.frames_in == (d.frames_used + st.bad_frames + st.unknown_frames + st.error_frames
+                                       + d.foreign_frames + d.async_frames)
+        assert res["cycles"] == 300
+        rec = SessionReader(tmp_path / f"{prefetch}.mcap").records
+        assert rec["ft_stale"].mean() < 0.5 and rec["haptic_stale"].mean() < 0.5
+    assert taken[False] == (0, 0)
+    assert sum(taken[True]) > 0
+
+
 def test_sigterm_closes_the_session_cleanly_with_zero_force(tmp_path):
     out = tmp_path / "term.mcap"
     proc = subprocess.Popen([sys.executable, "-m", "forcelfd", "teleop", "--demos", "1", "--max-demo-s", "60",

@@ -125,6 +125,37 @@ def test_ros1_layout_matches_an_independent_decoder(session):
                 assert theirs == ours, name
 
 
+def test_without_message_indexes_every_reader_finds_every_message(tmp_path):
+    """``message_index=False`` (the wall-clock slack writer): the file has chunk indexes but no
+    message index records; our reader and mcap's own indexed reader read every record and event
+    exactly, in order."""
+    from mcap.reader import make_reader
+    from mcap.records import MessageIndex
+    from mcap.stream_reader import StreamReader
+
+    recs = random_records(1500, seed=3)
+    demos = [(0, 100, 900, {"task": "ball-in-box", "initial_position": 2}, {"success": True})]
+    lean, full = tmp_path / "lean.mcap", tmp_path / "full.mcap"
+    for path, index in ((lean, False), (full, True)):
+        write_demos(path, recs.copy(), demos, chunk_period_ns=100 * MS, compression="lz4", message_index=index)
+    counts = {}
+    for path in (lean, full):
+        with open(path, "rb") as f:
+            counts[path] = sum(isinstance(r, MessageIndex) for r in StreamReader(f, skip_magic=False).records)
+    assert counts[lean] == 0 and counts[full] > 0
+    a, b = SessionReader(lean), SessionReader(full)
+    assert not a.truncated and a.records.tobytes() == b.records.tobytes()
+    assert [(e.kind, e.t_ns, e.data) for e in a.events] == [(e.kind, e.t_ns, e.data) for e in b.events]
+    assert a.demos[0].labels == {"task": "ball-in-box", "initial_position": 2, "success": True}
+    with open(lean, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and len(summary.chunk_indexes) >= 15
+        cycles = [(m.log_time, m.data) for _, _, m in reader.iter_messages(topics=["/cycle"])]
+    assert [t for t, _ in cycles] == recs["t_ns"].tolist()
+    assert b"".join(d for _, d in cycles) == b.records.tobytes()
+
+
 def test_byte_layout_by_hand():
     """Packed little-endian, fields in declaration order, arrays without length prefix."""
     r = new_record()

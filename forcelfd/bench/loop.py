@@ -6,11 +6,14 @@ two simulated CAN nodes run in their own process, as hardware would, on python-c
 ``udp_multicast`` buses; the loop's process holds the drivers, the compute stage and the session
 writer (writing in the cycles' slack).  Both processes SCHED_FIFO (loop 50, devices 49), each
 pinned to its own CPU.  The bus I/O is pipelined (the wall clock's default, docs/teleop.md):
-each cycle's requests go out at the end of the cycle before, and the read stage collects.  It reports lateness of each cycle start after its deadline, missed
-deadlines, and the per-stage times (read and write = bus I/O, compute).
+each cycle's requests go out at the end of the cycle before, and the loop takes the replies
+in the slack as they arrive (``prefetch``); the read stage collects what is left.  It reports
+lateness of each cycle start after its deadline, missed deadlines (with the stalls of 10 ms
+or more apart: ``STALL_PERIODS``), and the per-stage times (read and write = bus I/O, compute).
 
 Measured in the same run: the obvious alternative for pacing (plain ``time.sleep`` to each
-deadline, no spin), the in-process wiring of ``forcelfd.sim.TeachSession`` (nodes serviced in
+deadline, no spin), the replies received in the read stage instead of the slack (two 10 s
+runs back to back, without and with), the in-process wiring of ``forcelfd.sim.TeachSession`` (nodes serviced in
 the loop's thread, world stepped in the slack, writer thread) at SCHED_FIFO and at normal
 priority, and the simulated clock's speed as a multiple of real time (normal priority, and
 SCHED_FIFO pinned: what the process gets on a quiet machine), with the compute stage's time
@@ -32,6 +35,10 @@ from . import percentiles_us
 from ..clock import WallClock
 
 TARGETS = {"compute_p99_us": 200.0, "lateness_p99_us": 50.0, "missed_pct": 0.1}
+# An overrun that skips this many periods or more is reported as a stall: the process did not
+# run for 10 ms (a SCHED_FIFO loop pinned to its own CPU: the host took the virtual CPU, or
+# the kernel did).  The missed-deadline target counts them; the report shows them apart.
+STALL_PERIODS = 10
 
 
 class _SleepOnlyClock(WallClock):
@@ -46,21 +53,24 @@ def _rt(fifo: bool) -> dict:
 
 
 def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fifo: bool = False,
-              process: bool = False) -> dict:
+              process: bool = False, prefetch: bool = True) -> dict:
     from ..sim import TeachConfig, TeachSession
     from ..sim_process import ProcessTeachSession
 
     n = int(seconds * 1000)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "bench.mcap"
-        cfg = TeachConfig(realtime=True, seed=seed, **({} if process else {"threaded_nodes": threaded}), **_rt(fifo))
+        cfg = TeachConfig(realtime=True, seed=seed, prefetch=prefetch,
+                          **({} if process else {"threaded_nodes": threaded}), **_rt(fifo))
         session = ProcessTeachSession(cfg, out=out) if process else TeachSession(cfg, out=out)
         if clock is not None:
-            steppers = session.loop.clock._steppers
+            old = session.loop.clock
             session.loop.clock = clock
-            for step in steppers:
+            for step in old._steppers:
                 clock.add_stepper(step)
-        session.loop.stats.timing = np.zeros((n, 4), np.int64)
+            for task in old._slack_tasks:
+                clock.add_slack_task(task)
+        session.loop.stats.timing = np.zeros((n, 5), np.int64)
         try:
             res = session.record(10_000, max_cycles=n)
         finally:
@@ -69,15 +79,22 @@ def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fif
         size = out.stat().st_size if out.exists() else 0
         stale = {"ft": session.ft.stats.stale, "haptic": session.haptic.stats.stale}
         pipelined = session.loop.pipelined
+        prefetched = {"ft": session.ft.prefetched_frames, "haptic": session.haptic.prefetched_frames}
+        frames_in = {"ft": session.ft.frames_in, "haptic": session.haptic.frames_in}
+        prefetching = session.loop.prefetching
         gc_slack = getattr(session.loop.clock, "gc_collections", None)
     cycles = len(timing)
     periods = cycles + res["skipped"]
-    lat, read, comp, write = (timing[:, i] for i in range(4))
+    lat, read, comp, write, skips = (timing[:, i] for i in range(5))
+    stalls = skips >= STALL_PERIODS  # the process did not run for 10 ms or more: see STALL_PERIODS
     return {
         "devices": "own process, udp_multicast buses" if process else
                    ("threaded nodes in the loop's process" if threaded else "nodes serviced in the loop thread"),
         "sched": "SCHED_FIFO 50, pinned to the last CPU" if fifo else "normal priority, any CPU",
-        "bus_io": "pipelined (requests at the end of the cycle before)" if pipelined else "round trip in the cycle",
+        "bus_io": ("pipelined (requests at the end of the cycle before)" if pipelined else "round trip in the cycle")
+                  + ("; replies taken in the slack" if prefetching else ""),
+        # replies taken in the slack before the deadline, of all frames received (the rest: read stage, connect)
+        "frames_taken_in_slack": {k: f"{prefetched[k]} of {frames_in[k]}" for k in prefetched},
         "gc_collections_in_slack": gc_slack,
         "seconds": seconds,
         "cycles": cycles,
@@ -85,6 +102,9 @@ def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fif
         "missed_deadlines": res["skipped"],
         "missed_pct": round(100.0 * res["skipped"] / max(periods, 1), 4),
         "overruns": res["overruns"],
+        "stalls": {"count": int(stalls.sum()), "missed_deadlines": int(skips[stalls].sum()),
+                   "longest_ms": int(skips.max()) if cycles else 0},
+        "missed_pct_outside_stalls": round(100.0 * int(skips[~stalls].sum()) / max(periods, 1), 4),
         "late_over_100us": int(np.count_nonzero(lat > 100_000)),
         "read_bus_io_us": percentiles_us(read, (50, 99)),
         "compute_us": percentiles_us(comp, (50, 99)),
@@ -138,6 +158,10 @@ def _sim_speed(seconds: float, seed: int, fifo: bool = False) -> dict:
             "compute_us": percentiles_us(np.array(compute_ns), (50, 99))}
 
 
+def _ratio(a: float, b: float):
+    return round(a / b, 2) if b else None
+
+
 def _fifo_on(cpu: int):
     try:
         saved = (os.sched_getaffinity(0), os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
@@ -159,6 +183,8 @@ def run(seed: int = 0, quick: bool = False) -> dict:
     main = _wall_run(5.0 if quick else 60.0, seed, fifo=True, process=True)
     alt = _wall_run(2.0 if quick else 10.0, seed, fifo=True, process=True, clock=_SleepOnlyClock(
         realtime=True, priority=50, cpu=(os.cpu_count() or 1) - 1))
+    no_prefetch = _wall_run(2.0 if quick else 10.0, seed, fifo=True, process=True, prefetch=False)
+    with_prefetch = _wall_run(2.0 if quick else 10.0, seed, fifo=True, process=True)
     inproc_fifo = _wall_run(2.0 if quick else 10.0, seed, fifo=True)
     inproc = _wall_run(2.0 if quick else 10.0, seed)
     sim = _sim_speed(1.0 if quick else 5.0, seed)
@@ -173,6 +199,13 @@ def run(seed: int = 0, quick: bool = False) -> dict:
         "wall_clock_device_process": main,
         "alternative_sleep_only": alt,
         "lateness_p99_ratio_sleep_only_over_spin": round(p99_alt / p99, 2) if p99 else None,
+        # the replies taken in the read stage instead of the slack, against the main run's way,
+        # in two runs of the same length back to back
+        "alternative_no_prefetch": no_prefetch,
+        "prefetch_again": with_prefetch,
+        "read_p50_ratio_no_prefetch_over_prefetch": _ratio(no_prefetch["read_bus_io_us"]["p50"],
+                                                            with_prefetch["read_bus_io_us"]["p50"]),
+        "missed_ratio_no_prefetch_over_prefetch": _ratio(no_prefetch["missed_pct"], with_prefetch["missed_pct"]),
         "wall_clock_in_process_fifo": inproc_fifo,
         "wall_clock_in_process_normal": inproc,
         "sim_clock": sim,
