@@ -160,6 +160,10 @@ class WallClock(Clock):
         if not (isinstance(slack_margin_ns, int) and 0 <= slack_margin_ns <= period_ns):
             raise ConfigError(f"slack_margin_ns must be an integer in [0, period_ns], got {slack_margin_ns!r}")
         self.slack_margin_ns = slack_margin_ns
+        # SCHED_FIFO granted and no real-time bandwidth limit (set by start()): a slack task may
+        # poll instead of sleeping (a busy CPU stays fast: on a virtual machine, an idle one is
+        # slow to come back)
+        self.busy_wait_ok = False
         self._slack_tasks: list[Callable[[int], object]] = []
         if switch_interval_s is not None and not (0 < switch_interval_s <= 0.1):
             raise ConfigError(f"switch_interval_s must be in (0, 0.1] s, got {switch_interval_s!r}")
@@ -233,6 +237,7 @@ class WallClock(Clock):
             self._set_fifo()
 
     def stop(self) -> None:
+        self.busy_wait_ok = False
         if self._gc_was_enabled is not None:
             gc.unfreeze()
             if self._gc_was_enabled:
@@ -274,6 +279,15 @@ class WallClock(Clock):
             saved = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
             self._saved_sched = saved
+            limit = rt_limit()
+            self.busy_wait_ok = limit is None
+            if limit is not None:
+                runtime, period = limit
+                self.notes.append(
+                    f"the kernel stops SCHED_FIFO threads for {(period - runtime) / 1000:g} ms of every "
+                    f"{period / 1e6:g} s once they have run the rest (kernel.sched_rt_runtime_us={runtime}); "
+                    "the loop sleeps in its slack to stay below that; 'sysctl -w kernel.sched_rt_runtime_us=-1' "
+                    "(root) lifts the limit and lets it poll the slack")
         except PermissionError:
             self.notes.append(f"SCHED_FIFO priority {self.priority} was refused: run as root, give python "
                               "CAP_SYS_NICE, or raise 'rtprio' in /etc/security/limits.conf; "
@@ -282,4 +296,17 @@ class WallClock(Clock):
             self.notes.append(f"SCHED_FIFO priority {self.priority} failed ({err}); the loop runs at normal priority")
 
 
-__all__ = ["PERIOD_1KHZ_NS", "Clock", "SimClock", "Tick", "WallClock"]
+def rt_limit(root: str = "/proc/sys/kernel") -> tuple[int, int] | None:
+    """The kernel's real-time bandwidth limit: (``sched_rt_runtime_us``, ``sched_rt_period_us``)
+    when SCHED_FIFO / SCHED_RR threads may run only that much of each period (Linux default:
+    950 ms of every 1 s; a thread that never sleeps is then stopped for 50 ms every second),
+    None when unlimited (runtime -1) or not Linux."""
+    try:
+        runtime = int(open(f"{root}/sched_rt_runtime_us").read())
+        period = int(open(f"{root}/sched_rt_period_us").read())
+    except (OSError, ValueError):
+        return None
+    return None if runtime < 0 or runtime >= period else (runtime, period)
+
+
+__all__ = ["PERIOD_1KHZ_NS", "Clock", "SimClock", "Tick", "WallClock", "rt_limit"]

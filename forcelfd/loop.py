@@ -57,6 +57,7 @@ _NONFINITE = int(Flag.NONFINITE)
 _EYE3 = np.eye(3)  # R_device_sensor when nothing is rendered (the renderer does not read it)
 _EYE3.setflags(write=False)
 _dot = np.dot  # the same products as @ on 3 x 3, with less dispatch
+PREFETCH_POLL_NS = 150_000  # the replies are polled for (not slept for) this long before the bound
 
 
 def _split(device) -> bool:
@@ -156,14 +157,20 @@ class Loop:
             clock.add_slack_task(self._prefetch)
 
     def _prefetch(self, until_ns: int) -> None:
-        """Slack task: the replies to this cycle's requests, taken as they arrive (polling both
-        buses until both are in or ``until_ns``)."""
+        """Slack task: the replies to this cycle's requests, taken as they arrive.  The thread
+        sleeps in the receive (haptic, then F/T) until ``PREFETCH_POLL_NS`` before the bound,
+        then polls both buses, as the clock would spin there anyway.  Polling the whole slack
+        keeps a SCHED_FIFO thread busy nearly all the time, and under the kernel's real-time
+        bandwidth limit that stops it for 50 ms a second (docs/teleop.md): it polls throughout
+        only when the clock says there is no such limit (``busy_wait_ok``)."""
         h, f, clock = self.haptic, self.ft, time.monotonic_ns
-        while clock() < until_ns:
+        if not getattr(self.clock, "busy_wait_ok", False):
+            near = until_ns - PREFETCH_POLL_NS
+            h.prefetch(near)
+            f.prefetch(near)
+        while not (h.replies_in and f.replies_in) and clock() < until_ns:
             h.prefetch(until_ns, wait=False)
             f.prefetch(until_ns, wait=False)
-            if h.replies_in and f.replies_in:
-                return
 
     # -- control from outside the cycle -------------------------------------------------
     def request_stop(self, reason: str = "stop") -> None:

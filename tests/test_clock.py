@@ -142,6 +142,23 @@ def test_wallclock_runs_slack_tasks_before_the_deadline_and_skips_them_without_s
         WallClock(slack_margin_ns=2 * MS)
 
 
+def test_rt_limit_reads_the_kernels_real_time_bandwidth(tmp_path):
+    """(runtime, period) in microseconds when SCHED_FIFO threads are limited, None when not."""
+    from forcelfd.clock import rt_limit
+
+    def kernel(runtime, period=1_000_000):
+        d = tmp_path / f"k{runtime}"
+        d.mkdir()
+        (d / "sched_rt_runtime_us").write_text(f"{runtime}\n")
+        (d / "sched_rt_period_us").write_text(f"{period}\n")
+        return str(d)
+
+    assert rt_limit(kernel(950_000)) == (950_000, 1_000_000)  # Linux's default
+    assert rt_limit(kernel(-1)) is None and rt_limit(kernel(1_000_000)) is None
+    assert rt_limit(str(tmp_path / "absent")) is None
+    assert WallClock().busy_wait_ok is False  # only a started SCHED_FIFO clock without a limit
+
+
 class _Cycle:
     """A reference cycle: only the garbage collector frees it."""
 

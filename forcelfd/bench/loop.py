@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from . import percentiles_us
-from ..clock import WallClock
+from ..clock import WallClock, rt_limit
 
 TARGETS = {"compute_p99_us": 200.0, "lateness_p99_us": 50.0, "missed_pct": 0.1}
 # An overrun that skips this many periods or more is reported as a stall: the process did not
@@ -213,6 +213,8 @@ def run(seed: int = 0, quick: bool = False) -> dict:
         # the same compute stage: in the wall-clock loop (sleeps between cycles) over back to back
         "compute_p50_ratio_wall_over_sim": round(main["compute_us"]["p50"] / sim_fifo["compute_us"]["p50"], 2),
         "load_average_1min": {"start": load0, "end": round(os.getloadavg()[0], 2)},
+        # (sched_rt_runtime_us, sched_rt_period_us) when the kernel limits SCHED_FIFO threads
+        "kernel_rt_limit_us": rt_limit(),
         "targets": TARGETS,
         "targets_met": met,
     }
