@@ -476,6 +476,25 @@ def _rate(rows) -> float | None:
     return sum(r["success"] for r in rows) / len(rows) if rows else None
 
 
+def success_interval(k: int, n: int, level: float = 0.95) -> tuple[float, float] | None:
+    """The exact (Clopper-Pearson) ``level`` confidence interval of a success rate of ``k`` in
+    ``n`` trials, as (low, high); None without trials.  A target such as ">= 95 %" is ruled out
+    by a run only when ``high`` is below it, and shown only when ``low`` is above it."""
+    from scipy.stats import binomtest
+
+    if n <= 0:
+        return None
+    if not 0 <= k <= n:
+        raise ConfigError(f"a success count must be in 0..{n}, got {k}")
+    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=level, method="exact")
+    return float(ci.low), float(ci.high)
+
+
+def _interval(rate, n) -> list | None:
+    ci = None if rate is None else success_interval(round(rate * n), n)
+    return None if ci is None else [round(ci[0], 3), round(ci[1], 3)]
+
+
 def _volume_rate(rows) -> float | None:
     """Share of pouring trials whose volume was right (``PourTrials.volume_ok``), back upright or not."""
     from .replay import PourTrials
@@ -499,7 +518,7 @@ def targets(res: dict) -> list[dict]:
     rnd = _rows(res, "random", "GMRa")
     rate = _rate(rnd)
     out.append({"target": "GMRa success over random starts", "measured": rate, "n": len(rnd),
-                "goal": ">= 0.95 over >= 100 trials", "met": bool(rate is not None and rate >= 0.95 and len(rnd) >= 100)})
+                "ci95": _interval(rate, len(rnd)), "goal": ">= 0.95 over >= 100 trials", "met": bool(rate is not None and rate >= 0.95 and len(rnd) >= 100)})
     aliased = aliased_positions(res["aliasing"])
     a = [r for r in _rows(res, "positions", "GMRa") if r["start"] in aliased]
     g = [r for r in _rows(res, "positions", "GMR") if r["start"] in aliased]
@@ -575,9 +594,14 @@ def states_table(res: dict) -> str:
 
 
 def targets_table(items: list[dict]) -> str:
+    """The targets; a success rate also with its exact 95 % interval (:func:`success_interval`)."""
+    def ci(t):
+        c = t.get("ci95")
+        return "" if c is None else f"{100 * c[0]:.0f}-{100 * c[1]:.0f} %"
+
     rows = [[t["target"], t["measured"] if not isinstance(t["measured"], float) else f"{t['measured']:.3f}",
-             t["n"], t["goal"], "-" if t["met"] is None else ("yes" if t["met"] else "**no**")] for t in items]
-    return _table(["target", "measured", "trials", "goal", "met"], rows)
+             ci(t), t["n"], t["goal"], "-" if t["met"] is None else ("yes" if t["met"] else "**no**")] for t in items]
+    return _table(["target", "measured", "95 % interval", "trials", "goal", "met"], rows)
 
 
 def markdown(res: dict) -> str:
@@ -818,7 +842,7 @@ def pouring_targets(trials: list[dict]) -> list[dict]:
         target = len(conds) > 1
         what = "pours within 100 +/- 15 ml" + (" and back at the start pose" if back else "")
         out.append({"target": f"{what}, {' and '.join(conds)} fill levels", "measured": rate,
-                    "n": len(rs), "goal": ">= 0.9" if target else "none (the paper: extrapolation fails)",
+                    "n": len(rs), "ci95": _interval(rate, len(rs)), "goal": ">= 0.9" if target else "none (the paper: extrapolation fails)",
                     "met": bool(rate is not None and rate >= 0.9) if target else None})
     return out
 

@@ -11,7 +11,7 @@ from scipy.stats import fisher_exact
 from forcelfd.dataset import DatasetConfig, DemoData, make_dataset
 from forcelfd.errors import ConfigError
 from forcelfd.evaluate import (EvalConfig, aliased_positions, demo_schedule, held_out_split, positions_table,
-                               reproduce_offline, rmse_deg, run_parallel, split, summarize, targets, trial_seed,
+                               reproduce_offline, rmse_deg, run_parallel, split, success_interval, summarize, targets, trial_seed,
                                trial_specs, controllers)
 from forcelfd.policy import Policy
 from forcelfd.replay import ControllerSpec, ReplayConfig, TrialSpec
@@ -70,6 +70,7 @@ def test_targets_measure_rate_margin_and_time_ratio():
     rate, margin, *ratios = targets({"aliasing": aliasing, "trials": trials})
     assert aliased_positions(aliasing) == ["2", "3"]
     assert rate["measured"] == 0.97 and rate["n"] == 100 and rate["met"]
+    assert rate["ci95"] == [round(v, 3) for v in success_interval(97, 100)]
     assert "2, 3" in margin["target"] and margin["measured"] == pytest.approx(15 / 16 - 6 / 16, abs=1e-3)
     p = fisher_exact([[15, 1], [6, 10]], alternative="greater").pvalue
     assert margin["p_value"] == pytest.approx(p, abs=1e-4) and margin["met"] == (p < 0.05)
@@ -80,6 +81,34 @@ def test_targets_measure_rate_margin_and_time_ratio():
               + _trials("teacher", "positions", "3", 8, 8, 6.0))
     ratio = next(t for t in targets({"aliasing": aliasing, "trials": paired}) if "same positions" in t["target"])
     assert ratio["n"] == 7 and ratio["measured"] == pytest.approx(0.5)
+
+
+def test_success_interval_is_clopper_pearson():
+    """Against the interval's definition through the beta distribution (an independent formula:
+    the quantiles of Beta(k, n - k + 1) and Beta(k + 1, n - k)), and its coverage by
+    simulation: at least 95 % of 20,000 simulated runs of 100 trials at p = 0.93 contain p."""
+    from scipy.stats import beta
+
+    from forcelfd.errors import ConfigError
+    from forcelfd.evaluate import targets_table
+
+    for k, n in [(93, 100), (7, 10), (14, 16), (100, 100), (0, 12), (1, 10)]:
+        lo, hi = success_interval(k, n)
+        ref_lo = 0.0 if k == 0 else beta.ppf(0.025, k, n - k + 1)
+        ref_hi = 1.0 if k == n else beta.ppf(0.975, k + 1, n - k)
+        assert lo == pytest.approx(ref_lo, abs=1e-9) and hi == pytest.approx(ref_hi, abs=1e-9)
+    lo, hi = success_interval(93, 100)
+    assert 0.86 < lo < 0.87 and 0.97 < hi < 0.975  # 95 % is not ruled out by 93 of 100
+    rng = np.random.default_rng(0)
+    ks = rng.binomial(100, 0.93, size=20_000)
+    table = {k: success_interval(int(k), 100) for k in np.unique(ks)}
+    assert np.mean([table[k][0] <= 0.93 <= table[k][1] for k in ks]) >= 0.95
+    assert success_interval(0, 0) is None
+    with pytest.raises(ConfigError, match="0..10"):
+        success_interval(11, 10)
+    md = targets_table([{"target": "x", "measured": 0.93, "ci95": [0.861, 0.971], "n": 100, "goal": ">= 0.95",
+                         "met": False}])
+    assert "| x | 0.930 | 86-97 % | 100 | >= 0.95 | **no** |" in md
 
 
 def _demo(i, position, rng, T=30):
@@ -168,6 +197,7 @@ def test_pouring_fill_levels_summary_and_targets():
     assert rows["interpolated"]["outcomes"] == {"missed": 1, "success": 2, "timeout": 1}
     volume, both, extra = pouring_targets(trials)
     assert volume["measured"] == pytest.approx(3 / 4) and volume["met"] is False and volume["n"] == 4
+    assert volume["ci95"] == [round(v, 3) for v in success_interval(3, 4)] and extra["ci95"] == [0.0, 0.975]
     assert both["measured"] == pytest.approx(2 / 4) and both["met"] is False and "back at the start pose" in both["target"]
     assert extra["met"] is None and extra["measured"] == 0.0
     assert pouring_targets([dict(t, condition="trained", poured_ml=100.0, returned=True, success=True)

@@ -138,7 +138,10 @@ def print_summary(results: list[dict], summary: list[dict]) -> None:
     ok = sum(r["success"] for r in results)
     held = sum(r["outcome"] == "held" for r in results)
     what = "took the ball out" if "poured_ml" not in results[0] else "poured 100 +/- 15 ml"
-    print(f"{results[0]['controller']}: {ok}/{len(results)} trials {what}"
+    from ..evaluate import success_interval
+
+    lo, hi = success_interval(ok, len(results))
+    print(f"{results[0]['controller']}: {ok}/{len(results)} trials {what} (95 % interval {100 * lo:.0f}-{100 * hi:.0f} %)"
           + (f", {held} held (confidence too low)" if held else ""))
     for r in results:
         if "poured_ml" in r:
