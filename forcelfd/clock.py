@@ -136,8 +136,9 @@ class WallClock(Clock):
 
     Slack tasks (:meth:`add_slack_task`; the pipelined loop's bus collection) run after the
     steppers and the collector: ``task(until_ns)`` may wait (in ``select``, say) but returns
-    by ``until_ns = deadline - slack_margin_ns`` (default: ``spin_ns`` + 50 us, so the spin
-    still starts on time); they too count towards an overrun only.
+    by ``until_ns = deadline - slack_margin_ns`` (default 60 us: a frame taken just before it
+    is handled by the deadline); they too count towards an overrun only, and a wait that
+    reaches ``until_ns`` before them does not call them.
 
     ``gc_in_slack``: while running, the garbage collector does not start on its own (it would
     start inside a cycle whenever an allocation crosses its threshold, and a full collection

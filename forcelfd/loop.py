@@ -19,8 +19,9 @@ the F/T gauge request), so the replies travel during the slack and the read stag
 collects frames that are already queued.  On a clock with slack tasks (``WallClock``) and
 ``prefetch`` on (the default), the loop takes those replies as they arrive, in the slack
 before the deadline (``CanDriver.prefetch``, haptic first): the read stage then finds them
-taken, and the bus's receive costs fall in time the loop would otherwise sleep.  The sensor data a cycle uses was sampled at the
-previous cycle's end: one period (1 ms) more latency, no round trip inside the cycle.
+taken, and the bus's receive costs fall in time the loop would otherwise sleep.  The sensor
+data a cycle uses was sampled at the previous cycle's end: one period (1 ms) more latency, no
+round trip inside the cycle.
 Staleness is decided at collect time by the same driver code as a round trip: a reply that is
 not queued by then makes the sample stale (a collect that comes before the driver's reply
 deadline, ``reply_timeout_s`` after the request, waits for it up to that deadline).  The
