@@ -146,6 +146,7 @@ class Loop:
         self._R_handle = self._v["R_device_handle"].reshape(3, 3)  # row-major view of the record
         self._zero6 = np.zeros(6)
         self.tick: Tick | None = None
+        self._first_start: dict | None = None  # labels of a demonstration begun before the first cycle
         self.last_force = np.zeros(6)
         self._clutch_mask = 1 << pipeline.teleop.config.clutch_bit
         self._ft_split = _split(ft)
@@ -185,8 +186,13 @@ class Loop:
         return 0 if self.tick is None else self.tick.deadline_ns
 
     def begin_demo(self, index: int, **labels) -> None:
-        """Records from the next cycle on belong to demonstration ``index``."""
+        """Records from the next cycle on belong to demonstration ``index``; the start event
+        carries that cycle's deadline (before the first cycle, the wall clock's first deadline
+        is not known yet: the event is written when that cycle comes)."""
         self.demo = int(index)
+        if self.tick is None:
+            self._first_start = labels
+            return
         self.recorder.event("demo_start", t_ns=self.t_ns + self.clock.period_ns, demo=self.demo, **labels)
 
     def end_demo(self, **labels) -> None:
@@ -264,6 +270,9 @@ class Loop:
         """Run one cycle; returns the cycle record (a view reused by the next cycle)."""
         clock, v = self.clock, self._v
         tick = self.tick = clock.wait()
+        if self._first_start is not None:  # a demonstration begun before the first cycle
+            self.recorder.event("demo_start", t_ns=tick.deadline_ns, demo=self.demo, **self._first_start)
+            self._first_start = None
         t0 = clock.now_ns()
         if self.pipelined:  # the replies to the requests sent at the end of the last cycle
             if not self.haptic.pending:  # the first cycle of a run

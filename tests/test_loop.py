@@ -54,6 +54,7 @@ def test_a_demonstration_is_recorded_through_the_devices(demo):
     np.testing.assert_allclose(rec["wrench_raw"], cal.gauges_to_wrench(rec["gauges"]), atol=1e-9)
     (d,) = r.demos
     assert d.labels["task"] == "ball-in-box" and d.labels["initial_position"] == 1 and len(d) == 900
+    assert d.start_ns == rec["t_ns"][0] == 0  # the start event carries its first record's time
     assert r.metadata["task"]["action"] == "dq_cmd" and len(r.metadata["filter"]["taps"]) == 76
     assert r.metadata["calibration"]["serial"] == r.metadata["devices"]["ft"]["serial"]
 
@@ -159,6 +160,10 @@ def test_wall_clock_with_threaded_nodes_keeps_the_grid(tmp_path):
     assert rec["skipped"].sum() == res["skipped"] == rec["cycle"][-1] - 299
     assert np.all(rec["lateness_ns"] >= 0)
     assert np.all(rec["t_read_ns"] > 0) and np.all(rec["t_compute_ns"] > 0)
+    # the demonstration begun before the first cycle starts at that cycle's deadline (the host's
+    # monotonic clock), not at 1 ms
+    (d,) = r.demos
+    assert d.start_ns == rec["t_ns"][0] and d.duration_s == pytest.approx((rec["t_ns"][-1] - rec["t_ns"][0]) / 1e9)
 
 
 def test_wall_clock_takes_the_replies_in_the_slack_and_every_frame_is_counted(tmp_path):
