@@ -214,6 +214,8 @@ def test_sigterm_closes_the_session_cleanly_with_zero_force(tmp_path):
         (["--ft-bus", "socketcan:can0"], "need the wall clock"),
         (["--realtime", "--ft-bus", "bogus:x"], "unknown CAN interface 'bogus'"),
         (["--demos", "0"], "at least 1"),
+        (["--device-process"], "--device-process is for --realtime"),
+        (["--realtime", "--device-process", "--payload", "box.json"], "drop the bus arguments and --payload"),
     ],
 )
 def test_teleop_bad_arguments_are_one_line_errors(tmp_path, args, message):

@@ -4,6 +4,7 @@ Examples::
 
     forcelfd teleop --task ball-in-box --sim --demos 40 --out sessions/    # the paper's training set
     forcelfd teleop --task ball-in-box --demos 2 --realtime --out sessions/ # wall clock, threaded nodes
+    forcelfd teleop --demos 2 --realtime --device-process --rt-priority 50 --cpu 1 --out sessions/  # devices in their own process
     forcelfd teleop --demos 40 --random-demos 20 --out mixed/              # 20 from positions 1-10, 20 random
     forcelfd teleop --realtime --ft-bus socketcan:can0 --haptic-bus socketcan:can1 --payload box.json --out sessions/
 
@@ -52,6 +53,10 @@ def add_arguments(p) -> None:
     p.add_argument("--rt-priority", type=int, default=None, metavar="PRIO",
                    help="with --realtime: ask for SCHED_FIFO at this priority (1-99)")
     p.add_argument("--cpu", type=int, default=None, help="with --realtime: pin the loop to this CPU")
+    p.add_argument("--device-process", action="store_true",
+                   help="with --realtime and the simulated devices: run the world, teacher and simulated CAN "
+                        "nodes in their own process, as hardware is (forcelfd bench loop's wiring; the "
+                        "simulation's true payload, not an identified one)")
     p.add_argument("--payload", metavar="FILE", default=None,
                    help="identified payload (forcelfd identify); default: identify the empty container in "
                         "simulation first (needed with --ft-bus)")
@@ -78,6 +83,9 @@ def run(args) -> int:
         raise ConfigError(f"--demos must be at least 1, got {args.demos}")
     if args.sim and (args.ft_bus or args.haptic_bus):
         raise ConfigError("--sim and --ft-bus/--haptic-bus exclude each other: drop --sim to use hardware")
+    if args.device_process and (not args.realtime or args.ft_bus or args.haptic_bus or args.payload):
+        raise ConfigError("--device-process is for --realtime with the simulated devices: drop the bus "
+                          "arguments and --payload (it uses the simulation's true payload), or add --realtime")
     n = args.demos or DEFAULT_DEMOS[args.task]
     if not 0 <= args.random_demos <= n:
         raise ConfigError(f"--random-demos must be between 0 and the number of demos ({n}), got {args.random_demos}")
@@ -91,7 +99,12 @@ def run(args) -> int:
                       seed=args.seed, max_demo_s=args.max_demo_s, rt_priority=args.rt_priority, cpu=args.cpu,
                       payload=payload, random_demos=args.random_demos)
     path = session_path(args.out, args.task, args.seed, args.overwrite)
-    session = TeachSession(cfg, out=path)
+    if args.device_process:
+        from ..sim_process import ProcessTeachSession
+
+        session = ProcessTeachSession(cfg, out=path)
+    else:
+        session = TeachSession(cfg, out=path)
     try:
         res = _record(session, n, quiet=args.json)
     finally:
