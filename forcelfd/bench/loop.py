@@ -135,7 +135,9 @@ def _sim_speed(seconds: float, seed: int, fifo: bool = False) -> dict:
     """The simulated clock's speed (``forcelfd teleop --sim``), timing ``record`` only, and the
     compute stage's time per cycle there: the same code as the wall clock's compute stage, run
     back to back with the world's steps and no sleep between cycles (the simulated clock's own
-    stage times are zero)."""
+    stage times are zero).  With ``fifo``, a kernel real-time limit (``kernel_rt_limit_us``)
+    stops this never-sleeping run for 50 ms of every second: ``wall_s`` and the compute
+    maximum include those stops, ``cpu_us_per_cycle`` does not."""
     from ..sim import TeachConfig, TeachSession
 
     n = int(seconds * 1000)
