@@ -20,6 +20,7 @@ import os
 import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 from .errors import ConfigError
@@ -303,8 +304,7 @@ def rt_limit(root: str = "/proc/sys/kernel") -> tuple[int, int] | None:
     950 ms of every 1 s; a thread that never sleeps is then stopped for 50 ms every second),
     None when unlimited (runtime -1) or not Linux."""
     try:
-        runtime = int(open(f"{root}/sched_rt_runtime_us").read())
-        period = int(open(f"{root}/sched_rt_period_us").read())
+        runtime, period = (int(Path(root, name).read_text()) for name in ("sched_rt_runtime_us", "sched_rt_period_us"))
     except (OSError, ValueError):
         return None
     return None if runtime < 0 or runtime >= period else (runtime, period)

@@ -146,7 +146,7 @@ class Loop:
         self._R_handle = self._v["R_device_handle"].reshape(3, 3)  # row-major view of the record
         self._zero6 = np.zeros(6)
         self.tick: Tick | None = None
-        self._first_start: dict | None = None  # labels of a demonstration begun before the first cycle
+        self._pending_start: dict | None = None  # labels of begin_demo, written at the next cycle
         self.last_force = np.zeros(6)
         self._clutch_mask = 1 << pipeline.teleop.config.clutch_bit
         self._ft_split = _split(ft)
@@ -186,14 +186,11 @@ class Loop:
         return 0 if self.tick is None else self.tick.deadline_ns
 
     def begin_demo(self, index: int, **labels) -> None:
-        """Records from the next cycle on belong to demonstration ``index``; the start event
-        carries that cycle's deadline (before the first cycle, the wall clock's first deadline
-        is not known yet: the event is written when that cycle comes)."""
+        """Records from the next cycle on belong to demonstration ``index``; the start event is
+        written when that cycle comes, with its deadline (the wall clock's is known only then:
+        before the first cycle, or when periods are skipped)."""
         self.demo = int(index)
-        if self.tick is None:
-            self._first_start = labels
-            return
-        self.recorder.event("demo_start", t_ns=self.t_ns + self.clock.period_ns, demo=self.demo, **labels)
+        self._pending_start = labels
 
     def end_demo(self, **labels) -> None:
         """The last cycle was the demonstration's last; ``labels`` e.g. ``success=True``."""
@@ -270,9 +267,9 @@ class Loop:
         """Run one cycle; returns the cycle record (a view reused by the next cycle)."""
         clock, v = self.clock, self._v
         tick = self.tick = clock.wait()
-        if self._first_start is not None:  # a demonstration begun before the first cycle
-            self.recorder.event("demo_start", t_ns=tick.deadline_ns, demo=self.demo, **self._first_start)
-            self._first_start = None
+        if self._pending_start is not None:  # begin_demo since the last cycle
+            self.recorder.event("demo_start", t_ns=tick.deadline_ns, demo=self.demo, **self._pending_start)
+            self._pending_start = None
         t0 = clock.now_ns()
         if self.pipelined:  # the replies to the requests sent at the end of the last cycle
             if not self.haptic.pending:  # the first cycle of a run

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import time
 
 import can
 import numpy as np
@@ -105,8 +106,6 @@ def test_prefetch_takes_the_replies_and_collect_gives_the_sample_read_gives():
     """Two serviced F/T sensors fed the same gauges and a haptic device: the replies taken by
     prefetch() (the loop's slack) make the same samples and the same counters as a read(); a
     bound already passed takes nothing and leaves the replies to collect()."""
-    import time
-
     far = time.monotonic_ns() + 10**10
     with _two_fts_and_a_haptic("pf", 7) as (a, b, hap):
         assert b.prefetch(far) == 0 and not b.replies_in  # nothing pending
@@ -136,8 +135,6 @@ def test_prefetch_waits_for_a_reply_from_another_thread_until_its_bound():
     """A node answering from its own thread (python-can virtual bus): prefetch waits for its
     replies; when the node drops one it waits until the bound and no longer, and collect()
     then decides the sample is stale."""
-    import time
-
     from forcelfd.devices import FaultInjector
     from forcelfd.devices.sim_nodes import SimFTNode
 
@@ -192,8 +189,6 @@ def test_udp_link_carries_frames_between_members_but_never_back_to_the_sender():
 def test_udp_link_polls_without_waiting_and_keeps_filters():
     """recv(0) (the drivers' drain and their collect past the deadline) returns a frame that is
     already queued and None at once on an empty socket; with filters set they still apply."""
-    import time
-
     ports = (free_udp_port(), free_udp_port())
     host, dev = udp_link("ff11::7079", ports, "host"), udp_link("ff11::7079", ports, "device")
     try:

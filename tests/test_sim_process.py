@@ -71,12 +71,12 @@ def test_the_arm_and_the_payload_come_through_shared_memory(run):
 
 def test_teleop_cli_records_with_the_devices_in_their_own_process(tmp_path):
     """``forcelfd teleop --realtime --device-process``: one file, every cycle on the grid and
-    written, the metadata saying where the devices ran, the demonstration labelled."""
+    written, the metadata saying where the devices ran, the demonstrations labelled and stamped."""
     import subprocess
     import sys
 
     out = tmp_path / "s.mcap"
-    run = subprocess.run([sys.executable, "-m", "forcelfd", "teleop", "--realtime", "--device-process", "--demos", "1",
+    run = subprocess.run([sys.executable, "-m", "forcelfd", "teleop", "--realtime", "--device-process", "--demos", "2",
                           "--max-demo-s", "1", "--out", str(out), "--json"], capture_output=True, text=True, timeout=180)
     assert run.returncode == 0, run.stderr
     import json
@@ -84,9 +84,10 @@ def test_teleop_cli_records_with_the_devices_in_their_own_process(tmp_path):
     res = json.loads(run.stdout)
     r = SessionReader(out)
     rec = r.records
-    assert res["demos"] == 1 and res["records"] == len(rec) == res["cycles"] and res["dropped"] == 0
+    assert res["demos"] == 2 and res["records"] == len(rec) == res["cycles"] and res["dropped"] == 0
     assert r.metadata["clock"]["devices"] == "own process" and r.metadata["clock"]["pipelined_io"] is True
     np.testing.assert_array_equal(rec["t_ns"] - rec["t_ns"][0], (rec["cycle"] - rec["cycle"][0]) * MS)
-    (d,) = r.demos
-    assert d.labels["initial_position"] == 1 and d.labels["success"] is False  # 1 s is too short to succeed
-    assert d.start_ns == rec["t_ns"][0]
+    assert [d.labels["initial_position"] for d in r.demos] == [1, 2]  # the schedule: one per position
+    assert [d.labels["success"] for d in r.demos] == [False, False]  # 1 s is too short to succeed
+    # each start event carries the deadline of its first record's cycle (periods may be skipped)
+    assert [d.start_ns for d in r.demos] == [int(d.records["t_ns"][0]) for d in r.demos]
