@@ -19,6 +19,8 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import can
+from can.interfaces.socketcan.constants import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG
+from can.interfaces.socketcan.socketcan import build_can_frame, dissect_can_frame
 
 from forcelfd.errors import ConfigError, DeviceError
 
@@ -221,6 +223,113 @@ class DuplexBus(can.BusABC):
         self._tx.shutdown()
         self._rx.shutdown()
         super().shutdown()
+
+
+class DatagramBus(can.BusABC):
+    """A classic-CAN link between two processes of this host, one end each: a UDP socket on the
+    loopback bound to its own port and connected to the peer's, one frame per datagram in
+    SocketCAN's 16-byte ``struct can_frame`` (python-can's own socketcan codec,
+    ``build_can_frame`` / ``dissect_can_frame``).  python-can interface ``forcelfd_udp``
+    (registered as a ``can.interface`` entry point): ``can.Bus(interface="forcelfd_udp",
+    channel="PORT>PEER_PORT")``.
+
+    Against python-can's ``udp_multicast`` (``udp_link``): no msgpack, no multicast routing,
+    no ancillary timestamp, and the socket does not hear its own frames, so a send and a
+    receive cost about a third (``forcelfd bench loop``'s ``alternative_udp_multicast``).
+    ``timestamp`` is the host's receive time (``time.time()``).  A frame sent while the peer
+    has no socket is lost, as on a bus with no other node (``lost`` counts them; a CAN
+    controller would retry until acknowledged)."""
+
+    def __init__(self, channel: str, host: str = "::1", **kwargs):
+        import socket
+
+        try:
+            own, peer = (int(v) for v in str(channel).split(">"))
+        except ValueError:
+            raise ConfigError(f"forcelfd_udp channel must be PORT>PEER_PORT, got {channel!r}") from None
+        sock = socket.socket(socket.AF_INET6, socket.SOCK_DGRAM)
+        try:
+            sock.bind((host, own))
+            sock.connect((host, peer))
+        except OSError as err:
+            sock.close()
+            raise DeviceError(f"cannot open the forcelfd_udp link {host} port {own} -> {peer}: {err}; "
+                              "choose free ports (forcelfd.devices.bus.free_udp_port)") from err
+        sock.setblocking(False)
+        self._sock = sock
+        self._fds = (sock.fileno(),)
+        self.lost = 0
+        self.channel_info = f"forcelfd_udp {host} port {own} -> {peer}"
+        super().__init__(channel=channel, **kwargs)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        try:
+            self._sock.send(build_can_frame(msg))
+        except (ConnectionRefusedError, BlockingIOError):  # no peer yet, or its queue is full
+            self.lost += 1
+        except OSError as err:
+            raise can.CanOperationError(f"forcelfd_udp send failed: {err}") from err
+
+    def _recv_internal(self, timeout):
+        return self.recv(timeout), False
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        # In place of BusABC.recv's timing loop: an empty poll (recv(0), every drain) is one
+        # non-blocking recv; filters (set_filters) apply as there.
+        sock = self._sock
+        end = None if timeout is None or timeout == 0 else time.perf_counter() + timeout
+        while True:
+            try:
+                data = sock.recv(16)
+            except BlockingIOError:
+                if timeout == 0:
+                    return None
+                left = None if end is None else end - time.perf_counter()
+                if (left is not None and left <= 0) or not select.select(self._fds, (), (), left)[0]:
+                    return None
+                continue
+            except ConnectionRefusedError:  # the peer's socket was closed: an earlier send was lost
+                continue
+            except OSError as err:
+                raise can.CanOperationError(f"forcelfd_udp receive failed: {err}") from err
+            f = _frame_from(data)
+            if self._filters is None or self._matches_filters(f):
+                return f
+
+    def fileno(self) -> int:
+        return self._sock.fileno()
+
+    def shutdown(self) -> None:
+        self._sock.close()
+        super().shutdown()
+
+
+def _frame_from(data: bytes) -> Frame:
+    """A received ``struct can_frame`` as a Frame, with capture_message's flag rules."""
+    can_id, dlc, _, payload = dissect_can_frame(data)
+    f = _new_frame(Frame)
+    f.timestamp = time.time()
+    extended = bool(can_id & CAN_EFF_FLAG)
+    f.arbitration_id = can_id & (0x1FFFFFFF if extended else 0x7FF)
+    f.is_extended_id = extended
+    f.is_remote_frame = bool(can_id & CAN_RTR_FLAG)
+    f.is_error_frame = bool(can_id & CAN_ERR_FLAG)
+    f.channel = None
+    f.data = bytearray(payload[:dlc])
+    f.dlc = dlc
+    f.is_fd = False
+    f.is_rx = True
+    f.bitrate_switch = False
+    f.error_state_indicator = False
+    return f
+
+
+def datagram_link(ports: tuple[int, int], side: str) -> DatagramBus:
+    """The ``side`` ("host" or "device") of a :class:`DatagramBus` link: the host end is bound
+    to ``ports[0]`` and sends to ``ports[1]``, the device end the other way round."""
+    down, up = ports
+    own, peer = (down, up) if side == "host" else (up, down)
+    return DatagramBus(f"{own}>{peer}")
 
 
 def udp_link(group: str, ports: tuple[int, int], side: str) -> DuplexBus:

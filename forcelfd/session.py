@@ -51,6 +51,10 @@ CYCLE_SCHEMA_NAME = "forcelfd/Cycle"
 EVENT_SCHEMA_NAME = "forcelfd.Event"
 META_SESSION = "forcelfd.session"
 META_SUMMARY = "forcelfd.summary"
+# Without a writer thread a due chunk waits for a slack long enough to close it, but no longer
+# than this many chunk periods (0.25 s at the wall clock's 50 ms chunks): a kill then loses at
+# most about 0.3 s of records
+FORCE_CLOSE_PERIODS = 5
 
 # (name, ROS 1 primitive type, count, unit/meaning).  Append new fields at the end; a
 # reader takes the layout from each file's own schema, never from this list.
@@ -245,11 +249,11 @@ class SessionWriter:
         self._thread: threading.Thread | None = None
         self._inline = block or not thread
         # Without a thread (the owner's slack): a chunk is closed (compressed, written) only when
-        # the time left covers ``_flush_cost_ns``, the slowest close so far, forgotten by 1/32
-        # per cycle it defers; else it stays open into a later slack (up to twice the period).
+        # the time left covers what recent closes took (:attr:`close_cost_ns`); else it stays open
+        # into a later slack, up to FORCE_CLOSE_PERIODS chunk periods.
         self._defer = not block and not thread
         self._flush_due = False
-        self._flush_cost_ns = 200_000
+        self._close_costs: collections.deque = collections.deque([200_000], maxlen=8)
         if self._inline:
             self._guarded(self._open)
         else:
@@ -289,28 +293,36 @@ class SessionWriter:
         msg.update(labels)
         self._q.append(msg)
 
-    def write_pending(self, until_ns: int) -> int:
+    @property
+    def close_cost_ns(self) -> int:
+        """What a chunk's close is expected to take: the second slowest of the last 8 closes
+        (one outlier, a close the host interrupted, does not hold the next ones back)."""
+        costs = sorted(self._close_costs)
+        return costs[-2] if len(costs) > 1 else costs[0]
+
+    def write_pending(self, until_ns: int, close_by_ns: int | None = None) -> int:
         """Without a writer thread (``thread=False``): write queued records until
         ``time.monotonic_ns()`` reaches ``until_ns`` (the wall-clock loop calls this in each
         cycle's slack, so no other thread takes the interpreter lock at a deadline).
         When the queue is more than half full, one batch is written even with no time left:
         a loop that stays late for seconds then loses no record (a batch costs that cycle tens
-        of microseconds).  A chunk due to close is closed only when the time left covers what
-        the slowest recent close took (or once it has stayed open twice ``chunk_period_ns``);
-        until then no more records are written either.  Returns how many items were written."""
+        of microseconds).  A chunk due to close is closed only when it would end by
+        ``close_by_ns`` (default ``until_ns``) at :attr:`close_cost_ns`, or once it has stayed
+        open ``FORCE_CLOSE_PERIODS`` times ``chunk_period_ns``; until then no more records are
+        written either.  Returns how many items were written."""
         n = 0
         q, clock = self._q, time.monotonic_ns
+        close_by = until_ns if close_by_ns is None else close_by_ns
         if len(q) > self._queue_size // 2 and self.error is None:
             self._guarded(self._drain, 8)
             n += 8
         while self.error is None:
             if self._flush_due:
                 t0 = clock()
-                if t0 + self._flush_cost_ns > until_ns and t0 - self._chunk_wall0 < 2 * self._chunk_period_ns:
-                    self._flush_cost_ns = self._flush_cost_ns * 31 // 32  # one slow close is forgotten
+                if t0 + self.close_cost_ns > close_by and t0 - self._chunk_wall0 < FORCE_CLOSE_PERIODS * self._chunk_period_ns:
                     break
                 self._guarded(self._flush)
-                self._flush_cost_ns = max(clock() - t0, self._flush_cost_ns)
+                self._close_costs.append(clock() - t0)
             elif q and clock() < until_ns:
                 self._guarded(self._drain, 8)
                 n += 8

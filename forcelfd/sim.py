@@ -565,15 +565,17 @@ class TeachSession:
         }
 
     def close(self) -> dict:
-        """Close the session file (summary and index) and disconnect every device."""
-        summary = self.recorder.close()
-        for close in reversed(self._closers):
-            try:
-                close()
-            except Exception:  # noqa: BLE001 - close the rest
-                pass
-        self._closers.clear()
-        return summary
+        """Close the session file (summary and index) and disconnect every device, also when
+        the file cannot be closed (its SessionError is raised after the devices are closed)."""
+        try:
+            return self.recorder.close()
+        finally:
+            for close in reversed(self._closers):
+                try:
+                    close()
+                except Exception:  # noqa: BLE001 - close the rest
+                    pass
+            self._closers.clear()
 
     def __enter__(self):
         return self

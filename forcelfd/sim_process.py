@@ -6,8 +6,12 @@ process (``multiprocessing`` spawn) holds the MuJoCo world, the sensor model, th
 teacher, the task runner and the two simulated CAN nodes; the loop process does not share
 its interpreter lock with them.  The links:
 
-- the two CAN buses: python-can's ``udp_multicast`` on an interface-local IPv6 group (nothing
-  leaves the host), one UDP port per bus (``forcelfd.devices.bus.udp_bus``);
+- the two CAN buses: by default ``forcelfd_udp``, a python-can interface of this package
+  (``forcelfd.devices.bus.DatagramBus``: a connected UDP socket on the loopback per end, each
+  frame one datagram in SocketCAN's ``struct can_frame``); ``link="udp_multicast"`` uses
+  python-can's ``udp_multicast`` on an interface-local IPv6 group instead (nothing leaves the
+  host either; msgpack, and two one-way groups per bus because a member hears itself), about
+  three times the cost per frame;
 - the arm (it has no CAN protocol; a real UR5 is driven over Ethernet): a small
   shared-memory block with a sequence lock, the state written after every world step and
   the joint command read before it (:class:`ProxyArm`);
@@ -19,9 +23,11 @@ period (``phase``), after the cycle's bus traffic, so the nodes answer at once w
 requests come, as sensors do.  A demonstration's reset runs in the child while the loop goes
 on (the arm holds; the records between demonstrations have ``demo = -1``).
 
-The payload is the model's true one (``source: simulation model (not identified)``): this
-mode is for timing the wall-clock loop (``forcelfd bench loop``); the identification the
-in-process default runs first (``forcelfd.calibrate``) is not repeated here.
+The payload is ``config.payload`` (a file from ``forcelfd identify``) or, without one, the empty
+container identified first as ``forcelfd identify`` does (on the simulated clock, in a world of
+this process with the same seed, before the device process starts: about 5 s);
+``true_payload=True`` takes the model's true one instead (``source: simulation model (not
+identified)``; ``forcelfd bench loop``, whose timing does not depend on it).
 """
 
 from __future__ import annotations
@@ -44,13 +50,31 @@ from .sim import RUNNERS, TeachConfig, TeachSession, _jsonable, _Latest
 
 GROUP = "ff11::7079"  # interface-local scope: multicast that never leaves the host
 WRITE_MARGIN_NS = 300_000  # the session writer stops this long before the next deadline
-CHUNK_PERIOD_NS = 100_000_000  # the slack writer's chunks: 0.1 s of records
+CHUNK_PERIOD_NS = 50_000_000  # the slack writer's chunks: 50 ms of records (a close fits a slack: ~200 us)
 # The world steps at deadline + PHASE * period.  Pipelined bus I/O (the default): just after the
 # cycle starts, so the step is done when the cycle's requests for the next cycle come (the nodes
 # answer at once, with this step's data, and the arm state the next cycle reads is the same
 # step's).  Round trips inside the cycle: after the cycle's bus traffic.
 PHASE, PHASE_ROUND_TRIP = 0.05, 0.6
+# The CAN links between the processes: forcelfd's own python-can interface (a connected loopback
+# UDP socket per end, SocketCAN frames) or python-can's udp_multicast (the alternative the bench
+# compares with: msgpack, multicast, the sender hears itself, so two one-way groups per bus)
+LINKS = ("forcelfd_udp", "udp_multicast")
 _I64, _F64 = 4, 18  # shared block: [state seq, t_ns, wall_ns, cmd seq] int64; q, dq, q_cmd float64
+
+
+def open_link(link: str, ports: tuple[int, int], side: str):
+    """One end ("host" or "device") of a bus between the processes, over ``ports`` (host's, device's)."""
+    from .devices.bus import datagram_link, udp_link
+
+    return datagram_link(ports, side) if link == "forcelfd_udp" else udp_link(GROUP, ports, side)
+
+
+def link_config(link: str, ports: tuple[int, int]):
+    """The host end's bus as a ``BusConfig`` (what the session's metadata records)."""
+    from .devices.bus import BusConfig
+
+    return BusConfig("forcelfd_udp", f"{ports[0]}>{ports[1]}") if link == "forcelfd_udp" else BusConfig("udp_multicast", GROUP)
 
 
 class _Shared:
@@ -142,9 +166,9 @@ def _realtime(cpu: int | None, priority: int | None) -> list[str]:
 class _World:
     """The child's side: world, sensor model, teacher, runner, nodes, stepping on time."""
 
-    def __init__(self, config: TeachConfig, teleop, ports: tuple[int, int], shared: _Shared, conn):
+    def __init__(self, config: TeachConfig, teleop, ports: tuple[int, int], shared: _Shared, conn,
+                 link: str = "forcelfd_udp"):
         from .devices import FaultInjector
-        from .devices.bus import udp_link
         from .devices.sim_nodes import SimFTNode, SimHapticNode
         from .tasks.sensor_model import SensorModel, SensorModelConfig
         from .tasks.world import SimArm
@@ -159,9 +183,9 @@ class _World:
         self.t_session_ns = 0
         self.gauges = _Latest(self.sensor.gauges(self.world.sample.wrench_sensor, 0))
         self.handle = _Latest((np.zeros(3), np.eye(3), 0))
-        self.ft_node = SimFTNode(udp_link(GROUP, ports[0], "device"), gauge_source=self.gauges.get,
+        self.ft_node = SimFTNode(open_link(link, ports[0], "device"), gauge_source=self.gauges.get,
                                  faults=FaultInjector(seed=config.seed, rates=config.ft_fault_rates))
-        self.haptic_node = SimHapticNode(udp_link(GROUP, ports[1], "device"), pose_source=self.handle.get,
+        self.haptic_node = SimHapticNode(open_link(link, ports[1], "device"), pose_source=self.handle.get,
                                          faults=FaultInjector(seed=config.seed + 1))
         self.demo = False
         self.cmd_seq = 0
@@ -246,14 +270,14 @@ class _World:
             node.close()
 
 
-def _device_main(conn, config: TeachConfig, teleop, ports, shm_name: str, cpu, priority) -> None:
+def _device_main(conn, config: TeachConfig, teleop, ports, shm_name: str, cpu, priority, link: str) -> None:
     from multiprocessing import shared_memory
 
     shm = shared_memory.SharedMemory(name=shm_name)
     world = None
     try:
         notes = _realtime(cpu, priority)
-        world = _World(config, teleop, ports, _Shared(shm), conn)
+        world = _World(config, teleop, ports, _Shared(shm), conn, link)
         gc.collect()
         gc.freeze()  # the heap built so far (MuJoCo, pinocchio, the world) is never collected again:
         # a full collection of it takes tens of ms, which would delay the nodes' replies past their deadline
@@ -277,21 +301,25 @@ class DeviceProcess:
     come from the world."""
 
     def __init__(self, config: TeachConfig, teleop, cpu: int | None = None, priority: int | None = None,
-                 start_timeout_s: float = 120.0):
+                 start_timeout_s: float = 120.0, link: str = "forcelfd_udp"):
         from multiprocessing import shared_memory
 
-        from .devices.bus import free_udp_port, udp_link
+        if link not in LINKS:
+            raise ConfigError(f"link must be one of {', '.join(LINKS)}, got {link!r}")
+
+        from .devices.bus import free_udp_port
 
         self.ports = ((free_udp_port(), free_udp_port()), (free_udp_port(), free_udp_port()))
         self._shm = shared_memory.SharedMemory(create=True, size=8 * (_I64 + _F64))
         np.ndarray((_I64 + _F64,), np.int64, self._shm.buf)[:] = 0
         self.shared = _Shared(self._shm)
-        self.ft_bus = udp_link(GROUP, self.ports[0], "host")
-        self.haptic_bus = udp_link(GROUP, self.ports[1], "host")
+        self.link = link
+        self.ft_bus = open_link(link, self.ports[0], "host")
+        self.haptic_bus = open_link(link, self.ports[1], "host")
         ctx = mp.get_context("spawn")
         self.conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=_device_main, name="forcelfd-devices", daemon=True,
-                                args=(child, config, teleop, self.ports, self._shm.name, cpu, priority))
+                                args=(child, config, teleop, self.ports, self._shm.name, cpu, priority, link))
         self.proc.start()
         child.close()
         self.bye: dict = {}
@@ -334,6 +362,21 @@ class DeviceProcess:
         self._shm.unlink()
 
 
+def _given_or_identified(c: TeachConfig):
+    """(IdentifiedPayload, source): ``c.payload`` (a file or an IdentifiedPayload), else the
+    empty container identified as ``forcelfd identify`` does, on the simulated clock in a world
+    of this process with the same seed (the device process's sensor is the same model)."""
+    from dataclasses import replace
+
+    from .calibrate import IdentifiedPayload
+
+    if c.payload is not None:
+        given = c.payload if isinstance(c.payload, IdentifiedPayload) else IdentifiedPayload.load(c.payload)
+        return given, given.source or "the given payload"
+    with TeachSession(replace(c, realtime=False, rt_priority=None, cpu=None), out=None) as session:
+        return session.identified, "identified in simulation before teaching"
+
+
 class ProcessTeachSession:
     """Like :class:`forcelfd.sim.TeachSession` on the wall clock (``config.realtime``), with the
     simulated devices in a :class:`DeviceProcess`.  ``device_cpu`` / ``device_priority``: CPU
@@ -341,9 +384,8 @@ class ProcessTeachSession:
     one priority below the loop's, when the loop asks for them)."""
 
     def __init__(self, config: TeachConfig, out: Path | None = None, device_cpu: int | None = None,
-                 device_priority: int | None = None):
+                 device_priority: int | None = None, link: str = "forcelfd_udp", true_payload: bool = False):
         from .devices import ATIFTConfig, ATIFTDriver, HapticConfig, HapticDriver
-        from .devices.bus import BusConfig
         from .loop import Loop, Pipeline
         from .payload import AccelerationEstimator, Compensator, PayloadParams
         from .rendering import ForceRenderer
@@ -363,13 +405,18 @@ class ProcessTeachSession:
             device_priority = max(1, c.rt_priority - 1)
         self.recorder = NullRecorder()
         self._closers: list[Callable[[], None]] = []
-        self.devices = DeviceProcess(c, self.teleop_config, device_cpu, device_priority)
+        # before the device process starts, so the identification has the machine to itself
+        self.identified, self.payload_source = None, "simulation model (not identified)"
+        if not true_payload:
+            self.identified, self.payload_source = _given_or_identified(c)
+        self.devices = DeviceProcess(c, self.teleop_config, device_cpu, device_priority, link=link)
         self._closers.append(self.devices.close)
         try:
             self.clock.notes.extend(self.devices.notes)
-            link = BusConfig("udp_multicast", GROUP)
-            self.ft = ATIFTDriver(ATIFTConfig(bus=link), bus=self.devices.ft_bus, clock_ns=self.clock.now_ns)
-            self.haptic = HapticDriver(HapticConfig(bus=link), bus=self.devices.haptic_bus, clock_ns=self.clock.now_ns)
+            ft_link, haptic_link = (link_config(self.devices.link, ports) for ports in self.devices.ports)
+            self.ft = ATIFTDriver(ATIFTConfig(bus=ft_link), bus=self.devices.ft_bus, clock_ns=self.clock.now_ns)
+            self.haptic = HapticDriver(HapticConfig(bus=haptic_link), bus=self.devices.haptic_bus,
+                                       clock_ns=self.clock.now_ns)
             self.ft.connect()
             self._closers.append(self.ft.disconnect)
             self.haptic.connect()
@@ -377,13 +424,18 @@ class ProcessTeachSession:
             self.arm = self.devices.arm
             self.arm.connect()
             self.arm_model = load_arm()
-            self.payload = PayloadParams(pi=self.devices.payload_pi, bias=self.devices.payload_bias)
+            if self.identified is None:
+                self.payload = PayloadParams(pi=self.devices.payload_pi, bias=self.devices.payload_bias)
+            else:
+                self.identified.check(task=c.task, serial=self.ft.serial, source=self.payload_source)
+                self.payload = self.identified.params_for(self.ft.calibration, self.ft.bias)
             if out is not None:
                 # No writer thread: it would take the interpreter lock at deadlines (a run of
                 # forcelfd bench loop misses a quarter of them so); the loop writes in its slack,
-                # in chunks of 0.1 s compressed with lz4 (about 60 us a chunk; zstd's 300-700 us
-                # did not fit the slack and made most of the missed deadlines; 13 % more bytes),
-                # without message indexes (building them was most of a chunk's closing cost).
+                # in chunks of 50 ms compressed with lz4 (zstd's 300-700 us a chunk of 0.1 s did
+                # not fit the slack and made most of the missed deadlines; 13 % more bytes),
+                # without message indexes (building them was most of a chunk's closing cost); in
+                # the loop a 0.1 s chunk's close took 310-350 us at the median, a 50 ms one 200.
                 self.recorder = SessionWriter(out, self.metadata(), thread=False, chunk_period_ns=CHUNK_PERIOD_NS,
                                               compression="lz4", message_index=False)
                 self.clock.add_stepper(self._write)
@@ -414,7 +466,8 @@ class ProcessTeachSession:
             },
             "calibration": self.ft.calibration.to_dict() | {"host_bias_gauges": self.ft.bias.tolist()},
             "filter": c.filter.to_dict() | {"taps": list(map(float, c.filter.design().taps))},
-            "payload": self.payload.to_dict() | {"source": "simulation model (not identified)", "mode": "dynamic"},
+            "payload": self.payload.to_dict() | {"source": self.payload_source, "mode": "dynamic"}
+                       | ({} if self.identified is None else {"identification": self.identified.summary}),
             "teleop": _jsonable({k: v.tolist() if isinstance(v, np.ndarray) else v
                                  for k, v in asdict(self.teleop_config).items()}),
             "rendering": asdict(c.render),
@@ -424,7 +477,10 @@ class ProcessTeachSession:
         }
 
     def _write(self, next_deadline_ns: int) -> None:
-        self.recorder.write_pending(next_deadline_ns - WRITE_MARGIN_NS)
+        # records until 0.3 ms before the deadline; a chunk's close may use the slack up to the
+        # slack tasks' own bound, if recent closes say it will end by then
+        self.recorder.write_pending(next_deadline_ns - WRITE_MARGIN_NS,
+                                    close_by_ns=next_deadline_ns - self.clock.slack_margin_ns)
 
     # -- demonstrations -------------------------------------------------------------------
     def _on_cycle(self, loop, rec) -> None:

@@ -159,6 +159,19 @@ def test_rt_limit_reads_the_kernels_real_time_bandwidth(tmp_path):
     assert WallClock().busy_wait_ok is False  # only a started SCHED_FIFO clock without a limit
 
 
+def test_steal_ms_reads_the_hosts_stolen_time_per_cpu(tmp_path):
+    """The bench attributes a stall to the host with /proc/stat's steal column (the 8th number,
+    in clock ticks); a machine without the file gives {}."""
+    from forcelfd.bench.loop import steal_ms
+
+    stat = tmp_path / "stat"
+    stat.write_text("cpu  10 0 5 100 1 0 2 7 0 0\ncpu0 6 0 3 50 1 0 1 4 0 0\ncpu1 4 0 2 50 0 0 1 3 0 0\n"
+                    "intr 12345 0 0\nctxt 999\n")
+    tick_ms = 1000 / os.sysconf("SC_CLK_TCK")
+    assert steal_ms(str(stat)) == {"cpu": round(7 * tick_ms), "cpu0": round(4 * tick_ms), "cpu1": round(3 * tick_ms)}
+    assert steal_ms(str(tmp_path / "absent")) == {}
+
+
 class _Cycle:
     """A reference cycle: only the garbage collector frees it."""
 

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from forcelfd.devices import ATIFTDriver, HapticDriver
-from forcelfd.devices.bus import Frame, empty_check, frame, free_udp_port, udp_bus, udp_link
+from forcelfd.devices.bus import (DatagramBus, Frame, datagram_link, empty_check, frame, free_udp_port, udp_bus,
+                                  udp_link)
 from forcelfd.devices.sim_nodes import serviced_ft, serviced_haptic
 
 FIELDS = [a for a in can.Message.__slots__ if not a.startswith("_")]
@@ -200,11 +201,86 @@ def test_udp_link_polls_without_waiting_and_keeps_filters():
         while (m := host.recv(0)) is None and time.perf_counter() < deadline:
             time.sleep(0.001)
         assert m is not None and (m.arbitration_id, bytes(m.data)) == (0x190, bytes(range(8)))
-        host.set_filters([{"can_id": 0x191, "can_mask": 0x7FF, "extended": False}])
-        dev.send(frame(0x190, b"\x01"))
-        dev.send(frame(0x191, b"\x02"))
-        got = host.recv(1.0)
-        assert (got.arbitration_id, bytes(got.data)) == (0x191, b"\x02")  # 0x190 filtered out
+        _check_filters(host, dev)
     finally:
         host.shutdown()
         dev.shutdown()
+
+
+def _check_filters(rx, tx) -> None:
+    rx.set_filters([{"can_id": 0x191, "can_mask": 0x7FF, "extended": False}])
+    tx.send(frame(0x190, b"\x01"))
+    tx.send(frame(0x191, b"\x02"))
+    got = rx.recv(1.0)
+    assert (got.arbitration_id, bytes(got.data)) == (0x191, b"\x02")  # 0x190 filtered out
+
+
+def _datagram_pair():
+    ports = (free_udp_port(), free_udp_port())
+    return datagram_link(ports, "host"), datagram_link(ports, "device")
+
+
+def test_forcelfd_udp_carries_every_kind_of_classic_frame_exactly_and_never_back_to_the_sender():
+    """SocketCAN's struct can_frame through python-can's own codec: standard and extended IDs,
+    0-8 data bytes, remote and error frames arrive as they were sent, in order."""
+    host, dev = _datagram_pair()
+    sent = [can.Message(arbitration_id=0x7FF, is_extended_id=False, data=bytes(range(8))),
+            can.Message(arbitration_id=0x1ABCDEF0, is_extended_id=True, data=b"\x01\x02\x03"),
+            can.Message(arbitration_id=0x080, is_extended_id=False, data=b""),
+            can.Message(arbitration_id=0x123, is_extended_id=False, is_remote_frame=True, dlc=4),
+            can.Message(arbitration_id=0x040, is_extended_id=False, is_error_frame=True, data=bytes(8)),
+            frame(0x1B0, bytes(range(6)))]
+    try:
+        for m in sent:
+            host.send(m)
+        got = [dev.recv(1.0) for _ in sent]
+        for m, g in zip(sent, got):
+            assert (g.arbitration_id, g.is_extended_id, g.is_remote_frame, g.is_error_frame, g.dlc) == \
+                (m.arbitration_id, m.is_extended_id, m.is_remote_frame, m.is_error_frame, m.dlc)
+            # a remote frame carries dlc zero bytes, as python-can's socketcan receive gives it
+            assert bytes(g.data) == (bytes(m.dlc) if m.is_remote_frame else bytes(m.data)) and g.is_rx
+        assert host.recv(0.01) is None and dev.recv(0) is None  # nothing came back to the sender
+        dev.send(frame(0x201, b"\x09"))
+        assert bytes(host.recv(1.0).data) == b"\x09"
+    finally:
+        host.shutdown()
+        dev.shutdown()
+
+
+def test_forcelfd_udp_is_a_python_can_interface_and_polls_waits_and_filters():
+    a, b = free_udp_port(), free_udp_port()
+    x = can.Bus(interface="forcelfd_udp", channel=f"{a}>{b}")
+    y = can.Bus(interface="forcelfd_udp", channel=f"{b}>{a}")
+    try:
+        assert isinstance(x, DatagramBus) and "forcelfd_udp" in can.VALID_INTERFACES
+        t0 = time.perf_counter()
+        assert all(x.recv(0) is None for _ in range(100))
+        assert time.perf_counter() - t0 < 0.05  # 100 empty polls, no waiting
+        t0 = time.perf_counter()
+        assert x.recv(0.05) is None
+        assert 0.04 <= time.perf_counter() - t0 < 0.5  # a timed receive waits its timeout
+        _check_filters(x, y)
+    finally:
+        x.shutdown()
+        y.shutdown()
+
+
+def test_forcelfd_udp_loses_frames_with_no_peer_and_refuses_bad_channels():
+    from forcelfd.errors import ConfigError, DeviceError
+
+    a, b = free_udp_port(), free_udp_port()
+    lonely = DatagramBus(f"{a}>{b}")
+    try:
+        for _ in range(3):
+            lonely.send(frame(0x100))  # nobody listens on b: lost, as on a bus with no other node
+        assert lonely.recv(0.01) is None and 1 <= lonely.lost <= 3
+    finally:
+        lonely.shutdown()
+    with pytest.raises(ConfigError, match="PORT>PEER_PORT"):
+        DatagramBus("5000")
+    taken = DatagramBus(f"{a}>{b}")
+    try:
+        with pytest.raises(DeviceError, match="free ports"):
+            DatagramBus(f"{a}>{b}")  # the port is bound already
+    finally:
+        taken.shutdown()

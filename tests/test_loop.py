@@ -215,7 +215,9 @@ def test_sigterm_closes_the_session_cleanly_with_zero_force(tmp_path):
         (["--realtime", "--ft-bus", "bogus:x"], "unknown CAN interface 'bogus'"),
         (["--demos", "0"], "at least 1"),
         (["--device-process"], "--device-process is for --realtime"),
-        (["--realtime", "--device-process", "--payload", "box.json"], "drop the bus arguments and --payload"),
+        (["--in-process"], "--in-process is for --realtime"),
+        (["--realtime", "--device-process", "--haptic-bus", "socketcan:can1"], "drop the bus arguments"),
+        (["--realtime", "--device-process", "--payload", "absent.json"], "cannot read the payload file absent.json"),
     ],
 )
 def test_teleop_bad_arguments_are_one_line_errors(tmp_path, args, message):

@@ -19,6 +19,7 @@ from forcelfd.errors import DataError, SessionError
 from forcelfd.session import (
     CYCLE_DTYPE,
     CYCLE_FIELDS,
+    FORCE_CLOSE_PERIODS,
     SessionReader,
     SessionTruncatedWarning,
     SessionWriter,
@@ -446,9 +447,9 @@ def test_writer_without_thread_loses_nothing_when_the_loop_never_has_slack(tmp_p
 
 def test_writer_without_thread_closes_a_chunk_only_when_the_slack_has_time_for_it(tmp_path):
     """Closing a chunk (compression, the file write) takes longer than a batch of records: in the
-    owner's slack it waits for a call with at least the slowest recent close's time left, and
-    is forced once the chunk has been open twice ``chunk_period_ns`` (a late loop then pays one
-    cycle for it rather than losing the chunk's guarantee)."""
+    owner's slack it waits for a call whose ``close_by_ns`` leaves what recent closes took, and
+    is forced once the chunk has been open FORCE_CLOSE_PERIODS times ``chunk_period_ns`` (a late
+    loop then pays one cycle for it rather than losing the chunk's guarantee)."""
     import os
     import time
 
@@ -466,7 +467,8 @@ def test_writer_without_thread_closes_a_chunk_only_when_the_slack_has_time_for_i
     w.write_pending(time.monotonic_ns() + 10**9)  # the next chunk is due within these
     assert w.written == 120 and os.path.getsize(path) > closed
     closed = os.path.getsize(path)
-    w._flush_cost_ns = 5_000_000  # a slow close was seen: 5 ms
+    w._close_costs.extend([5_000_000, 5_000_000])  # slow closes were seen: 5 ms
+    assert w.close_cost_ns == 5_000_000
     for r in random_records(60, seed=8)[:60]:
         r["t_ns"] += 120 * MS
         w.put(r)
@@ -475,8 +477,27 @@ def test_writer_without_thread_closes_a_chunk_only_when_the_slack_has_time_for_i
     left = len(w._q)
     w.write_pending(time.monotonic_ns() + 1_000_000)
     assert len(w._q) == left and os.path.getsize(path) == closed  # waits for the close first
-    time.sleep(0.101)  # open for twice chunk_period_ns: forced even with no time left
+    now = time.monotonic_ns()
+    w.write_pending(now - 1, close_by_ns=now + 10_000_000)  # no time for records, 10 ms for a close
+    assert not w._flush_due and os.path.getsize(path) > closed and len(w._q) == left
+    closed = os.path.getsize(path)
+    w._close_costs.extend([5_000_000, 5_000_000])
+    for r in random_records(60, seed=9)[:60]:
+        r["t_ns"] += 180 * MS
+        w.put(r)
+    w.write_pending(time.monotonic_ns() + 1_000_000)
+    assert w._flush_due
+    time.sleep(FORCE_CLOSE_PERIODS * 0.05 + 0.001)  # open that long: forced even with no time left
     w.write_pending(time.monotonic_ns() - 1)
     assert not w._flush_due and os.path.getsize(path) > closed
-    assert w.close() == {"records": 180, "dropped": 0, "put": 180, "events": 0}
-    assert len(SessionReader(path).records) == 180
+    assert w.close() == {"records": 240, "dropped": 0, "put": 240, "events": 0}
+    assert len(SessionReader(path).records) == 240
+
+
+def test_the_close_estimate_ignores_one_outlier(tmp_path):
+    w = SessionWriter(tmp_path / "e.mcap", thread=False)
+    w._close_costs.extend([300_000, 310_000, 3_000_000])
+    assert w.close_cost_ns == 310_000  # the one interrupted close does not hold the next ones back
+    w._close_costs.extend([400_000] * 8)
+    assert w.close_cost_ns == 400_000 and len(w._close_costs) == 8  # the last 8 closes
+    w.close()

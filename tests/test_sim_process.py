@@ -1,5 +1,5 @@
-"""The wall-clock loop with the simulated devices in their own process (udp_multicast buses,
-shared-memory arm): a real child process, real drivers, the real loop and session writer."""
+"""The wall-clock loop with the simulated devices in their own process (forcelfd_udp buses, or
+python-can's udp_multicast; shared-memory arm): a real child process, real drivers, the real loop and session writer."""
 
 from __future__ import annotations
 
@@ -32,7 +32,9 @@ def test_cycles_are_on_the_grid_and_every_record_is_written(run):
     np.testing.assert_array_equal(rec["t_ns"] - rec["t_ns"][0], (rec["cycle"] - rec["cycle"][0]) * MS)
     assert rec["skipped"].sum() == res["skipped"] and np.all(rec["lateness_ns"] >= 0)
     assert r.metadata["clock"]["devices"] == "own process"
-    assert r.metadata["devices"]["ft"]["bus"].startswith("udp_multicast")
+    ft_port, haptic_port = (r.metadata["devices"][k]["port"] for k in ("ft", "haptic"))
+    assert r.metadata["devices"]["ft"]["bus"] == f"forcelfd_udp:{ft_port[0]}>{ft_port[1]}@1000000"
+    assert r.metadata["devices"]["haptic"]["bus"] == f"forcelfd_udp:{haptic_port[0]}>{haptic_port[1]}@1000000"
 
 
 def test_the_devices_answer_from_the_other_process(run):
@@ -57,10 +59,14 @@ def _calibrated(r, gauges):
 
 def test_the_arm_and_the_payload_come_through_shared_memory(run):
     """Known truths: the servoed arm (in the child) holds the commanded joints, its state
-    reaches the loop, and with the child's payload
-    model the compensated, filtered wrench is the ball's weight, as in-process."""
+    reaches the loop, and with the payload identified in this process before the child started
+    (the same seed: the same container and sensor) the compensated, filtered wrench is the
+    ball's weight, as in-process."""
     _, r, _ = run
     rec = r.records
+    payload = r.metadata["payload"]
+    assert payload["source"] == "identified in simulation before teaching"
+    assert abs(payload["identification"]["truth"]["mass_error_pct"]) < 0.1
     assert np.abs(rec["q"][-200:] - rec["q_cmd"][-200:]).max() < 0.01
     f_ext = np.linalg.norm(rec["wrench_ext"][300:, :3], axis=1)
     from forcelfd.tasks.ball_in_box import BallInBoxConfig
@@ -70,13 +76,14 @@ def test_the_arm_and_the_payload_come_through_shared_memory(run):
 
 
 def test_teleop_cli_records_with_the_devices_in_their_own_process(tmp_path):
-    """``forcelfd teleop --realtime --device-process``: one file, every cycle on the grid and
-    written, the metadata saying where the devices ran, the demonstrations labelled and stamped."""
+    """``forcelfd teleop --realtime`` (the device process is its default with simulated devices):
+    one file, every cycle on the grid and written, the metadata saying where the devices ran,
+    the demonstrations labelled and stamped."""
     import subprocess
     import sys
 
     out = tmp_path / "s.mcap"
-    run = subprocess.run([sys.executable, "-m", "forcelfd", "teleop", "--realtime", "--device-process", "--demos", "2",
+    run = subprocess.run([sys.executable, "-m", "forcelfd", "teleop", "--realtime", "--demos", "2",
                           "--max-demo-s", "1", "--out", str(out), "--json"], capture_output=True, text=True, timeout=180)
     assert run.returncode == 0, run.stderr
     import json
@@ -91,3 +98,77 @@ def test_teleop_cli_records_with_the_devices_in_their_own_process(tmp_path):
     assert [d.labels["success"] for d in r.demos] == [False, False]  # 1 s is too short to succeed
     # each start event carries the deadline of its first record's cycle (periods may be skipped)
     assert [d.start_ns for d in r.demos] == [int(d.records["t_ns"][0]) for d in r.demos]
+
+
+def test_python_cans_udp_multicast_link_carries_the_same_devices(tmp_path):
+    """The bench's alternative link: the same frames over python-can's udp_multicast."""
+    path = tmp_path / "mc.mcap"
+    with ProcessTeachSession(TeachConfig(realtime=True, seed=0), out=path, link="udp_multicast", true_payload=True) as s:
+        res = s.record(1, max_cycles=600)
+    r = SessionReader(path)
+    rec = r.records
+    assert res["cycles"] == 600 == len(rec) and r.summary["dropped"] == 0
+    assert r.metadata["devices"]["ft"]["bus"] == "udp_multicast:ff11::7079@1000000"
+    assert r.metadata["payload"]["source"] == "simulation model (not identified)"
+    assert rec["ft_stale"].mean() < 0.5 and rec["haptic_stale"].mean() < 0.5
+    good = rec["ft_stale"] == 0
+    np.testing.assert_allclose(rec["wrench_raw"][good], _calibrated(r, rec["gauges"][good]), atol=1e-9)
+
+
+def test_an_unknown_link_is_refused_before_any_process_starts():
+    from forcelfd.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="link must be one of forcelfd_udp, udp_multicast"):
+        ProcessTeachSession(TeachConfig(realtime=True, seed=0), link="tcp", true_payload=True)
+
+
+def test_a_payload_file_is_used_as_given_and_another_tasks_is_refused(tmp_path):
+    """The lab's order: identify, then teach with the file.  The session compensates with the
+    file's payload (the bias converted to this driver's tare) and says where it came from."""
+    from forcelfd.calibrate import IdentifiedPayload
+    from forcelfd.errors import ConfigError
+    from forcelfd.sim import TeachSession
+
+    box, bottle = tmp_path / "box.json", tmp_path / "bottle.json"
+    for task, f in (("ball-in-box", box), ("pouring", bottle)):
+        with TeachSession(TeachConfig(task=task, seed=0), out=None) as s:
+            s.identified.save(f)
+    given = IdentifiedPayload.load(box)
+    path = tmp_path / "given.mcap"
+    with ProcessTeachSession(TeachConfig(realtime=True, seed=0, payload=str(box)), out=path) as s:
+        s.record(1, max_cycles=300)
+        np.testing.assert_array_equal(s.payload.pi, given.params.pi)  # as identified, not the model's
+        np.testing.assert_allclose(s.payload.bias, given.params_for(s.ft.calibration, s.ft.bias).bias, atol=0)
+    assert SessionReader(path).metadata["payload"]["source"] == f"payload file {box}"
+    with pytest.raises(ConfigError, match="pouring"):
+        ProcessTeachSession(TeachConfig(realtime=True, seed=0, payload=str(bottle)))
+
+
+def test_teleop_cli_in_process_keeps_the_nodes_in_the_loops_process(tmp_path):
+    """``--realtime --in-process``: the threaded in-process wiring, the same file format."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "in.mcap"
+    run = subprocess.run([sys.executable, "-m", "forcelfd", "teleop", "--realtime", "--in-process", "--demos", "1",
+                          "--max-demo-s", "0.5", "--out", str(out), "--json"], capture_output=True, text=True, timeout=180)
+    assert run.returncode == 0, run.stderr
+    r = SessionReader(out)
+    assert "devices" not in r.metadata["clock"] and r.metadata["clock"]["kind"] == "wall"
+    assert r.metadata["devices"]["ft"]["bus"].startswith("virtual:") and len(r.demos) == 1
+    assert r.summary["records"] == len(r.records) and r.summary["dropped"] == 0
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full (Linux)")
+def test_a_session_file_that_cannot_be_written_still_stops_the_device_process():
+    """A full disk: close() raises the writer's SessionError, and only after the device
+    process has stopped and its shared memory and buses are released."""
+    from pathlib import Path
+
+    from forcelfd.errors import SessionError
+
+    s = ProcessTeachSession(TeachConfig(realtime=True, seed=0), out=Path("/dev/full"), true_payload=True)
+    s.record(1, max_cycles=300)
+    with pytest.raises(SessionError, match="No space left on device"):
+        s.close()
+    assert not s.devices.proc.is_alive() and s.devices.proc.exitcode == 0 and s._closers == []

@@ -1,6 +1,8 @@
 """Bench section ``can``: one F/T poll and one haptic exchange on the python-can virtual bus,
 with serviced nodes (simulated clock) and with nodes in their own thread (wall clock, like
-hardware); the bare python-can round trip as the floor; struct codecs against cantools.
+hardware); the bare python-can round trip as the floor; one frame over the link between the
+processes of the wall-clock simulation (``forcelfd_udp`` against python-can's
+``udp_multicast``); struct codecs against cantools.
 """
 
 from __future__ import annotations
@@ -31,6 +33,10 @@ def run(seed: int, quick: bool) -> dict:
             "serviced_ft_poll_over_bare_python_can": _ratio(s["ft_poll"]["p50"], io["python_can_floor"]["p50"]),
             "python_can_floor_message_over_frame": _ratio(io["python_can_floor"]["p50"],
                                                           io["python_can_floor_frames"]["p50"]),
+            # a frame between the processes of the wall-clock simulation: python-can's
+            # udp_multicast over forcelfd_udp (send and receive, p50)
+            "process_link_udp_multicast_over_forcelfd_udp": _ratio(io["process_link_udp_multicast"]["p50"],
+                                                                   io["process_link_forcelfd_udp"]["p50"]),
         },
         "codec": _codecs(rng, 1000 if quick else 5000, 3 if quick else 5),
     }
@@ -54,6 +60,8 @@ def _bus_io(rounds: int, per_round: int) -> dict:
     tft, thp, tclose = _pair(threaded=True)
     raw, rclose = _raw_roundtrip()
     rawf, rfclose = _raw_roundtrip(frames=True)
+    dgram, dclose = _process_link("forcelfd_udp")
+    mcast, mclose = _process_link("udp_multicast")
     zero = np.zeros(6)
     cases = {
         ("serviced", "ft_poll"): sft.read,
@@ -64,6 +72,8 @@ def _bus_io(rounds: int, per_round: int) -> dict:
         ("threaded", "ft_poll_plus_haptic_exchange"): lambda: (tft.read(), thp.read(), thp.send_force(zero)),
         ("python_can_floor", None): raw,
         ("python_can_floor_frames", None): rawf,
+        ("process_link_forcelfd_udp", None): dgram,
+        ("process_link_udp_multicast", None): mcast,
     }
     lat = {k: [] for k in cases}
     try:
@@ -85,6 +95,8 @@ def _bus_io(rounds: int, per_round: int) -> dict:
         tclose()
         rclose()
         rfclose()
+        dclose()
+        mclose()
     return out
 
 
@@ -116,6 +128,28 @@ def _pair(threaded: bool):
             node.close()
 
     return ft, hp, close
+
+
+def _process_link(link: str):
+    """One frame sent from the host end of a link between processes (here both ends in this
+    process) and received at the device end: ``forcelfd_udp`` or python-can's ``udp_multicast``."""
+    from ..devices.bus import free_udp_port, frame
+    from ..sim_process import open_link
+
+    ports = (free_udp_port(), free_udp_port())
+    host, dev = open_link(link, ports, "host"), open_link(link, ports, "device")
+    msg = frame(0x1B0, bytes(range(8)))
+
+    def once():
+        host.send(msg)
+        if dev.recv(1.0) is None:
+            raise RuntimeError(f"the {link} link lost a frame on the loopback")
+
+    def close():
+        host.shutdown()
+        dev.shutdown()
+
+    return once, close
 
 
 def _latencies(fn, n: int) -> list[int]:

@@ -2,8 +2,8 @@
 
 Main run (issue 5's benchmark, 60 s; ``quick``: 5 s): ``forcelfd.sim_process.ProcessTeachSession``
 on the wall clock: the MuJoCo ball-in-box world, the sensor model, the scripted teacher and the
-two simulated CAN nodes run in their own process, as hardware would, on python-can's
-``udp_multicast`` buses; the loop's process holds the drivers, the compute stage and the session
+two simulated CAN nodes run in their own process, as hardware would, on ``forcelfd_udp``
+buses (``forcelfd.devices.bus.DatagramBus``: SocketCAN frames over connected loopback UDP); the loop's process holds the drivers, the compute stage and the session
 writer (writing in the cycles' slack).  Both processes SCHED_FIFO (loop 50, devices 49), each
 pinned to its own CPU.  The bus I/O is pipelined (the wall clock's default, docs/teleop.md):
 each cycle's requests go out at the end of the cycle before, and the loop takes the replies
@@ -13,7 +13,8 @@ or more apart: ``STALL_PERIODS``), and the per-stage times (read and write = bus
 
 Measured in the same run: the obvious alternative for pacing (plain ``time.sleep`` to each
 deadline, no spin), the replies received in the read stage instead of the slack (two 10 s
-runs back to back, without and with), the in-process wiring of ``forcelfd.sim.TeachSession`` (nodes serviced in
+runs back to back, without and with), python-can's ``udp_multicast`` between the processes
+(10 s, right after the second of those), the in-process wiring of ``forcelfd.sim.TeachSession`` (nodes serviced in
 the loop's thread, world stepped in the slack, writer thread) at SCHED_FIFO and at normal
 priority, and the simulated clock's speed as a multiple of real time (normal priority, and
 SCHED_FIFO pinned: what the process gets on a quiet machine), with the compute stage's time
@@ -53,7 +54,7 @@ def _rt(fifo: bool) -> dict:
 
 
 def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fifo: bool = False,
-              process: bool = False, prefetch: bool = True) -> dict:
+              process: bool = False, prefetch: bool = True, link: str = "forcelfd_udp") -> dict:
     from ..sim import TeachConfig, TeachSession
     from ..sim_process import ProcessTeachSession
 
@@ -62,7 +63,8 @@ def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fif
         out = Path(tmp) / "bench.mcap"
         cfg = TeachConfig(realtime=True, seed=seed, prefetch=prefetch,
                           **({} if process else {"threaded_nodes": threaded}), **_rt(fifo))
-        session = ProcessTeachSession(cfg, out=out) if process else TeachSession(cfg, out=out)
+        session = (ProcessTeachSession(cfg, out=out, link=link, true_payload=True) if process
+                   else TeachSession(cfg, out=out))
         if clock is not None:
             old = session.loop.clock
             session.loop.clock = clock
@@ -71,10 +73,12 @@ def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fif
             for task in old._slack_tasks:
                 clock.add_slack_task(task)
         session.loop.stats.timing = np.zeros((n, 5), np.int64)
+        steal0 = steal_ms()
         try:
             res = session.record(10_000, max_cycles=n)
         finally:
             summary = session.close()
+        steal1 = steal_ms()
         timing = session.loop.stats.timing[: session.loop.stats.cycles]
         size = out.stat().st_size if out.exists() else 0
         stale = {"ft": session.ft.stats.stale, "haptic": session.haptic.stats.stale}
@@ -88,7 +92,7 @@ def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fif
     lat, read, comp, write, skips = (timing[:, i] for i in range(5))
     stalls = skips >= STALL_PERIODS  # the process did not run for 10 ms or more: see STALL_PERIODS
     return {
-        "devices": "own process, udp_multicast buses" if process else
+        "devices": f"own process, {link} buses" if process else
                    ("threaded nodes in the loop's process" if threaded else "nodes serviced in the loop thread"),
         "sched": "SCHED_FIFO 50, pinned to the last CPU" if fifo else "normal priority, any CPU",
         "bus_io": ("pipelined (requests at the end of the cycle before)" if pipelined else "round trip in the cycle")
@@ -105,6 +109,9 @@ def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fif
         "stalls": {"count": int(stalls.sum()), "missed_deadlines": int(skips[stalls].sum()),
                    "longest_ms": int(skips.max()) if cycles else 0},
         "missed_pct_outside_stalls": round(100.0 * int(skips[~stalls].sum()) / max(periods, 1), 4),
+        # time the host gave none of this virtual machine's CPUs to it during the run (/proc/stat
+        # steal, 10 ms resolution): a stall with steal on the loop's CPU is the host's, not the loop's
+        "host_steal_ms": {k: steal1[k] - steal0[k] for k in sorted(steal0.keys() & steal1.keys())} or None,
         "late_over_100us": int(np.count_nonzero(lat > 100_000)),
         "read_bus_io_us": percentiles_us(read, (50, 99)),
         "compute_us": percentiles_us(comp, (50, 99)),
@@ -116,6 +123,23 @@ def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fif
         "session_bytes_per_cycle": round(size / max(cycles, 1), 1),
         "notes": res["notes"],
     }
+
+
+def steal_ms(path: str = "/proc/stat") -> dict:
+    """Per CPU (``cpu`` = all), the time the hypervisor ran something else while this virtual
+    machine's CPU wanted to run (the ``steal`` column of ``/proc/stat``), in ms; {} where the
+    file is missing (not Linux)."""
+    try:
+        lines = Path(path).read_text().splitlines()
+    except OSError:
+        return {}
+    tick_ms = 1000 / os.sysconf("SC_CLK_TCK")
+    out = {}
+    for line in lines:
+        f = line.split()
+        if f and f[0].startswith("cpu") and len(f) > 8:
+            out[f[0]] = round(int(f[8]) * tick_ms)
+    return out
 
 
 def _timed(fn, out: list):
@@ -187,6 +211,7 @@ def run(seed: int = 0, quick: bool = False) -> dict:
         realtime=True, priority=50, cpu=(os.cpu_count() or 1) - 1))
     no_prefetch = _wall_run(2.0 if quick else 10.0, seed, fifo=True, process=True, prefetch=False)
     with_prefetch = _wall_run(2.0 if quick else 10.0, seed, fifo=True, process=True)
+    multicast = _wall_run(2.0 if quick else 10.0, seed, fifo=True, process=True, link="udp_multicast")
     inproc_fifo = _wall_run(2.0 if quick else 10.0, seed, fifo=True)
     inproc = _wall_run(2.0 if quick else 10.0, seed)
     sim = _sim_speed(1.0 if quick else 5.0, seed)
@@ -208,6 +233,13 @@ def run(seed: int = 0, quick: bool = False) -> dict:
         "read_p50_ratio_no_prefetch_over_prefetch": _ratio(no_prefetch["read_bus_io_us"]["p50"],
                                                             with_prefetch["read_bus_io_us"]["p50"]),
         "missed_ratio_no_prefetch_over_prefetch": _ratio(no_prefetch["missed_pct"], with_prefetch["missed_pct"]),
+        # python-can's udp_multicast between the processes instead of forcelfd_udp, right after
+        # prefetch_again (the same wiring on forcelfd_udp)
+        "alternative_udp_multicast": multicast,
+        "bus_io_p50_ratio_udp_multicast_over_forcelfd_udp": _ratio(
+            multicast["read_bus_io_us"]["p50"] + multicast["write_bus_io_us"]["p50"],
+            with_prefetch["read_bus_io_us"]["p50"] + with_prefetch["write_bus_io_us"]["p50"]),
+        "missed_ratio_udp_multicast_over_forcelfd_udp": _ratio(multicast["missed_pct"], with_prefetch["missed_pct"]),
         "wall_clock_in_process_fifo": inproc_fifo,
         "wall_clock_in_process_normal": inproc,
         "sim_clock": sim,

@@ -3,13 +3,15 @@
 Examples::
 
     forcelfd teleop --task ball-in-box --sim --demos 40 --out sessions/    # the paper's training set
-    forcelfd teleop --task ball-in-box --demos 2 --realtime --out sessions/ # wall clock, threaded nodes
-    forcelfd teleop --demos 2 --realtime --device-process --rt-priority 50 --cpu 1 --out sessions/  # devices in their own process
+    forcelfd teleop --task ball-in-box --demos 2 --realtime --out sessions/ # wall clock, devices in their own process
+    forcelfd teleop --demos 2 --realtime --rt-priority 50 --cpu 1 --out sessions/  # SCHED_FIFO, pinned
+    forcelfd teleop --demos 2 --realtime --in-process --out sessions/      # the nodes as threads of this process
     forcelfd teleop --demos 40 --random-demos 20 --out mixed/              # 20 from positions 1-10, 20 random
     forcelfd teleop --realtime --ft-bus socketcan:can0 --haptic-bus socketcan:can1 --payload box.json --out sessions/
 
 The simulated default (no bus arguments) runs the simulated CAN nodes, the MuJoCo UR5 and
-the scripted teacher on the fast simulated clock, after identifying the empty container
+the scripted teacher on the fast simulated clock (with ``--realtime``, on the wall clock in a
+process of their own, ``forcelfd.sim_process``; ``--in-process`` keeps them in this one), after identifying the empty container
 through the F/T node (``--payload FILE`` uses one identified before by ``forcelfd identify``;
 with ``--ft-bus`` it is required).  ``--ft-bus`` / ``--haptic-bus`` point the
 same drivers at hardware (python-can INTERFACE:CHANNEL); the arm stays the simulated UR5,
@@ -53,10 +55,13 @@ def add_arguments(p) -> None:
     p.add_argument("--rt-priority", type=int, default=None, metavar="PRIO",
                    help="with --realtime: ask for SCHED_FIFO at this priority (1-99)")
     p.add_argument("--cpu", type=int, default=None, help="with --realtime: pin the loop to this CPU")
-    p.add_argument("--device-process", action="store_true",
-                   help="with --realtime and the simulated devices: run the world, teacher and simulated CAN "
-                        "nodes in their own process, as hardware is (forcelfd bench loop's wiring; the "
-                        "simulation's true payload, not an identified one)")
+    wiring = p.add_mutually_exclusive_group()
+    wiring.add_argument("--device-process", action="store_true",
+                        help="with --realtime and the simulated devices (the default there): the world, teacher "
+                             "and simulated CAN nodes run in their own process, as hardware is")
+    wiring.add_argument("--in-process", action="store_true",
+                        help="with --realtime and the simulated devices: the world and teacher in this process and "
+                             "the simulated CAN nodes in its threads instead (slower: docs/teleop.md)")
     p.add_argument("--payload", metavar="FILE", default=None,
                    help="identified payload (forcelfd identify); default: identify the empty container in "
                         "simulation first (needed with --ft-bus)")
@@ -83,9 +88,10 @@ def run(args) -> int:
         raise ConfigError(f"--demos must be at least 1, got {args.demos}")
     if args.sim and (args.ft_bus or args.haptic_bus):
         raise ConfigError("--sim and --ft-bus/--haptic-bus exclude each other: drop --sim to use hardware")
-    if args.device_process and (not args.realtime or args.ft_bus or args.haptic_bus or args.payload):
-        raise ConfigError("--device-process is for --realtime with the simulated devices: drop the bus "
-                          "arguments and --payload (it uses the simulation's true payload), or add --realtime")
+    for flag, given in (("--device-process", args.device_process), ("--in-process", args.in_process)):
+        if given and (not args.realtime or args.ft_bus or args.haptic_bus):
+            raise ConfigError(f"{flag} is for --realtime with the simulated devices: drop the bus arguments, "
+                              "or add --realtime")
     n = args.demos or DEFAULT_DEMOS[args.task]
     if not 0 <= args.random_demos <= n:
         raise ConfigError(f"--random-demos must be between 0 and the number of demos ({n}), got {args.random_demos}")
@@ -99,7 +105,7 @@ def run(args) -> int:
                       seed=args.seed, max_demo_s=args.max_demo_s, rt_priority=args.rt_priority, cpu=args.cpu,
                       payload=payload, random_demos=args.random_demos)
     path = session_path(args.out, args.task, args.seed, args.overwrite)
-    if args.device_process:
+    if args.realtime and not (args.in_process or args.ft_bus or args.haptic_bus):
         from ..sim_process import ProcessTeachSession
 
         session = ProcessTeachSession(cfg, out=path)
