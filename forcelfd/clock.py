@@ -192,6 +192,15 @@ class WallClock(Clock):
         the deadline (class docstring), and must return by ``until_ns``."""
         self._slack_tasks.append(task)
 
+    def take_tasks(self, other: "WallClock") -> None:
+        """Run ``other``'s steppers and slack tasks here too, after this clock's own and in
+        their order: a session's clock replaced by another before the loop starts (the bench's
+        sleep-only alternative)."""
+        for step in other._steppers:
+            self.add_stepper(step)
+        for task in other._slack_tasks:
+            self.add_slack_task(task)
+
     def wait(self) -> Tick:
         if self._steppers and self._cycle >= 0:
             self._advance(self._deadline + self.period_ns)  # a simulated world steps in the slack

@@ -472,8 +472,12 @@ def _rows(res: dict, exp: str, controller: str) -> list[dict]:
     return [r for r in res["trials"] if r["experiment"] == exp and r["controller"] == controller]
 
 
+def _successes(rows) -> int:
+    return sum(bool(r["success"]) for r in rows)
+
+
 def _rate(rows) -> float | None:
-    return sum(r["success"] for r in rows) / len(rows) if rows else None
+    return _successes(rows) / len(rows) if rows else None
 
 
 def success_interval(k: int, n: int, level: float = 0.95) -> tuple[float, float] | None:
@@ -490,16 +494,21 @@ def success_interval(k: int, n: int, level: float = 0.95) -> tuple[float, float]
     return float(ci.low), float(ci.high)
 
 
-def _interval(rate, n) -> list | None:
-    ci = None if rate is None else success_interval(round(rate * n), n)
+def _interval(k: int, n: int) -> list | None:
+    """:func:`success_interval` of ``k`` successes in ``n`` trials, rounded, for the tables."""
+    ci = success_interval(k, n)
     return None if ci is None else [round(ci[0], 3), round(ci[1], 3)]
 
 
-def _volume_rate(rows) -> float | None:
-    """Share of pouring trials whose volume was right (``PourTrials.volume_ok``), back upright or not."""
+def _volumes_ok(rows) -> int:
+    """Pouring trials whose volume was right (``PourTrials.volume_ok``), back upright or not."""
     from .replay import PourTrials
 
-    return sum(PourTrials.volume_ok(r["poured_ml"]) for r in rows) / len(rows) if rows else None
+    return sum(bool(PourTrials.volume_ok(r["poured_ml"])) for r in rows)
+
+
+def _volume_rate(rows) -> float | None:
+    return _volumes_ok(rows) / len(rows) if rows else None
 
 
 def aliased_positions(aliasing: dict) -> list[str]:
@@ -518,7 +527,7 @@ def targets(res: dict) -> list[dict]:
     rnd = _rows(res, "random", "GMRa")
     rate = _rate(rnd)
     out.append({"target": "GMRa success over random starts", "measured": rate, "n": len(rnd),
-                "ci95": _interval(rate, len(rnd)), "goal": ">= 0.95 over >= 100 trials", "met": bool(rate is not None and rate >= 0.95 and len(rnd) >= 100)})
+                "ci95": _interval(_successes(rnd), len(rnd)), "goal": ">= 0.95 over >= 100 trials", "met": bool(rate is not None and rate >= 0.95 and len(rnd) >= 100)})
     aliased = aliased_positions(res["aliasing"])
     a = [r for r in _rows(res, "positions", "GMRa") if r["start"] in aliased]
     g = [r for r in _rows(res, "positions", "GMR") if r["start"] in aliased]
@@ -838,11 +847,12 @@ def pouring_targets(trials: list[dict]) -> list[dict]:
     for conds, back in ((("trained", "interpolated"), False), (("trained", "interpolated"), True),
                         (("extrapolated",), True)):
         rs = [r for r in trials if r["condition"] in conds]
-        rate = _rate(rs) if back else _volume_rate(rs)
+        k = _successes(rs) if back else _volumes_ok(rs)
+        rate = k / len(rs) if rs else None
         target = len(conds) > 1
         what = "pours within 100 +/- 15 ml" + (" and back at the start pose" if back else "")
         out.append({"target": f"{what}, {' and '.join(conds)} fill levels", "measured": rate,
-                    "n": len(rs), "ci95": _interval(rate, len(rs)), "goal": ">= 0.9" if target else "none (the paper: extrapolation fails)",
+                    "n": len(rs), "ci95": _interval(k, len(rs)), "goal": ">= 0.9" if target else "none (the paper: extrapolation fails)",
                     "met": bool(rate is not None and rate >= 0.9) if target else None})
     return out
 

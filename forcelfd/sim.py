@@ -170,7 +170,7 @@ class BallInBoxRunner:
         self.seed = seed
         self._t_success: int | None = None
 
-    random_demos = 0  # TeachSession sets it from TeachConfig.random_demos
+    random_demos = 0  # make_runner sets it from TeachConfig.random_demos
 
     def schedule(self, n_demos: int) -> list[dict]:
         """The paper's training set order: position 1 four times, then 2, ... (n_demos of them);
@@ -314,6 +314,14 @@ def _jsonable(d):
 RUNNERS: dict[str, Callable] = {"ball-in-box": BallInBoxRunner, "pouring": PouringRunner}
 
 
+def make_runner(c: "TeachConfig", teleop):
+    """The task runner of ``c.task`` for ``teleop`` (a TeleopConfig), seeded with ``c.seed``, with
+    ``c.random_demos`` random starts at the end of its schedule."""
+    runner = RUNNERS[c.task](teleop, c.seed)
+    runner.random_demos = c.random_demos
+    return runner
+
+
 class TeachSession:
     """Build everything for one session; :meth:`record` runs the demonstrations.
 
@@ -323,10 +331,8 @@ class TeachSession:
 
     def __init__(self, config: TeachConfig, out: Path | None = None):
         self.config = c = config
-        runner = RUNNERS[c.task]
-        self.teleop_config = c.teleop or runner.default_teleop()
-        self.runner = runner(self.teleop_config, c.seed)
-        self.runner.random_demos = c.random_demos
+        self.teleop_config = c.teleop or RUNNERS[c.task].default_teleop()
+        self.runner = make_runner(c, self.teleop_config)
         self.world = self.runner.world
         self.clock = (WallClock(realtime=c.rt_priority is not None, priority=c.rt_priority or 80, cpu=c.cpu)
                       if c.realtime else SimClock())

@@ -46,7 +46,7 @@ import numpy as np
 from .clock import WallClock
 from .errors import ConfigError, DataError, DeviceError
 from .interfaces import Arm, ArmState
-from .sim import RUNNERS, TeachConfig, TeachSession, _jsonable, _Latest
+from .sim import RUNNERS, TeachConfig, TeachSession, _jsonable, _Latest, make_runner
 
 GROUP = "ff11::7079"  # interface-local scope: multicast that never leaves the host
 WRITE_MARGIN_NS = 300_000  # the session writer stops this long before the next deadline
@@ -174,8 +174,7 @@ class _World:
         from .tasks.world import SimArm
 
         self.config, self.shared, self.conn = config, shared, conn
-        self.runner = RUNNERS[config.task](teleop, config.seed)
-        self.runner.random_demos = config.random_demos
+        self.runner = make_runner(config, teleop)
         self.world = self.runner.world
         self.sensor = SensorModel(config=SensorModelConfig(seed=config.seed))
         self.arm = SimArm(self.world)

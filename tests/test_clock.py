@@ -142,6 +142,23 @@ def test_wallclock_runs_slack_tasks_before_the_deadline_and_skips_them_without_s
         WallClock(slack_margin_ns=2 * MS)
 
 
+def test_a_clock_takes_another_clocks_steppers_and_slack_tasks_in_order():
+    ran = []
+    old, new = WallClock(), WallClock(spin_ns=0)
+    new.add_stepper(lambda t: ran.append("new step"))
+    for name in ("a", "b"):
+        old.add_stepper(lambda t, name=name: ran.append(f"step {name}"))
+        old.add_slack_task(lambda until, name=name: ran.append(f"task {name}"))
+    new.take_tasks(old)
+    new.start()
+    try:
+        new.wait()
+        new.wait()  # steppers and slack tasks run from the second wait on
+    finally:
+        new.stop()
+    assert ran == ["new step", "step a", "step b", "task a", "task b"]
+
+
 def test_rt_limit_reads_the_kernels_real_time_bandwidth(tmp_path):
     """(runtime, period) in microseconds when SCHED_FIFO threads are limited, None when not."""
     from forcelfd.clock import rt_limit

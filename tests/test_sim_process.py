@@ -172,3 +172,12 @@ def test_a_session_file_that_cannot_be_written_still_stops_the_device_process():
     with pytest.raises(SessionError, match="No space left on device"):
         s.close()
     assert not s.devices.proc.is_alive() and s.devices.proc.exitcode == 0 and s._closers == []
+
+
+def test_the_device_process_schedules_random_starts_last():
+    """TeachConfig.random_demos reaches the child's task runner (the same make_runner as in process)."""
+    with ProcessTeachSession(TeachConfig(realtime=True, seed=0, random_demos=2), true_payload=True) as s:
+        starts = [d["initial_position"] for d in s.devices.schedule(4)]
+    from forcelfd.sim import training_schedule
+
+    assert starts == training_schedule(4, list(range(1, 11)), 2) and starts[2:] == ["random", "random"]

@@ -66,12 +66,8 @@ def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fif
         session = (ProcessTeachSession(cfg, out=out, link=link, true_payload=True) if process
                    else TeachSession(cfg, out=out))
         if clock is not None:
-            old = session.loop.clock
+            clock.take_tasks(session.loop.clock)
             session.loop.clock = clock
-            for step in old._steppers:
-                clock.add_stepper(step)
-            for task in old._slack_tasks:
-                clock.add_slack_task(task)
         session.loop.stats.timing = np.zeros((n, 5), np.int64)
         steal0 = steal_ms()
         try:
