@@ -181,3 +181,55 @@ def test_the_device_process_schedules_random_starts_last():
     from forcelfd.sim import training_schedule
 
     assert starts == training_schedule(4, list(range(1, 11)), 2) and starts[2:] == ["random", "random"]
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                stat = open(f"/proc/{d}/stat").read()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(d))
+    return out
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs /proc (Linux)")
+def test_sigkill_of_teleop_realtime_keeps_completed_demos_and_stops_the_device_process(tmp_path):
+    """The wall clock's default wiring writes in the loop's slack (no writer thread): killed
+    with SIGKILL in its third demonstration, the file still holds the two completed ones and
+    all but at most the last second of the third, and the orphaned device process exits (its
+    pipe to the loop closes)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "killed.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "forcelfd", "teleop", "--realtime", "--demos", "3", "--max-demo-s",
+                             "2", "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        for line in proc.stderr:
+            if line.startswith("demo 2/3"):
+                break
+        time.sleep(1.2)  # into the third demonstration
+        children = _children(proc.pid)
+        kill_ns = time.monotonic_ns()
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        proc.kill()
+    assert proc.returncode == -signal.SIGKILL and children
+    with pytest.warns(Warning):
+        r = SessionReader(out)
+    assert r.truncated
+    d0, d1, d2 = r.demos
+    assert d0.complete and d1.complete and not d2.complete and len(d2) > 0
+    assert int(r.records["t_ns"][-1]) >= kill_ns - 1_000_000_000  # at most the last second lost
+    deadline = time.monotonic() + 15
+    while any(os.path.exists(f"/proc/{c}") for c in children) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(os.path.exists(f"/proc/{c}") and "Z" not in open(f"/proc/{c}/stat").read().rsplit(")", 1)[1][:3]
+                   for c in children), "the device process outlived the killed loop"
