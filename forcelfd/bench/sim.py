@@ -113,6 +113,9 @@ def run(seed: int = 0, quick: bool = False) -> dict:
         "ratio_teacher_direct_vs_physics": round(direct["rtf_best"] / physics["rtf_best"], 3),
         "ratio_teacher_teleop_vs_direct": round(teleop["rtf_best"] / direct["rtf_best"], 3),
         "target_ball_in_box_rtf": TARGET_BALL_IN_BOX_RTF,
+        # the world alone (physics and sensor model) and with the scripted teacher: which of
+        # them issue 3's target means is the lead's call, so the bench reports both
+        "ball_in_box_physics_meets_target": physics["rtf_best"] >= TARGET_BALL_IN_BOX_RTF,
         "ball_in_box_direct_meets_target": direct["rtf_best"] >= TARGET_BALL_IN_BOX_RTF,
         "ball_in_box_teleop_meets_target": teleop["rtf_best"] >= TARGET_BALL_IN_BOX_RTF,
     }
@@ -120,6 +123,7 @@ def run(seed: int = 0, quick: bool = False) -> dict:
     from ..tasks import pouring_bench  # candidates, rounds and ratios: see its docstring
 
     out["pouring"] = pouring_bench.run(seed=seed, quick=quick)
+    out["pouring_physics_meets_target"] = out["pouring"]["physics"]["rtf_best"] >= TARGET_POURING_RTF
     out["pouring_meets_target"] = out["pouring"]["teacher"]["rtf_best"] >= TARGET_POURING_RTF
     # ---------------------------------------------------------------------------------------
     return out
