@@ -307,37 +307,33 @@ class DatagramBus(can.BusABC):
 def _frame_from(data: bytes) -> Frame:
     """A received ``struct can_frame`` as a Frame, with capture_message's flag rules."""
     can_id, dlc, _, payload = dissect_can_frame(data)
-    f = _new_frame(Frame)
-    f.timestamp = time.time()
     extended = bool(can_id & CAN_EFF_FLAG)
-    f.arbitration_id = can_id & (0x1FFFFFFF if extended else 0x7FF)
+    f = frame(can_id & (0x1FFFFFFF if extended else 0x7FF), payload[:dlc])
+    f.timestamp = time.time()
     f.is_extended_id = extended
     f.is_remote_frame = bool(can_id & CAN_RTR_FLAG)
     f.is_error_frame = bool(can_id & CAN_ERR_FLAG)
-    f.channel = None
-    f.data = bytearray(payload[:dlc])
-    f.dlc = dlc
-    f.is_fd = False
-    f.is_rx = True
-    f.bitrate_switch = False
-    f.error_state_indicator = False
     return f
 
 
 def datagram_link(ports: tuple[int, int], side: str) -> DatagramBus:
     """The ``side`` ("host" or "device") of a :class:`DatagramBus` link: the host end is bound
     to ``ports[0]`` and sends to ``ports[1]``, the device end the other way round."""
-    down, up = ports
-    own, peer = (down, up) if side == "host" else (up, down)
+    own, peer = _ends(ports, side)
     return DatagramBus(f"{own}>{peer}")
+
+
+def _ends(ports: tuple[int, int], side: str) -> tuple[int, int]:
+    """(this end's port, the other end's) of a link between processes: ``ports`` is (host's
+    port, device's port)."""
+    return ports if side == "host" else (ports[1], ports[0])
 
 
 def udp_link(group: str, ports: tuple[int, int], side: str) -> DuplexBus:
     """The ``side`` ("host" or "device") of a :class:`DuplexBus` over python-can's
     ``udp_multicast`` on ``group``: the host sends on ``ports[0]`` and receives on ``ports[1]``,
     the device the other way round."""
-    down, up = ports
-    tx, rx = (down, up) if side == "host" else (up, down)
+    tx, rx = _ends(ports, side)
     return DuplexBus(_udp(group, tx), _udp(group, rx))
 
 

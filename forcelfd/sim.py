@@ -314,6 +314,15 @@ def _jsonable(d):
 RUNNERS: dict[str, Callable] = {"ball-in-box": BallInBoxRunner, "pouring": PouringRunner}
 
 
+def given_payload(payload):
+    """(IdentifiedPayload, source) of ``TeachConfig.payload`` (a payload file path or an
+    IdentifiedPayload); raises ConfigError for a bad file."""
+    from .calibrate import IdentifiedPayload
+
+    given = payload if isinstance(payload, IdentifiedPayload) else IdentifiedPayload.load(payload)
+    return given, given.source or "the given payload"
+
+
 def make_runner(c: "TeachConfig", teleop):
     """The task runner of ``c.task`` for ``teleop`` (a TeleopConfig), seeded with ``c.seed``, with
     ``c.random_demos`` random starts at the end of its schedule."""
@@ -432,8 +441,6 @@ class TeachSession:
         """The payload the sensor carries rigidly (the empty container) and the sensor's
         offset, as the driver is tared now: from ``config.payload``, else identified first
         in the simulated world through the F/T node and driver (:attr:`identified`)."""
-        from .calibrate import IdentifiedPayload
-
         c = self.config
         if c.payload is None and c.ft_bus:
             raise ConfigError("a hardware F/T sensor needs its identified payload: identify it on the arm "
@@ -441,8 +448,7 @@ class TeachSession:
         if c.payload is None:
             self.identified, self.payload_source = self._identify(), "identified in simulation before teaching"
         else:
-            given = c.payload if isinstance(c.payload, IdentifiedPayload) else IdentifiedPayload.load(c.payload)
-            self.payload_source = given.source or "the given payload"
+            given, self.payload_source = given_payload(c.payload)
             self.identified = given.check(task=c.task, serial=self.ft.serial, source=self.payload_source)
         return self.identified.params_for(self.ft.calibration, self.ft.bias)
 

@@ -46,7 +46,7 @@ import numpy as np
 from .clock import WallClock
 from .errors import ConfigError, DataError, DeviceError
 from .interfaces import Arm, ArmState
-from .sim import RUNNERS, TeachConfig, TeachSession, _jsonable, _Latest, make_runner
+from .sim import RUNNERS, TeachConfig, TeachSession, _jsonable, _Latest, given_payload, make_runner
 
 GROUP = "ff11::7079"  # interface-local scope: multicast that never leaves the host
 WRITE_MARGIN_NS = 300_000  # the session writer stops this long before the next deadline
@@ -61,6 +61,11 @@ PHASE, PHASE_ROUND_TRIP = 0.05, 0.6
 # compares with: msgpack, multicast, the sender hears itself, so two one-way groups per bus)
 LINKS = ("forcelfd_udp", "udp_multicast")
 _I64, _F64 = 4, 18  # shared block: [state seq, t_ns, wall_ns, cmd seq] int64; q, dq, q_cmd float64
+
+
+def _check_link(link: str) -> None:
+    if link not in LINKS:
+        raise ConfigError(f"link must be one of {', '.join(LINKS)}, got {link!r}")
 
 
 def open_link(link: str, ports: tuple[int, int], side: str):
@@ -303,9 +308,7 @@ class DeviceProcess:
                  start_timeout_s: float = 120.0, link: str = "forcelfd_udp"):
         from multiprocessing import shared_memory
 
-        if link not in LINKS:
-            raise ConfigError(f"link must be one of {', '.join(LINKS)}, got {link!r}")
-
+        _check_link(link)
         from .devices.bus import free_udp_port
 
         self.ports = ((free_udp_port(), free_udp_port()), (free_udp_port(), free_udp_port()))
@@ -367,13 +370,10 @@ def _given_or_identified(c: TeachConfig):
     of this process with the same seed (the device process's sensor is the same model)."""
     from dataclasses import replace
 
-    from .calibrate import IdentifiedPayload
-
     if c.payload is not None:
-        given = c.payload if isinstance(c.payload, IdentifiedPayload) else IdentifiedPayload.load(c.payload)
-        return given, given.source or "the given payload"
+        return given_payload(c.payload)
     with TeachSession(replace(c, realtime=False, rt_priority=None, cpu=None), out=None) as session:
-        return session.identified, "identified in simulation before teaching"
+        return session.identified, session.payload_source
 
 
 class ProcessTeachSession:
@@ -396,6 +396,7 @@ class ProcessTeachSession:
         c = self.config = config
         if not c.realtime or c.ft_bus or c.haptic_bus:
             raise ConfigError("the device process is for the wall clock with simulated devices (realtime, no bus arguments)")
+        _check_link(link)  # before the identification below takes its seconds
         self.teleop_config = c.teleop or RUNNERS[c.task].default_teleop()
         self.clock = WallClock(realtime=c.rt_priority is not None, priority=c.rt_priority or 80, cpu=c.cpu)
         if device_cpu is None and c.cpu is not None and (os.cpu_count() or 1) > 1:
