@@ -435,7 +435,7 @@ class ProcessTeachSession:
                 # in chunks of 50 ms compressed with lz4 (zstd's 300-700 us a chunk of 0.1 s did
                 # not fit the slack and made most of the missed deadlines; 13 % more bytes),
                 # without message indexes (building them was most of a chunk's closing cost); in
-                # the loop a 0.1 s chunk's close took 310-350 us at the median, a 50 ms one 200.
+                # the loop a 0.1 s chunk's close took 310-350 us at the median, a 50 ms one 200-245.
                 self.recorder = SessionWriter(out, self.metadata(), thread=False, chunk_period_ns=CHUNK_PERIOD_NS,
                                               compression="lz4", message_index=False)
                 self.clock.add_stepper(self._write)
