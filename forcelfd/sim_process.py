@@ -33,6 +33,7 @@ identified)``; ``forcelfd bench loop``, whose timing does not depend on it).
 from __future__ import annotations
 
 import gc
+import math
 import multiprocessing as mp
 import os
 import select
@@ -150,7 +151,8 @@ class ProxyArm(Arm):
 
     def command(self, q_target) -> np.ndarray:
         q = np.array(q_target, dtype=np.float64)
-        if q.shape != (6,) or not np.isfinite(q).all():
+        # on Python floats: numpy's isfinite(q).all() costs microseconds on 6 numbers
+        if q.shape != (6,) or not all(map(math.isfinite, q.tolist())):
             raise DataError(f"q_target must be 6 finite numbers, got {q!r}")
         self._shared.write_command(q)
         return q

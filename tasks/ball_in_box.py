@@ -299,8 +299,8 @@ class BallInBox(PayloadBuilder):
 
     def ball_position_box(self, world: World) -> np.ndarray:
         """(3,) the ball centre in the box frame, m."""
-        R_wb, p_wb = self.pose_world_box(world)
-        return R_wb.T @ (world.data.xpos[self.ball_body_id] - p_wb)
+        d = world.data  # (views, not pose_world_box's copies: this runs every millisecond)
+        return d.xmat[self.box_body_id].reshape(3, 3).T @ (d.xpos[self.ball_body_id] - d.xpos[self.box_body_id])
 
     def ball_velocity_box(self, world: World) -> np.ndarray:
         """(3,) the ball centre's world velocity expressed in box axes, m/s (current state)."""
@@ -311,7 +311,7 @@ class BallInBox(PayloadBuilder):
         """Success: the ball centre (``ball_box``, default: computed) is outside the
         container's outer volume."""
         p = self.ball_position_box(world) if ball_box is None else ball_box
-        x, y, z = (float(v) for v in p)
+        x, y, z = np.asarray(p, dtype=float).tolist()
         X, Y, Z, t = self._outer
         return abs(x) > X or abs(y) > Y or z < -t or z > Z
 

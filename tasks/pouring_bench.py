@@ -9,6 +9,8 @@ alike (each figure is the best round, the median beside it):
   10 ms (:func:`forcelfd.tasks.pouring_teacher.demonstrate`);
 * ``physics``: ``mj_step`` alone replaying that drink's servo targets in the pouring
   world (what the teacher chain costs on top of the physics);
+* ``world``: that replay with the F/T sensor model turning every step's wrench into gauges:
+  the simulated world, what the 2x target is read against;
 * ``arm_alone``: the same replay in the world without payload at the pouring start
   pose (the obvious floor);
 * ``mujoco_defaults``: the first ``defaults_s`` of the replay with MuJoCo's default
@@ -48,11 +50,18 @@ def _interleaved(candidates: dict, rounds: int) -> dict:
     return out
 
 
-def _replayer(world, targets):
+def _replayer(world, targets, sensor=None):
+    """Replay servo targets; with ``sensor`` (a ``SensorModel``) every step's true wrench is
+    also turned into gauges, as the simulated F/T node does."""
     def run():
+        if sensor is not None:
+            sensor.reset()
         for q in targets:
             world.set_q_target(q)
             world.step()
+            if sensor is not None:
+                s = world.sample
+                sensor.gauges(s.wrench_sensor, s.t_ns)
 
     return run
 
@@ -63,6 +72,7 @@ def run(seed: int = 0, quick: bool = False) -> dict:
 
     from .pouring import PouringConfig, PouringTask, SolverConfig
     from .pouring_teacher import PouringTeacher, demonstrate
+    from .sensor_model import SensorModel
     from .world import SimArm, build_world
 
     sim_s = 2.0 if quick else 8.0  # a drink from a full bottle takes about 6-10 s
@@ -92,6 +102,7 @@ def run(seed: int = 0, quick: bool = False) -> dict:
     res = _interleaved({
         "teacher": (fill, drink, len(targets) * w.timestep_ns * 1e-9),
         "physics": (fill, _replayer(w, targets), len(targets) * w.timestep_ns * 1e-9),
+        "world": (fill, _replayer(w, targets, SensorModel()), len(targets) * w.timestep_ns * 1e-9),
         "arm_alone": (arm_only.reset, _replayer(arm_only, targets), len(targets) * w.timestep_ns * 1e-9),
         "mujoco_defaults": (lambda: slow.reset(seed=seed), _replayer(slow.world, targets[:n_def]), defaults_s),
         "scene_options_same_span": (fill, _replayer(w, targets[:n_def]), defaults_s),
@@ -109,4 +120,5 @@ def run(seed: int = 0, quick: bool = False) -> dict:
         "load_average_1min": round(os.getloadavg()[0], 2),
         "target_rtf": TARGET_RTF,
         "meets_target": teach["rtf_best"] >= TARGET_RTF,
+        "world_meets_target": res["world"]["rtf_best"] >= TARGET_RTF,
     }

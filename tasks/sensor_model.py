@@ -16,12 +16,16 @@ it does not.  The same ``FTCalibration`` serves the driver, so the two ends cann
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from forcelfd.errors import ConfigError, DataError
 from forcelfd.ftcal import GAUGE_MAX, GAUGE_MIN, FTCalibration
+
+
+NOISE_BLOCK = 1000  # readings of noise drawn at once
 
 
 def _six(name: str, value, nonneg: bool = False) -> np.ndarray:
@@ -72,6 +76,7 @@ class SensorModel:
         self._drift = np.asarray(c.drift_per_s, dtype=float)
         rng = self.calibration.range_wrench if c.saturation_wrench is None else c.saturation_wrench
         self.range_wrench = np.asarray(rng, dtype=float)
+        self._range_list = self.range_wrench.tolist()
         # wrench -> gauges is linear: fold drift and noise into gauge space once.
         self._to_gauges = self.calibration.wrench_to_gauges(np.eye(6)).T  # (6, 6), g = A @ w
         self._drift_g = self._to_gauges @ self._drift
@@ -81,24 +86,40 @@ class SensorModel:
     def reset(self, seed: int | None = None) -> None:
         """Restart the noise stream (``seed`` default: the config's) and clear the flag."""
         self._rng = np.random.default_rng(self.config.seed if seed is None else seed)
+        self._noise_left = 0
         self.saturated = False
 
     @property
     def bias_gauges(self) -> np.ndarray:
         return self._bias.copy()
 
+    def _refill(self) -> None:
+        """The next ``NOISE_BLOCK`` readings' noise plus bias, in gauge space: one draw of
+        the same stream (a block of normals is the same numbers as one draw per reading)."""
+        n = self._rng.standard_normal((NOISE_BLOCK, 6))
+        self._noise_block = n @ self._noise_g.T + self._bias
+        self._noise_left = NOISE_BLOCK
+
     def gauges(self, wrench_sensor_true, t_ns: int) -> np.ndarray:
         """(6,) int16 gauges for the true wrench (6,) N, N m at simulated time ``t_ns``."""
         w = np.asarray(wrench_sensor_true, dtype=float)
-        if w.shape != (6,) or not np.all(np.isfinite(w)):
-            raise DataError(f"wrench_sensor_true must be 6 finite numbers, got {w!r}")
-        r = self.range_wrench
-        over = bool((np.abs(w) > r).any())
+        # Python floats for the tests: numpy's reductions cost microseconds on 6 numbers,
+        # and this runs every millisecond.  NaN compares false, so it fails "within range".
+        wl = w.tolist() if w.shape == (6,) else None
+        over = wl is None or not all(-b <= a <= b for a, b in zip(wl, self._range_list))
         if over:
-            w = np.clip(w, -r, r)
-        g = self._to_gauges @ w + self._noise_g @ self._rng.standard_normal(6) + self._drift_g * (t_ns * 1e-9) + self._bias
-        g = np.rint(g)
-        if g.min() < GAUGE_MIN or g.max() > GAUGE_MAX:
+            if wl is None or not all(map(math.isfinite, wl)):
+                raise DataError(f"wrench_sensor_true must be 6 finite numbers, got {w!r}")
+            w = np.clip(w, -self.range_wrench, self.range_wrench)
+        if not self._noise_left:
+            self._refill()
+        g = self._to_gauges.dot(w)
+        g += self._noise_block[NOISE_BLOCK - self._noise_left]
+        self._noise_left -= 1
+        g += self._drift_g * (t_ns * 1e-9)
+        np.rint(g, out=g)
+        gl = g.tolist()
+        if min(gl) < GAUGE_MIN or max(gl) > GAUGE_MAX:
             self.saturated = True
             return np.clip(g, GAUGE_MIN, GAUGE_MAX).astype(np.int16)
         self.saturated = over

@@ -349,10 +349,19 @@ class BallInBoxTeacher(ScriptedTeacher):
         if seen is not None and seen is not self._decided_on:
             self.wanted = self._decide(seen, self.seen_t_ns)
             self._decided_on = seen
+        tilt, omega, rate = self.tilt, self.omega, self.rate
+        # in Python floats: two axes, every millisecond (numpy's per-call cost is most of it)
+        t0, t1 = float(tilt[0]), float(tilt[1])
         if seen is not None:
             lim = self.rate_max * self.speed_at(t_ns * 1e-9)
             g = s.hand_gain * self.gains[1]
-            self.rate = np.array([_clip(g * (w - a), lim) for w, a in zip(self.wanted, self.tilt)])
-        self.omega += min(1.0, dt_s / self.hand_lag_s) * (self.rate - self.omega)
-        self.tilt += self.omega * dt_s
-        return self.handle(t_ns, np.array([self.tilt[0], self.tilt[1], 0.0]))
+            rate[0] = _clip(g * (float(self.wanted[0]) - t0), lim)
+            rate[1] = _clip(g * (float(self.wanted[1]) - t1), lim)
+        a = min(1.0, dt_s / self.hand_lag_s)
+        o0 = float(omega[0]) + a * (float(rate[0]) - float(omega[0]))
+        o1 = float(omega[1]) + a * (float(rate[1]) - float(omega[1]))
+        omega[0], omega[1] = o0, o1
+        t0 += o0 * dt_s
+        t1 += o1 * dt_s
+        tilt[0], tilt[1] = t0, t1
+        return self.handle(t_ns, np.array([t0, t1, 0.0]))

@@ -414,6 +414,18 @@ class World:
         self._q_pre = np.zeros(6)
         self._dq_pre = np.zeros(6)
         self._sample: WorldSample | None = None
+        # Views into the MuJoCo data kept for the 1 ms step (mj_resetData keeps the buffers).
+        d = self.data
+        self._qpos6, self._qvel6, self._ctrl6 = d.qpos[:6], d.qvel[:6], d.ctrl[:6]
+        self._badqacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
+        self._qacc6 = d.qacc[:6]
+        self._site_xmat, self._site_xpos = d.site_xmat[self.site_id], d.site_xpos[self.site_id]
+        fa, ta = self._force_adr, self._torque_adr
+        if ta == fa + 3:  # MuJoCo's (force, torque) in one slice
+            ft = d.sensordata[fa : fa + 6]
+            self._ft_raw = ft.copy
+        else:
+            self._ft_raw = lambda: np.concatenate([d.sensordata[fa : fa + 3], d.sensordata[ta : ta + 3]])
         payload.bind(self)
         self._tune()
         self.reset()
@@ -515,43 +527,39 @@ class World:
             mujoco.mj_kinematics(m, d)
             self.payload.follow(self)
 
-    def _keep_pre_step(self) -> None:
-        self._q_pre[:] = self.data.qpos[:6]
-        self._dq_pre[:] = self.data.qvel[:6]
-        self._t_sample_ns = self.t_ns
-        self._sample = None
-
     @property
     def sample(self) -> WorldSample:
         """The last consistent reading (built on first access after a step)."""
         if self._sample is None:
-            d = self.data
-            f = d.sensordata[self._force_adr : self._force_adr + 3]
-            t = d.sensordata[self._torque_adr : self._torque_adr + 3]
             self._sample = WorldSample(
                 t_ns=self._t_sample_ns,
                 q=self._q_pre.copy(),
                 dq=self._dq_pre.copy(),
-                ddq=d.qacc[:6].copy(),
-                wrench_sensor=-np.concatenate([f, t]),  # MuJoCo: arm on payload; ours: payload on sensor
-                R_world_sensor=d.site_xmat[self.site_id].reshape(3, 3).copy(),
-                p_world_sensor=d.site_xpos[self.site_id].copy(),
+                ddq=self._qacc6.copy(),
+                wrench_sensor=-self._ft_raw(),  # MuJoCo: arm on payload; ours: payload on sensor
+                R_world_sensor=self._site_xmat.reshape(3, 3).copy(),
+                p_world_sensor=self._site_xpos.copy(),
             )
         return self._sample
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` physics steps of exactly ``timestep_s``; :attr:`sample` is then the
         state at the start of the last step with its acceleration and wrench."""
-        if n < 1:
-            raise ConfigError(f"World.step needs n >= 1, got {n}")
         m, d = self.model, self.data
-        for _ in range(n - 1):
-            mujoco.mj_step(m, d)
-        self.t_ns += (n - 1) * self.timestep_ns
-        self._keep_pre_step()
+        if n != 1:
+            if n < 1:
+                raise ConfigError(f"World.step needs n >= 1, got {n}")
+            for _ in range(n - 1):
+                mujoco.mj_step(m, d)
+            self.t_ns += (n - 1) * self.timestep_ns
+        # the state before the step: what the step's acceleration and wrench belong to
+        np.copyto(self._q_pre, self._qpos6)
+        np.copyto(self._dq_pre, self._qvel6)
+        self._t_sample_ns = self.t_ns
+        self._sample = None
         mujoco.mj_step(m, d)
         self.t_ns += self.timestep_ns
-        if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
+        if self._badqacc.number:
             raise ModelError("the simulation diverged (bad accelerations); lower the servo gains or the step")
 
     @property
@@ -575,8 +583,9 @@ class World:
     def set_q_target(self, q) -> None:
         """Servo targets (6,) rad, used from the next step on (no limits applied: SimArm does that)."""
         q = np.asarray(q, dtype=float)
-        self._check_q(q, "q_target")
-        self.data.ctrl[self._act] = q
+        if _finite6(q) is None:
+            self._check_q(q, "q_target")  # raises the precise error
+        self._ctrl6[:] = q
 
     def wrench_sensor_true(self) -> np.ndarray:
         """(6,) the true wrench of :attr:`sample` in our convention (a copy)."""
@@ -627,6 +636,15 @@ class World:
             raise DataError(f"{name} contains NaN or inf: {q}")
 
 
+def _finite6(q: np.ndarray) -> list | None:
+    """``q`` as 6 Python floats, or None when it is not 6 finite numbers: the per-step
+    check (numpy's ``isfinite(q).all()`` costs several microseconds on 6 numbers)."""
+    if q.shape != (6,):
+        return None
+    ql = q.tolist()
+    return ql if all(map(math.isfinite, ql)) else None
+
+
 @dataclass(frozen=True)
 class SimArmConfig:
     """``velocity_limit_fraction``: the servo target moves at most this fraction of the URDF
@@ -661,6 +679,8 @@ class SimArm(Arm):
         self.q_upper = arm.q_upper - margin
         self.dq_max = arm.dq_max * self.config.velocity_limit_fraction
         self._inv_dq_max = 1.0 / self.dq_max
+        self._inv_dq_max_l = self._inv_dq_max.tolist()
+        self._lo_l, self._hi_l = self.q_lower.tolist(), self.q_upper.tolist()
         self._connected = False
         self._last_cmd_ns: int | None = None
 
@@ -679,20 +699,24 @@ class SimArm(Arm):
         return ArmState(t_ns=s.t_ns, q=s.q.copy(), dq=s.dq.copy())
 
     def command(self, q_target) -> np.ndarray:
+        # On Python floats: the same IEEE operations as the numpy expressions
+        # (minimum/maximum, |step| / dq_max, max, prev + step / ratio) at a fraction of
+        # numpy's per-call cost on 6 numbers; this runs every millisecond.
         q = np.asarray(q_target, dtype=float)
-        if q.shape != (6,) or not np.isfinite(q).all():
+        ql = _finite6(q)
+        if ql is None:
             World._check_q(q, "q_target")  # raises the precise error
-        q = np.minimum(np.maximum(q, self.q_lower), self.q_upper)
+        ql = [min(max(a, lo), hi) for a, lo, hi in zip(ql, self._lo_l, self._hi_l)]
         world = self.world
         now = world.t_ns
         last = self._last_cmd_ns
         dt_ns = world.timestep_ns if last is None or now <= last else now - last
         ctrl = world.data.ctrl  # the arm's servos are ctrl[0:6] (checked in World)
-        prev = ctrl[:6]
-        step = q - prev
-        ratio = float((np.abs(step) * self._inv_dq_max).max()) / (dt_ns * 1e-9)
+        prev = ctrl[:6].tolist()
+        step = [a - p for a, p in zip(ql, prev)]
+        ratio = max([abs(d) * k for d, k in zip(step, self._inv_dq_max_l)]) / (dt_ns * 1e-9)
         if ratio > 1.0:
-            q = prev + step / ratio
-        ctrl[:6] = q
+            ql = [p + d / ratio for p, d in zip(prev, step)]
+        ctrl[:6] = ql
         self._last_cmd_ns = now
-        return q
+        return np.array(ql)

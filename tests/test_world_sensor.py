@@ -88,3 +88,27 @@ def test_bad_input_and_config_are_refused():
         SensorModelConfig(bias_gauges=(40000,) * 6)
     with pytest.raises(ConfigError, match="saturation_wrench"):
         SensorModelConfig(saturation_wrench=(0.0,) * 6)
+
+
+def test_gauges_follow_the_documented_formula_reading_by_reading():
+    """Against the module docstring's formula written out per reading (its own normal draw
+    per reading, numpy's clip and rint): the block-drawn noise is the same stream, so every
+    gauge agrees to within one count (summation order may move a .5 across), across a
+    noise block boundary, with drift and saturation in play."""
+    cal = FTCalibration()
+    cfg = SensorModelConfig(seed=3, saturation_wrench=(20, 20, 20, 0.5, 0.5, 0.5))
+    model = SensorModel(cal, cfg)
+    rng = np.random.default_rng(3)
+    A = cal.wrench_to_gauges(np.eye(6)).T
+    std, drift, bias, r = (np.asarray(v, float) for v in (cfg.noise_std, cfg.drift_per_s, cfg.bias_gauges,
+                                                          cfg.saturation_wrench))
+    waves = np.random.default_rng(8).uniform(-1, 1, size=(2500, 6)) * np.array([30, 30, 30, 0.7, 0.7, 0.7])
+    worst, flags = 0, []
+    for k, w in enumerate(waves):
+        t_ns = k * 1_000_000
+        g = model.gauges(w, t_ns)
+        ref = np.rint(A @ np.clip(w, -r, r) + A @ (std * rng.standard_normal(6)) + A @ drift * (t_ns * 1e-9) + bias)
+        worst = max(worst, int(np.abs(g.astype(int) - np.clip(ref, -32768, 32767)).max()))
+        flags.append(model.saturated == bool(np.any(np.abs(w) > r) or ref.min() < -32768 or ref.max() > 32767))
+    assert worst <= 1
+    assert all(flags) and 0 < sum(np.any(np.abs(waves) > r, axis=1)) < len(waves)

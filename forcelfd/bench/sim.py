@@ -6,6 +6,9 @@ Measured in the same run, so the ratios hold on a noisy machine:
   targets of a recorded teacher demonstration: the obvious baseline, what a payload adds to;
 - ``ball_in_box_physics``: arm + compliant mount + box + ball replaying the same targets
   (the ball rolls to the hole as in the demonstration): physics alone;
+- ``ball_in_box_world``: the same with the F/T sensor model turning every step's wrench
+  into gauges (noise, drift, quantisation, saturation): the simulated world issue 3
+  describes, what the 20x target is read against;
 - ``ball_in_box_teacher_direct``: arm + box + ball with the scripted teacher running, its
   handle rotation put straight onto q5/q6 (``rollout.DirectWristMapping``, no IK);
 - ``ball_in_box_teacher_teleop``: the full demonstration harness, scripted teacher ->
@@ -54,14 +57,24 @@ def _rtf_interleaved(candidates: dict, sim_s: float, rounds: int) -> dict:
     return out
 
 
-def _replay(world, targets, start=None):
+def _replay(world, targets, start=None, sensor=None):
+    """Replay servo targets; with ``sensor`` (a ``SensorModel``) each step's true wrench is
+    also turned into the gauges the simulated F/T node sends."""
     def run_once():
         if start is not None:
             world.payload.set_start(start)
         world.reset()
+        if sensor is None:
+            for q in targets:
+                world.set_q_target(q)
+                world.step()
+            return
+        sensor.reset()
         for q in targets:
             world.set_q_target(q)
             world.step()
+            s = world.sample
+            sensor.gauges(s.wrench_sensor, s.t_ns)
 
     return run_once
 
@@ -88,6 +101,7 @@ def _teacher(sim_s: float, seed: int, ik: bool):
 
 def run(seed: int = 0, quick: bool = False) -> dict:
     from ..tasks.ball_in_box import make_world
+    from ..tasks.sensor_model import SensorModel
     from ..tasks.world import build_world
 
     sim_s = 1.0 if quick else 4.0
@@ -98,6 +112,7 @@ def run(seed: int = 0, quick: bool = False) -> dict:
         {
             "arm_alone": _replay(build_world(), targets),
             "ball_in_box_physics": _replay(make_world()[0], targets, start=START),
+            "ball_in_box_world": _replay(make_world()[0], targets, start=START, sensor=SensorModel()),
             "ball_in_box_teacher_direct": direct_run,
             "ball_in_box_teacher_teleop": _teacher(sim_s, seed, ik=True),
         },
@@ -110,12 +125,15 @@ def run(seed: int = 0, quick: bool = False) -> dict:
         **res,
         "load_average_1min": round(os.getloadavg()[0], 2),
         "ratio_physics_vs_arm_alone": round(physics["rtf_best"] / arm_alone["rtf_best"], 3),
+        "ratio_world_vs_physics": round(res["ball_in_box_world"]["rtf_best"] / physics["rtf_best"], 3),
         "ratio_teacher_direct_vs_physics": round(direct["rtf_best"] / physics["rtf_best"], 3),
         "ratio_teacher_teleop_vs_direct": round(teleop["rtf_best"] / direct["rtf_best"], 3),
         "target_ball_in_box_rtf": TARGET_BALL_IN_BOX_RTF,
-        # the world alone (physics and sensor model) and with the scripted teacher: which of
-        # them issue 3's target means is the lead's call, so the bench reports both
+        # issue 3's target is read against the world (physics and sensor model, the
+        # teacher's recorded targets replayed); the scripted teacher's Python chain on top of
+        # it is reported beside, with and without the IK
         "ball_in_box_physics_meets_target": physics["rtf_best"] >= TARGET_BALL_IN_BOX_RTF,
+        "ball_in_box_world_meets_target": res["ball_in_box_world"]["rtf_best"] >= TARGET_BALL_IN_BOX_RTF,
         "ball_in_box_direct_meets_target": direct["rtf_best"] >= TARGET_BALL_IN_BOX_RTF,
         "ball_in_box_teleop_meets_target": teleop["rtf_best"] >= TARGET_BALL_IN_BOX_RTF,
     }
@@ -124,6 +142,7 @@ def run(seed: int = 0, quick: bool = False) -> dict:
 
     out["pouring"] = pouring_bench.run(seed=seed, quick=quick)
     out["pouring_physics_meets_target"] = out["pouring"]["physics"]["rtf_best"] >= TARGET_POURING_RTF
+    out["pouring_world_meets_target"] = out["pouring"]["world_meets_target"]
     out["pouring_meets_target"] = out["pouring"]["teacher"]["rtf_best"] >= TARGET_POURING_RTF
     # ---------------------------------------------------------------------------------------
     return out
