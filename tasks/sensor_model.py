@@ -79,7 +79,9 @@ class SensorModel:
         self._range_list = self.range_wrench.tolist()
         # wrench -> gauges is linear: fold drift and noise into gauge space once.
         self._to_gauges = self.calibration.wrench_to_gauges(np.eye(6)).T  # (6, 6), g = A @ w
-        self._drift_g = self._to_gauges @ self._drift
+        # (6, 7): gauges = [A | A drift] @ [w, t] + noise + bias
+        self._to_gauges_drift = np.column_stack([self._to_gauges, self._to_gauges @ self._drift])
+        self._x7 = np.zeros(7)
         self._noise_g = self._to_gauges * self._noise_std  # columns scaled by the std per axis
         self.reset()
 
@@ -113,10 +115,12 @@ class SensorModel:
             w = np.clip(w, -self.range_wrench, self.range_wrench)
         if not self._noise_left:
             self._refill()
-        g = self._to_gauges.dot(w)
+        x = self._x7  # [w, t]: the wrench and the drift in one product
+        x[:6] = w
+        x[6] = t_ns * 1e-9
+        g = self._to_gauges_drift.dot(x)
         g += self._noise_block[NOISE_BLOCK - self._noise_left]
         self._noise_left -= 1
-        g += self._drift_g * (t_ns * 1e-9)
         np.rint(g, out=g)
         gl = g.tolist()
         if min(gl) < GAUGE_MIN or max(gl) > GAUGE_MAX:
