@@ -76,7 +76,7 @@ class FTCalibration:
         g = np.asarray(gauges, dtype=np.float64)
         if bias is not None:
             g = g - np.asarray(bias, dtype=np.float64)
-        return (g @ self.matrix.T) / self._scale
+        return g.dot(self.matrix.T) / self._scale  # .dot: the driver calls this every frame
 
     def wrench_to_gauges(self, wrench) -> np.ndarray:
         """Inverse map, unrounded: the gauge values that read as ``wrench`` with zero bias."""

@@ -392,10 +392,10 @@ class Compensator:
             if self.mode == "quasi-static":
                 pin.forwardKinematics(self._model, self._data, q)
                 R = pin.updateFramePlacement(self._model, self._data, self._fid).rotation
-                return self._a_qs @ (self._g_world @ R)
+                return self._a_qs.dot(self._g_world.dot(R))  # .dot: less dispatch than @ per cycle
             zero = self._zero
             pin.rnea(self._model, self._data, q, zero if dq is None else dq, zero if ddq is None else ddq)
-            return -(pin.frameBodyRegressor(self._model, self._data, self._fid) @ self._pi)
+            return -pin.frameBodyRegressor(self._model, self._data, self._fid).dot(self._pi)
         except (TypeError, ValueError, RuntimeError) as err:
             n = self._model.nq
             raise DataError(f"payload compensation needs q, dq, ddq of {n} numbers each: {_one_line(err)}") from err
@@ -403,7 +403,7 @@ class Compensator:
     def _checked(self, out, *inputs):
         # One dot product instead of an isfinite() per input: NaN/inf in any input reaches the
         # output.  Only on failure do we look for the culprit, to say which input it was.
-        s = float(out @ out)
+        s = float(out.dot(out))
         if math.isfinite(s):
             return out
         names = ("q", "dq", "ddq", "wrench_sensor")
