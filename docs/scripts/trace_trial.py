@@ -1,0 +1,71 @@
+"""One ball-in-box replay trial, logged at every policy tick: what the policy saw and did.
+
+    python docs/scripts/trace_trial.py POLICY SEED OUT.npz [X Y] [--gmr] [--payload FILE]
+
+``SEED``: the trial's seed (``forcelfd replay --json`` lists each trial's ``seed`` and
+``start_xy``); ``X Y``: the start in the box frame, m (default: the seed's random start, as in
+the replay). ``--gmr``: the same policy file run as plain GMR. ``--payload``: an identified
+payload file (``forcelfd identify``) instead of identifying it first (about 5 s).
+
+``OUT.npz`` holds, per policy tick: ``t`` (s), ``q`` (6,), the policy inputs ``x``, its output
+``y``, the joint velocities sent ``dq``, the HMM state weights ``alpha`` (GMRa's forward
+variable, GMR's input posterior), ``conf`` (the policy's log density), ``hold`` (the confidence
+hold), the ball in the box frame ``ball`` (3,), the box orientation ``Rb`` (3, 3) and the servo
+target ``qt``; ``result`` is the trial's JSON. Session 7 used it to trace the failures in
+docs/learning.md ("Where the learned policy fails, traced"). It wraps private methods of
+``forcelfd.replay.PolicySource`` (a diagnostic, not an interface).
+"""
+
+import argparse
+import json
+
+import numpy as np
+
+from forcelfd.replay import ControllerSpec, ReplayConfig, ReplaySession
+
+if __name__ == "__main__":
+    a = argparse.ArgumentParser()
+    a.add_argument("policy")
+    a.add_argument("seed", type=int)
+    a.add_argument("out")
+    a.add_argument("xy", nargs="*", type=float)
+    a.add_argument("--gmr", action="store_true")
+    a.add_argument("--payload", default=None)
+    a.add_argument("--max-trial-s", type=float, default=15.0)
+    args = a.parse_args()
+    if len(args.xy) not in (0, 2):
+        raise SystemExit("trace_trial.py: give the start as two numbers X Y (m, box frame), or none")
+    start = tuple(args.xy) if args.xy else "random"
+    cfg = ReplayConfig(max_trial_s=args.max_trial_s, payload=args.payload)
+    sess = ReplaySession(ControllerSpec("policy", policy=args.policy, regression="gmr" if args.gmr else None),
+                         cfg, seed=args.seed)
+    src, world, task = sess.source, sess.world, sess.task
+    policy = src.controller.policy
+    log = {k: [] for k in ("t", "q", "x", "y", "dq", "alpha", "conf", "hold", "ball", "Rb", "qt")}
+    tick, step = src._tick, policy.step
+
+    def logged_tick():
+        wrench, q = src._obs
+        tick()
+        log["t"].append(world.time_ns * 1e-9)
+        log["q"].append(q.copy())
+        log["x"].append(policy.inputs_from(wrench_ext=wrench, q=q))
+        log["dq"].append(src._dq.copy())
+        log["alpha"].append(policy.state_weights.copy())
+        log["conf"].append(policy.confidence)
+        log["hold"].append(src.holding)
+        log["ball"].append(task.ball_position_box(world).copy())
+        log["Rb"].append(task.pose_world_box(world)[0])
+        log["qt"].append(src.q_target.copy())
+
+    def logged_step(x):
+        y = step(x)
+        log["y"].append(np.array(y))
+        return y
+
+    src._tick, policy.step = logged_tick, logged_step
+    with sess:
+        res = sess.trials([start], [args.seed])[0]
+    keep = ("start_xy", "outcome", "duration_s", "low", "holds", "min_confidence")
+    print(json.dumps({k: v for k, v in res.items() if k in keep}))
+    np.savez(args.out, **{k: np.array(v) for k, v in log.items()}, result=json.dumps(res))
