@@ -23,6 +23,7 @@ demonstration with its bottle and fill level).  Demonstrations are separated by 
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -89,6 +90,9 @@ class TeachConfig:
     payload: object = None  # str | Path | IdentifiedPayload | None
     identify: object = None  # forcelfd.calibrate.IdentifyConfig | None (its defaults)
     random_demos: int = 0  # ball-in-box: the last N demonstrations start at random positions
+    # ball-in-box: the last len(starts) demonstrations start at these (x, y) m in the box frame
+    # (after the random ones): demonstrations where a policy failed, say
+    starts: tuple = ()
     pipelined: bool | None = None
     prefetch: bool = True
 
@@ -112,6 +116,10 @@ class TeachConfig:
             raise ConfigError(f"random_demos must be an integer >= 0, got {self.random_demos!r}")
         if self.random_demos and self.task != "ball-in-box":
             raise ConfigError("random starts are a ball-in-box option (pouring starts from the fill level)")
+        if self.starts:
+            object.__setattr__(self, "starts", _check_starts(self.starts))  # frozen: normalised once
+            if self.task != "ball-in-box":
+                raise ConfigError("given starts are a ball-in-box option (pouring starts from the fill level)")
         _check_payload_config(self)
 
 
@@ -134,13 +142,29 @@ def demo_schedule(n_demos: int, positions=tuple(range(1, 11))) -> list:
     return [positions[i // per] for i in range(n_demos)]
 
 
-def training_schedule(n_demos: int, positions, random_demos: int = 0) -> list:
-    """The demonstrations' starts: ``n_demos - random_demos`` split evenly over ``positions``
-    (:func:`demo_schedule`), then ``random_demos`` random starts."""
+def training_schedule(n_demos: int, positions, random_demos: int = 0, starts=()) -> list:
+    """The demonstrations' starts: ``n_demos - random_demos - len(starts)`` split evenly over
+    ``positions`` (:func:`demo_schedule`), then ``random_demos`` random starts, then the given
+    ``starts`` ((x, y) m, as ``[x, y]`` lists: the session labels are JSON)."""
     if n_demos < 1:
         raise ConfigError(f"the training set needs at least one demonstration, got {n_demos}")
-    fixed = demo_schedule(n_demos - random_demos, positions) if n_demos > random_demos else []
-    return fixed + ["random"] * random_demos
+    if random_demos + len(starts) > n_demos:
+        raise ConfigError(f"{random_demos} random and {len(starts)} given starts are more than the "
+                          f"{n_demos} demonstrations; raise --demos")
+    n_fixed = n_demos - random_demos - len(starts)
+    fixed = demo_schedule(n_fixed, positions) if n_fixed else []
+    return fixed + ["random"] * random_demos + [[float(x), float(y)] for x, y in starts]
+
+
+def _check_starts(starts) -> tuple:
+    """``starts`` as a tuple of (x, y) float pairs; ConfigError when they are not."""
+    try:
+        out = tuple((float(x), float(y)) for x, y in starts)
+    except (TypeError, ValueError):
+        raise ConfigError(f"starts must be (x, y) pairs in m, got {starts!r}") from None
+    if not all(math.isfinite(v) for xy in out for v in xy):
+        raise ConfigError(f"starts must be finite (x, y) pairs in m, got {starts!r}")
+    return out
 
 
 class BallInBoxRunner:
@@ -171,11 +195,14 @@ class BallInBoxRunner:
         self._t_success: int | None = None
 
     random_demos = 0  # make_runner sets it from TeachConfig.random_demos
+    starts = ()  # and these from TeachConfig.starts
 
     def schedule(self, n_demos: int) -> list[dict]:
         """The paper's training set order: position 1 four times, then 2, ... (n_demos of them);
-        with :attr:`random_demos` the last that many start at random positions instead."""
-        starts = training_schedule(n_demos, list(range(1, self.n_positions + 1)), min(self.random_demos, n_demos))
+        with :attr:`random_demos` the last that many start at random positions instead, and
+        with :attr:`starts` the very last ones at those (x, y)."""
+        starts = training_schedule(n_demos, list(range(1, self.n_positions + 1)), min(self.random_demos, n_demos),
+                                   self.starts)
         seeds = np.random.default_rng(self.seed).integers(0, 2**31 - 1, size=n_demos)
         return [{"task": self.name, "initial_position": p, "teacher_seed": int(s)} for p, s in zip(starts, seeds)]
 
@@ -328,6 +355,10 @@ def make_runner(c: "TeachConfig", teleop):
     ``c.random_demos`` random starts at the end of its schedule."""
     runner = RUNNERS[c.task](teleop, c.seed)
     runner.random_demos = c.random_demos
+    if c.starts:
+        for xy in c.starts:  # off the floor: refused now, before any demonstration
+            runner.task.set_start(xy)
+        runner.starts = c.starts
     return runner
 
 

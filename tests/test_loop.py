@@ -218,6 +218,10 @@ def test_sigterm_closes_the_session_cleanly_with_zero_force(tmp_path):
         (["--in-process"], "--in-process is for --realtime"),
         (["--realtime", "--device-process", "--haptic-bus", "socketcan:can1"], "drop the bus arguments"),
         (["--realtime", "--device-process", "--payload", "absent.json"], "cannot read the payload file absent.json"),
+        (["--starts", "0.06;x"], "--starts takes points X,Y"),
+        (["--starts", "0.5,0.0"], "finite point on the box floor"),
+        (["--demos", "1", "--starts", "0.06,0.0;0.06,0.01"], "raise --demos"),
+        (["--task", "pouring", "--starts", "0.06,0.0"], "ball-in-box option"),
     ],
 )
 def test_teleop_bad_arguments_are_one_line_errors(tmp_path, args, message):
@@ -241,3 +245,37 @@ def test_pouring_records_bottle_labels_and_feels_the_fluid(tmp_path):
     assert r.metadata["task"]["action"] == "q_cmd"
     f_ext = np.linalg.norm(d.array("wrench_ext")[100:, :3], axis=1)
     assert f_ext.mean() == pytest.approx(fluid_kg * G, rel=0.03)
+
+
+def test_given_starts_put_the_ball_there_and_label_the_demonstrations(tmp_path):
+    """--starts (TeachConfig.starts): the last demonstrations start with the ball resting at the
+    given points of the box floor, the labels say where, and the teacher empties the box."""
+    path = tmp_path / "starts.mcap"
+    given = ((0.065, -0.018), (0.075, -0.075))
+    with TeachSession(TeachConfig(seed=3, starts=given), out=path) as s:
+        runner, placed = s.runner, []
+        start = runner.start
+
+        def start_and_look(labels):  # where the ball rests as the demonstration begins
+            start(labels)
+            placed.append(runner.task.ball_position_box(runner.world)[:2].copy())
+
+        runner.start = start_and_look
+        res = s.record(3)
+    assert res["successes"] == 3
+    np.testing.assert_allclose(placed[1:], given, atol=1e-6)  # the resting ball's centre, box frame
+    r = SessionReader(path)
+    assert [d.labels["initial_position"] for d in r.demos] == [1, [0.065, -0.018], [0.075, -0.075]]
+    assert all(d.labels["success"] for d in r.demos)
+
+
+def test_training_schedule_puts_given_starts_last():
+    from forcelfd.errors import ConfigError
+    from forcelfd.sim import training_schedule
+
+    s = training_schedule(6, [1, 2], 2, ((0.06, 0.0), (0.07, -0.07)))
+    assert s == [1, 2, "random", "random", [0.06, 0.0], [0.07, -0.07]]
+    with pytest.raises(ConfigError, match="raise --demos"):
+        training_schedule(2, [1], 1, ((0.06, 0.0), (0.07, -0.07)))
+    with pytest.raises(ConfigError, match="finite"):
+        TeachConfig(starts=((float("nan"), 0.0),))

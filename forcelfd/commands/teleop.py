@@ -51,6 +51,9 @@ def add_arguments(p) -> None:
     p.add_argument("--random-demos", type=int, default=0,
                    help="ball-in-box: of --demos, the last N start from random positions (default 0: the "
                         "paper's ten positions only)")
+    p.add_argument("--starts", default=None, metavar="X,Y;X,Y",
+                   help="ball-in-box: of --demos, the last ones start with the ball at these points (m, box "
+                        "frame, x towards the hole wall), e.g. where a policy failed: \"0.065,0.018;0.075,-0.075\"")
     p.add_argument("--overwrite", action="store_true", help="replace an existing session file")
     p.add_argument("--rt-priority", type=int, default=None, metavar="PRIO",
                    help="with --realtime: ask for SCHED_FIFO at this priority (1-99)")
@@ -68,6 +71,18 @@ def add_arguments(p) -> None:
 
 
 DEFAULT_DEMOS = {"ball-in-box": 40, "pouring": 12}
+
+
+def parse_starts(text: str) -> tuple:
+    """``"0.065,0.018;0.075,-0.075"`` -> ((0.065, 0.018), (0.075, -0.075)), m in the box frame."""
+    try:
+        out = tuple(tuple(float(v) for v in part.split(",")) for part in text.split(";") if part.strip())
+    except ValueError:
+        out = ()
+    if not out or any(len(xy) != 2 for xy in out):
+        raise ConfigError(f"--starts takes points X,Y in m separated by ';', like \"0.065,0.018;0.075,-0.075\"; "
+                          f"got {text!r}")
+    return out
 
 
 def session_path(out: str, task: str, seed: int, overwrite: bool) -> Path:
@@ -95,6 +110,10 @@ def run(args) -> int:
     n = args.demos or DEFAULT_DEMOS[args.task]
     if not 0 <= args.random_demos <= n:
         raise ConfigError(f"--random-demos must be between 0 and the number of demos ({n}), got {args.random_demos}")
+    starts = parse_starts(args.starts) if args.starts else ()
+    if args.random_demos + len(starts) > n:
+        raise ConfigError(f"--random-demos {args.random_demos} and {len(starts)} --starts are more than the "
+                          f"{n} demonstrations; raise --demos")
     payload = None
     if args.payload is not None:
         from ..calibrate import load_payload
@@ -103,7 +122,7 @@ def run(args) -> int:
         payload = load_payload(args.payload).check(task=args.task, source=f"payload file {args.payload}")
     cfg = TeachConfig(task=args.task, realtime=args.realtime, ft_bus=args.ft_bus, haptic_bus=args.haptic_bus,
                       seed=args.seed, max_demo_s=args.max_demo_s, rt_priority=args.rt_priority, cpu=args.cpu,
-                      payload=payload, random_demos=args.random_demos)
+                      payload=payload, random_demos=args.random_demos, starts=starts)
     path = session_path(args.out, args.task, args.seed, args.overwrite)
     if args.realtime and not (args.in_process or args.ft_bus or args.haptic_bus):
         from ..sim_process import ProcessTeachSession
