@@ -225,3 +225,21 @@ def test_bad_replay_arguments_are_config_errors():
         ReplayConfig(confidence_threshold=1.5)
     with pytest.raises(ConfigError, match="push_world_n"):
         ReplayConfig(push_world_n=(1.0, 2.0))
+
+
+def test_replay_lists_the_failed_starts_for_teleop_starts():
+    """--json carries the failed trials' starts; printed, they are a --starts argument that
+    parses back to the same points (the corrective-demonstration round trip)."""
+    import json
+
+    from forcelfd.commands.replay import starts_argument
+    from forcelfd.commands.teleop import parse_starts
+
+    out = subprocess.run([sys.executable, "-m", "forcelfd", "replay", "--controller", "random", "--trials", "2",
+                          "--positions", "random", "--max-trial-s", "0.5", "--no-record", "--json", "--seed", "3"],
+                         capture_output=True, text=True, timeout=180)
+    assert out.returncode == 0, out.stderr
+    doc = json.loads(out.stdout)
+    failed = [t["start_xy"] for t in doc["trials"] if not t["success"]]
+    assert len(failed) == 2 and doc["failed_starts"] == failed  # the random controller cannot empty it in 0.5 s
+    assert np.allclose(parse_starts(starts_argument(failed)), failed, atol=1e-5)

@@ -118,10 +118,24 @@ def run(args) -> int:
             r["time_s"] = r["duration_s"]  # the time of the whole drink
     summary = summarize(results, keys=("start",))
     if args.json:
-        print_json({"trials": results, "summary": summary})
+        doc = {"trials": results, "summary": summary}
+        if args.task == "ball-in-box":
+            doc["failed_starts"] = failed_starts(results)
+        print_json(doc)
         return 0
     print_summary(results, summary)
     return 0
+
+
+def failed_starts(results: list[dict]) -> list[list[float]]:
+    """The ball-in-box starts ``[x, y]`` (m, box frame) of the trials that did not succeed:
+    where to record corrective demonstrations (``forcelfd teleop --starts``)."""
+    return [list(r["start_xy"]) for r in results if not r["success"] and r.get("start_xy") is not None]
+
+
+def starts_argument(points: list[list[float]]) -> str:
+    """``[[x, y], ...]`` as ``forcelfd teleop --starts`` takes it: ``"x,y;x,y"``."""
+    return ";".join(f"{x:g},{y:g}" for x, y in points)
 
 
 def _identify_once(args) -> str:
@@ -154,6 +168,10 @@ def print_summary(results: list[dict], summary: list[dict]) -> None:
         print(f"{r['start']:>7} {r['n']:>6} {100 * r['success']:>7.0f}% {mean:>10} {std:>6}")
     tally = {o: sum(r["outcome"] == o for r in results) for o in sorted({r["outcome"] for r in results})}
     print("outcomes: " + ", ".join(f"{k} {v}" for k, v in tally.items()))
+    failed = failed_starts(results) if "poured_ml" not in results[0] else []
+    if failed:
+        print(f'failed from (x, y in m, box frame): "{starts_argument(failed)}"  '
+              "(forcelfd teleop --starts records demonstrations there)")
     kept = [r["session"] for r in results if r.get("session")]
     if kept:
         print(f"sessions: {len(kept)} files in {Path(kept[0]).parent}")
