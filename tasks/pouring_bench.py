@@ -50,23 +50,8 @@ def _interleaved(candidates: dict, rounds: int) -> dict:
     return out
 
 
-def _replayer(world, targets, sensor=None):
-    """Replay servo targets; with ``sensor`` (a ``SensorModel``) every step's true wrench is
-    also turned into gauges, as the simulated F/T node does."""
-    def run():
-        if sensor is not None:
-            sensor.reset()
-        for q in targets:
-            world.set_q_target(q)
-            world.step()
-            if sensor is not None:
-                s = world.sample
-                sensor.gauges(s.wrench_sensor, s.t_ns)
-
-    return run
-
-
 def run(seed: int = 0, quick: bool = False) -> dict:
+    from forcelfd.bench.sim import replayer  # the same replay as ball-in-box's candidates
     from forcelfd.robot import load_arm
     from forcelfd.teleop import TeleopMapping
 
@@ -101,11 +86,11 @@ def run(seed: int = 0, quick: bool = False) -> dict:
     n_def = int(round(defaults_s / (w.timestep_ns * 1e-9)))
     res = _interleaved({
         "teacher": (fill, drink, len(targets) * w.timestep_ns * 1e-9),
-        "physics": (fill, _replayer(w, targets), len(targets) * w.timestep_ns * 1e-9),
-        "world": (fill, _replayer(w, targets, SensorModel()), len(targets) * w.timestep_ns * 1e-9),
-        "arm_alone": (arm_only.reset, _replayer(arm_only, targets), len(targets) * w.timestep_ns * 1e-9),
-        "mujoco_defaults": (lambda: slow.reset(seed=seed), _replayer(slow.world, targets[:n_def]), defaults_s),
-        "scene_options_same_span": (fill, _replayer(w, targets[:n_def]), defaults_s),
+        "physics": (fill, replayer(w, targets), len(targets) * w.timestep_ns * 1e-9),
+        "world": (fill, replayer(w, targets, SensorModel()), len(targets) * w.timestep_ns * 1e-9),
+        "arm_alone": (arm_only.reset, replayer(arm_only, targets), len(targets) * w.timestep_ns * 1e-9),
+        "mujoco_defaults": (lambda: slow.reset(seed=seed), replayer(slow.world, targets[:n_def]), defaults_s),
+        "scene_options_same_span": (fill, replayer(w, targets[:n_def]), defaults_s),
     }, rounds)
     rec = last["rec"]
     teach, phys = res["teacher"], res["physics"]

@@ -420,12 +420,10 @@ class World:
         self._badqacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
         self._qacc6 = d.qacc[:6]
         self._site_xmat, self._site_xpos = d.site_xmat[self.site_id], d.site_xpos[self.site_id]
-        fa, ta = self._force_adr, self._torque_adr
-        if ta == fa + 3:  # MuJoCo's (force, torque) in one slice
-            ft = d.sensordata[fa : fa + 6]
-            self._ft_raw = ft.copy
-        else:
-            self._ft_raw = lambda: np.concatenate([d.sensordata[fa : fa + 3], d.sensordata[ta : ta + 3]])
+        fa = self._force_adr
+        if self._torque_adr != fa + 3:  # build_world adds the torque sensor right after the force one
+            raise ModelError("the wrist force and torque sensors must be adjacent in the model's sensordata")
+        self._ft6 = d.sensordata[fa : fa + 6]  # MuJoCo's (force, torque): the arm on the payload
         payload.bind(self)
         self._tune()
         self.reset()
@@ -536,7 +534,7 @@ class World:
                 q=self._q_pre.copy(),
                 dq=self._dq_pre.copy(),
                 ddq=self._qacc6.copy(),
-                wrench_sensor=-self._ft_raw(),  # MuJoCo: arm on payload; ours: payload on sensor
+                wrench_sensor=-self._ft6,  # a new array; ours is the payload on the sensor
                 R_world_sensor=self._site_xmat.reshape(3, 3).copy(),
                 p_world_sensor=self._site_xpos.copy(),
             )

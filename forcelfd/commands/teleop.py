@@ -97,7 +97,7 @@ def session_path(out: str, task: str, seed: int, overwrite: bool) -> Path:
 
 def run(args) -> int:
     from ..cli import print_json
-    from ..sim import TeachConfig, TeachSession
+    from ..sim import TeachConfig, TeachSession, training_schedule
 
     if args.demos is not None and args.demos < 1:
         raise ConfigError(f"--demos must be at least 1, got {args.demos}")
@@ -111,9 +111,8 @@ def run(args) -> int:
     if not 0 <= args.random_demos <= n:
         raise ConfigError(f"--random-demos must be between 0 and the number of demos ({n}), got {args.random_demos}")
     starts = parse_starts(args.starts) if args.starts else ()
-    if args.random_demos + len(starts) > n:
-        raise ConfigError(f"--random-demos {args.random_demos} and {len(starts)} --starts are more than the "
-                          f"{n} demonstrations; raise --demos")
+    if starts:  # the schedule's own count check, before anything is built
+        training_schedule(n, [1], args.random_demos, starts)
     payload = None
     if args.payload is not None:
         from ..calibrate import load_payload
