@@ -5,12 +5,14 @@ Per cycle (stage times in brackets, all from the clock's ``now_ns()``):
 1. [read]    ``HapticDevice.read()``, ``Arm.read()``, ``FTSensor.read()`` (the bus I/O); an F/T
              driver with ``request()`` / ``collect()`` (the ATI driver) is asked first and
              collected last, so its replies travel while the haptic device answers;
-2. [compute] supervisor input rules; teleop mapping (clutch, scaling, differential IK);
-             supervisor command rules and state; payload compensation of the *raw* wrench
-             (``wrench_raw - bias - payload_reading(q, dq, ddq)``); the same CLS FIR on the
-             raw and the compensated wrench (12 channels); force rendering into the device
-             frame;
-3. [write]   ``Arm.command(q_cmd)``, ``HapticDevice.send_force(force)``;
+2. [compute] the haptic channel: supervisor input rules and state; payload compensation of
+             the *raw* wrench (``wrench_raw - bias - payload_reading(q, dq, ddq)``); the same
+             CLS FIR on the raw and the compensated wrench (12 channels); force rendering into
+             the device frame;
+3. [write]   ``HapticDevice.send_force(force)``: the force goes out before the arm's work;
+2. [compute] the arm: teleop mapping (clutch, scaling, differential IK); supervisor command
+             rules (a command fault holds the arm now and zeroes the force from the next cycle);
+3. [write]   ``Arm.command(q_cmd)`` (pipelined: then the next cycle's requests);
 4. the cycle record goes to the recorder's queue (never to the disk from this thread).
 
 ``pipelined`` (both drivers with ``request()`` / ``collect()``): the bus I/O of a cyclic
@@ -27,8 +29,11 @@ not queued by then makes the sample stale (a collect that comes before the drive
 deadline, ``reply_timeout_s`` after the request, waits for it up to that deadline).  The
 first cycle of a run sends its own requests; a run leaves none pending when it returns.
 
-When the supervisor is not OK the force is zero in that same cycle and the arm holds the
-last good target; the teleop mapping is reset to it, so resuming re-indexes without a jump.
+``t_compute_ns`` / ``t_write_ns`` are the sums of both computes / writes; ``t_force_ns`` runs
+from the end of the read to the force sent.
+
+When an input fault makes the supervisor not OK the force is zero in that same cycle and the
+arm holds the last good target; the teleop mapping is reset to it, so resuming re-indexes without a jump.
 A non-finite wrench is never fed to the FIR (it would poison 76 cycles of output).
 
 Ctrl-C and SIGTERM set a flag; the next cycle enters the supervisor's STOPPED state, sends
@@ -58,6 +63,7 @@ _NONFINITE = int(Flag.NONFINITE)
 _EYE3 = np.eye(3)  # R_device_sensor when nothing is rendered (the renderer does not read it)
 _EYE3.setflags(write=False)
 _dot = np.dot  # the same products as @ on 3 x 3, with less dispatch
+TIMING_COLUMNS = 6  # LoopStats.timing: lateness, read, compute, write, skipped, force path
 PREFETCH_POLL_NS = 150_000  # the replies are polled for (not slept for) this long before the bound
 
 
@@ -104,8 +110,9 @@ class Pipeline:
 
 @dataclass
 class LoopStats:
-    """Counters of a run.  ``timing``: (n, 5) int64 per cycle (lateness, read, compute, write
-    in ns; periods skipped before the cycle) when the loop was built with ``keep_timing``."""
+    """Counters of a run.  ``timing``: (n, TIMING_COLUMNS) int64 per cycle (lateness, read,
+    compute, write in ns; periods skipped before the cycle; the force path in ns: from the
+    end of the read to the force sent) when the loop was built with ``keep_timing``."""
 
     cycles: int = 0
     overruns: int = 0
@@ -136,7 +143,7 @@ class Loop:
         self.recorder = recorder
         self.on_cycle = on_cycle
         self.demo = -1
-        self.stats = LoopStats(timing=np.zeros((keep_timing, 5), np.int64) if keep_timing else None)
+        self.stats = LoopStats(timing=np.zeros((keep_timing, TIMING_COLUMNS), np.int64) if keep_timing else None)
         self._stop_reason = ""
         self._rec = new_record()
         self._v = {name: self._rec[name] for name in self._rec.dtype.names}  # writable 0-d / (n,) views
@@ -289,45 +296,69 @@ class Loop:
             arm = self.arm.read()
             ft = self.ft.read()
         t1 = clock.now_ns()
-        q_cmd, dq_cmd, force = self._compute(tick, hs, arm, ft)
+        force = self._force(tick, hs, arm, ft)
         t2 = clock.now_ns()
+        sent = self.haptic.send_force(force)  # the haptic channel first: the arm can wait
+        t3 = clock.now_ns()
+        q_cmd = self._arm_command(tick, hs, arm)
+        t4 = clock.now_ns()
         self.arm.command(q_cmd)
-        sent = self.haptic.send_force(force)
         if self.pipelined:  # the next cycle's requests: their replies come in the slack
             self.haptic.request()
             self.ft.request()
-        t3 = clock.now_ns()
+        t5 = clock.now_ns()
         self.last_force = sent
         v["t_ns"][...] = tick.deadline_ns
         v["cycle"][...] = tick.cycle
         v["lateness_ns"][...] = tick.lateness_ns
         v["skipped"][...] = tick.skipped
         v["t_read_ns"][...] = t1 - t0
-        v["t_compute_ns"][...] = t2 - t1
-        v["t_write_ns"][...] = t3 - t2
+        compute, write = (t2 - t1) + (t4 - t3), (t3 - t2) + (t5 - t4)
+        v["t_compute_ns"][...] = compute
+        v["t_write_ns"][...] = write
+        v["t_force_ns"][...] = t3 - t1
         v["force_cmd_device"][...] = sent
         self._fill_inputs(hs, arm, ft)
         v["demo"][...] = self.demo
         self.recorder.put(self._rec)
-        self._count(tick, t1 - t0, t2 - t1, t3 - t2)
+        self._count(tick, t1 - t0, compute, write, t3 - t1)
         return self._rec
 
-    def _compute(self, tick: Tick, hs, arm, ft):
-        p, v, sup = self.p, self._v, self.p.supervisor
+    def _force(self, tick: Tick, hs, arm, ft) -> np.ndarray:
+        """The haptic channel: the supervisor's input rules and state, compensation and filter,
+        rendering.  The force is zero in this cycle on any input fault."""
+        p, sup = self.p, self.p.supervisor
         if self._q_hold is None:
             self.hold_at(arm.q)
-        flags = sup.check_inputs(ft, hs, arm)
+        flags = self._flags = sup.check_inputs(ft, hs, arm)
+        clutch = self._clutch = bool(hs.buttons & self._clutch_mask)
+        verdict = self._verdict = sup.update(flags, clutch, tick.deadline_ns)
+        if verdict.tripped:
+            self.stats.faults += 1
+        ext = self._wrench(arm, ft, flags)
+        # engaged: the teleop step will follow the handle this cycle (clutch held, its inputs good)
+        active = verdict.active and clutch and not ft.stale and not flags & _NO_TELEOP
+        R_device_sensor = _dot(p.R_device_world, p.R_world_sensor(arm.q)) if active else _EYE3
+        return p.renderer.render(ext, R_device_sensor, active)
+
+    def _arm_command(self, tick: Tick, hs, arm) -> np.ndarray:
+        """The arm: the teleop step, the supervisor's command rules, the joint target.  A
+        command fault holds the arm in this cycle and zeroes the force from the next one (the
+        force of this cycle is already sent)."""
+        p, v, sup = self.p, self._v, self.p.supervisor
+        flags, verdict = self._flags, self._verdict
         cmd = None
         if not flags & _NO_TELEOP:
             try:
                 cmd = p.teleop.step(hs, arm.q)
-                flags |= sup.check_command(cmd.q_target, cmd.dq_cmd)
+                cmd_flags = sup.check_command(cmd.q_target, cmd.dq_cmd)
             except DataError:
-                flags |= _NONFINITE
-        clutch = bool(hs.buttons & self._clutch_mask)
-        verdict = sup.update(flags, clutch, tick.deadline_ns)
-        if verdict.tripped:
-            self.stats.faults += 1
+                cmd_flags = _NONFINITE
+            if cmd_flags:
+                flags |= cmd_flags
+                verdict = sup.update(flags, self._clutch, tick.deadline_ns)
+                if verdict.tripped:
+                    self.stats.faults += 1
         if verdict.active and cmd is not None:
             q_cmd, dq_cmd = cmd.q_target, cmd.dq_cmd
             self._q_hold = q_cmd
@@ -335,16 +366,11 @@ class Loop:
             q_cmd, dq_cmd = self._q_hold, self._zero6
             if not verdict.active:
                 p.teleop.reset(self._q_hold)
-        ext = self._wrench(arm, ft, flags)
-        engaged = cmd is not None and cmd.engaged
-        active = verdict.active and engaged and not ft.stale
-        R_device_sensor = _dot(p.R_device_world, p.R_world_sensor(arm.q)) if active else _EYE3
-        force = p.renderer.render(ext, R_device_sensor, active)
         v["q_cmd"][...] = q_cmd
         v["dq_cmd"][...] = dq_cmd
         v["supervisor_state"][...] = verdict.state
         v["supervisor_flags"][...] = verdict.flags
-        return q_cmd, dq_cmd, force
+        return q_cmd
 
     def _wrench(self, arm, ft, flags: int) -> np.ndarray:
         """Compensate, then filter raw and compensated together; returns the filtered wrench_ext."""
@@ -376,10 +402,10 @@ class Loop:
         v["q"][...] = arm.q
         v["dq"][...] = arm.dq
 
-    def _count(self, tick: Tick, t_read: int, t_compute: int, t_write: int) -> None:
+    def _count(self, tick: Tick, t_read: int, t_compute: int, t_write: int, t_force: int) -> None:
         s = self.stats
         if s.timing is not None and s.cycles < len(s.timing):
-            s.timing[s.cycles] = (tick.lateness_ns, t_read, t_compute, t_write, tick.skipped)
+            s.timing[s.cycles] = (tick.lateness_ns, t_read, t_compute, t_write, tick.skipped, t_force)
         s.cycles += 1
         s.overruns = self.clock.overruns
         s.skipped = self.clock.skipped

@@ -63,8 +63,8 @@ CYCLE_FIELDS: tuple[tuple[str, str, int, str], ...] = (
     ("cycle", "int64", 1, "cycle number from 0 (gaps = skipped periods)"),
     ("lateness_ns", "int64", 1, "cycle start minus its deadline, ns"),
     ("t_read_ns", "int64", 1, "time reading the devices (bus I/O), ns"),
-    ("t_compute_ns", "int64", 1, "time in mapping, filter, compensation, rendering, safety, ns"),
-    ("t_write_ns", "int64", 1, "time sending the force and the arm command, ns"),
+    ("t_compute_ns", "int64", 1, "time in safety, compensation, filter, rendering, mapping, ns"),
+    ("t_write_ns", "int64", 1, "time sending the force, the arm command (and pipelined requests), ns"),
     ("skipped", "uint32", 1, "whole periods skipped just before this cycle (overrun)"),
     ("ft_t_ns", "int64", 1, "time the F/T reply arrived, ns"),
     ("ft_stale", "uint8", 1, "1 = no valid F/T reply this cycle"),
@@ -87,6 +87,7 @@ CYCLE_FIELDS: tuple[tuple[str, str, int, str], ...] = (
     ("supervisor_state", "uint8", 1, "forcelfd.safety.State"),
     ("supervisor_flags", "uint32", 1, "forcelfd.safety.Flag bits active this cycle"),
     ("demo", "int32", 1, "demonstration index, -1 between demonstrations"),
+    ("t_force_ns", "int64", 1, "end of the read to the force sent: the haptic channel's compute and send, ns"),
 )
 
 _ROS_TO_NUMPY = {

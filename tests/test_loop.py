@@ -125,6 +125,50 @@ def test_a_stale_ft_reply_zeroes_the_force_in_that_cycle_and_the_arm_holds(tmp_p
     assert [e.data["reasons"] for e in r.supervisor_events] == [["ft_stale"], []]
 
 
+def test_a_command_fault_holds_the_arm_in_that_cycle_and_zeroes_the_force_from_the_next(demo, tmp_path):
+    """The force is sent before the teleop step (the haptic channel first), so a fault found
+    in the step's command holds the arm in that same cycle and zeroes the force from the next
+    one.  A supervisor velocity bound below the teacher's fastest command makes the command
+    check trip while the measured joints (which lag the command) are still inside it."""
+    from forcelfd.robot import load_arm
+    from forcelfd.safety import Flag, SafetyConfig
+
+    dq_max = load_arm().dq_max
+    fastest = np.max(np.abs(demo[1].records["dq_cmd"]) / dq_max)
+    factor = 0.9 * fastest
+    _, r, _, _ = record(tmp_path / "cmd.mcap", 900, safety=SafetyConfig(velocity_limit_factor=factor))
+    rec = r.records
+    limit = factor * dq_max
+    k = int(np.nonzero(rec["supervisor_flags"])[0][0])
+    assert rec["supervisor_flags"][k] == Flag.VELOCITY_LIMIT and rec["supervisor_state"][k] == State.FAULT
+    assert np.all(np.abs(rec["dq"][k]) <= limit)  # the inputs were good: the command tripped it
+    assert np.linalg.norm(rec["force_cmd_device"][k]) > 0.1  # sent before the step found the fault
+    assert np.all(rec["force_cmd_device"][k + 1] == 0.0)  # zero from the next cycle on
+    np.testing.assert_array_equal(rec["q_cmd"][k], rec["q_cmd"][k - 1])  # the arm holds in that cycle
+    assert np.all(rec["dq_cmd"][k] == 0.0)
+    assert np.all(np.abs(rec["dq_cmd"]) <= limit)  # no command past the bound reached the arm
+    assert r.supervisor_events[0].data["reasons"] == ["velocity_limit"]
+
+
+def test_the_force_goes_out_before_the_arm_command_and_its_path_is_timed(tmp_path):
+    """On the wall clock: each cycle sends the force, then runs the teleop step and commands
+    the arm; ``t_force_ns`` (end of the read to the force sent) is part of compute + write."""
+    order = []
+
+    def hook(s, loop):
+        if not order:
+            send, command = s.loop.haptic.send_force, s.loop.arm.command
+            s.loop.haptic.send_force = lambda f: (order.append("force"), send(f))[1]
+            s.loop.arm.command = lambda q: (order.append("arm"), command(q))[1]
+
+    _, r, _, _ = record(tmp_path / "order.mcap", 200, hook=hook, realtime=True)
+    rec = r.records
+    # cycles 1-199 (the hook wraps after cycle 0), then the loop's safe outputs on the way out
+    assert order[:400] == ["force", "arm"] * 199 + ["force", "arm"]
+    force, compute, write = rec["t_force_ns"][1:], rec["t_compute_ns"][1:], rec["t_write_ns"][1:]
+    assert np.all(force > 0) and np.all(force < compute + write)
+
+
 def test_pipelined_bus_io_uses_what_the_devices_sampled_at_the_end_of_the_cycle_before(tmp_path):
     """Pipelined bus I/O under the simulated clock (nodes serviced in the loop's thread): the
     SYNC of cycle k goes out at the end of cycle k - 1, before the world and the teacher step,

@@ -163,6 +163,7 @@ def test_byte_layout_by_hand():
     r["t_ns"], r["cycle"], r["skipped"], r["ft_stale"] = -5, 7, 3, 1
     r["wrench_raw"] = [1, 2, 3, 4, 5, 6]
     r["demo"] = -1
+    r["t_force_ns"] = 123_456
     b = r.tobytes()
     assert struct.unpack_from("<q", b, 0) == (-5,)
     assert struct.unpack_from("<q", b, 8) == (7,)
@@ -172,7 +173,8 @@ def test_byte_layout_by_hand():
     assert b[off] == 1  # ft_stale: one byte, no padding after it
     off += 1 + 4 + 6 * 8  # ft_status, gauges
     assert struct.unpack_from("<6d", b, off) == (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
-    assert struct.unpack_from("<i", b, len(b) - 4) == (-1,)  # demo is last
+    assert struct.unpack_from("<i", b, len(b) - 12) == (-1,)  # demo, then the appended t_force_ns
+    assert struct.unpack_from("<q", b, len(b) - 8) == (123_456,)
     assert len(b) == CYCLE_DTYPE.itemsize == sum(
         {"int64": 8, "uint32": 4, "uint8": 1, "int32": 4, "float64": 8}[t] * c for _, t, c, _ in CYCLE_FIELDS)
 
@@ -199,6 +201,16 @@ def test_older_layout_reads_by_name(tmp_path):
     np.testing.assert_array_equal(r.array("q"), old["q"])
     with pytest.raises(SessionError, match="no field.*dq_cmd"):
         r.array("dq_cmd")
+    from forcelfd.commands.inspect import summarize
+
+    assert summarize(r)["force_path_us"]  # this layout has t_force_ns
+    older = tuple(f for f in fields if f[0] != "t_force_ns")  # a file from before the field
+    w = SessionWriter(tmp_path / "older.mcap", fields=older)
+    for rec in np.zeros(10, dtype=np.dtype([(n, CYCLE_DTYPE.fields[n][0]) for n, *_ in older])):
+        w.put(rec)
+    w.close()
+    info = summarize(SessionReader(tmp_path / "older.mcap"))
+    assert info["force_path_us"] == {} and info["records"] == 10
 
 
 def _truncated_read(path):
@@ -269,6 +281,9 @@ def test_cli_inspect(session, tmp_path):
     assert info["dropped_by_writer"] == 0 and info["missing_cycles"] == 0
     assert [d["records"] for d in info["demos"]] == [1000, 1100, 400]
     assert info["demos"][0]["labels"]["initial_position"] == 3
+    t_force_us = SessionReader(path).records["t_force_ns"] / 1e3
+    assert info["force_path_us"]["max"] == pytest.approx(t_force_us.max(), abs=0.051)
+    assert info["force_path_us"]["p50"] == pytest.approx(np.percentile(t_force_us, 50), abs=0.051)
     data = path.read_bytes()
     (tmp_path / "cut.mcap").write_bytes(data[: len(data) // 2])
     cut = _cli("inspect", str(tmp_path / "cut.mcap"))

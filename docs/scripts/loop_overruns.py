@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from forcelfd.loop import TIMING_COLUMNS
 from forcelfd.sim import TeachConfig
 from forcelfd.sim_process import ProcessTeachSession
 
@@ -40,7 +41,7 @@ if __name__ == "__main__":  # the device process is spawned: the module must not
     with tempfile.TemporaryDirectory() as tmp:
         s = ProcessTeachSession(TeachConfig(realtime=True, seed=args.seed, rt_priority=50, cpu=1),
                                 out=Path(tmp) / "b.mcap", true_payload=True)
-        s.loop.stats.timing = np.zeros((n, 5), np.int64)
+        s.loop.stats.timing = np.zeros((n, TIMING_COLUMNS), np.int64)
         clock = s.loop.clock
         clock._steppers[:] = [_timed(f, spans["slack writer"]) for f in clock._steppers]
         clock._slack_tasks[:] = [_timed(f, spans["prefetch"]) for f in clock._slack_tasks]

@@ -1,4 +1,4 @@
-"""Where the loop's compute stage spends its time: ``Loop._compute`` and its parts, timed per
+"""Where the loop's compute stage spends its time: ``Loop._force`` (the haptic channel) and ``Loop._arm_command`` (the teleop step) and their parts, timed per
 call (``time.perf_counter_ns``) in a simulated-clock ball-in-box session, SCHED_FIFO pinned
 when the OS allows (as ``forcelfd bench loop``'s ``sim_clock_fifo_pinned``), or with
 ``--wall`` in the bench's main wiring (``ProcessTeachSession`` on the wall clock, SCHED_FIFO 50
@@ -54,7 +54,8 @@ if __name__ == "__main__":  # with --wall the device process is spawned: no re-r
             s = TeachSession(TeachConfig(seed=args.seed), out=Path(tmp) / "s.mcap")
         with s:
             p = s.loop.p
-            wrap(s.loop, "_compute", "compute stage")
+            wrap(s.loop, "_force", "compute: the force path")
+            wrap(s.loop, "_arm_command", "compute: the arm (teleop step)")
             for attr, name, label in PARTS:
                 wrap(p if attr is None else getattr(p, attr), name, label)
             saved = None if args.wall else _fifo_on(1)  # the wall clock sets its own

@@ -34,6 +34,7 @@ import numpy as np
 
 from . import percentiles_us
 from ..clock import WallClock, rt_limit
+from ..loop import TIMING_COLUMNS
 
 TARGETS = {"compute_p99_us": 200.0, "lateness_p99_us": 50.0, "missed_pct": 0.1}
 # An overrun that skips this many periods or more is reported as a stall: the process did not
@@ -68,7 +69,7 @@ def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fif
         if clock is not None:
             clock.take_tasks(session.loop.clock)
             session.loop.clock = clock
-        session.loop.stats.timing = np.zeros((n, 5), np.int64)
+        session.loop.stats.timing = np.zeros((n, TIMING_COLUMNS), np.int64)
         steal0 = steal_ms()
         try:
             res = session.record(10_000, max_cycles=n)
@@ -85,7 +86,7 @@ def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fif
         gc_slack = getattr(session.loop.clock, "gc_collections", None)
     cycles = len(timing)
     periods = cycles + res["skipped"]
-    lat, read, comp, write, skips = (timing[:, i] for i in range(5))
+    lat, read, comp, write, skips, force = (timing[:, i] for i in range(TIMING_COLUMNS))
     stalls = skips >= STALL_PERIODS  # the process did not run for 10 ms or more: see STALL_PERIODS
     return {
         "devices": f"own process, {link} buses" if process else
@@ -112,6 +113,9 @@ def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fif
         "read_bus_io_us": percentiles_us(read, (50, 99)),
         "compute_us": percentiles_us(comp, (50, 99)),
         "write_bus_io_us": percentiles_us(write, (50, 99)),
+        # the haptic channel: from the end of the read to the force sent (its compute and send;
+        # the arm's teleop step and command come after it in the cycle)
+        "force_path_us": percentiles_us(force, (50, 99)),
         "cycle_work_us": percentiles_us(read + comp + write, (50, 99)),
         "stale_samples": stale,
         "demos": res["demos"],
@@ -162,10 +166,13 @@ def _sim_speed(seconds: float, seed: int, fifo: bool = False) -> dict:
 
     n = int(seconds * 1000)
     saved = None
-    compute_ns: list = []
+    force_ns: list = []
+    arm_ns: list = []
     with tempfile.TemporaryDirectory() as tmp:
         with TeachSession(TeachConfig(seed=seed), out=Path(tmp) / "sim.mcap") as session:
-            session.loop._compute = _timed(session.loop._compute, compute_ns)
+            # the compute stage's two parts (the haptic channel's, then the arm's), one call each per cycle
+            session.loop._force = _timed(session.loop._force, force_ns)
+            session.loop._arm_command = _timed(session.loop._arm_command, arm_ns)
             if fifo:
                 saved = _fifo_on((os.cpu_count() or 1) - 1)
             try:
@@ -177,7 +184,7 @@ def _sim_speed(seconds: float, seed: int, fifo: bool = False) -> dict:
     return {"sched": "SCHED_FIFO 10, pinned" if fifo else "normal priority", "sim_seconds": seconds,
             "wall_s": round(wall, 3), "speed_x_realtime": round(seconds / wall, 3),
             "us_per_cycle": round(wall / n * 1e6, 1), "cpu_us_per_cycle": round(cpu / n * 1e6, 1),
-            "compute_us": percentiles_us(np.array(compute_ns), (50, 99))}
+            "compute_us": percentiles_us(np.array(force_ns) + np.array(arm_ns), (50, 99))}
 
 
 def _ratio(a: float, b: float):

@@ -60,6 +60,8 @@ def summarize(reader) -> dict:
         "haptic_stale": int(rec["haptic_stale"].sum()) if n else 0,
         "lateness_us": _pct(rec["lateness_ns"]) if n else {},
         "compute_us": _pct(rec["t_compute_ns"]) if n else {},
+        # the haptic channel (end of the read to the force sent); files before the field: {}
+        "force_path_us": _pct(rec["t_force_ns"]) if n and "t_force_ns" in rec.dtype.names else {},
         "demos": [_demo(d) for d in reader.demos],
         "supervisor_events": _supervisor(reader.supervisor_events),
         "events": len(reader.events),
@@ -107,6 +109,9 @@ def _print(info: dict) -> None:
         lat, cmp_ = info["lateness_us"], info["compute_us"]
         print(f"timing    lateness p50/p99/max {lat['p50']}/{lat['p99']}/{lat['max']} us, "
               f"compute p50/p99/max {cmp_['p50']}/{cmp_['p99']}/{cmp_['max']} us")
+        if info["force_path_us"]:
+            fp = info["force_path_us"]
+            print(f"          force path (read to force sent) p50/p99/max {fp['p50']}/{fp['p99']}/{fp['max']} us")
     sup = info["supervisor_events"]
     faults = ", ".join(f"{k} {v}" for k, v in sup["faults_by_reason"].items()) or "none"
     stops = f"; stopped by {', '.join(sup['stopped_by'])}" if sup["stopped_by"] else ""
