@@ -109,8 +109,8 @@ def _print(info: dict) -> None:
         lat, cmp_ = info["lateness_us"], info["compute_us"]
         print(f"timing    lateness p50/p99/max {lat['p50']}/{lat['p99']}/{lat['max']} us, "
               f"compute p50/p99/max {cmp_['p50']}/{cmp_['p99']}/{cmp_['max']} us")
-        if info["force_path_us"]:
-            fp = info["force_path_us"]
+        fp = info["force_path_us"]
+        if fp and fp["max"] > 0:  # the simulated clock's stage times are all zero: one line is enough
             print(f"          force path (read to force sent) p50/p99/max {fp['p50']}/{fp['p99']}/{fp['max']} us")
     sup = info["supervisor_events"]
     faults = ", ".join(f"{k} {v}" for k, v in sup["faults_by_reason"].items()) or "none"
