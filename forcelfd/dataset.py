@@ -66,7 +66,10 @@ class DatasetConfig:
     (ball-in-box): ``"tick-mean"`` (default) or ``"instant"``. ``next_target`` (pouring):
     ``"increment"`` (default) or ``"absolute"``. ``start_inputs`` (pouring, default
     ``("Fz",)``): these wrench components as they were at the demonstration's first tick are
-    inputs too (``Fz@start``: how full the bottle was; :meth:`Dataset.inputs`); ``()``: none."""
+    inputs too (``Fz@start``: how full the bottle was; :meth:`Dataset.inputs`); ``()``: none.
+    ``joint_inputs`` (ball-in-box, default ``()``): these joints' measured positions (numbers
+    1-6, e.g. ``(5, 6)``: the box's pitch and roll) are inputs too, always on, after the
+    wrench (pouring always has all six)."""
 
     task: str = "ball-in-box"
     rate_hz: float = 50.0
@@ -77,6 +80,7 @@ class DatasetConfig:
     next_target: str = "increment"
     start_inputs: tuple = ("Fz",)
     action_lag_s: float = 0.0
+    joint_inputs: tuple = ()
 
     def __post_init__(self):
         if self.task not in TASKS:
@@ -96,6 +100,12 @@ class DatasetConfig:
             raise ConfigError(f"start_inputs must be distinct wrench names of {WRENCH_NAMES}, got {self.start_inputs!r}")
         if self.next_target not in NEXT_TARGETS:
             raise ConfigError(f"next_target must be {' or '.join(NEXT_TARGETS)}, got {self.next_target!r}")
+        if not (isinstance(self.joint_inputs, (tuple, list)) and all(isinstance(j, int) and 1 <= j <= JOINTS for j in self.joint_inputs)
+                and len(set(self.joint_inputs)) == len(self.joint_inputs)):
+            raise ConfigError(f"joint_inputs must be distinct joint numbers 1-{JOINTS}, got {self.joint_inputs!r}")
+        if self.joint_inputs and self.task != "ball-in-box":
+            raise ConfigError("joint_inputs is for ball-in-box; pouring takes every joint position already")
+        object.__setattr__(self, "joint_inputs", tuple(self.joint_inputs))
         if not (isinstance(self.action_lag_s, (int, float)) and 0 <= self.action_lag_s <= 2.0):
             raise ConfigError(f"action_lag_s must be in [0, 2] s, got {self.action_lag_s!r}")
         if self.action_lag_s and self.task != "ball-in-box":
@@ -270,7 +280,7 @@ def make_dataset(demos: list[DemoData], config: DatasetConfig, sessions=(), skip
         raise DataError("a dataset needs at least one demonstration")
     outputs = [f"dq{j + 1}" for j in range(JOINTS)] if config.task == "ball-in-box" \
         else [f"q{j + 1}_next" for j in range(JOINTS)]
-    state = [] if config.task == "ball-in-box" else [f"q{j + 1}" for j in range(JOINTS)]
+    state = [f"q{j}" for j in config.joint_inputs] if config.task == "ball-in-box" else [f"q{j + 1}" for j in range(JOINTS)]
     relative = config.task == "pouring" and config.next_target == "increment"
     return Dataset(config.task, float(config.rate_hz), list(demos), list(WRENCH_NAMES), state, outputs,
                    list(sessions), list(skipped), config.wrench_signal, relative, asdict(config),
@@ -347,23 +357,31 @@ def resample(source: str, index: int, labels: dict, t_ns, signals, config: Datas
     if config.task == "pouring":  # inputs at t, target q_cmd at t + 1 tick
         wrench, state, out, grid = wrench[:-1], take["q"][:-1], take["q_cmd"][1:], grid[:-1]
     elif config.velocity_target == "instant":
-        state, out = np.zeros((len(idx), 0)), take["dq_cmd"]
+        state, out = _joints(take, config, len(idx)), take["dq_cmd"]
     else:  # the mean commanded velocity over each tick (the actual records' times: a skipped cycle)
         dt_s = np.diff(t[idx]).astype(float)[:, None] * 1e-9
         if np.any(dt_s <= 0):
             raise DataError(f"{source} demo {index}: no record for more than one {period_ns / 1e6:g} ms tick; "
                             "the tick-mean velocity is undefined there (velocity_target='instant' subsamples)")
         out = np.diff(take["q_cmd"], axis=0) / dt_s
-        wrench, grid, state = wrench[:-1], grid[:-1], np.zeros((len(idx) - 1, 0))
+        wrench, grid, state = wrench[:-1], grid[:-1], _joints(take, config, len(idx))[:-1]
     lag = config.lag_ticks
     if lag:  # inputs at t, the action taken at t + lag (the teacher's reaction to what it saw)
         wrench, state, grid, out = wrench[:-lag], state[:-lag], grid[:-lag], out[lag:]
-    for name, a in (("wrench_ext", wrench), ("q", state), ("outputs", out)):
-        if a.ndim != 2 or a.shape[1] not in (JOINTS, 0):
-            raise DataError(f"{source} demo {index}: {name} must be (T, 6), got {a.shape}")
+    n_state = JOINTS if config.task == "pouring" else len(config.joint_inputs)
+    for name, a, width in (("wrench_ext", wrench, JOINTS), ("q", state, n_state), ("outputs", out, JOINTS)):
+        if a.ndim != 2 or a.shape[1] != width:
+            raise DataError(f"{source} demo {index}: {name} must be (T, {width}), got {a.shape}")
         if not np.all(np.isfinite(a)):
             raise DataError(f"{source} demo {index}: {name} holds NaN or inf")
     return DemoData(source, int(index), dict(labels), grid, wrench, state, out, config.wrench_signal)
+
+
+def _joints(take: dict, config: DatasetConfig, n: int) -> np.ndarray:
+    """(n, len(joint_inputs)) the ball-in-box joint-position inputs (none: (n, 0))."""
+    if not config.joint_inputs:
+        return np.zeros((n, 0))
+    return take["q"][:, [j - 1 for j in config.joint_inputs]]
 
 
 def _needed_signals(config: DatasetConfig) -> tuple:
@@ -371,4 +389,4 @@ def _needed_signals(config: DatasetConfig) -> tuple:
     if config.task == "pouring":
         return "wrench_ext", "q", "q_cmd"
     action = "dq_cmd" if config.velocity_target == "instant" else "q_cmd"
-    return ("wrench_ext", action) + (("q",) if config.wrench_frame == "base" else ())
+    return ("wrench_ext", action) + (("q",) if config.wrench_frame == "base" or config.joint_inputs else ())

@@ -75,6 +75,19 @@ def test_ball_in_box_at_50_hz_takes_the_latest_record_of_each_tick(session):
                             "demos": 2}]
 
 
+def test_ball_in_box_joint_inputs_are_the_measured_joints_of_each_tick(session):
+    """``joint_inputs=(5, 6)``: q5 and q6 of the same record the wrench came from (q = 2 r)."""
+    for target in ("instant", "tick-mean"):
+        ds = load_sessions([session], DatasetConfig(task="ball-in-box", rate_hz=50.0, wrench_frame="sensor",
+                                                    velocity_target=target, joint_inputs=(5, 6)))
+        d0 = ds.demos[0]
+        assert ds.state_names == ["q5", "q6"] and d0.state.shape == (len(d0), 2)
+        np.testing.assert_array_equal(d0.state[:, 0], 2 * d0.wrench[:, 0])  # the same record
+        X, names = ds.inputs([0, 4])
+        assert names == ["Fx", "Ty", "q5", "q6"] and X.shape == (ds.n_samples, 4)
+        np.testing.assert_array_equal(X[: len(d0), 2:], d0.state)
+
+
 def test_ball_in_box_tick_mean_velocity_is_the_command_step_over_the_tick(tmp_path):
     """The default target: (q_cmd(next tick) - q_cmd(tick)) / (time between the two records);
     the last tick has no next one and is dropped."""

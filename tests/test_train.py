@@ -125,6 +125,22 @@ def test_wrench_frame_option_reads_the_base_frame_wrench(trained, sessions, tmp_
     assert json.loads(out)["samples"] == trained[1]["samples"] + 8
 
 
+def test_ball_in_box_joint_inputs_read_those_joints(trained, sessions, tmp_path, capsys):
+    """``--joint-inputs 5,6``: the measured q5 and q6 are inputs after the wrench, read by the
+    policy from the loop's q (joint indices 4 and 5), scaled no smaller than --joint-scale."""
+    code, out, _ = _train(capsys, *sessions, "--out", tmp_path / "j.json", "--k", "2", "--states", "3",
+                          "--restarts", "1", "--jobs", "1", "--joint-inputs", "5,6", "--joint-scale", "0.01",
+                          "--no-report")
+    assert code == 0, out
+    p = Policy.load(tmp_path / "j.json")
+    assert p.input_names[-2:] == ["q5", "q6"] and p.input_sources[-2:] == [["q", 4], ["q", 5]]
+    assert [s for s, _ in p.input_sources[:2]] == ["wrench_ext", "wrench_ext"]
+    assert p.training["dataset"]["joint_inputs"] == [5, 6]
+    q = np.arange(6) / 100.0
+    x = p.inputs_from(wrench_ext=np.arange(6.0), q=q)
+    assert x[-2:].tolist() == [0.04, 0.05] and len(x) == 4
+
+
 def test_pouring_takes_q_as_input_and_predicts_the_next_command(tmp_path, capsys):
     demos = synthetic_ball_in_box(seed=4, n_demos=3, speed=1.0)
     for _, _, labels in demos:
@@ -177,6 +193,10 @@ def test_pouring_absolute_targets_are_still_available(tmp_path, capsys):
     (["{s}", "--task", "pouring"], "no usable pouring demonstrations"),
     (["{s}", "--action-lag", "-0.1"], r"action_lag_s must be in \[0, 2\] s"),
     (["{s}", "--task", "pouring", "--action-lag", "0.1"], "action_lag_s applies to ball-in-box"),
+    (["{s}", "--joint-inputs", "5,x"], "--joint-inputs takes joint numbers 1-6"),
+    (["{s}", "--joint-inputs", "7"], "joint_inputs must be distinct joint numbers 1-6"),
+    (["{s}", "--joint-inputs", "5,5"], "joint_inputs must be distinct joint numbers 1-6"),
+    (["{s}", "--task", "pouring", "--joint-inputs", "5"], "joint_inputs is for ball-in-box"),
 ])
 def test_bad_arguments_end_in_one_line(sessions, tmp_path, capsys, args, message):
     args = [a.replace("{s}", str(sessions[0])) for a in args]

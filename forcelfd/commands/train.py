@@ -128,7 +128,7 @@ def make_policy(dataset, settings: TrainSettings, mifs, scaler, bic, Z):
     occupancy = best.model.predict_proba(Z, dataset.lengths).mean(axis=0)
     wrench = [[dataset.wrench_signal, int(i)] for i in mifs.selected]
     start = [[f"{dataset.wrench_signal}@start", int(i)] for i in dataset.start_inputs]
-    sources = wrench + start + [["q", j] for j in range(len(dataset.state_names))]
+    sources = wrench + start + [["q", int(name[1:]) - 1] for name in dataset.state_names]  # "q5" -> joint index 4
     _, in_names = dataset.inputs(mifs.selected)
     dx = len(in_names)
     params = best.params()
@@ -219,7 +219,10 @@ def add_arguments(p) -> None:
     p.add_argument("--floor-mode", default="clip", choices=["clip", "prior"],
                    help="how the floor acts: eigenvalues clipped after each M-step (default) or an inverse-Wishart prior")
     p.add_argument("--joint-scale", type=float, default=0.1,
-                   help="pouring: smallest scale of a joint-position input, rad (default 0.1; 0: its own spread)")
+                   help="smallest scale of a joint-position input, rad (default 0.1; 0: its own spread)")
+    p.add_argument("--joint-inputs", default="none", metavar="J,J",
+                   help="ball-in-box: these joints' measured positions are inputs too, always on (e.g. 5,6: "
+                        "the box's pitch and roll; default none: the wrench alone, as in the paper)")
     p.add_argument("--start-inputs", default="Fz",
                    help="pouring: wrench components also taken as they were at the start of the drink, "
                         "comma-separated (default Fz: how full the bottle was; 'none')")
@@ -258,7 +261,8 @@ def run(args) -> int:
     data = load_sessions(args.sessions, DatasetConfig(task=args.task, rate_hz=args.rate_hz,
                                                       skip_failed=not args.include_failed, next_target=args.target,
                                                       start_inputs=_start_inputs(args.start_inputs),
-                                                      action_lag_s=args.action_lag, **chosen))
+                                                      action_lag_s=args.action_lag,
+                                                      joint_inputs=_joint_inputs(args.joint_inputs), **chosen))
     with _Progress(enabled=not args.json) as bar:
         result = train(data, settings, progress=bar.update)
         out = result.policy.save(args.out)
@@ -276,6 +280,15 @@ def run(args) -> int:
     else:
         _print_summary(summary)
     return 0
+
+
+def _joint_inputs(text: str) -> tuple:
+    if text.strip().lower() in ("", "none"):
+        return ()
+    try:
+        return tuple(int(j) for j in text.split(","))
+    except ValueError:
+        raise ConfigError(f"--joint-inputs takes joint numbers 1-6 separated by commas (e.g. 5,6), got {text!r}") from None
 
 
 def _start_inputs(text: str) -> tuple:
