@@ -18,9 +18,11 @@ def demo_run():
         # seed 1, the paper's kind of set (no random starts) and rule (phi = 0.3): MIFS-U picks
         # Tz, Tx (sensor axes, the ball-in-box default) and the 3-state GMRa policy takes the
         # ball out from position 4 in 1.76 s, the teacher in 1.83 s (measured); four
-        # demonstrations are a small training set: it fails the random start
+        # demonstrations are a small training set: it fails the random start.  The paper's inputs
+        # too: the wrench alone (--joint-inputs none)
         rc = main(["demo", "--demos", "4", "--positions", "4", "--random-trials", "1", "--max-trial-s", "3",
-                   "--states", "2-3", "--seed", "1", "--random-demos", "0", "--phi", "0.3", "--out", str(out)])
+                   "--states", "2-3", "--seed", "1", "--random-demos", "0", "--phi", "0.3", "--joint-inputs", "none",
+                   "--out", str(out)])
         yield rc, out, json.loads((out / "results.json").read_text())
 
 
@@ -49,6 +51,7 @@ def test_demo_summary_table_shows_the_measured_figures(demo_run):
     assert text == (out / "report.md").read_text().split("```\n")[1].rstrip("\n")
     assert f"MIFS-U selected inputs: {', '.join(res['training']['selected'])}" in text
     assert f"BIC chose {res['training']['states']} HMM states" in text
+    assert res["training"]["joint_inputs"] == [] and "joint inputs" not in text  # --joint-inputs none
     line = next(l for l in text.splitlines() if l.strip().startswith("teacher"))
     t = [r for r in res["trials"] if r["controller"] == "teacher" and r["experiment"] == "positions"]
     assert "4/4" in line and f"{sum(r['time_s'] for r in t) / 4:.2f}" in line
@@ -59,6 +62,10 @@ def test_demo_argument_errors_are_one_line(capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--positions" in err[0]
     assert main(["demo", "--random-trials", "-1"]) == 2
+    capsys.readouterr()
+    assert main(["demo", "--joint-inputs", "9", "--out", "/nonexistent/never-written"]) == 2  # before teaching
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "joint_inputs must be distinct joint numbers 1-6" in err[0]
 
 
 @pytest.fixture(scope="module")
@@ -124,6 +131,7 @@ def test_demo_defaults_are_half_random_starts_and_all_six_inputs():
     demo.add_arguments(p)
     random_demos, mifs = demo.learning_choices(p.parse_args([]))
     assert random_demos == 20 and mifs.k == 6
+    assert p.parse_args([]).joint_inputs == "5,6" and demo.DEFAULT_JOINT_INPUTS == (5, 6)
     random_demos, mifs = demo.learning_choices(p.parse_args(["--demos", "10", "--random-demos", "0", "--phi", "0.3"]))
     assert random_demos == 0 and mifs.k is None and mifs.phi == 0.3
     assert demo.learning_choices(p.parse_args(["--demos", "7"]))[0] == 3

@@ -37,6 +37,10 @@ HELP = "run the whole pipeline (teach, learn, reproduce) on the simulated defaul
 
 ORDER = ("teacher", "GMRa", "GMR", "hand-coded", "random")
 DEFAULT_K = 6  # all six wrench inputs: the closed loop needs them (docs/learning.md)
+# the box's pitch and roll joints as inputs too: they tell a ball resting against the hole wall
+# from one rolling along it, which the wrench alone does not (docs/learning.md)
+DEFAULT_JOINT_INPUTS = (5, 6)
+JOINT_SCALE_RAD = 0.01  # smallest scale of a joint input: the tilts span a few hundredths of a rad
 
 
 def add_arguments(p) -> None:
@@ -53,6 +57,9 @@ def add_arguments(p) -> None:
                      help="keep exactly K of the six wrench inputs, in MIFS-U's order (default 6)")
     sel.add_argument("--phi", type=float, default=None,
                      help="keep inputs while MIFS-U's zeta >= PHI instead (the paper's rule: 0.3)")
+    p.add_argument("--joint-inputs", default=",".join(map(str, DEFAULT_JOINT_INPUTS)), metavar="J,J",
+                   help="ball-in-box: these joints' measured positions are inputs beside the wrench (default "
+                        "5,6: the box's pitch and roll; 'none': the wrench alone, as in the paper)")
     p.add_argument("--random-trials", type=int, default=10, help="random starts for GMRa, GMR and the teacher (10)")
     p.add_argument("--max-trial-s", type=float, default=20.0, help="time limit of a trial (default 20 s)")
     p.add_argument("--states", default="2-10", help="HMM sizes for the BIC sweep (default 2-10)")
@@ -88,8 +95,12 @@ def _run_ball_in_box(args, say, states) -> dict:
     random_demos, mifs = learning_choices(args)
     if args.random_trials < 0:
         raise ConfigError(f"--random-trials must be >= 0, got {args.random_trials}")
+    from ..dataset import DatasetConfig
+    from .train import _joint_inputs
+
+    dataset = DatasetConfig(task="ball-in-box", joint_inputs=_joint_inputs(args.joint_inputs))  # checked before teaching
     return run_demo(Path(args.out), args.demos, positions, args.random_trials, args.max_trial_s, args.jobs,
-                    args.seed, say, states, random_demos, mifs)
+                    args.seed, say, states, random_demos, mifs, dataset)
 
 
 def learning_choices(args) -> tuple:
@@ -187,11 +198,13 @@ def pouring_summary_text(res: dict, out: Path) -> str:
 
 
 def run_demo(out: Path, n_demos: int, positions: list, random_trials: int, max_trial_s: float, jobs: int,
-             seed: int, say, states: tuple = tuple(range(2, 11)), random_demos: int = 0, mifs=None) -> dict:
+             seed: int, say, states: tuple = tuple(range(2, 11)), random_demos: int = 0, mifs=None,
+             dataset=None) -> dict:
     """Teach, learn, reproduce; returns the results (``text``: the summary) and writes them.
-    ``mifs``: the :class:`forcelfd.mifs.MIFSConfig` (default: keep all six inputs)."""
+    ``mifs``: the :class:`forcelfd.mifs.MIFSConfig` (default: keep all six inputs); ``dataset``:
+    the :class:`forcelfd.dataset.DatasetConfig` (default: the wrench alone)."""
     from ..commands.train import TrainSettings
-    from ..dataset import load_sessions
+    from ..dataset import DatasetConfig, load_sessions
     from ..evaluate import EvalConfig, controllers, record_training_set, run_parallel, summarize, train_policy, \
         trial_specs
     from ..hmm import HMMConfig
@@ -206,8 +219,10 @@ def run_demo(out: Path, n_demos: int, positions: list, random_trials: int, max_t
     t["teach"] = time.perf_counter()
     say("2/3 learn: MIFS-U, HMM by BIC, GMRa ...")
     mifs = mifs or MIFSConfig(k=DEFAULT_K)
-    trained = train_policy(load_sessions(files), TrainSettings(mifs=mifs, hmm=HMMConfig(n_jobs=jobs), states=states,
-                                                               seed=seed),
+    dataset = dataset or DatasetConfig(task="ball-in-box")
+    trained = train_policy(load_sessions(files, dataset),
+                           TrainSettings(mifs=mifs, hmm=HMMConfig(n_jobs=jobs), states=states, seed=seed,
+                                         joint_scale_rad=JOINT_SCALE_RAD),
                            out / "policy.json")
     write_report(trained, out / "training")
     t["learn"] = time.perf_counter()
@@ -225,7 +240,8 @@ def run_demo(out: Path, n_demos: int, positions: list, random_trials: int, max_t
     for r in teacher:
         r["experiment"] = "random" if r["start"] == "random" else "positions"
     rows = summarize(teacher + trials, keys=("controller", "experiment"))
-    res = {"training": {"selected": trained.mifs.selected_names, "states": trained.bic.best.n_states,
+    res = {"training": {"selected": trained.mifs.selected_names, "joint_inputs": list(trained.dataset.state_names),
+                        "states": trained.bic.best.n_states,
                         "bic_states": trained.bic.states, "demos": len(trained.dataset.demos),
                         "samples": trained.dataset.n_samples},
            "timings_s": {k: round(t[k] - t[p], 1) for p, k in zip(("start", "teach", "learn"),
@@ -242,6 +258,8 @@ def summary_text(res: dict, out: Path) -> str:
     by = {(r["controller"], r["experiment"]): r for r in res["summary"]}
     lines = [f"forcelfd demo: ball-in-box, {tr['demos']} demonstrations ({tr['samples']} samples at 50 Hz)",
              f"  MIFS-U selected inputs: {', '.join(tr['selected'])}   (paper: Tx, Ty, Fx in the robot frame)",
+             *([f"  joint inputs beside them: {', '.join(tr['joint_inputs'])}   (the box's pitch and roll; paper: none)"]
+               if tr.get("joint_inputs") else []),
              f"  BIC chose {tr['states']} HMM states from {tr['bic_states'][0]}-{tr['bic_states'][-1]}   (paper: 5)",
              "",
              f"  {'controller':<11} {'trained positions':>28} {'random starts':>28}",
