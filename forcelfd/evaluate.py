@@ -132,6 +132,8 @@ class EvalConfig:
     positions and ``state_random_trials`` random starts.  ``max_trial_s``: a trial's time
     limit.  ``n_jobs`` / ``backend``: joblib.  ``sessions``: which trial sessions to keep
     ("all", "failures", "none").  ``train``: the training settings (the paper's defaults).
+    ``joint_inputs``: ball-in-box joint positions also taken as inputs (``(5, 6)``: the box's
+    pitch and roll; default none, the paper's wrench alone; :class:`forcelfd.dataset.DatasetConfig`).
     """
 
     experiments: tuple = EXPERIMENTS
@@ -151,8 +153,12 @@ class EvalConfig:
     seed: int = 0
     sessions: str = "failures"
     train: TrainSettings = field(default_factory=TrainSettings)
+    joint_inputs: tuple = ()
 
     def __post_init__(self):
+        from .dataset import DatasetConfig
+
+        DatasetConfig(task="ball-in-box", joint_inputs=self.joint_inputs)  # checked before anything runs
         unknown = set(self.experiments) - set(EXPERIMENTS)
         if unknown:
             raise ConfigError(f"unknown experiment(s) {', '.join(sorted(unknown))}; choose from {', '.join(EXPERIMENTS)}")
@@ -394,7 +400,8 @@ def learn(sessions, task: str, out: Path, config: EvalConfig, policy_name: str, 
     from .report import write_report
 
     (out / "policies").mkdir(parents=True, exist_ok=True)
-    dataset = load_sessions(sessions, DatasetConfig(task=task))
+    joints = config.joint_inputs if task == "ball-in-box" else ()
+    dataset = load_sessions(sessions, DatasetConfig(task=task, joint_inputs=joints))
     say(f"{task}: training on {len(dataset.demos)} demonstrations ...")
     result = train_policy(dataset, config.train, out / policy_name)
     write_report(result, out / report_name)

@@ -173,6 +173,51 @@ def test_evaluation_settings_are_checked():
             run_parallel([TrialSpec(ControllerSpec("hand-coded"), 4, 0)], n_jobs=2, backend="ray", progress=False)
     with pytest.raises(ConfigError, match="jobs"):
         run_parallel([], n_jobs=0)
+    with pytest.raises(ConfigError, match="joint_inputs must be distinct joint numbers"):
+        EvalConfig(joint_inputs=(0,))
+
+
+def test_evaluate_joint_inputs_reach_the_trained_policy(tmp_path):
+    """``forcelfd evaluate --joint-inputs 5,6 --joint-scale 0.01``: the run's config carries them and
+    ``learn`` trains a ball-in-box policy that reads q5 and q6 (sessions from the synthetic teacher)."""
+    import argparse
+
+    from forcelfd.bench.learn import synthetic_ball_in_box
+    from forcelfd.commands import evaluate as cmd
+    from forcelfd.evaluate import learn
+    from forcelfd.session import SessionWriter, new_record
+
+    p = argparse.ArgumentParser()
+    p.add_argument("--seed", type=int, default=0)
+    cmd.add_arguments(p)
+    cfg = cmd.config_from_args(p.parse_args(["--joint-inputs", "5,6", "--joint-scale", "0.01", "--k", "2"]))
+    assert cfg.joint_inputs == (5, 6) and cfg.train.joint_scale_rad == 0.01
+    assert cmd.config_from_args(p.parse_args([])).joint_inputs == ()  # the paper's: the wrench alone
+    w = SessionWriter(tmp_path / "s.mcap", block=True)
+    t0 = 0
+    for i, (t_ns, sig, labels) in enumerate(synthetic_ball_in_box(seed=3, n_demos=4, speed=1.0)):
+        recs = new_record(len(t_ns))
+        recs["t_ns"], recs["demo"] = t_ns + t0, i
+        for name in ("wrench_ext", "dq_cmd", "q", "q_cmd"):
+            recs[name] = sig[name]
+        w.event("demo_start", t_ns=int(recs["t_ns"][0]), demo=i, **labels)
+        for r in recs:
+            w.put(r)
+        w.event("demo_end", t_ns=int(recs["t_ns"][-1]), demo=i, success=True)
+        t0 = int(recs["t_ns"][-1]) + 1_000_000_000
+    w.close()
+    from dataclasses import replace
+
+    from forcelfd.commands.train import TrainSettings
+    from forcelfd.hmm import HMMConfig
+    from forcelfd.mifs import MIFSConfig
+
+    cfg = replace(cfg, train=TrainSettings(mifs=MIFSConfig(k=2), hmm=HMMConfig(n_restarts=1, n_jobs=1), states=(2,),
+                                           joint_scale_rad=0.01))
+    dataset, result = learn([tmp_path / "s.mcap"], "ball-in-box", tmp_path, cfg, "policy.json", "training", say=lambda m: None)
+    assert dataset.state_names == ["q5", "q6"]
+    policy = Policy.load(tmp_path / "policy.json")
+    assert policy.input_names[-2:] == ["q5", "q6"] and policy.input_sources[-2:] == [["q", 4], ["q", 5]]
 
 
 def test_pouring_fill_levels_summary_and_targets():
