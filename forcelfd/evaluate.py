@@ -235,8 +235,9 @@ def reproduce_offline(policy, demo) -> tuple[np.ndarray, np.ndarray]:
     short of its target, and a policy that learned ``q_cmd(t + 1) - q(t)`` learned that offset
     too; fed back undiminished it would integrate into a drift no arm shows."""
     policy.reset()
-    if policy.output_signal == "dq_cmd":
-        Y = np.array([policy.step(policy.inputs_from(**{demo.wrench_signal: w})) for w in demo.wrench])
+    if policy.output_signal == "dq_cmd":  # joint inputs (--joint-inputs), if any: the recorded ones
+        Y = np.array([policy.step(policy.inputs_from(**{demo.wrench_signal: w}, q=q))
+                      for w, q in zip(demo.wrench, _q_rows(policy, demo))])
         dt = 1.0 / policy.rate_hz
         return np.cumsum(Y, axis=0) * dt, np.cumsum(demo.outputs, axis=0) * dt
     q, Y, sag = demo.state[0], np.empty_like(demo.outputs), servo_sag(demo)
@@ -376,7 +377,7 @@ def aliasing_index(policy_path, dataset) -> dict:
     gmr = replace(gmra, regression="gmr")
     key, per = group_key(dataset.task), {}
     for d in dataset.demos:
-        X = np.array([gmra.inputs_from(**{d.wrench_signal: w}, q=q) for w, q in zip(d.wrench, _state_rows(d))])
+        X = np.array([gmra.inputs_from(**{d.wrench_signal: w}, q=q) for w, q in zip(d.wrench, _q_rows(gmra, d))])
         ys = []
         for p in (gmra, gmr):
             p.reset()
@@ -386,8 +387,15 @@ def aliasing_index(policy_path, dataset) -> dict:
     return {str(k): round(float(np.mean(v)), 4) for k, v in sorted(per.items(), key=lambda kv: str(kv[0]))}
 
 
-def _state_rows(demo):
-    return demo.state if demo.state.shape[1] else np.zeros((len(demo), 6))
+def _q_rows(policy, demo) -> np.ndarray:
+    """(T, 6) joint positions for ``policy.inputs_from``: the demonstration's recorded state
+    inputs at the joints the policy reads (its ``q`` sources, in the dataset's state order:
+    all six for pouring, the ``joint_inputs`` for ball-in-box), zero elsewhere."""
+    joints = [j for s, j in policy.input_sources if s == "q"]
+    q = np.zeros((len(demo), 6))
+    if joints:
+        q[:, joints] = demo.state[:, : len(joints)]
+    return q
 
 
 # --------------------------------------------------------------------------- the whole run

@@ -218,6 +218,15 @@ def test_evaluate_joint_inputs_reach_the_trained_policy(tmp_path):
     assert dataset.state_names == ["q5", "q6"]
     policy = Policy.load(tmp_path / "policy.json")
     assert policy.input_names[-2:] == ["q5", "q6"] and policy.input_sources[-2:] == [["q", 4], ["q", 5]]
+    # offline, the policy reads exactly the training inputs (wrench and the recorded q5, q6)
+    from forcelfd.evaluate import _q_rows, aliasing_index
+
+    d = dataset.demos[0]
+    X = np.array([policy.inputs_from(**{d.wrench_signal: w}, q=q) for w, q in zip(d.wrench, _q_rows(policy, d))])
+    np.testing.assert_array_equal(X, dataset.demo_inputs(d, result.mifs.selected))
+    pred, shown = reproduce_offline(policy, d)
+    assert pred.shape == shown.shape == (len(d), 6) and np.all(np.isfinite(pred))
+    assert set(aliasing_index(tmp_path / "policy.json", dataset)) == {str(x.labels["initial_position"]) for x in dataset.demos}
 
 
 def test_pouring_fill_levels_summary_and_targets():
