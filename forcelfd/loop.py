@@ -5,15 +5,15 @@ Per cycle (stage times in brackets, all from the clock's ``now_ns()``):
 1. [read]    ``HapticDevice.read()``, ``Arm.read()``, ``FTSensor.read()`` (the bus I/O); an F/T
              driver with ``request()`` / ``collect()`` (the ATI driver) is asked first and
              collected last, so its replies travel while the haptic device answers;
-2. [compute] the haptic channel: supervisor input rules and state; payload compensation of
+2. [compute] the haptic channel (``_force``): supervisor input rules and state; payload compensation of
              the *raw* wrench (``wrench_raw - bias - payload_reading(q, dq, ddq)``); the same
              CLS FIR on the raw and the compensated wrench (12 channels); force rendering into
              the device frame;
 3. [write]   ``HapticDevice.send_force(force)``: the force goes out before the arm's work;
-2. [compute] the arm: teleop mapping (clutch, scaling, differential IK); supervisor command
+4. [compute] the arm (``_arm_command``): teleop mapping (clutch, scaling, differential IK); supervisor command
              rules (a command fault holds the arm now and zeroes the force from the next cycle);
-3. [write]   ``Arm.command(q_cmd)`` (pipelined: then the next cycle's requests);
-4. the cycle record goes to the recorder's queue (never to the disk from this thread).
+5. [write]   ``Arm.command(q_cmd)`` (pipelined: then the next cycle's requests);
+6. the cycle record goes to the recorder's queue (never to the disk from this thread).
 
 ``pipelined`` (both drivers with ``request()`` / ``collect()``): the bus I/O of a cyclic
 CANopen master.  The write stage ends with the next cycle's requests (the haptic SYNC, then
