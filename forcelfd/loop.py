@@ -296,11 +296,11 @@ class Loop:
             arm = self.arm.read()
             ft = self.ft.read()
         t1 = clock.now_ns()
-        force = self._force(tick, hs, arm, ft)
+        force, flags, verdict, clutch = self._force(tick, hs, arm, ft)
         t2 = clock.now_ns()
         sent = self.haptic.send_force(force)  # the haptic channel first: the arm can wait
         t3 = clock.now_ns()
-        q_cmd = self._arm_command(tick, hs, arm)
+        q_cmd = self._arm_command(tick, hs, arm, flags, verdict, clutch)
         t4 = clock.now_ns()
         self.arm.command(q_cmd)
         if self.pipelined:  # the next cycle's requests: their replies come in the slack
@@ -324,29 +324,29 @@ class Loop:
         self._count(tick, t1 - t0, compute, write, t3 - t1)
         return self._rec
 
-    def _force(self, tick: Tick, hs, arm, ft) -> np.ndarray:
+    def _force(self, tick: Tick, hs, arm, ft):
         """The haptic channel: the supervisor's input rules and state, compensation and filter,
-        rendering.  The force is zero in this cycle on any input fault."""
+        rendering.  The force is zero in this cycle on any input fault.  Returns the force and,
+        for :meth:`_arm_command`, the input flags, the verdict and the clutch."""
         p, sup = self.p, self.p.supervisor
         if self._q_hold is None:
             self.hold_at(arm.q)
-        flags = self._flags = sup.check_inputs(ft, hs, arm)
-        clutch = self._clutch = bool(hs.buttons & self._clutch_mask)
-        verdict = self._verdict = sup.update(flags, clutch, tick.deadline_ns)
+        flags = sup.check_inputs(ft, hs, arm)
+        clutch = bool(hs.buttons & self._clutch_mask)
+        verdict = sup.update(flags, clutch, tick.deadline_ns)
         if verdict.tripped:
             self.stats.faults += 1
         ext = self._wrench(arm, ft, flags)
         # engaged: the teleop step will follow the handle this cycle (clutch held, its inputs good)
         active = verdict.active and clutch and not ft.stale and not flags & _NO_TELEOP
         R_device_sensor = _dot(p.R_device_world, p.R_world_sensor(arm.q)) if active else _EYE3
-        return p.renderer.render(ext, R_device_sensor, active)
+        return p.renderer.render(ext, R_device_sensor, active), flags, verdict, clutch
 
-    def _arm_command(self, tick: Tick, hs, arm) -> np.ndarray:
+    def _arm_command(self, tick: Tick, hs, arm, flags: int, verdict, clutch: bool) -> np.ndarray:
         """The arm: the teleop step, the supervisor's command rules, the joint target.  A
         command fault holds the arm in this cycle and zeroes the force from the next one (the
         force of this cycle is already sent)."""
         p, v, sup = self.p, self._v, self.p.supervisor
-        flags, verdict = self._flags, self._verdict
         cmd = None
         if not flags & _NO_TELEOP:
             try:
@@ -356,7 +356,7 @@ class Loop:
                 cmd_flags = _NONFINITE
             if cmd_flags:
                 flags |= cmd_flags
-                verdict = sup.update(flags, self._clutch, tick.deadline_ns)
+                verdict = sup.update(flags, clutch, tick.deadline_ns)
                 if verdict.tripped:
                     self.stats.faults += 1
         if verdict.active and cmd is not None:

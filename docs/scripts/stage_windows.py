@@ -40,7 +40,8 @@ if __name__ == "__main__":
            "corr_read_compute": round(float(np.corrcoef([r["read_p50"] for r in rows], c)[0, 1]), 3),
            "corr_write_compute": round(float(np.corrcoef([r["write_p50"] for r in rows], c)[0, 1]), 3),
            "compute_p99_overall_us": round(float(np.percentile(cols["compute"], 99)), 1)}
-    fastest = [r for r in rows if r["compute_p50"] <= np.percentile(c, 25)]
+    quarter = np.percentile(c, 25)
+    fastest = [r for r in rows if r["compute_p50"] <= quarter]
     out["fastest_quarter_compute_p99_us"] = round(float(np.median([r["compute_p99"] for r in fastest])), 1)
     if a.json:
         print(json.dumps(out))

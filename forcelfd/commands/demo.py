@@ -44,6 +44,8 @@ JOINT_SCALE_RAD = 0.01  # smallest scale of a joint input: the tilts span a few 
 
 
 def add_arguments(p) -> None:
+    from .train import add_joint_inputs_argument
+
     p.add_argument("--task", default="ball-in-box", choices=["ball-in-box", "pouring"],
                    help="task (default ball-in-box)")
     p.add_argument("--out", default="demo", help="folder for sessions, policy and report (default demo/)")
@@ -57,9 +59,7 @@ def add_arguments(p) -> None:
                      help="keep exactly K of the six wrench inputs, in MIFS-U's order (default 6)")
     sel.add_argument("--phi", type=float, default=None,
                      help="keep inputs while MIFS-U's zeta >= PHI instead (the paper's rule: 0.3)")
-    p.add_argument("--joint-inputs", default=",".join(map(str, DEFAULT_JOINT_INPUTS)), metavar="J,J",
-                   help="ball-in-box: these joints' measured positions are inputs beside the wrench (default "
-                        "5,6: the box's pitch and roll; 'none': the wrench alone, as in the paper)")
+    add_joint_inputs_argument(p, default=",".join(map(str, DEFAULT_JOINT_INPUTS)))
     p.add_argument("--random-trials", type=int, default=10, help="random starts for GMRa, GMR and the teacher (10)")
     p.add_argument("--max-trial-s", type=float, default=20.0, help="time limit of a trial (default 20 s)")
     p.add_argument("--states", default="2-10", help="HMM sizes for the BIC sweep (default 2-10)")
@@ -96,9 +96,9 @@ def _run_ball_in_box(args, say, states) -> dict:
     if args.random_trials < 0:
         raise ConfigError(f"--random-trials must be >= 0, got {args.random_trials}")
     from ..dataset import DatasetConfig
-    from .train import _joint_inputs
+    from .train import parse_joint_inputs
 
-    dataset = DatasetConfig(task="ball-in-box", joint_inputs=_joint_inputs(args.joint_inputs))  # checked before teaching
+    dataset = DatasetConfig(task="ball-in-box", joint_inputs=parse_joint_inputs(args.joint_inputs))  # checked before teaching
     return run_demo(Path(args.out), args.demos, positions, args.random_trials, args.max_trial_s, args.jobs,
                     args.seed, say, states, random_demos, mifs, dataset)
 

@@ -26,6 +26,7 @@ QUICK = {"trials_per_position": 1, "random_trials": 10, "baseline_random_trials"
 
 def add_arguments(p) -> None:
     from ..evaluate import BACKENDS, EXPERIMENTS, KEEP
+    from .train import add_joint_inputs_argument
 
     p.add_argument("sessions", nargs="*", help="ball-in-box training sessions (.mcap files or folders); none: record")
     p.add_argument("--pouring-sessions", nargs="*", default=None, help="pouring training sessions; none: record")
@@ -47,15 +48,13 @@ def add_arguments(p) -> None:
     p.add_argument("--keep-sessions", default="failures", choices=KEEP, help="trial sessions to keep (failures)")
     p.add_argument("--k", type=int, help="MIFS-U: keep exactly K inputs (default: phi = 0.3)")
     p.add_argument("--phi", type=float, help="MIFS-U threshold (default 0.3)")
-    p.add_argument("--joint-inputs", default="none", metavar="J,J",
-                   help="ball-in-box: these joints' measured positions are inputs beside the wrench (5,6: the box's "
-                        "pitch and roll; default none: the wrench alone, as in the paper)")
+    add_joint_inputs_argument(p)
     p.add_argument("--joint-scale", type=float, default=0.1,
                    help="smallest scale of a joint-position input, rad (default 0.1; the demo uses 0.01)")
 
 
 def config_from_args(args):
-    from ..commands.train import TrainSettings, _joint_inputs, parse_states
+    from ..commands.train import TrainSettings, parse_joint_inputs, parse_states
     from ..evaluate import EvalConfig
     from ..hmm import HMMConfig
     from ..mifs import MIFSConfig
@@ -67,7 +66,7 @@ def config_from_args(args):
     if args.quick:
         kw |= QUICK
     return EvalConfig(**kw, max_trial_s=args.max_trial_s, n_jobs=args.jobs, backend=args.backend, seed=args.seed,
-                      sessions=args.keep_sessions, joint_inputs=_joint_inputs(args.joint_inputs),
+                      sessions=args.keep_sessions, joint_inputs=parse_joint_inputs(args.joint_inputs),
                       train=TrainSettings(mifs=MIFSConfig(k=args.k, phi=0.3 if args.k is None and args.phi is None
                                                           else args.phi),
                                           hmm=HMMConfig(n_jobs=args.jobs), seed=args.seed,

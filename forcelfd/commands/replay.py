@@ -168,7 +168,7 @@ def print_summary(results: list[dict], summary: list[dict]) -> None:
         print(f"{r['start']:>7} {r['n']:>6} {100 * r['success']:>7.0f}% {mean:>10} {std:>6}")
     tally = {o: sum(r["outcome"] == o for r in results) for o in sorted({r["outcome"] for r in results})}
     print("outcomes: " + ", ".join(f"{k} {v}" for k, v in tally.items()))
-    failed = failed_starts(results) if "poured_ml" not in results[0] else []
+    failed = failed_starts(results)  # ball-in-box only: pouring trials have no start_xy
     if failed:
         print(f'failed from (x, y in m, box frame): "{starts_argument(failed)}"  '
               "(forcelfd teleop --starts records demonstrations there)")

@@ -220,9 +220,7 @@ def add_arguments(p) -> None:
                    help="how the floor acts: eigenvalues clipped after each M-step (default) or an inverse-Wishart prior")
     p.add_argument("--joint-scale", type=float, default=0.1,
                    help="smallest scale of a joint-position input, rad (default 0.1; 0: its own spread)")
-    p.add_argument("--joint-inputs", default="none", metavar="J,J",
-                   help="ball-in-box: these joints' measured positions are inputs too, always on (e.g. 5,6: "
-                        "the box's pitch and roll; default none: the wrench alone, as in the paper)")
+    add_joint_inputs_argument(p)
     p.add_argument("--start-inputs", default="Fz",
                    help="pouring: wrench components also taken as they were at the start of the drink, "
                         "comma-separated (default Fz: how full the bottle was; 'none')")
@@ -262,7 +260,7 @@ def run(args) -> int:
                                                       skip_failed=not args.include_failed, next_target=args.target,
                                                       start_inputs=_start_inputs(args.start_inputs),
                                                       action_lag_s=args.action_lag,
-                                                      joint_inputs=_joint_inputs(args.joint_inputs), **chosen))
+                                                      joint_inputs=parse_joint_inputs(args.joint_inputs), **chosen))
     with _Progress(enabled=not args.json) as bar:
         result = train(data, settings, progress=bar.update)
         out = result.policy.save(args.out)
@@ -282,7 +280,15 @@ def run(args) -> int:
     return 0
 
 
-def _joint_inputs(text: str) -> tuple:
+def add_joint_inputs_argument(p, default: str = "none") -> None:
+    """``--joint-inputs J,J`` (train, evaluate, demo): ball-in-box joint positions as inputs."""
+    p.add_argument("--joint-inputs", default=default, metavar="J,J",
+                   help=f"ball-in-box: these joints' measured positions are inputs beside the wrench, always on "
+                        f"(5,6: the box's pitch and roll; 'none': the wrench alone, as in the paper; default {default})")
+
+
+def parse_joint_inputs(text: str) -> tuple:
+    """``"5,6"`` -> (5, 6); ``"none"`` -> (); the numbers are checked by ``DatasetConfig``."""
     if text.strip().lower() in ("", "none"):
         return ()
     try:
