@@ -40,9 +40,10 @@ from .rendering import ForceRenderer, RenderConfig
 from .robot import load_arm
 from .safety import SafetyConfig, Supervisor
 from .session import NullRecorder, SessionWriter
-from .teleop import TeleopConfig, TeleopMapping
+from .teleop import TeleopConfig, TeleopMapping, compiled_available
 
 TASKS = ("ball-in-box", "pouring")
+IK_CHOICES = ("auto", "python", "compiled")  # TeachConfig.ik
 ACTIONS = {"ball-in-box": "dq_cmd", "pouring": "q_cmd"}  # what learning takes as the action (the paper)
 
 
@@ -70,6 +71,10 @@ class TeachConfig:
     serviced nodes answer at once, and its sessions stay as they were).  ``prefetch``: with
     ``pipelined`` on the wall clock, the loop takes the replies in its slack as they arrive
     (``forcelfd.loop``); False: the read stage receives them.
+    ``ik``: the teleop step's implementation (``forcelfd.teleop``): "python", "compiled"
+    (``forcelfd._ikstep``; ConfigError when it is not built) or "auto" (the default: compiled
+    on the wall clock when built, Python on the simulated clock, whose sessions stay as
+    recorded: the two agree to rounding, not bit for bit).
     """
 
     task: str = "ball-in-box"
@@ -95,15 +100,23 @@ class TeachConfig:
     starts: tuple = ()
     pipelined: bool | None = None
     prefetch: bool = True
+    ik: str = "auto"
 
     @property
     def pipelined_io(self) -> bool:
         """Whether the loop pipelines its bus I/O (``pipelined``, None: with the wall clock)."""
         return self.realtime if self.pipelined is None else bool(self.pipelined)
 
+    @property
+    def ik_compiled(self) -> bool:
+        """Whether the teleop step runs compiled (``ik``; "auto": on the wall clock when built)."""
+        return self.ik == "compiled" or (self.ik == "auto" and self.realtime and compiled_available())
+
     def __post_init__(self):
         if self.task not in TASKS:
             raise ConfigError(f"unknown task {self.task!r}; choose one of {', '.join(TASKS)}")
+        if self.ik not in IK_CHOICES:
+            raise ConfigError(f"unknown teleop step {self.ik!r}; choose one of {', '.join(IK_CHOICES)}")
         if (self.ft_bus or self.haptic_bus) and not self.realtime:
             raise ConfigError("hardware buses need the wall clock: add --realtime")
         if self.threaded_nodes and not self.realtime:
@@ -396,7 +409,7 @@ class TeachSession:
             self.recorder = SessionWriter(out, self.metadata(), block=not c.realtime)
         self.pipeline = Pipeline(
             arm_model=self.arm_model,
-            teleop=TeleopMapping(self.arm_model, self.teleop_config),
+            teleop=TeleopMapping(self.arm_model, self.teleop_config, compiled=c.ik_compiled),
             compensator=Compensator(self.arm_model, self.payload, "dynamic"),
             accel=AccelerationEstimator(self.arm_model.model.nv),
             fir=c.filter.streaming(12),
@@ -529,7 +542,8 @@ class TeachSession:
             "filter": c.filter.to_dict() | {"taps": list(map(float, design.taps))},
             "payload": self.payload.to_dict() | {"source": self.payload_source, "mode": "dynamic",
                                                  "identification": self.identified.summary},
-            "teleop": _jsonable({k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in asdict(self.teleop_config).items()}),
+            "teleop": _jsonable({k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in asdict(self.teleop_config).items()})
+                      | {"ik": "compiled" if c.ik_compiled else "python"},
             "rendering": asdict(c.render),
             "safety": asdict(c.safety),
             "clock": {"kind": "wall" if c.realtime else "simulated", "period_ns": self.clock.period_ns,

@@ -442,7 +442,7 @@ class ProcessTeachSession:
                                               compression="lz4", message_index=False)
                 self.clock.add_stepper(self._write)
             self.pipeline = Pipeline(
-                arm_model=self.arm_model, teleop=TeleopMapping(self.arm_model, self.teleop_config),
+                arm_model=self.arm_model, teleop=TeleopMapping(self.arm_model, self.teleop_config, compiled=c.ik_compiled),
                 compensator=Compensator(self.arm_model, self.payload, "dynamic"),
                 accel=AccelerationEstimator(self.arm_model.model.nv), fir=c.filter.streaming(12),
                 renderer=ForceRenderer(c.render),
@@ -471,7 +471,8 @@ class ProcessTeachSession:
             "payload": self.payload.to_dict() | {"source": self.payload_source, "mode": "dynamic"}
                        | ({} if self.identified is None else {"identification": self.identified.summary}),
             "teleop": _jsonable({k: v.tolist() if isinstance(v, np.ndarray) else v
-                                 for k, v in asdict(self.teleop_config).items()}),
+                                 for k, v in asdict(self.teleop_config).items()})
+                      | {"ik": "compiled" if c.ik_compiled else "python"},
             "rendering": asdict(c.render),
             "safety": asdict(c.safety),
             "clock": {"kind": "wall", "period_ns": self.clock.period_ns, "devices": "own process",

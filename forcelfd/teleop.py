@@ -29,6 +29,16 @@ records the next joint target ``q_target_{t+1}`` given ``q_t`` (:func:`next_targ
 
 Non-finite handle poses raise ``DataError`` and leave the mapping unchanged (the arm keeps its
 last target); the safety supervisor checks the same upstream and stops the loop.
+
+Two implementations of the engaged step, the same equations in the same order:
+``TeleopMapping(arm, config)`` runs it in Python (numpy, Pinocchio's Python functions, LAPACK's
+``dposv``); ``TeleopMapping(arm, config, compiled=True)`` runs target pose, IK, scaling and
+clamps as one call into ``forcelfd._ikstep`` (Pinocchio's C++ algorithms and Eigen's
+Cholesky, built at install when a C++ compiler is there; :func:`compiled_available`).  They
+agree to rounding (about 1e-15 rad a step; tests/test_teleop.py), not bit for bit, so the
+simulated clock keeps the Python step and its sessions stay as recorded; the wall clock takes
+the compiled one (``forcelfd.sim.TeachConfig.ik``), where the step's ~25 calls of a few
+microseconds each were half of the 1 kHz loop's compute stage (docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -42,8 +52,49 @@ from scipy.linalg import lapack
 
 from .errors import ConfigError, DataError
 
+try:  # the compiled step (setup.py builds it; optional)
+    from . import _ikstep
+except ImportError as _err:  # pragma: no cover - depends on the install
+    _ikstep = None
+    _IKSTEP_ERROR = str(_err)
+else:
+    _IKSTEP_ERROR = ""
+
 ROTATION_FRAMES = ("world", "sensor")
 _dot = np.dot
+_AXES = {"JointModelRX": "X", "JointModelRY": "Y", "JointModelRZ": "Z"}
+
+
+def compiled_available() -> bool:
+    """Whether ``forcelfd._ikstep`` (the compiled teleop step) was built and imports."""
+    return _ikstep is not None
+
+
+def _placement_row(M) -> list:
+    return M.rotation.reshape(-1).tolist() + M.translation.tolist()
+
+
+def _new_compiled_step(arm, c, lo, hi, dq_max):
+    """The compiled stepper for ``arm`` (an ArmModel) and mapping ``c``; ConfigError when the
+    extension is missing or the arm has joints it does not build (revolute X, Y, Z only)."""
+    if _ikstep is None:
+        raise ConfigError(f"the compiled teleop step is not built ({_IKSTEP_ERROR}); reinstall with a C++ "
+                          "compiler (pip install -e .), or use the Python step (--ik python)")
+    m = arm.model
+    axes = []
+    for j in range(1, m.njoints):
+        kind = m.joints[j].shortname()
+        if kind not in _AXES:
+            raise ConfigError(f"the compiled teleop step builds revolute X/Y/Z joints; joint {m.names[j]!r} is "
+                              f"{kind}: use the Python step (--ik python)")
+        axes.append(_AXES[kind])
+    frame = m.frames[arm.sensor_frame_id]
+    placements = np.array([_placement_row(m.jointPlacements[j]) for j in range(1, m.njoints)])
+    return _ikstep.new("".join(axes), [int(m.parents[j]) for j in range(1, m.njoints)], placements,
+                       int(frame.parentJoint), np.array(_placement_row(frame.placement)), lo, hi, dq_max,
+                       float(c.dt_s), float(c.ik_gain / c.dt_s), float(c.ik_damping**2),
+                       c.position_scale * c.R_world_device, c.rotation_scale * c.R_world_device,
+                       float(c.rotation_scale), c.rotation_frame == "world")
 
 
 @dataclass(frozen=True)
@@ -126,9 +177,11 @@ class TeleopCommand:
 
 
 class TeleopMapping:
-    """Clutch, scaling and differential IK for one arm; call :meth:`step` once per cycle."""
+    """Clutch, scaling and differential IK for one arm; call :meth:`step` once per cycle.
+    ``compiled``: the engaged step in ``forcelfd._ikstep`` (module docstring); ConfigError when
+    it is not built."""
 
-    def __init__(self, arm, config: TeleopConfig | None = None):
+    def __init__(self, arm, config: TeleopConfig | None = None, compiled: bool = False):
         self.arm = arm
         self.config = config = TeleopConfig() if config is None else config
         self._model = arm.model
@@ -152,8 +205,14 @@ class TeleopMapping:
         self._rot_map = config.rotation_scale * config.R_world_device
         self._damping2_eye = config.ik_damping**2 * np.eye(6)
         self._mask = 1 << config.clutch_bit
+        self._c = _new_compiled_step(arm, config, self._lo, self._hi, self._dq_max) if compiled else None
         self._q = None
         self.reset(None)
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the engaged step runs in ``forcelfd._ikstep``."""
+        return self._c is not None
 
     @property
     def q_target(self):
@@ -176,6 +235,8 @@ class TeleopMapping:
         # After a reset outside the shrunk limits the joint may only move inwards; the check
         # is dropped (cheaper cycles) once every joint is back inside.
         self._outside = bool(np.any(self._q < self._lo) or np.any(self._q > self._hi))
+        if self._c is not None:
+            _ikstep.reset(self._c, self._q)
 
     def step(self, handle, q) -> TeleopCommand:
         """One cycle: ``handle`` has ``p_device_handle`` (3,) m, ``R_device_handle`` (3, 3),
@@ -194,6 +255,10 @@ class TeleopMapping:
             self._hold_pose()
             # copies: a driver may reuse its arrays in place next cycle
             self._ref = (p_h.copy(), R_h.T.copy(), self._p_hold, self._R_hold)
+            if self._c is not None:
+                _ikstep.engage(self._c, p_h, R_h, self._p_hold, self._R_hold)
+        if self._c is not None:
+            return self._compiled_step(p_h, R_h, tracking)
         p_t, R_t = self._target(p_h, R_h)
         return self._ik_step(p_t, R_t, tracking)
 
@@ -238,6 +303,16 @@ class TeleopMapping:
         self._q, self._ql = np.array(q1), q1
         self._hold_fresh = False
         return TeleopCommand(self._q.copy(), np.array(dq_cmd), True, p_t, R_t, err, saturated, tracking)
+
+    def _compiled_step(self, p_h, R_h, tracking: float) -> TeleopCommand:
+        """:meth:`_target` and :meth:`_ik_step` as one call into ``forcelfd._ikstep``."""
+        out = np.empty(30)  # p_target, R_target, pose_error, q_target, dq_cmd
+        saturated = _ikstep.step(self._c, p_h, R_h, out)
+        self._q = out[18:24].copy()
+        self._ql = self._q.tolist()
+        self._hold_fresh = False
+        return TeleopCommand(out[18:24], out[24:30], True, out[:3], out[3:12].reshape(3, 3), out[12:18],
+                             saturated, tracking)
 
     def _integrate(self, q0: list, dq: list, k: float | None) -> tuple[list, list]:
         """q1 = clamp(q0 + k dq dt) and dq_cmd = clamp((q1 - q0) / dt) on Python floats: the
@@ -320,6 +395,7 @@ __all__ = [
     "TeleopConfig",
     "TeleopCommand",
     "TeleopMapping",
+    "compiled_available",
     "joint_velocity_action",
     "next_target_action",
 ]

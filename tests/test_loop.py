@@ -12,6 +12,7 @@ import time
 import numpy as np
 import pytest
 
+from forcelfd.errors import ConfigError
 from forcelfd.safety import State
 from forcelfd.session import SessionReader
 from forcelfd.sim import TeachConfig, TeachSession
@@ -92,6 +93,23 @@ def test_the_same_seed_gives_the_same_session(tmp_path):
     assert a.records.tobytes() == b.records.tobytes()
     assert [(e.kind, e.t_ns, e.data) for e in a.events] == [(e.kind, e.t_ns, e.data) for e in b.events]
     assert a.records.tobytes() != c.records.tobytes()
+
+
+def test_the_compiled_teleop_step_drives_the_same_session_to_rounding(tmp_path, demo):
+    """The simulated clock's default is the Python step (its sessions stay as recorded); the same
+    seed with ``ik="compiled"`` goes through forcelfd._ikstep in the loop and records the same
+    session to rounding: the arm's commands within 1e-9 rad over 900 cycles of teaching."""
+    _, py, _, _ = demo
+    _, cc, _, _ = record(tmp_path / "compiled.mcap", 900, ik="compiled")
+    assert py.metadata["teleop"]["ik"] == "python" and cc.metadata["teleop"]["ik"] == "compiled"
+    a, b = py.records, cc.records
+    moved = np.max(np.abs(a["q_cmd"] - a["q_cmd"][0]))
+    assert moved > 0.01  # the teacher moved the arm: the step ran engaged
+    assert np.max(np.abs(a["q_cmd"] - b["q_cmd"])) < 1e-9
+    assert np.max(np.abs(a["dq_cmd"] - b["dq_cmd"])) < 1e-6
+    np.testing.assert_array_equal(a["supervisor_state"], b["supervisor_state"])
+    with pytest.raises(ConfigError, match="unknown teleop step 'fast'; choose one of auto, python, compiled"):
+        TeachConfig(ik="fast")
 
 
 @pytest.mark.parametrize("pipelined", [False, True])

@@ -32,6 +32,7 @@ def test_cycles_are_on_the_grid_and_every_record_is_written(run):
     np.testing.assert_array_equal(rec["t_ns"] - rec["t_ns"][0], (rec["cycle"] - rec["cycle"][0]) * MS)
     assert rec["skipped"].sum() == res["skipped"] and np.all(rec["lateness_ns"] >= 0)
     assert r.metadata["clock"]["devices"] == "own process"
+    assert r.metadata["teleop"]["ik"] == "compiled"  # the wall clock's default when built
     ft_port, haptic_port = (r.metadata["devices"][k]["port"] for k in ("ft", "haptic"))
     assert r.metadata["devices"]["ft"]["bus"] == f"forcelfd_udp:{ft_port[0]}>{ft_port[1]}@1000000"
     assert r.metadata["devices"]["haptic"]["bus"] == f"forcelfd_udp:{haptic_port[0]}>{haptic_port[1]}@1000000"

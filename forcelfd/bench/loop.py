@@ -14,7 +14,8 @@ or more apart: ``STALL_PERIODS``), and the per-stage times (read and write = bus
 Measured in the same run: the obvious alternative for pacing (plain ``time.sleep`` to each
 deadline, no spin), the replies received in the read stage instead of the slack (two 10 s
 runs back to back, without and with), python-can's ``udp_multicast`` between the processes
-(10 s, right after the second of those), the in-process wiring of ``forcelfd.sim.TeachSession`` (nodes serviced in
+(10 s, right after the second of those), the teleop step in Python instead of compiled
+(``forcelfd._ikstep``, the wall clock's default when built; 10 s, between those two), the in-process wiring of ``forcelfd.sim.TeachSession`` (nodes serviced in
 the loop's thread, world stepped in the slack, writer thread) at SCHED_FIFO and at normal
 priority, and the simulated clock's speed as a multiple of real time (normal priority, and
 SCHED_FIFO pinned: what the process gets on a quiet machine), with the compute stage's time
@@ -55,14 +56,14 @@ def _rt(fifo: bool) -> dict:
 
 
 def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fifo: bool = False,
-              process: bool = False, prefetch: bool = True, link: str = "forcelfd_udp") -> dict:
+              process: bool = False, prefetch: bool = True, link: str = "forcelfd_udp", ik: str = "auto") -> dict:
     from ..sim import TeachConfig, TeachSession
     from ..sim_process import ProcessTeachSession
 
     n = int(seconds * 1000)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "bench.mcap"
-        cfg = TeachConfig(realtime=True, seed=seed, prefetch=prefetch,
+        cfg = TeachConfig(realtime=True, seed=seed, prefetch=prefetch, ik=ik,
                           **({} if process else {"threaded_nodes": threaded}), **_rt(fifo))
         session = (ProcessTeachSession(cfg, out=out, link=link, true_payload=True) if process
                    else TeachSession(cfg, out=out))
@@ -83,6 +84,7 @@ def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fif
         prefetched = {"ft": session.ft.prefetched_frames, "haptic": session.haptic.prefetched_frames}
         frames_in = {"ft": session.ft.frames_in, "haptic": session.haptic.frames_in}
         prefetching = session.loop.prefetching
+        compiled = session.pipeline.teleop.compiled
         gc_slack = getattr(session.loop.clock, "gc_collections", None)
     cycles = len(timing)
     periods = cycles + res["skipped"]
@@ -92,6 +94,7 @@ def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fif
         "devices": f"own process, {link} buses" if process else
                    ("threaded nodes in the loop's process" if threaded else "nodes serviced in the loop thread"),
         "sched": "SCHED_FIFO 50, pinned to the last CPU" if fifo else "normal priority, any CPU",
+        "teleop_step": "compiled (forcelfd._ikstep)" if compiled else "python",
         "bus_io": ("pipelined (requests at the end of the cycle before)" if pipelined else "round trip in the cycle")
                   + ("; replies taken in the slack" if prefetching else ""),
         # replies taken in the slack before the deadline, of all frames received (the rest: read stage, connect)
@@ -214,6 +217,7 @@ def run(seed: int = 0, quick: bool = False) -> dict:
         realtime=True, priority=50, cpu=(os.cpu_count() or 1) - 1))
     no_prefetch = _wall_run(2.0 if quick else 10.0, seed, fifo=True, process=True, prefetch=False)
     with_prefetch = _wall_run(2.0 if quick else 10.0, seed, fifo=True, process=True)
+    python_ik = _wall_run(2.0 if quick else 10.0, seed, fifo=True, process=True, ik="python")
     multicast = _wall_run(2.0 if quick else 10.0, seed, fifo=True, process=True, link="udp_multicast")
     inproc_fifo = _wall_run(2.0 if quick else 10.0, seed, fifo=True)
     inproc = _wall_run(2.0 if quick else 10.0, seed)
@@ -236,6 +240,13 @@ def run(seed: int = 0, quick: bool = False) -> dict:
         "read_p50_ratio_no_prefetch_over_prefetch": _ratio(no_prefetch["read_bus_io_us"]["p50"],
                                                             with_prefetch["read_bus_io_us"]["p50"]),
         "missed_ratio_no_prefetch_over_prefetch": _ratio(no_prefetch["missed_pct"], with_prefetch["missed_pct"]),
+        # the teleop step in Python instead of compiled (the main run's wiring otherwise), right
+        # after prefetch_again
+        "alternative_python_teleop_step": python_ik,
+        "compute_p50_ratio_python_step_over_compiled": _ratio(python_ik["compute_us"]["p50"],
+                                                             with_prefetch["compute_us"]["p50"]),
+        "compute_p99_ratio_python_step_over_compiled": _ratio(python_ik["compute_us"]["p99"],
+                                                             with_prefetch["compute_us"]["p99"]),
         # python-can's udp_multicast between the processes instead of forcelfd_udp, right after
         # prefetch_again (the same wiring on forcelfd_udp)
         "alternative_udp_multicast": multicast,

@@ -24,7 +24,7 @@ from . import time_per_call_us
 from ..interfaces import HapticState
 from ..payload import AccelerationEstimator, Compensator, PayloadParams
 from ..robot import load_arm
-from ..teleop import TeleopConfig, TeleopMapping
+from ..teleop import TeleopConfig, TeleopMapping, compiled_available
 
 TARGET_COMPENSATION_US = 30.0
 TARGET_TELEOP_US = 100.0
@@ -160,17 +160,23 @@ def _teleop(arm, rng, n, repeat) -> dict:
     naive = _naive_teleop_step(arm, cfg)
     p_t = tm.step(handles[0], q0).p_world_target
     R_t = np.eye(3)
+    calls = {"ours": _cycling(lambda h: tm.step(h, q0), [(h,) for h in handles]), "naive": lambda: naive(q0, p_t, R_t)}
+    if compiled_available():  # the same mapping with the step in forcelfd._ikstep
+        tc = TeleopMapping(arm, cfg, compiled=True)
+        tc.reset(q0)
+        tc.step(HapticState(0, np.zeros(3), np.eye(3), buttons=1), q0)
+        calls["compiled"] = _cycling(lambda h: tc.step(h, q0), [(h,) for h in handles])
     # ours also maps the handle to the target pose and checks its inputs; the naive one does not
-    t = _interleaved(
-        {"ours": _cycling(lambda h: tm.step(h, q0), [(h,) for h in handles]), "naive": lambda: naive(q0, p_t, R_t)},
-        n,
-        repeat,
-    )
+    t = _interleaved(calls, n, repeat)
     ours, alt = t["ours"], t["naive"]
+    comp = t.get("compiled")
     return {
         "step_us": ours,
         "naive_step_us": alt,
         "ratio_naive_over_ours": _ratio(ours, alt),
+        # the whole TeleopMapping.step with the engaged step compiled (None: not built)
+        "compiled_step_us": comp,
+        "ratio_python_over_compiled": None if comp is None else _ratio(comp, ours),
         "target_us": TARGET_TELEOP_US,
         "target_met": ours["best_us"] <= TARGET_TELEOP_US,
     }

@@ -65,6 +65,10 @@ def add_arguments(p) -> None:
     wiring.add_argument("--in-process", action="store_true",
                         help="with --realtime and the simulated devices: the world and teacher in this process and "
                              "the simulated CAN nodes in its threads instead (slower: docs/teleop.md)")
+    p.add_argument("--ik", choices=("auto", "python", "compiled"), default="auto",
+                   help="the teleop step: compiled (forcelfd._ikstep, Pinocchio's C++), python, or auto (the "
+                        "default: compiled with --realtime when built, python on the simulated clock, whose "
+                        "sessions then stay as recorded; docs/teleop.md)")
     p.add_argument("--payload", metavar="FILE", default=None,
                    help="identified payload (forcelfd identify); default: identify the empty container in "
                         "simulation first (needed with --ft-bus)")
@@ -121,7 +125,7 @@ def run(args) -> int:
         payload = load_payload(args.payload).check(task=args.task, source=f"payload file {args.payload}")
     cfg = TeachConfig(task=args.task, realtime=args.realtime, ft_bus=args.ft_bus, haptic_bus=args.haptic_bus,
                       seed=args.seed, max_demo_s=args.max_demo_s, rt_priority=args.rt_priority, cpu=args.cpu,
-                      payload=payload, random_demos=args.random_demos, starts=starts)
+                      payload=payload, random_demos=args.random_demos, starts=starts, ik=args.ik)
     path = session_path(args.out, args.task, args.seed, args.overwrite)
     if args.realtime and not (args.in_process or args.ft_bus or args.haptic_bus):
         from ..sim_process import ProcessTeachSession
