@@ -93,6 +93,7 @@ def test_teleop_cli_records_with_the_devices_in_their_own_process(tmp_path):
     r = SessionReader(out)
     rec = r.records
     assert res["demos"] == 2 and res["records"] == len(rec) == res["cycles"] and res["dropped"] == 0
+    assert res["teleop_step"] == "compiled" == r.metadata["teleop"]["ik"] and "Python teleop step" not in run.stderr
     assert r.metadata["clock"]["devices"] == "own process" and r.metadata["clock"]["pipelined_io"] is True
     np.testing.assert_array_equal(rec["t_ns"] - rec["t_ns"][0], (rec["cycle"] - rec["cycle"][0]) * MS)
     assert [d.labels["initial_position"] for d in r.demos] == [1, 2]  # the schedule: one per position
@@ -152,9 +153,12 @@ def test_teleop_cli_in_process_keeps_the_nodes_in_the_loops_process(tmp_path):
 
     out = tmp_path / "in.mcap"
     run = subprocess.run([sys.executable, "-m", "forcelfd", "teleop", "--realtime", "--in-process", "--demos", "1",
-                          "--max-demo-s", "0.5", "--out", str(out), "--json"], capture_output=True, text=True, timeout=180)
+                          "--max-demo-s", "0.5", "--ik", "python", "--out", str(out), "--json"],
+                         capture_output=True, text=True, timeout=180)
     assert run.returncode == 0, run.stderr
+    assert "note: the Python teleop step runs on the wall clock (--ik python)" in run.stderr
     r = SessionReader(out)
+    assert r.metadata["teleop"]["ik"] == "python"
     assert "devices" not in r.metadata["clock"] and r.metadata["clock"]["kind"] == "wall"
     assert r.metadata["devices"]["ft"]["bus"].startswith("virtual:") and len(r.demos) == 1
     assert r.summary["records"] == len(r.records) and r.summary["dropped"] == 0

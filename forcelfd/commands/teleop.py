@@ -127,6 +127,11 @@ def run(args) -> int:
                       seed=args.seed, max_demo_s=args.max_demo_s, rt_priority=args.rt_priority, cpu=args.cpu,
                       payload=payload, random_demos=args.random_demos, starts=starts, ik=args.ik)
     path = session_path(args.out, args.task, args.seed, args.overwrite)
+    if args.realtime and not cfg.ik_compiled:
+        print("forcelfd teleop: note: the Python teleop step runs on the wall clock "
+              + ("(--ik python)" if args.ik == "python" else "(forcelfd._ikstep is not built: reinstall with a C++ "
+                 "compiler)") + "; its compute stage is about 1.5x the compiled one's (docs/teleop.md)",
+              file=sys.stderr)
     if args.realtime and not (args.in_process or args.ft_bus or args.haptic_bus):
         from ..sim_process import ProcessTeachSession
 
@@ -137,7 +142,8 @@ def run(args) -> int:
         res = _record(session, n, quiet=args.json)
     finally:
         summary = session.close()
-    res |= {"session": str(path), "records": summary["records"], "dropped": summary["dropped"]}
+    res |= {"session": str(path), "records": summary["records"], "dropped": summary["dropped"],
+            "teleop_step": "compiled" if cfg.ik_compiled else "python"}
     for note in res["notes"]:
         print(f"forcelfd teleop: note: {note}", file=sys.stderr)
     if args.json:
