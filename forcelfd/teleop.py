@@ -35,7 +35,7 @@ Two implementations of the engaged step, the same equations in the same order:
 ``dposv``); ``TeleopMapping(arm, config, compiled=True)`` runs target pose, IK, scaling and
 clamps as one call into ``forcelfd._ikstep`` (Pinocchio's C++ algorithms and Eigen's
 Cholesky, built at install when a C++ compiler is there; :func:`compiled_available`).  They
-agree to rounding (about 1e-15 rad a step; tests/test_teleop.py), not bit for bit, so the
+agree to rounding (within 1e-12 over thousands of cycles; tests/test_teleop.py), not bit for bit, so the
 simulated clock keeps the Python step and its sessions stay as recorded; the wall clock takes
 the compiled one (``forcelfd.sim.TeachConfig.ik``), where the step's ~25 calls of a few
 microseconds each were half of the 1 kHz loop's compute stage (docs/benchmarks.md).

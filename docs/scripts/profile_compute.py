@@ -24,6 +24,7 @@ from forcelfd.sim import TeachConfig, TeachSession
 
 PARTS = (("teleop", "step", "teleop step"), ("teleop", "_target", "  target pose"),
          ("teleop", "_ik_step", "  IK step"), ("teleop", "_integrate", "    integrate"),
+         ("teleop", "_compiled_step", "  compiled step (target, IK, integrate)"),
          ("compensator", "payload_reading", "payload"), ("accel", "update", "acceleration"),
          ("fir", "step", "FIR (12 channels)"), ("supervisor", "check_inputs", "supervisor inputs"),
          ("supervisor", "check_command", "supervisor command"), ("supervisor", "update", "supervisor update"),
