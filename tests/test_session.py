@@ -284,6 +284,7 @@ def test_cli_inspect(session, tmp_path):
     t_force_us = SessionReader(path).records["t_force_ns"] / 1e3
     assert info["force_path_us"]["max"] == pytest.approx(t_force_us.max(), abs=0.051)
     assert info["force_path_us"]["p50"] == pytest.approx(np.percentile(t_force_us, 50), abs=0.051)
+    assert info["teleop_step"] is None  # written without the loop's teleop metadata
     data = path.read_bytes()
     (tmp_path / "cut.mcap").write_bytes(data[: len(data) // 2])
     cut = _cli("inspect", str(tmp_path / "cut.mcap"))

@@ -94,6 +94,9 @@ def test_teleop_cli_records_with_the_devices_in_their_own_process(tmp_path):
     rec = r.records
     assert res["demos"] == 2 and res["records"] == len(rec) == res["cycles"] and res["dropped"] == 0
     assert res["teleop_step"] == "compiled" == r.metadata["teleop"]["ik"] and "Python teleop step" not in run.stderr
+    shown = subprocess.run([sys.executable, "-m", "forcelfd", "inspect", str(out)], capture_output=True, text=True,
+                           timeout=60)
+    assert shown.returncode == 0 and "us, teleop step compiled" in shown.stdout  # on the force path line
     assert r.metadata["clock"]["devices"] == "own process" and r.metadata["clock"]["pipelined_io"] is True
     np.testing.assert_array_equal(rec["t_ns"] - rec["t_ns"][0], (rec["cycle"] - rec["cycle"][0]) * MS)
     assert [d.labels["initial_position"] for d in r.demos] == [1, 2]  # the schedule: one per position

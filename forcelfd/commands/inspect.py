@@ -62,6 +62,8 @@ def summarize(reader) -> dict:
         "compute_us": _pct(rec["t_compute_ns"]) if n else {},
         # the haptic channel (end of the read to the force sent); files before the field: {}
         "force_path_us": _pct(rec["t_force_ns"]) if n and "t_force_ns" in rec.dtype.names else {},
+        # which teleop step the loop ran ("python" / "compiled"); files before the field: None
+        "teleop_step": reader.metadata.get("teleop", {}).get("ik"),
         "demos": [_demo(d) for d in reader.demos],
         "supervisor_events": _supervisor(reader.supervisor_events),
         "events": len(reader.events),
@@ -111,7 +113,8 @@ def _print(info: dict) -> None:
               f"compute p50/p99/max {cmp_['p50']}/{cmp_['p99']}/{cmp_['max']} us")
         fp = info["force_path_us"]
         if fp and fp["max"] > 0:  # the simulated clock's stage times are all zero: one line is enough
-            print(f"          force path (read to force sent) p50/p99/max {fp['p50']}/{fp['p99']}/{fp['max']} us")
+            step = f", teleop step {info['teleop_step']}" if info["teleop_step"] else ""
+            print(f"          force path (read to force sent) p50/p99/max {fp['p50']}/{fp['p99']}/{fp['max']} us{step}")
     sup = info["supervisor_events"]
     faults = ", ".join(f"{k} {v}" for k, v in sup["faults_by_reason"].items()) or "none"
     stops = f"; stopped by {', '.join(sup['stopped_by'])}" if sup["stopped_by"] else ""
