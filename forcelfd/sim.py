@@ -112,6 +112,11 @@ class TeachConfig:
         """Whether the teleop step runs compiled (``ik``; "auto": on the wall clock when built)."""
         return self.ik == "compiled" or (self.ik == "auto" and self.realtime and compiled_available())
 
+    @property
+    def ik_step(self) -> str:
+        """The teleop step that runs, as sessions and reports name it: "compiled" or "python"."""
+        return "compiled" if self.ik_compiled else "python"
+
     def __post_init__(self):
         if self.task not in TASKS:
             raise ConfigError(f"unknown task {self.task!r}; choose one of {', '.join(TASKS)}")
@@ -347,6 +352,12 @@ def _check_payload_config(c: TeachConfig) -> None:
         raise ConfigError(f"identify must be an IdentifyConfig, got {type(c.identify).__name__}")
 
 
+def teleop_metadata(teleop: TeleopConfig, c: TeachConfig) -> dict:
+    """The session's ``teleop`` metadata: the mapping's config and the step that runs (``ik``)."""
+    return _jsonable({k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in asdict(teleop).items()}) \
+        | {"ik": c.ik_step}
+
+
 def _jsonable(d):
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
 
@@ -542,8 +553,7 @@ class TeachSession:
             "filter": c.filter.to_dict() | {"taps": list(map(float, design.taps))},
             "payload": self.payload.to_dict() | {"source": self.payload_source, "mode": "dynamic",
                                                  "identification": self.identified.summary},
-            "teleop": _jsonable({k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in asdict(self.teleop_config).items()})
-                      | {"ik": "compiled" if c.ik_compiled else "python"},
+            "teleop": teleop_metadata(self.teleop_config, c),
             "rendering": asdict(c.render),
             "safety": asdict(c.safety),
             "clock": {"kind": "wall" if c.realtime else "simulated", "period_ns": self.clock.period_ns,

@@ -47,7 +47,7 @@ import numpy as np
 from .clock import WallClock
 from .errors import ConfigError, DataError, DeviceError
 from .interfaces import Arm, ArmState
-from .sim import RUNNERS, TeachConfig, TeachSession, _jsonable, _Latest, given_payload, make_runner
+from .sim import RUNNERS, TeachConfig, TeachSession, _Latest, given_payload, make_runner, teleop_metadata
 
 GROUP = "ff11::7079"  # interface-local scope: multicast that never leaves the host
 WRITE_MARGIN_NS = 300_000  # the session writer stops this long before the next deadline
@@ -470,9 +470,7 @@ class ProcessTeachSession:
             "filter": c.filter.to_dict() | {"taps": list(map(float, c.filter.design().taps))},
             "payload": self.payload.to_dict() | {"source": self.payload_source, "mode": "dynamic"}
                        | ({} if self.identified is None else {"identification": self.identified.summary}),
-            "teleop": _jsonable({k: v.tolist() if isinstance(v, np.ndarray) else v
-                                 for k, v in asdict(self.teleop_config).items()})
-                      | {"ik": "compiled" if c.ik_compiled else "python"},
+            "teleop": teleop_metadata(self.teleop_config, c),
             "rendering": asdict(c.render),
             "safety": asdict(c.safety),
             "clock": {"kind": "wall", "period_ns": self.clock.period_ns, "devices": "own process",

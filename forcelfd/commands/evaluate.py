@@ -26,7 +26,7 @@ QUICK = {"trials_per_position": 1, "random_trials": 10, "baseline_random_trials"
 
 def add_arguments(p) -> None:
     from ..evaluate import BACKENDS, EXPERIMENTS, KEEP
-    from .train import add_joint_inputs_argument
+    from .train import add_joint_inputs_argument, add_joint_scale_argument
 
     p.add_argument("sessions", nargs="*", help="ball-in-box training sessions (.mcap files or folders); none: record")
     p.add_argument("--pouring-sessions", nargs="*", default=None, help="pouring training sessions; none: record")
@@ -49,8 +49,7 @@ def add_arguments(p) -> None:
     p.add_argument("--k", type=int, help="MIFS-U: keep exactly K inputs (default: phi = 0.3)")
     p.add_argument("--phi", type=float, help="MIFS-U threshold (default 0.3)")
     add_joint_inputs_argument(p)
-    p.add_argument("--joint-scale", type=float, default=0.1,
-                   help="smallest scale of a joint-position input, rad (default 0.1; the demo uses 0.01)")
+    add_joint_scale_argument(p)
 
 
 def config_from_args(args):

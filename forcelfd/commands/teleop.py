@@ -143,7 +143,7 @@ def run(args) -> int:
     finally:
         summary = session.close()
     res |= {"session": str(path), "records": summary["records"], "dropped": summary["dropped"],
-            "teleop_step": "compiled" if cfg.ik_compiled else "python"}
+            "teleop_step": cfg.ik_step}
     for note in res["notes"]:
         print(f"forcelfd teleop: note: {note}", file=sys.stderr)
     if args.json:

@@ -218,8 +218,7 @@ def add_arguments(p) -> None:
     p.add_argument("--covar-floor", type=float, default=1e-3, help="smallest state variance, standardised units")
     p.add_argument("--floor-mode", default="clip", choices=["clip", "prior"],
                    help="how the floor acts: eigenvalues clipped after each M-step (default) or an inverse-Wishart prior")
-    p.add_argument("--joint-scale", type=float, default=0.1,
-                   help="smallest scale of a joint-position input, rad (default 0.1; 0: its own spread)")
+    add_joint_scale_argument(p)
     add_joint_inputs_argument(p)
     p.add_argument("--start-inputs", default="Fz",
                    help="pouring: wrench components also taken as they were at the start of the drink, "
@@ -285,6 +284,13 @@ def add_joint_inputs_argument(p, default: str = "none") -> None:
     p.add_argument("--joint-inputs", default=default, metavar="J,J",
                    help=f"ball-in-box: these joints' measured positions are inputs beside the wrench, always on "
                         f"(5,6: the box's pitch and roll; 'none': the wrench alone, as in the paper; default {default})")
+
+
+def add_joint_scale_argument(p) -> None:
+    """``--joint-scale RAD`` (train, evaluate): the smallest scale of a joint-position input."""
+    p.add_argument("--joint-scale", type=float, default=0.1,
+                   help="smallest scale of a joint-position input, rad (default 0.1; 0: its own spread; "
+                        "the demo uses 0.01)")
 
 
 def parse_joint_inputs(text: str) -> tuple:
