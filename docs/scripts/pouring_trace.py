@@ -1,0 +1,91 @@
+"""Pouring replay drinks, logged at every policy tick: when the policy returns and how much
+had left the bottle by then (docs/learning.md, Pouring).
+
+    python docs/scripts/pouring_trace.py POLICY FILL_ML SEED [FILL_ML SEED ...] [--out OUT.npz]
+
+Each ``FILL_ML SEED`` pair is one drink as ``forcelfd replay`` runs it (``--json`` lists each
+trial's ``seed``; the bottle is packed from that seed; a negative SEED -i-1 is the seed of
+``forcelfd replay --seed 0``'s trial i). Per drink it prints: the tick the
+policy's q6 target starts back (the first step below -0.02 rad), what had left the bottle by
+then (``left``, ml: in the glass, in the air or spilled), the flow over the 0.2 s before
+(ml/s), what left after the decision, and the final poured volume. ``OUT.npz`` holds, per
+policy tick and drink ``i``: ``t_i`` (s), ``q6_i``, ``qt6_i`` (the servo target), ``left_i``,
+``poured_i``, ``alpha_i`` (GMRa's forward variable) and ``x_i`` (the policy inputs). It wraps
+private methods of ``forcelfd.replay.PolicySource`` (a diagnostic, not an interface).
+"""
+
+import argparse
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from forcelfd.evaluate import trial_seed
+from forcelfd.replay import ControllerSpec, ReplayConfig, ReplaySession, identify_payload_file
+
+
+def trace(policy_path: str, fill: float, seed: int, payload: str, gmr: bool = False) -> dict:
+    cfg = ReplayConfig(task="pouring", payload=payload)
+    sess = ReplaySession(ControllerSpec("policy", policy=policy_path, regression="gmr" if gmr else None), cfg,
+                         seed=seed)
+    src, task = sess.source, sess.task
+    policy = src.controller.policy
+    log = {k: [] for k in ("t", "q6", "qt6", "left", "poured", "alpha", "x")}
+    tick = src._tick
+
+    def logged_tick():
+        wrench, q = src._obs
+        tick()
+        lv = task.levels()
+        log["t"].append(sess.world.time_ns * 1e-9)
+        log["q6"].append(q[5])
+        log["qt6"].append(src.q_target[5])
+        log["left"].append(task.view().left_ml)
+        log["poured"].append(lv.poured_ml)
+        log["alpha"].append(policy.state_weights.copy())
+        log["x"].append(policy.inputs_from(wrench_ext=wrench, q=q))
+
+    src._tick = logged_tick
+    with sess:
+        res = sess.trials([fill], [seed])[0]
+    out = {k: np.array(v) for k, v in log.items()}
+    out["result"] = res
+    return out
+
+
+def summary(d: dict) -> dict:
+    t, qt, left = d["t"], d["qt6"], d["left"]
+    step = np.diff(qt, prepend=qt[0])
+    back = np.flatnonzero(step < -0.02)
+    k = int(back[0]) if back.size else len(t) - 1
+    j = int(np.searchsorted(t, t[k] - 0.2))
+    flow = (left[k] - left[j]) / max(t[k] - t[j], 1e-9)
+    r = d["result"]
+    return {"fill_ml": r["fill_ml"], "return_s": round(float(t[k]), 3), "q6_at_return": round(float(d["q6"][k]), 3),
+            "left_at_return_ml": round(float(left[k]), 1), "flow_ml_s": round(float(flow), 1),
+            "after_ml": round(float(left[-1] - left[k]), 1), "poured_ml": r["poured_ml"], "outcome": r["outcome"]}
+
+
+if __name__ == "__main__":
+    a = argparse.ArgumentParser()
+    a.add_argument("policy")
+    a.add_argument("pairs", nargs="+", type=float)
+    a.add_argument("--out", default=None)
+    a.add_argument("--gmr", action="store_true")
+    a.add_argument("--payload", default=None, help="an identified payload file (default: identify once, seed 0)")
+    args = a.parse_args()
+    if len(args.pairs) % 2:
+        raise SystemExit("pouring_trace.py: give FILL_ML SEED pairs")
+    payload = args.payload or str(identify_payload_file(Path(tempfile.mkdtemp()) / "payload.json", "pouring", 0))
+    saved = {}
+    for i in range(0, len(args.pairs), 2):
+        seed = int(args.pairs[i + 1])
+        seed = trial_seed(0, "replay", -seed - 1) if seed < 0 else seed
+        d = trace(args.policy, args.pairs[i], seed, payload, args.gmr)
+        print(json.dumps(summary(d)), flush=True)
+        for k, v in d.items():
+            if k != "result":
+                saved[f"{k}_{i // 2}"] = v
+    if args.out:
+        np.savez(args.out, **saved)
