@@ -3,8 +3,8 @@ it returns and how much had left the bottle by then (docs/learning.md, Pouring).
 
     python docs/scripts/pouring_teacher_trace.py [SEED] [--demos N]
 
-Per drink, the same summary as ``pouring_trace.py`` prints for a policy: the tick the
-commanded q6 starts back (the first 20 ms step below -0.02 rad), what had left the bottle by
+Per drink, the same summary as ``pouring_trace.py`` prints for a policy (its ``return_at``):
+the tick the commanded q6 starts back (the first 20 ms step below -0.02 rad), what had left the bottle by
 then (ml), the flow over the 0.2 s before (ml/s), what left after, the final poured volume;
 and the teacher's own criterion when it decided (``left_seen + flow * anticipation``).
 It runs the recording's session without a file (the same drinks as the command above) and reads
@@ -14,7 +14,7 @@ TeachSession's private ``_demo`` (a diagnostic, not an interface).
 import argparse
 import json
 
-import numpy as np
+from pouring_trace import return_at  # docs/scripts/, beside this script
 
 from forcelfd.sim import TeachConfig, TeachSession
 
@@ -50,14 +50,9 @@ if __name__ == "__main__":
     with s:
         s.record(args.demos)
     for L, r in zip(logs, s.results):
-        t, qc, left = np.array(L["t"]), np.array(L["qc"]), np.array(L["left"])
-        st = np.diff(qc, prepend=qc[0])
-        k = int(np.flatnonzero(st < -0.02)[0]) if (st < -0.02).any() else len(t) - 1
-        j = int(np.searchsorted(t, t[k] - 0.2))
+        k, at = return_at(L["t"], L["qc"], L["left"])
         dec = L.get("decision", {})
-        print(json.dumps({"fill_ml": r.get("fill_ml"), "q6_at_return": round(float(qc[k]), 3),
-                          "left_at_return_ml": round(float(left[k]), 1),
-                          "flow_ml_s": round(float((left[k] - left[j]) / max(t[k] - t[j], 1e-9)), 1),
-                          "after_ml": round(float(left[-1] - left[k]), 1), "poured_ml": r.get("poured_ml"),
+        print(json.dumps({"fill_ml": r.get("fill_ml"), "q6_at_return": round(float(L["qc"][k]), 3), **at,
+                          "poured_ml": r.get("poured_ml"),
                           "criterion_ml": round(dec.get("criterion_ml", float("nan")), 1),
                           "left_seen_ml": dec.get("left_seen_ml")}))

@@ -54,17 +54,24 @@ def trace(policy_path: str, fill: float, seed: int, payload: str, gmr: bool = Fa
     return out
 
 
-def summary(d: dict) -> dict:
-    t, qt, left = d["t"], d["qt6"], d["left"]
-    step = np.diff(qt, prepend=qt[0])
-    back = np.flatnonzero(step < -0.02)
+def return_at(t, q6_cmd, left) -> tuple[int, dict]:
+    """The sample the commanded q6 starts back (its first step below -0.02 rad; the last sample
+    if it never does) and, there: what had left the bottle, the flow over the 0.2 s before and
+    what left after. ``t`` (s), ``q6_cmd`` (rad), ``left`` (ml): (T,) each, one per tick."""
+    t, q6_cmd, left = (np.asarray(a, dtype=float) for a in (t, q6_cmd, left))
+    back = np.flatnonzero(np.diff(q6_cmd, prepend=q6_cmd[0]) < -0.02)
     k = int(back[0]) if back.size else len(t) - 1
     j = int(np.searchsorted(t, t[k] - 0.2))
     flow = (left[k] - left[j]) / max(t[k] - t[j], 1e-9)
+    return k, {"left_at_return_ml": round(float(left[k]), 1), "flow_ml_s": round(float(flow), 1),
+               "after_ml": round(float(left[-1] - left[k]), 1)}
+
+
+def summary(d: dict) -> dict:
+    k, at = return_at(d["t"], d["qt6"], d["left"])
     r = d["result"]
-    return {"fill_ml": r["fill_ml"], "return_s": round(float(t[k]), 3), "q6_at_return": round(float(d["q6"][k]), 3),
-            "left_at_return_ml": round(float(left[k]), 1), "flow_ml_s": round(float(flow), 1),
-            "after_ml": round(float(left[-1] - left[k]), 1), "poured_ml": r["poured_ml"], "outcome": r["outcome"]}
+    return {"fill_ml": r["fill_ml"], "return_s": round(float(d["t"][k]), 3), "q6_at_return": round(float(d["q6"][k]), 3),
+            **at, "poured_ml": r["poured_ml"], "outcome": r["outcome"]}
 
 
 if __name__ == "__main__":

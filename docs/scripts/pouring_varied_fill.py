@@ -27,10 +27,15 @@ if __name__ == "__main__":
     start = PouringRunner.start
 
     def start_filled(self, labels):
-        start(self, labels)
-        if labels["fill_level"] == 0:  # a new bottle: refill it to its own level, same packing seed
-            self.task.reset(fill_ml=fills[(labels["bottle"] - 1) % len(fills)], seed=labels["bottle_seed"])
-            labels["fill_ml"] = round(self.task.fill_ml, 2)
+        if labels["fill_level"] != 0:
+            return start(self, labels)
+        # a new bottle: the runner's one reset fills it to the bottle's own level (same packing seed)
+        reset, fill = self.task.reset, fills[(labels["bottle"] - 1) % len(fills)]
+        self.task.reset = lambda seed=None: reset(fill_ml=fill, seed=seed)
+        try:
+            start(self, labels)
+        finally:
+            del self.task.reset
 
     PouringRunner.start = start_filled
     with TeachSession(TeachConfig(task="pouring", seed=args.seed), Path(args.out)) as s:
