@@ -4,8 +4,8 @@ algorithms; forcelfd/_ikstep.cpp says why).  Everything else is in pyproject.tom
 The extension is header-only against Pinocchio, Eigen and Boost, whose headers come with the
 build requirements ``pin`` and ``cmeel-eigen`` (pyproject.toml, [build-system]).  It is
 optional: without a C++ compiler or those headers the install goes on without it, and
-``forcelfd.teleop`` keeps its Python step (``TeleopConfig.ik_backend``; ``forcelfd bench loop``
-reports which one ran).
+``forcelfd.teleop`` keeps its Python step (``forcelfd.sim.TeachConfig.ik``; ``forcelfd bench
+loop`` reports which one ran).
 """
 
 from __future__ import annotations

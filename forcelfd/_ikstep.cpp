@@ -1,6 +1,6 @@
 // forcelfd._ikstep: the teleop mapping's per-cycle step (target pose, damped least-squares IK,
 // velocity scaling, joint clamps) in one call, on Pinocchio's own C++ algorithms
-// (computeFrameJacobian, forwardKinematics, log3, exp3) and Eigen's Cholesky.
+// (computeFrameJacobian, which runs the forward kinematics; log3, exp3) and Eigen's Cholesky.
 //
 // The same equations as forcelfd.teleop.TeleopMapping's Python step (its module docstring),
 // in the same order; the results agree with it to rounding (tests/test_teleop.py).  It exists
@@ -61,7 +61,7 @@ struct Stepper {
   double dt = 0.001, inv_dt = 1000.0, gain_per_dt = 500.0, damping2 = 1e-4, rot_scale = 1.0;
   Mat3 pos_map, rot_map;
   bool world = true, outside = false;
-  Eigen::VectorXd q;
+  Eigen::VectorXd q, dq;  // dq: the step's joint velocity (preallocated: no heap use per step)
   Mat6x J;
   Vec3 p_h0, p_ref;
   Mat3 R_h0_T, R_ref;
@@ -193,6 +193,7 @@ PyObject *py_new(PyObject *, PyObject *const *args, Py_ssize_t nargs) {
     s->data = pinocchio::Data(s->model);
     s->J = Mat6x::Zero(6, s->model.nv);
     s->q = Eigen::VectorXd::Zero(s->n);
+    s->dq = Eigen::VectorXd::Zero(s->n);
     ok = read_vector(args[5], s->lo, s->n, "lo") && read_vector(args[6], s->hi, s->n, "hi") &&
          read_vector(args[7], s->dq_max, s->n, "dq_max");
   }
@@ -272,7 +273,8 @@ PyObject *py_step(PyObject *, PyObject *const *args, Py_ssize_t nargs) {
   } else {  // zero damping at a singularity: least squares, as the Python step falls back to
     x = A.completeOrthogonalDecomposition().solve(b);
   }
-  Eigen::VectorXd dq = s->J.transpose() * x;
+  Eigen::VectorXd &dq = s->dq;
+  dq.noalias() = s->J.transpose() * x;
   double ratio = 0.0;
   for (int i = 0; i < s->n; ++i) ratio = std::max(ratio, std::abs(dq[i]) * s->inv_dq_max[i]);
   const bool saturated = ratio > 1.0;
