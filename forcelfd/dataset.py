@@ -69,7 +69,10 @@ class DatasetConfig:
     inputs too (``Fz@start``: how full the bottle was; :meth:`Dataset.inputs`); ``()``: none.
     ``joint_inputs`` (ball-in-box, default ``()``): these joints' measured positions (numbers
     1-6, e.g. ``(5, 6)``: the box's pitch and roll) are inputs too, always on, after the
-    wrench (pouring always has all six)."""
+    wrench (pouring always has all six). ``action_lag_s``: the input at tick t is paired with
+    the action the teacher took ``action_lag_s`` later (rounded to ticks; each demonstration
+    loses its last ticks): ball-in-box the velocity at t + lag, pouring the next target
+    ``q(t) + (q_cmd(t + lag + 1) - q(t + lag))``, the step taken then, from here."""
 
     task: str = "ball-in-box"
     rate_hz: float = 50.0
@@ -108,9 +111,6 @@ class DatasetConfig:
         object.__setattr__(self, "joint_inputs", tuple(self.joint_inputs))
         if not (isinstance(self.action_lag_s, (int, float)) and 0 <= self.action_lag_s <= 2.0):
             raise ConfigError(f"action_lag_s must be in [0, 2] s, got {self.action_lag_s!r}")
-        if self.action_lag_s and self.task != "ball-in-box":
-            raise ConfigError("action_lag_s applies to ball-in-box's velocities; pouring's next targets are "
-                              "increments over q(t), which a lag would change")
 
     @property
     def lag_ticks(self) -> int:
@@ -366,7 +366,10 @@ def resample(source: str, index: int, labels: dict, t_ns, signals, config: Datas
         out = np.diff(take["q_cmd"], axis=0) / dt_s
         wrench, grid, state = wrench[:-1], grid[:-1], _joints(take, config, len(idx))[:-1]
     lag = config.lag_ticks
-    if lag:  # inputs at t, the action taken at t + lag (the teacher's reaction to what it saw)
+    if lag and config.task == "pouring":  # from q(t), the step the teacher took at t + lag
+        out = state[:-lag] + (out[lag:] - state[lag:])
+        wrench, state, grid = wrench[:-lag], state[:-lag], grid[:-lag]
+    elif lag:  # inputs at t, the action taken at t + lag (the teacher's reaction to what it saw)
         wrench, state, grid, out = wrench[:-lag], state[:-lag], grid[:-lag], out[lag:]
     n_state = JOINTS if config.task == "pouring" else len(config.joint_inputs)
     for name, a, width in (("wrench_ext", wrench, JOINTS), ("q", state, n_state), ("outputs", out, JOINTS)):

@@ -35,6 +35,26 @@ this module decides how it is started, regularised, checked and compared:
   covariances as ``(N - 1) + N (N - 1) + N D + N D (D + 1) / 2`` (start, transitions, means,
   covariances): the right count of free parameters (:func:`n_free_parameters`).
 
+- **Parametric HMM** (``HMMConfig.parameters``; Wilson & Bobick's linear PHMM, the paper's
+  section 7 "parametric Hidden Markov models" for the initial wrench as "a parameter of the
+  skill"): a few columns ``theta`` (constant within a demonstration) are not emitted by the
+  states but condition them: ``p(z | state i, theta) = N(z; W_i theta + b_i, Sigma_i)``. An
+  ordinary HMM of ``[theta, z]`` rewards a state for holding a single value of ``theta`` (its
+  ``theta`` variance shrinks to the floor), so with four fill levels it gives each level states
+  of its own, fitted to that level's drinks alone; the parametric one shares states between
+  levels and moves their means with ``theta``. It is stored as an ordinary joint Gaussian per
+  state whose ``theta`` marginal is the same for every state (the data's mean and covariance of
+  ``theta``): ``mu_z = W_i m + b_i``, ``Sigma_z theta = W_i S``, ``Sigma_zz = Sigma_i + W_i S
+  W_i'``. The joint density is then ``N(theta; m, S) p(z | i, theta)``, whose first factor is
+  the same for every state, so hmmlearn's own forward-backward gives the PHMM's posteriors, the
+  policy's GMRa forward variable (normalised per tick) is the PHMM's, and GMR's conditional
+  mean is the PHMM's regression; the policy file is unchanged. The M-step is hmmlearn's
+  unconstrained one (the state's weighted joint moments) followed by their conditional on
+  ``theta``: ``W_i = S_z theta (S_theta theta + floor I)^-1`` (the weighted least-squares
+  regression; the ridge of one floor keeps a state that holds a single ``theta`` at ``W = 0``)
+  and ``Sigma_i`` the residual scatter, eigenvalues clipped to the floor. BIC counts ``W_i,
+  b_i, Sigma_i`` per state, not a ``theta`` marginal per state.
+
 Restarts and state counts run in parallel with joblib (``n_jobs``). Multiple demonstrations go
 in as ``X`` plus ``lengths`` (hmmlearn's convention). Never imported by the real-time path.
 """
@@ -64,7 +84,10 @@ class HMMConfig:
     (data units; the data are standardised). ``floor_mode``: ``"clip"`` (eigenvalues raised
     to the floor after each M-step) or ``"prior"`` (the inverse-Wishart prior). ``floor_weight``:
     eps, the prior's weight as a fraction of all samples (``"prior"`` only). ``n_jobs``: parallel
-    fits (joblib; 1 = in this process)."""
+    fits (joblib; 1 = in this process). ``parameters``: columns of the data that are parameters of
+    the skill, constant within a demonstration (pouring's ``Fz@start``); when given, the HMM is
+    parametric (module docstring): every state's other columns are a linear function of them.
+    ``()``: an ordinary HMM of every column."""
 
     n_restarts: int = 2
     probe_iter: int = 10
@@ -74,6 +97,7 @@ class HMMConfig:
     floor_weight: float = 0.01
     n_jobs: int = 1
     floor_mode: str = "clip"
+    parameters: tuple = ()
 
     def __post_init__(self):
         for name in ("n_restarts", "probe_iter", "n_iter", "n_jobs"):
@@ -88,6 +112,12 @@ class HMMConfig:
             raise ConfigError(f"floor_weight must be > 0, got {self.floor_weight!r}")
         if self.floor_mode not in FLOOR_MODES:
             raise ConfigError(f"floor_mode must be {' or '.join(FLOOR_MODES)}, got {self.floor_mode!r}")
+        p = self.parameters
+        if not (isinstance(p, (tuple, list)) and all(isinstance(i, (int, np.integer)) and i >= 0 for i in p)
+                and len(set(p)) == len(p)):
+            raise ConfigError(f"parameters must be distinct column indices >= 0, got {p!r}")
+        if p and self.floor_mode != "clip":
+            raise ConfigError("a parametric HMM (parameters) takes floor_mode 'clip'")
 
 
 @dataclass
@@ -265,15 +295,78 @@ def _floored_class():
 
 
 _FLOORED = None
+_PARAMETRIC = None
+
+
+def parametric_states(means: np.ndarray, covars: np.ndarray, idx, theta_mean: np.ndarray,
+                      theta_cov: np.ndarray, floor: float) -> tuple[np.ndarray, np.ndarray]:
+    """Joint Gaussians (N, D), (N, D, D) -> the parametric states of the same moments: each
+    state's other columns regressed on the ``idx`` columns (ridge ``floor``), the residual
+    covariance clipped to ``floor``, and the ``idx`` marginal replaced by ``theta_mean``,
+    ``theta_cov`` (module docstring)."""
+    idx = np.asarray(idx, dtype=int)
+    z = np.setdiff1d(np.arange(means.shape[1]), idx)
+    m, S = np.asarray(theta_mean, float), np.asarray(theta_cov, float)
+    out_m, out_c = means.copy(), covars.copy()
+    for i in range(len(means)):
+        C = covars[i]
+        A = C[np.ix_(idx, idx)] + floor * np.eye(len(idx))
+        W = np.linalg.solve(A, C[np.ix_(idx, z)]).T  # (Dz, P)
+        resid = C[np.ix_(z, z)] - W @ C[np.ix_(idx, z)]
+        resid = clip_eigenvalues(((resid + resid.T) / 2)[None], floor)[0] if floor > 0 else (resid + resid.T) / 2
+        b = means[i, z] - W @ means[i, idx]
+        out_m[i, idx], out_m[i, z] = m, W @ m + b
+        out_c[i][np.ix_(idx, idx)] = S
+        out_c[i][np.ix_(z, idx)] = W @ S
+        out_c[i][np.ix_(idx, z)] = (W @ S).T
+        out_c[i][np.ix_(z, z)] = resid + W @ S @ W.T
+    return out_m, out_c
+
+
+def _parametric_class():
+    """:class:`ParametricGaussianHMM`, created on first use."""
+    global _PARAMETRIC
+    if _PARAMETRIC is None:
+        from hmmlearn.hmm import GaussianHMM
+
+        class ParametricGaussianHMM(_floored_class()):
+            """A linear parametric HMM (module docstring) in hmmlearn's GaussianHMM: columns
+            ``parameters`` condition the states instead of being emitted by them."""
+
+            parameters = ()
+            theta_mean = theta_cov = None
+
+            def _do_mstep(self, stats):
+                means, covars = self.means_.copy(), self._covars_.copy()
+                GaussianHMM._do_mstep(self, stats)  # the weighted joint moments (no prior)
+                empty = stats["post"] < 1e-12
+                self.means_[empty], self._covars_[empty] = means[empty], covars[empty]
+                if "c" in self.params:
+                    self.means_, self._covars_ = parametric_states(
+                        self.means_, self._covars_, self.parameters, self.theta_mean, self.theta_cov,
+                        self.covar_floor)
+
+            def _get_n_fit_scalars_per_param(self):
+                n = super()._get_n_fit_scalars_per_param()
+                nc, P = self.n_components, len(self.parameters)
+                n["m"] -= nc * P  # no theta mean or variance per state: one shared, from the data
+                n["c"] -= nc * P * (P + 1) // 2
+                return n
+
+        ParametricGaussianHMM.__module__, ParametricGaussianHMM.__qualname__ = __name__, "ParametricGaussianHMM"
+        _PARAMETRIC = ParametricGaussianHMM
+    return _PARAMETRIC
 
 
 def __getattr__(name):  # pickling (joblib workers) finds the class by name
     if name == "FlooredGaussianHMM":
         return _floored_class()
+    if name == "ParametricGaussianHMM":
+        return _parametric_class()
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-def _new_model(n_states, T, D, config: HMMConfig, seed: int):
+def _new_model(n_states, T, D, config: HMMConfig, seed: int, X=None):
     common = dict(covariance_type="full", tol=config.tol * T, init_params="c", params="stmc", random_state=seed,
                   implementation="log")
     if config.floor_mode == "prior":
@@ -282,7 +375,15 @@ def _new_model(n_states, T, D, config: HMMConfig, seed: int):
         prior, weight = make_prior(n_states, D, T, config)
         return GaussianHMM(n_states, covars_prior=prior, covars_weight=weight, **common)
     # no prior at all (hmmlearn's default adds 0.01 I to every scatter)
-    model = _floored_class()(n_states, covars_prior=0.0, covars_weight=0.0, **common)
+    if config.parameters:
+        if X is None or max(config.parameters) >= D:
+            raise ConfigError(f"parameters {config.parameters} must be columns of the {D}-column data")
+        model = _parametric_class()(n_states, covars_prior=0.0, covars_weight=0.0, **common)
+        theta = X[:, list(config.parameters)]
+        model.parameters = tuple(int(i) for i in config.parameters)
+        model.theta_mean, model.theta_cov = theta.mean(axis=0), np.atleast_2d(np.cov(theta, rowvar=False))
+    else:
+        model = _floored_class()(n_states, covars_prior=0.0, covars_weight=0.0, **common)
     model.covar_floor = config.covar_floor
     return model
 
@@ -291,7 +392,7 @@ def _start(X, lengths, run: _Run, config: HMMConfig, n_iter: int) -> _Run:
     """Ergodic start, k-means means, then ``n_iter`` EM iterations."""
     from sklearn.cluster import KMeans
 
-    model = _new_model(run.n_states, len(X), X.shape[1], config, run.seed)
+    model = _new_model(run.n_states, len(X), X.shape[1], config, run.seed, X)
     model.startprob_ = np.full(run.n_states, 1.0 / run.n_states)
     model.transmat_ = np.full((run.n_states, run.n_states), 1.0 / run.n_states)
     with _quiet_and_single_threaded():

@@ -136,8 +136,6 @@ def test_action_lag_pairs_the_inputs_at_t_with_the_action_at_t_plus_the_lag(sess
     assert lagged.settings["action_lag_s"] == 0.1
     with pytest.raises(ConfigError, match=r"action_lag_s must be in \[0, 2\] s"):
         DatasetConfig(action_lag_s=-0.1)
-    with pytest.raises(ConfigError, match="action_lag_s applies to ball-in-box"):
-        DatasetConfig(task="pouring", action_lag_s=0.1)
 
 
 def test_failed_demos_can_be_kept(session):
@@ -170,6 +168,13 @@ def test_pouring_pairs_inputs_at_t_with_the_command_of_the_next_tick(session):
         DatasetConfig(task="pouring", start_inputs=("Fw",))
     with pytest.raises(ConfigError, match="next_target must be increment or absolute"):
         DatasetConfig(task="pouring", next_target="delta")
+    # an action lag of 2 ticks: from q(t), the step the teacher took at t + 2 ticks
+    lagged = load_sessions(session, DatasetConfig(task="pouring", rate_hz=25.0, wrench_frame="sensor",
+                                                  action_lag_s=0.08))
+    (dl,) = lagged.demos
+    assert len(dl) == 12 and np.array_equal(dl.wrench, d.wrench[:-2]) and np.array_equal(dl.state, d.state[:-2])
+    assert np.array_equal(lagged.targets(), ds.targets()[2:])  # the increment q_cmd(t+3) - q(t+2)
+    assert np.array_equal(dl.outputs[:, 0], 2 * r[:-2] + 3 * (r[2:] + 40) - 2 * r[2:])
 
 
 def test_base_frame_rotates_the_recorded_wrench_with_the_recorded_pose(tmp_path, rng):

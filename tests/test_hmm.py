@@ -242,3 +242,93 @@ def test_all_runs_failing_is_a_model_error():
     X[::2] = 2.0
     with pytest.raises(ModelError, match="covar_floor"):
         fit_hmm(X, None, 3, HMMConfig(covar_floor=0.0, n_restarts=1))
+
+
+# --------------------------------------------------------------------------- parametric HMM
+
+def test_parametric_states_keep_each_states_regression_and_share_the_parameter_marginal():
+    """Without a floor the conversion keeps every state's conditional p(z | theta) exactly (the
+    regression of its joint moments) and gives all states the one theta marginal."""
+    from forcelfd.hmm import parametric_states
+
+    rng = np.random.default_rng(4)
+    N, D, idx = 3, 5, [1, 3]
+    means = rng.standard_normal((N, D))
+    covars = np.array([a @ a.T + 0.1 * np.eye(D) for a in rng.standard_normal((N, D, D))])
+    m0, S0 = np.array([0.2, -0.4]), np.array([[1.0, 0.3], [0.3, 0.5]])
+    out_m, out_c = parametric_states(means, covars, idx, m0, S0, floor=0.0)
+    z = [0, 2, 4]
+    theta = np.array([0.7, -1.1])
+    for i in range(N):
+        def conditional(mu, C):
+            K = C[np.ix_(z, idx)] @ np.linalg.inv(C[np.ix_(idx, idx)])
+            return mu[z] + K @ (theta - mu[idx]), C[np.ix_(z, z)] - K @ C[np.ix_(idx, z)]
+        (a_mu, a_C), (b_mu, b_C) = conditional(means[i], covars[i]), conditional(out_m[i], out_c[i])
+        assert np.allclose(a_mu, b_mu, atol=1e-12) and np.allclose(a_C, b_C, atol=1e-12)
+        assert np.allclose(out_m[i, idx], m0) and np.allclose(out_c[i][np.ix_(idx, idx)], S0)
+        assert np.allclose(out_c[i], out_c[i].T) and np.linalg.eigvalsh(out_c[i]).min() > 0
+    # a floor: the residual covariance has no eigenvalue below it
+    _, fl = parametric_states(means, covars, idx, m0, S0, floor=0.5)
+    for C in fl:
+        K = C[np.ix_(z, idx)] @ np.linalg.inv(C[np.ix_(idx, idx)])
+        assert np.linalg.eigvalsh(C[np.ix_(z, z)] - K @ C[np.ix_(idx, z)]).min() >= 0.5 - 1e-9
+
+
+def _parametric_data(seed=0):
+    """Two states (a left-right 'pour' and 'return'), each z = W_i theta + b_i + noise, with
+    theta constant per sequence at one of four levels: a truth a parametric HMM recovers."""
+    rng = np.random.default_rng(seed)
+    W = [np.array([1.5, -0.5]), np.array([-1.0, 2.0])]
+    b = [np.array([0.0, 0.0]), np.array([3.0, 1.0])]
+    X, lengths = [], []
+    for level in np.tile([-1.5, -0.5, 0.5, 1.5], 4):
+        n0, n1 = rng.integers(40, 60), rng.integers(40, 60)
+        s = np.r_[np.zeros(n0, int), np.ones(n1, int)]
+        z = np.array([W[k] * level + b[k] for k in s]) + 0.1 * rng.standard_normal((len(s), 2))
+        X.append(np.column_stack([np.full(len(s), level), z]))
+        lengths.append(len(s))
+    return np.vstack(X), lengths, W, b
+
+
+def test_a_parametric_hmm_recovers_states_shared_between_parameter_levels():
+    X, lengths, W, b = _parametric_data()
+    res = select_by_bic(X, lengths, range(2, 6), HMMConfig(parameters=(0,)), seed=0)
+    fit = res.best
+    assert type(fit.model).__name__ == "ParametricGaussianHMM"
+    # two states explain every level; an ordinary HMM of the same data needs a state per level and phase
+    assert fit.n_states == 2
+    plain = select_by_bic(X, lengths, range(2, 10), HMMConfig(), seed=0).best
+    assert plain.n_states >= 6
+    m, C = fit.model.means_, fit.model.covars_
+    for i in range(2):
+        Wi = C[i][1:, :1] / C[i][0, 0]  # the regression on theta
+        bi = m[i, 1:] - Wi[:, 0] * m[i, 0]
+        k = int(np.argmin([np.linalg.norm(bi - bk) for bk in b]))  # which true state
+        assert np.allclose(Wi[:, 0], W[k], atol=0.05) and np.allclose(bi, b[k], atol=0.05)
+        assert m[i, 0] == pytest.approx(X[:, 0].mean()) and C[i][0, 0] == pytest.approx(X[:, 0].var(ddof=1))
+    assert {int(np.argmin([np.linalg.norm(m[i, 1:] - C[i][1:, 0] / C[i][0, 0] * m[i, 0] - bk) for bk in b]))
+            for i in range(2)} == {0, 1}
+    # BIC counts W, b and the residual covariance per state, not a theta marginal per state
+    n, dz, p = 2, 2, 1
+    assert fit.n_params == (n - 1) + n * (n - 1) + n * (dz * p + dz + dz * (dz + 1) // 2)
+    # hmmlearn's emission is the shared theta density times the parametric one: p(z | i, theta)
+    from scipy.stats import multivariate_normal
+
+    ll = fit.model._compute_log_likelihood(X)  # noqa: SLF001
+    shared = multivariate_normal(m[0, :1], C[0][:1, :1]).logpdf(X[:, :1])
+    for i in range(2):
+        Wi = C[i][1:, :1] / C[i][0, 0]
+        mu = m[i, 1:] + (X[:, :1] - m[i, 0]) @ Wi.T
+        resid = C[i][1:, 1:] - Wi @ C[i][:1, 1:]
+        cond = np.array([multivariate_normal(mu[t], resid).logpdf(X[t, 1:]) for t in range(len(X))])
+        assert np.allclose(ll[:, i] - shared, cond, atol=1e-8)
+
+
+def test_parametric_hmm_arguments_are_checked():
+    with pytest.raises(ConfigError, match="parameters"):
+        HMMConfig(parameters=(0, 0))
+    with pytest.raises(ConfigError, match="clip"):
+        HMMConfig(parameters=(0,), floor_mode="prior")
+    X, lengths, _, _ = _parametric_data()
+    with pytest.raises(ConfigError, match="columns"):
+        fit_hmm(X, lengths, 2, HMMConfig(parameters=(3,)), seed=0)

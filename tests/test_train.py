@@ -168,6 +168,17 @@ def test_pouring_takes_q_as_input_and_predicts_the_next_command(tmp_path, capsys
     # next command to a small fraction of the tilt (joints 5 and 6 tilt the box by ~0.04 rad)
     rmse = json.loads(out)["fit_rmse"]["gmra"]
     assert max(rmse.values()) < 0.002
+    # --parametric: every state has the same Fz@start marginal (the data's), and the policy
+    # file is otherwise the same kind (the states' regressions move with Fz@start)
+    code, out, _ = _train(capsys, path, "--task", "pouring", "--out", tmp_path / "par.json", "--k", "2",
+                          "--states", "3", "--restarts", "1", "--jobs", "1", "--no-report", "--parametric")
+    assert code == 0, out
+    pp = Policy.load(tmp_path / "par.json")
+    assert pp.input_names == p.input_names and pp.training["settings"]["parametric"] is True
+    means, covars = np.array(pp.means), np.array(pp.covars)
+    assert np.allclose(means[:, 2], means[0, 2], atol=1e-12) and abs(means[0, 2]) < 1e-9  # standardised: mean 0
+    assert np.allclose(covars[:, 2, 2], covars[0, 2, 2], atol=1e-12) and covars[0, 2, 2] == pytest.approx(1, rel=0.01)
+    assert max(json.loads(out)["fit_rmse"]["gmra"].values()) < 0.002
 
 
 def test_pouring_absolute_targets_are_still_available(tmp_path, capsys):
@@ -192,7 +203,7 @@ def test_pouring_absolute_targets_are_still_available(tmp_path, capsys):
     (["{s}", "--rate-hz", "0"], r"rate_hz must be in \(0, 1000\]"),
     (["{s}", "--task", "pouring"], "no usable pouring demonstrations"),
     (["{s}", "--action-lag", "-0.1"], r"action_lag_s must be in \[0, 2\] s"),
-    (["{s}", "--task", "pouring", "--action-lag", "0.1"], "action_lag_s applies to ball-in-box"),
+    (["{s}", "--parametric"], "a parametric HMM needs @start inputs"),
     (["{s}", "--joint-inputs", "5,x"], "--joint-inputs takes joint numbers 1-6"),
     (["{s}", "--joint-inputs", "7"], "joint_inputs must be distinct joint numbers 1-6"),
     (["{s}", "--joint-inputs", "5,5"], "joint_inputs must be distinct joint numbers 1-6"),

@@ -8,6 +8,7 @@ The pipeline (:func:`train`) is also what ``forcelfd bench learn`` times.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -48,7 +49,8 @@ class TrainSettings:
     (pouring): the policy clips its joint targets to the range the teacher commanded
     (:attr:`forcelfd.policy.Policy.output_range`). ``transition_floor``: written into the
     policy; GMRa's filter then runs on ``(1 - eps) A + eps / N`` (:class:`forcelfd.gmr.GMRa`;
-    0: the HMM's transitions as fitted)."""
+    0: the HMM's transitions as fitted). ``parametric`` (pouring): the ``@start`` inputs are
+    parameters of a parametric HMM (:mod:`forcelfd.hmm`) rather than emitted by its states."""
 
     mifs: object = field(default_factory=_default_mifs)
     hmm: object = field(default_factory=_default_hmm)
@@ -58,6 +60,7 @@ class TrainSettings:
     joint_scale_rad: float = 0.1
     clamp_outputs: bool = True
     transition_floor: float = TRANSITION_FLOOR
+    parametric: bool = False
 
     def __post_init__(self):
         if self.regression not in ("gmra", "gmr"):
@@ -105,7 +108,13 @@ def train(dataset, settings: TrainSettings = TrainSettings(), progress=None) -> 
     min_scale = np.r_[np.zeros(n_wrench), np.full(n_state, settings.joint_scale_rad), np.zeros(Y.shape[1])]
     scaler = Scaler.fit(joint, min_scale)
     Z = scaler.transform(joint)
-    bic = select_by_bic(Z, dataset.lengths, settings.states, settings.hmm, settings.seed,
+    hmm = settings.hmm
+    if settings.parametric:
+        if not dataset.start_inputs:
+            raise ConfigError("a parametric HMM needs @start inputs (pouring's --start-inputs) as its parameters")
+        n_sel = len(mifs.selected)
+        hmm = dataclasses.replace(hmm, parameters=tuple(range(n_sel, n_sel + len(dataset.start_inputs))))
+    bic = select_by_bic(Z, dataset.lengths, settings.states, hmm, settings.seed,
                         progress=lambda done, total, n: say("hmm", done, total))
     t2 = time.perf_counter()
     policy = make_policy(dataset, settings, mifs, scaler, bic, Z)
@@ -160,7 +169,6 @@ def _output_range(dataset) -> list:
 def reproduction_rmse(policy, dataset, selected) -> dict:
     """RMSE per output of the policy replayed on every training demonstration (inputs from the
     recording, one reset per demonstration), with GMRa and with GMR on the same states."""
-    import dataclasses
 
     out = {}
     for reg in ("gmra", "gmr"):
@@ -178,7 +186,7 @@ def reproduction_rmse(policy, dataset, selected) -> dict:
 def _settings_dict(s: TrainSettings) -> dict:
     return {"mifs": asdict(s.mifs), "hmm": asdict(s.hmm), "states": list(s.states),
             "regression": s.regression, "seed": s.seed, "joint_scale_rad": s.joint_scale_rad,
-            "clamp_outputs": s.clamp_outputs, "transition_floor": s.transition_floor}
+            "clamp_outputs": s.clamp_outputs, "transition_floor": s.transition_floor, "parametric": s.parametric}
 
 
 # --------------------------------------------------------------------------- CLI
@@ -223,6 +231,8 @@ def add_arguments(p) -> None:
     p.add_argument("--start-inputs", default="Fz",
                    help="pouring: wrench components also taken as they were at the start of the drink, "
                         "comma-separated (default Fz: how full the bottle was; 'none')")
+    p.add_argument("--parametric", action="store_true",
+                   help="pouring: a parametric HMM, whose states move with the @start inputs instead of emitting them")
     p.add_argument("--no-clamp", action="store_true",
                    help="pouring: do not clip the policy's joint targets to the range the teacher commanded")
     p.add_argument("--target", default="increment", choices=["increment", "absolute"],
@@ -252,7 +262,10 @@ def run(args) -> int:
         hmm=HMMConfig(n_restarts=args.restarts, covar_floor=args.covar_floor, n_jobs=args.jobs,
                       floor_mode=args.floor_mode),
         states=parse_states(args.states), regression=args.regression, seed=args.seed,
-        joint_scale_rad=args.joint_scale, clamp_outputs=not args.no_clamp, transition_floor=args.transition_floor)
+        joint_scale_rad=args.joint_scale, clamp_outputs=not args.no_clamp, transition_floor=args.transition_floor,
+        parametric=args.parametric)
+    if args.parametric and (args.task != "pouring" or not _start_inputs(args.start_inputs)):
+        raise ConfigError("a parametric HMM needs @start inputs as its parameters: --task pouring with --start-inputs")
     chosen = {k: v for k, v in (("wrench_frame", args.wrench_frame), ("velocity_target", args.velocity_target))
               if v is not None}
     data = load_sessions(args.sessions, DatasetConfig(task=args.task, rate_hz=args.rate_hz,
