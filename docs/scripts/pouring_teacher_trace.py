@@ -5,8 +5,8 @@ it returns and how much had left the bottle by then (docs/learning.md, Pouring).
 
 Per drink, the same summary as ``pouring_trace.py`` prints for a policy (its ``return_at``):
 the tick the commanded q6 starts back (the first 20 ms step below -0.02 rad), what had left the bottle by
-then (ml), the flow over the 0.2 s before (ml/s), what left after, the final poured volume;
-and the teacher's own criterion when it decided (``left_seen + flow * anticipation``).
+then (ml), the flow over the 0.2 s before (ml/s), what left after, the time from the first
+particle out to the return, the final poured volume; and the teacher's own criterion when it decided (``left_seen + flow * anticipation``).
 It runs the recording's session without a file (the same drinks as the command above) and reads
 TeachSession's private ``_demo`` (a diagnostic, not an interface).
 """

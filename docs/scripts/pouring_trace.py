@@ -8,7 +8,8 @@ trial's ``seed``; the bottle is packed from that seed; a negative SEED -i-1 is t
 ``forcelfd replay --seed 0``'s trial i). Per drink it prints: the tick the
 policy's q6 target starts back (the first step below -0.02 rad), what had left the bottle by
 then (``left``, ml: in the glass, in the air or spilled), the flow over the 0.2 s before
-(ml/s), what left after the decision, and the final poured volume. ``OUT.npz`` holds, per
+(ml/s), what left after the decision, the time from the first particle out to the return
+(``pour_s``) and the final poured volume. ``OUT.npz`` holds, per
 policy tick and drink ``i``: ``t_i`` (s), ``q6_i``, ``qt6_i`` (the servo target), ``left_i``,
 ``poured_i``, ``alpha_i`` (GMRa's forward variable) and ``x_i`` (the policy inputs). It wraps
 private methods of ``forcelfd.replay.PolicySource`` (a diagnostic, not an interface).
@@ -56,15 +57,17 @@ def trace(policy_path: str, fill: float, seed: int, payload: str, gmr: bool = Fa
 
 def return_at(t, q6_cmd, left) -> tuple[int, dict]:
     """The sample the commanded q6 starts back (its first step below -0.02 rad; the last sample
-    if it never does) and, there: what had left the bottle, the flow over the 0.2 s before and
-    what left after. ``t`` (s), ``q6_cmd`` (rad), ``left`` (ml): (T,) each, one per tick."""
+    if it never does) and, there: what had left the bottle, the flow over the 0.2 s before,
+    what left after, and ``pour_s``, the time from the first particle out to the return.
+    ``t`` (s), ``q6_cmd`` (rad), ``left`` (ml): (T,) each, one per tick."""
     t, q6_cmd, left = (np.asarray(a, dtype=float) for a in (t, q6_cmd, left))
     back = np.flatnonzero(np.diff(q6_cmd, prepend=q6_cmd[0]) < -0.02)
     k = int(back[0]) if back.size else len(t) - 1
     j = int(np.searchsorted(t, t[k] - 0.2))
     flow = (left[k] - left[j]) / max(t[k] - t[j], 1e-9)
+    first = int(np.argmax(left > 0)) if np.any(left > 0) else k
     return k, {"left_at_return_ml": round(float(left[k]), 1), "flow_ml_s": round(float(flow), 1),
-               "after_ml": round(float(left[-1] - left[k]), 1)}
+               "after_ml": round(float(left[-1] - left[k]), 1), "pour_s": round(float(t[k] - t[first]), 2)}
 
 
 def summary(d: dict) -> dict:
