@@ -9,7 +9,8 @@ trial's ``seed``; the bottle is packed from that seed; a negative SEED -i-1 is t
 policy's q6 target starts back (the first step below -0.02 rad), what had left the bottle by
 then (``left``, ml: in the glass, in the air or spilled), the flow over the 0.2 s before
 (ml/s), what left after the decision, the time from the first particle out to the return
-(``pour_s``) and the final poured volume. ``OUT.npz`` holds, per
+(``pour_s``), the change of Fz since the drink's start there (``dFz_at_return_N``, when the
+policy has both inputs) and the final poured volume. ``OUT.npz`` holds, per
 policy tick and drink ``i``: ``t_i`` (s), ``q6_i``, ``qt6_i`` (the servo target), ``left_i``,
 ``poured_i``, ``alpha_i`` (GMRa's forward variable) and ``x_i`` (the policy inputs). It wraps
 private methods of ``forcelfd.replay.PolicySource`` (a diagnostic, not an interface).
@@ -52,6 +53,9 @@ def trace(policy_path: str, fill: float, seed: int, payload: str, gmr: bool = Fa
         res = sess.trials([fill], [seed])[0]
     out = {k: np.array(v) for k, v in log.items()}
     out["result"] = res
+    names = policy.input_names
+    if "Fz" in names and "Fz@start" in names:  # the change of Fz since the drink's start
+        out["dfz"] = out["x"][:, names.index("Fz")] - out["x"][:, names.index("Fz@start")]
     return out
 
 
@@ -73,8 +77,9 @@ def return_at(t, q6_cmd, left) -> tuple[int, dict]:
 def summary(d: dict) -> dict:
     k, at = return_at(d["t"], d["qt6"], d["left"])
     r = d["result"]
+    dfz = {"dFz_at_return_N": round(float(d["dfz"][k]), 2)} if "dfz" in d else {}
     return {"fill_ml": r["fill_ml"], "return_s": round(float(d["t"][k]), 3), "q6_at_return": round(float(d["q6"][k]), 3),
-            **at, "poured_ml": r["poured_ml"], "outcome": r["outcome"]}
+            **at, **dfz, "poured_ml": r["poured_ml"], "outcome": r["outcome"]}
 
 
 if __name__ == "__main__":
