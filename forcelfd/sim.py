@@ -386,6 +386,26 @@ def make_runner(c: "TeachConfig", teleop):
     return runner
 
 
+def build_loop(session) -> tuple[Pipeline, Loop]:
+    """The processing chain and the 1 kHz loop of a session (:class:`TeachSession` and the
+    device-process session): ``session`` has ``config`` (a :class:`TeachConfig`),
+    ``arm_model``, ``teleop_config``, ``payload``, ``recorder``, ``clock``, ``ft``, ``haptic``,
+    ``arm`` and ``_on_cycle``."""
+    c, model = session.config, session.arm_model
+    pipeline = Pipeline(
+        arm_model=model,
+        teleop=TeleopMapping(model, session.teleop_config, compiled=c.ik_compiled),
+        compensator=Compensator(model, session.payload, "dynamic"),
+        accel=AccelerationEstimator(model.model.nv),
+        fir=c.filter.streaming(12),
+        renderer=ForceRenderer(c.render),
+        supervisor=Supervisor(model.q_lower, model.q_upper, model.dq_max, c.safety, on_event=session.recorder.event),
+    )
+    loop = Loop(session.clock, session.ft, session.haptic, session.arm, pipeline, session.recorder,
+                on_cycle=session._on_cycle, pipelined=c.pipelined_io, prefetch=c.prefetch)
+    return pipeline, loop
+
+
 class TeachSession:
     """Build everything for one session; :meth:`record` runs the demonstrations.
 
@@ -418,18 +438,7 @@ class TeachSession:
         self.payload = self._payload()
         if out is not None:
             self.recorder = SessionWriter(out, self.metadata(), block=not c.realtime)
-        self.pipeline = Pipeline(
-            arm_model=self.arm_model,
-            teleop=TeleopMapping(self.arm_model, self.teleop_config, compiled=c.ik_compiled),
-            compensator=Compensator(self.arm_model, self.payload, "dynamic"),
-            accel=AccelerationEstimator(self.arm_model.model.nv),
-            fir=c.filter.streaming(12),
-            renderer=ForceRenderer(c.render),
-            supervisor=Supervisor(self.arm_model.q_lower, self.arm_model.q_upper, self.arm_model.dq_max, c.safety,
-                                  on_event=self.recorder.event),
-        )
-        self.loop = Loop(self.clock, self.ft, self.haptic, self.arm, self.pipeline, self.recorder, on_cycle=self._on_cycle,
-                         pipelined=c.pipelined_io, prefetch=c.prefetch)
+        self.pipeline, self.loop = build_loop(self)
         self.clock.add_stepper(self._advance)
 
     def _build_sensing(self) -> None:

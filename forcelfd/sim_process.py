@@ -47,7 +47,7 @@ import numpy as np
 from .clock import WallClock
 from .errors import ConfigError, DataError, DeviceError
 from .interfaces import Arm, ArmState
-from .sim import RUNNERS, TeachConfig, TeachSession, _Latest, given_payload, make_runner, teleop_metadata
+from .sim import RUNNERS, TeachConfig, TeachSession, _Latest, build_loop, given_payload, make_runner, teleop_metadata
 
 GROUP = "ff11::7079"  # interface-local scope: multicast that never leaves the host
 WRITE_MARGIN_NS = 300_000  # the session writer stops this long before the next deadline
@@ -387,13 +387,9 @@ class ProcessTeachSession:
     def __init__(self, config: TeachConfig, out: Path | None = None, device_cpu: int | None = None,
                  device_priority: int | None = None, link: str = "forcelfd_udp", true_payload: bool = False):
         from .devices import ATIFTConfig, ATIFTDriver, HapticConfig, HapticDriver
-        from .loop import Loop, Pipeline
-        from .payload import AccelerationEstimator, Compensator, PayloadParams
-        from .rendering import ForceRenderer
+        from .payload import PayloadParams
         from .robot import load_arm
-        from .safety import Supervisor
         from .session import NullRecorder, SessionWriter
-        from .teleop import TeleopMapping
 
         c = self.config = config
         if not c.realtime or c.ft_bus or c.haptic_bus:
@@ -441,15 +437,7 @@ class ProcessTeachSession:
                 self.recorder = SessionWriter(out, self.metadata(), thread=False, chunk_period_ns=CHUNK_PERIOD_NS,
                                               compression="lz4", message_index=False)
                 self.clock.add_stepper(self._write)
-            self.pipeline = Pipeline(
-                arm_model=self.arm_model, teleop=TeleopMapping(self.arm_model, self.teleop_config, compiled=c.ik_compiled),
-                compensator=Compensator(self.arm_model, self.payload, "dynamic"),
-                accel=AccelerationEstimator(self.arm_model.model.nv), fir=c.filter.streaming(12),
-                renderer=ForceRenderer(c.render),
-                supervisor=Supervisor(self.arm_model.q_lower, self.arm_model.q_upper, self.arm_model.dq_max, c.safety,
-                                      on_event=self.recorder.event))
-            self.loop = Loop(self.clock, self.ft, self.haptic, self.arm, self.pipeline, self.recorder,
-                             on_cycle=self._on_cycle, pipelined=c.pipelined_io, prefetch=c.prefetch)
+            self.pipeline, self.loop = build_loop(self)
         except BaseException:
             self.close()
             raise
