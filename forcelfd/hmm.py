@@ -286,7 +286,12 @@ def _floored_class():
                 # without a prior a state no sample visits would get 0/0: it keeps its Gaussian
                 empty = stats["post"] < 1e-12
                 self.means_[empty], self._covars_[empty] = means[empty], covars[empty]
-                if "c" in self.params and self.covar_floor > 0:
+                if "c" in self.params:
+                    self._constrain()
+
+            def _constrain(self):
+                """The constraint on the M-step's states: every eigenvalue at least the floor."""
+                if self.covar_floor > 0:
                     self._covars_ = clip_eigenvalues(self._covars_, self.covar_floor)
 
         FlooredGaussianHMM.__module__, FlooredGaussianHMM.__qualname__ = __name__, "FlooredGaussianHMM"
@@ -327,24 +332,18 @@ def _parametric_class():
     """:class:`ParametricGaussianHMM`, created on first use."""
     global _PARAMETRIC
     if _PARAMETRIC is None:
-        from hmmlearn.hmm import GaussianHMM
 
         class ParametricGaussianHMM(_floored_class()):
             """A linear parametric HMM (module docstring) in hmmlearn's GaussianHMM: columns
-            ``parameters`` condition the states instead of being emitted by them."""
+            ``parameters`` condition the states instead of being emitted by them. The floored
+            M-step's weighted joint moments (no prior) become the parametric states."""
 
             parameters = ()
             theta_mean = theta_cov = None
 
-            def _do_mstep(self, stats):
-                means, covars = self.means_.copy(), self._covars_.copy()
-                GaussianHMM._do_mstep(self, stats)  # the weighted joint moments (no prior)
-                empty = stats["post"] < 1e-12
-                self.means_[empty], self._covars_[empty] = means[empty], covars[empty]
-                if "c" in self.params:
-                    self.means_, self._covars_ = parametric_states(
-                        self.means_, self._covars_, self.parameters, self.theta_mean, self.theta_cov,
-                        self.covar_floor)
+            def _constrain(self):
+                self.means_, self._covars_ = parametric_states(
+                    self.means_, self._covars_, self.parameters, self.theta_mean, self.theta_cov, self.covar_floor)
 
             def _get_n_fit_scalars_per_param(self):
                 n = super()._get_n_fit_scalars_per_param()

@@ -300,14 +300,15 @@ def test_a_parametric_hmm_recovers_states_shared_between_parameter_levels():
     plain = select_by_bic(X, lengths, range(2, 10), HMMConfig(), seed=0).best
     assert plain.n_states >= 6
     m, C = fit.model.means_, fit.model.covars_
+    matched = set()
     for i in range(2):
         Wi = C[i][1:, :1] / C[i][0, 0]  # the regression on theta
         bi = m[i, 1:] - Wi[:, 0] * m[i, 0]
         k = int(np.argmin([np.linalg.norm(bi - bk) for bk in b]))  # which true state
+        matched.add(k)
         assert np.allclose(Wi[:, 0], W[k], atol=0.05) and np.allclose(bi, b[k], atol=0.05)
         assert m[i, 0] == pytest.approx(X[:, 0].mean()) and C[i][0, 0] == pytest.approx(X[:, 0].var(ddof=1))
-    assert {int(np.argmin([np.linalg.norm(m[i, 1:] - C[i][1:, 0] / C[i][0, 0] * m[i, 0] - bk) for bk in b]))
-            for i in range(2)} == {0, 1}
+    assert matched == {0, 1}  # one fitted state per true state
     # BIC counts W, b and the residual covariance per state, not a theta marginal per state
     n, dz, p = 2, 2, 1
     assert fit.n_params == (n - 1) + n * (n - 1) + n * (dz * p + dz + dz * (dz + 1) // 2)
