@@ -318,3 +318,27 @@ def test_the_sensor_feels_the_contents_weight_at_rest_tilted(task, mc):
     got = _static_sensor(task, 134)  # one period of the mount mode
     np.testing.assert_allclose(got[:3], want[:3], atol=1e-4)  # N: what the mount still rings
     np.testing.assert_allclose(got[3:], want[3:], atol=2e-4)  # N m: 0.03 mm of the bed's centre
+
+
+def test_in_base_axes_tx_follows_fz_through_a_lever_no_tilt_changes(task):
+    """Why MIFS-U does not take Tx for pouring (the paper's {Tx, Fz}): q6 tilts the bottle about
+    the tool axis, world y, so the contents' lever along y (the bottle axis's offset from the
+    sensor) never changes and, at rest, the torque about world x moves with Fz through that
+    lever (r x F with F along z): Tx carries nothing Fz does not. On the recorded
+    demonstrations Tx = 0.080 Fz + c (correlation 0.999, docs/results.md)."""
+    w = task.world
+
+    def base_wrench(fill_ml, q6=0.0):
+        task.reset(fill_ml)
+        if q6:
+            _tilt_to(task, q6, 0.5, hold_s=2.0)
+        s = _static_sensor(task, 134)  # one period of the mount mode
+        R = w.data.site_xmat[w.site_id].reshape(3, 3)  # R_world_sensor
+        return R @ s[:3], R @ s[3:]
+
+    f0, t0 = base_wrench(0.0)
+    lever = w.data.xpos[task.scene.bottle_body_id][1] - w.data.site_xpos[w.site_id][1]  # m, along world y
+    for fill_ml, q6 in ((250.0, 0.0), (1000.0, 0.0), (500.0, 0.6), (1000.0, 0.3)):
+        f, t = base_wrench(fill_ml, q6)
+        assert np.all(np.abs(f[:2]) < 0.02 * abs(f[2]))  # the weight is vertical
+        assert (t[0] - t0[0]) / (f[2] - f0[2]) == pytest.approx(lever, abs=2e-3)
