@@ -4,7 +4,9 @@
 - ``ati-netcanoem``: the ATI NETCANOEM F/T sensor (:class:`.ati.ATIFTDriver`), simulated by
   :class:`.sim_nodes.SimFTNode` answering with the same frames;
 - ``canopen-haptic``: the CANopen-style haptic master (:class:`.haptic.HapticDriver`),
-  simulated by :class:`.sim_nodes.SimHapticNode`.
+  simulated by :class:`.sim_nodes.SimHapticNode`; its ``open`` takes ``render=`` (the
+  renderer's config), so the force clamp and rate limit hold at the device's output
+  (``forcelfd.app.teach.open_haptic``).
 """
 
 from __future__ import annotations
@@ -24,8 +26,12 @@ def _describe_ft(ft: ATIFTDriver) -> dict:
     return {"bus": str(ft.config.bus), "serial": ft.serial, "firmware": list(ft.firmware)}
 
 
-def _open_haptic(bus: str, bus_obj=None, clock_ns=None) -> HapticDriver:
-    return HapticDriver(HapticConfig(bus=bus), bus=bus_obj, clock_ns=clock_ns)
+def _open_haptic(bus: str, bus_obj=None, clock_ns=None, render=None) -> HapticDriver:
+    """``render``: the renderer's :class:`forcelfd.rendering.RenderConfig`, whose clamp and rate
+    limit the driver then keeps on the bus (:meth:`.haptic.HapticConfig.for_renderer`); None:
+    the defaults (the default renderer's)."""
+    config = HapticConfig(bus=bus) if render is None else HapticConfig.for_renderer(render, bus=bus)
+    return HapticDriver(config, bus=bus_obj, clock_ns=clock_ns)
 
 
 def _describe_haptic(h: HapticDriver) -> dict:

@@ -50,7 +50,8 @@ from ..errors import ConfigError, DataError, DeviceError
 from ..interfaces import Arm, ArmState, InProcessDevice
 from ..registry import ARMS, FT_SENSORS, HAPTIC_DEVICES, get_task
 from . import device_child
-from .teach import TeachConfig, TeachSession, _Latest, build_loop, given_payload, make_runner, teleop_metadata
+from .teach import (TeachConfig, TeachSession, _Latest, build_loop, given_payload, make_runner, open_haptic,
+                    teleop_metadata)
 
 GROUP = "ff11::7079"  # interface-local scope: multicast that never leaves the host
 WRITE_MARGIN_NS = 300_000  # the session writer stops this long before the next deadline
@@ -406,7 +407,8 @@ class ProcessTeachSession:
             self.clock.notes.extend(self.devices.notes)
             ft_link, haptic_link = (link_config(self.devices.link, ports) for ports in self.devices.ports)
             self.ft = self.ft_plugin.open(ft_link, self.devices.ft_bus, self.clock.now_ns)
-            self.haptic = self.haptic_plugin.open(haptic_link, self.devices.haptic_bus, self.clock.now_ns)
+            self.haptic = open_haptic(self.haptic_plugin, haptic_link, self.devices.haptic_bus, self.clock.now_ns,
+                                      c.render)
             self.ft.connect()
             self._closers.append(self.ft.disconnect)
             self.haptic.connect()

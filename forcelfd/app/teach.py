@@ -224,6 +224,22 @@ def make_runner(c: "TeachConfig", teleop):
     return runner
 
 
+def open_haptic(plugin, bus: str, bus_obj, clock_ns, render: RenderConfig):
+    """``plugin``'s haptic device on ``bus`` (or ``bus_obj``) with the renderer's limits: its
+    ``open`` is given ``render=`` so the device's own clamp and rate limit are the renderer's and
+    hold at its output (the frames on the bus), not only before quantisation.  A plug-in whose
+    ``open`` takes no ``render`` keeps its own limits (the renderer's still apply before it)."""
+    import inspect
+
+    try:
+        takes_render = "render" in inspect.signature(plugin.open).parameters
+    except (TypeError, ValueError):  # a builtin or a callable without a signature
+        takes_render = False
+    if takes_render:
+        return plugin.open(bus, bus_obj, clock_ns, render=render)
+    return plugin.open(bus, bus_obj, clock_ns)
+
+
 def build_loop(session) -> tuple[Pipeline, Loop]:
     """The processing chain and the 1 kHz loop of a session (:class:`TeachSession` and the
     device-process session): ``session`` has ``config`` (a :class:`TeachConfig`),
@@ -316,7 +332,7 @@ class TeachSession:
             self.haptic_node, hap_obj = self._node(self.haptic_plugin, hap_bus, pose_source=self._handle.get,
                                                    force_sink=self._set_force, faults=self.haptic_faults)
         self.ft = self.ft_plugin.open(ft_bus, ft_obj, clock_ns)
-        self.haptic = self.haptic_plugin.open(hap_bus, hap_obj, clock_ns)
+        self.haptic = open_haptic(self.haptic_plugin, hap_bus, hap_obj, clock_ns, c.render)
         self.ft.connect()
         self._closers.append(self.ft.disconnect)
         self.haptic.connect()
