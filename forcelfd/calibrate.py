@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -40,7 +39,7 @@ import pinocchio as pin
 
 from .errors import ConfigError, DataError, DeviceError
 from .ftcal import GAUGE_MAX, GAUGE_MIN
-from .jsonio import parse_document
+from .jsonio import parse_document, read_file, write_file
 from .payload import BIAS_NAMES, COND_MAX, MODES_IDENTIFY, Identification, PayloadParams, identify
 
 FORMAT = "forcelfd.payload"
@@ -200,13 +199,12 @@ class IdentifiedPayload:
         return cls(params=params, host_bias_gauges=host, sensor_serial=serial, summary=summary, source=source)
 
     def save(self, path) -> Path:
-        """Write the JSON file (through a temporary file: a crash leaves no half file)."""
+        """Write the JSON file (through a temporary file: a crash leaves no half file, a write
+        error no temporary one and ``path`` as it was; :func:`forcelfd.jsonio.write_file`)."""
         path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            tmp.write_text(json.dumps(self.to_dict(), indent=1, allow_nan=False) + "\n")
-            os.replace(tmp, path)
+            write_file(path, json.dumps(self.to_dict(), indent=1, allow_nan=False) + "\n")
         except OSError as err:
             raise ConfigError(f"cannot write the payload file {path}: {err.strerror or err}") from err
         return path
@@ -217,7 +215,9 @@ class IdentifiedPayload:
         path = Path(path)
         source = f"payload file {path}"
         try:
-            text = path.read_bytes().decode("utf-8")
+            text = read_file(path).decode("utf-8")
+        except DataError as err:
+            raise ConfigError(f"{path} {err}; give a payload file written by forcelfd identify") from None
         except OSError as err:
             raise ConfigError(f"cannot read the {source}: {err.strerror or err}") from err
         except UnicodeDecodeError as err:

@@ -3,13 +3,15 @@
 Session metadata and events, policy files and the command line's ``--json`` share it.  numpy
 only, so the real-time path (the session writer) can import it.  :func:`parse_document` reads
 a forcelfd JSON file with bounds on what the file can make the reader do (nesting depth,
-non-finite numbers).
+non-finite numbers); :func:`read_file` reads one without blocking on what is not a regular
+file, and :func:`write_file` replaces one atomically, leaving nothing behind when it fails.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import stat
 
 import numpy as np
 
@@ -80,3 +82,62 @@ def _name(where) -> str:
     if not name:
         return "(top level)"
     return name if len(name) <= 80 else f"{name[:40]}...{name[-36:]}"
+
+
+# Largest forcelfd JSON file read: policies are about 10 kB, payload files 2 kB; parsing 16 MiB
+# of numbers costs a few hundred MB of Python objects, no more.
+MAX_FILE_BYTES = 16 << 20
+
+_KINDS = ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISDIR, "a folder"), (stat.S_ISCHR, "a character device"),
+          (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+
+
+def file_kind(mode: int) -> str:
+    """What a non-regular ``st_mode`` is, as a message says it ("a FIFO", "a folder", ...)."""
+    return next((name for test, name in _KINDS if test(mode)), "not a regular file")
+
+
+def read_file(path, max_bytes: int = MAX_FILE_BYTES) -> bytes:
+    """The bytes of the regular file ``path``.  Opened without blocking, so a FIFO (which would
+    wait for a writer), a device (which reads without end), a socket or a folder is refused at
+    once; a file over ``max_bytes`` is refused before it is read.  Raises DataError (one line:
+    what the path is) or the OSError of opening or reading it."""
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise DataError(f"is {file_kind(st.st_mode)}, not a regular file")
+        if st.st_size > max_bytes:
+            raise DataError(f"is {st.st_size} bytes, more than the {max_bytes} a forcelfd file may have")
+        chunks, n = [], 0
+        while n <= max_bytes:  # the size may change while it is read
+            chunk = os.read(fd, min(1 << 20, max_bytes + 1 - n))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            n += len(chunk)
+        if n > max_bytes:
+            raise DataError(f"grew past the {max_bytes} bytes a forcelfd file may have while it was read")
+        return b"".join(chunks)
+    finally:
+        os.close(fd)
+
+
+def write_file(path, text: str) -> None:
+    """Replace ``path`` with ``text`` atomically: written to ``NAME.tmp``, flushed to the disk and
+    renamed over ``path``.  On any failure (disk full, a write error) the ``.tmp`` is removed and
+    ``path`` is left as it was; the error (OSError) is raised."""
+    path = os.fspath(path)
+    tmp = path + ".tmp"
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())  # the rename must not land before the data
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise

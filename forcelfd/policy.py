@@ -24,7 +24,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,7 +31,7 @@ import numpy as np
 
 from .errors import DataError, PolicyError
 from .gmr import GMR, GMRa, valid_transition_floor
-from .jsonio import json_default, parse_document
+from .jsonio import json_default, parse_document, read_file, write_file
 
 FORMAT = "forcelfd.policy"
 FORMAT_VERSION = 3  # 2: outputs.offset (learned increments over inputs); 3: hmm.transition_floor
@@ -182,18 +181,17 @@ class Policy:
         return body
 
     def save(self, path) -> Path:
-        """Write the policy (atomically: a temporary file renamed over ``path``)."""
+        """Write the policy (atomically: a temporary file renamed over ``path``; on a write error
+        it is removed and ``path`` is left as it was, :func:`forcelfd.jsonio.write_file`)."""
         path = Path(path)
         # one top-level field per line, each value compact: readable and diffable, not huge
         doc = self.to_dict()
         text = "{\n" + ",\n".join(f" {json.dumps(k)}: {json.dumps(v, allow_nan=False)}" for k, v in doc.items()) + "\n}"
-        tmp = path.with_name(path.name + ".tmp")
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            tmp.write_text(text + "\n")
-            os.replace(tmp, path)
+            write_file(path, text + "\n")
         except OSError as err:
-            raise PolicyError(f"cannot write policy file {path}: {err.strerror}") from err
+            raise PolicyError(f"cannot write policy file {path}: {err.strerror or err}") from err
         return path
 
     @classmethod
@@ -201,7 +199,9 @@ class Policy:
         """Read and check a policy file; PolicyError (one line) when it is unusable."""
         path = Path(path)
         try:
-            text = path.read_text()
+            text = read_file(path).decode("utf-8")
+        except DataError as err:
+            raise PolicyError(f"{path} {err}; give a policy file written by forcelfd train") from None
         except (OSError, UnicodeDecodeError) as err:
             raise PolicyError(f"cannot read policy file {path}: {getattr(err, 'strerror', None) or err}") from err
         return cls.from_text(text, str(path))

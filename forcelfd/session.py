@@ -29,7 +29,8 @@ A session is written as ``NAME.part``, created exclusively and locked (:class:`O
 and renamed to ``NAME`` when closed, also after a write error, which stops the recording at
 once; a killed recording's ``.part`` is renamed by its reader (:func:`recover_part`).  The
 reader skips damaged chunks and reads every intact one (``SessionReader.skipped``), within
-bounds on what a file can make it allocate (:data:`MAX_CHUNK_BYTES`, :data:`MAX_CHUNK_RATIO`).
+bounds on what a file can make it allocate (:data:`MAX_CHUNK_BYTES`, :data:`MAX_CHUNK_RATIO`,
+:data:`MAX_RECORDS`, :data:`MAX_EVENTS`).
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ConfigError, DataError, ForceLfdError, SessionError
-from .jsonio import json_default
+from .jsonio import file_kind, json_default
 
 FORMAT_VERSION = 1
 CYCLE_TOPIC = "/cycle"
@@ -812,6 +813,13 @@ def field_array(records: np.ndarray, *names: str) -> np.ndarray:
 # shrink 111:1 with zstd and 41:1 with lz4 (measured, docs/session.md).
 MAX_CHUNK_BYTES = 256 << 20
 MAX_CHUNK_RATIO = 1000
+# ... and a file holding more cycle records or events than these is refused as it is read, before
+# they are decoded (a crafted file of tiny messages would otherwise make millions of objects from
+# each MiB: about 100 bytes of Python per message whatever its size).  2**23 records are 2.3 h at
+# 1 kHz (about 6 GB of records: more than a teaching session, and than this reader can hold);
+# forcelfd writes a few events per demonstration and one per supervisor transition.
+MAX_RECORDS = 1 << 23
+MAX_EVENTS = 1 << 20
 _MAGIC = b"\x89MCAP0\r\n"
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
 _OP_DATA_END, _OP_METADATA = 15, 12
@@ -832,12 +840,19 @@ class SessionReader:
     lost records there are marked ``damaged``.  A missing ``path`` whose ``.part`` a killed
     recording left is first renamed into place (:func:`recover_part`).
 
+    ``max_records`` / ``max_events``: the most cycle records and events a file may hold
+    (:data:`MAX_RECORDS`, :data:`MAX_EVENTS`); past them it is refused while it is read.
+
     Raises SessionError for a missing, empty or non-MCAP file, one with nothing readable, a
-    cycle schema it cannot decode or a format newer than this forcelfd.
+    cycle schema it cannot decode, more records or events than the bounds, or a format newer
+    than this forcelfd.
     """
 
-    def __init__(self, path):
+    def __init__(self, path, max_records: int = MAX_RECORDS, max_events: int = MAX_EVENTS):
         self.path = Path(path)
+        self.max_records, self.max_events = int(max_records), int(max_events)
+        self._n_messages = 0
+        self._per_channel: collections.Counter = collections.Counter()
         self.metadata: dict[str, dict] = {}
         self.events: list[Event] = []
         self.warnings: list[str] = []
@@ -893,8 +908,7 @@ class SessionReader:
         try:
             st = os.fstat(fd)
             if not stat.S_ISREG(st.st_mode):
-                kind = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file"
-                raise SessionError(f"{self.path} is {kind}: not a session file")
+                raise SessionError(f"{self.path} is {file_kind(st.st_mode)}: not a session file")
             if st.st_size == 0:
                 raise SessionError(f"{self.path} is empty: not a session file")
             try:
@@ -971,6 +985,7 @@ class SessionReader:
                     (self._schemas if op == _OP_SCHEMA else self._channels).setdefault(rec.id, rec)
             elif op == _OP_MESSAGE:
                 cid, data = _message(content, 0, len(content))
+                self._count(1, (cid,))
                 self._messages[cid].append(data)
             else:  # indexes, statistics, attachments: not needed
                 return len(content)
@@ -986,6 +1001,7 @@ class SessionReader:
         data = _inflate(chunk)
         schemas, channels, messages = [], [], []
         p, n = 0, len(data)
+        room = self.max_records + self.max_events - self._n_messages
         while p < n:
             if p + 9 > n:
                 raise _Damaged("records do not add up")
@@ -995,6 +1011,8 @@ class SessionReader:
                 raise _Damaged("records do not add up")
             if op == _OP_MESSAGE:
                 messages.append(_message(data, s, e))
+                if len(messages) > room:  # inside the chunk: a chunk may hold millions of tiny ones
+                    self._count(len(messages), ())
             elif op in (_OP_SCHEMA, _OP_CHANNEL):
                 from mcap.data_stream import ReadDataStream
                 from mcap.records import Channel, Schema
@@ -1006,8 +1024,27 @@ class SessionReader:
             self._schemas.setdefault(s.id, s)
         for c in channels:
             self._channels.setdefault(c.id, c)
+        self._count(len(messages), (cid for cid, _ in messages))
         for cid, m in messages:
             self._messages[cid].append(m)
+
+    def _count(self, n: int, cids) -> None:
+        """Refuse the file once it holds more messages than the records and events it may, or
+        more on the event channel than the events (``cids``: the new messages' channels)."""
+        self._n_messages += n
+        if self._n_messages > self.max_records + self.max_events:
+            raise SessionError(f"{self.path} holds more than {self.max_records + self.max_events} messages "
+                               f"(at most {self.max_records} cycle records and {self.max_events} events); "
+                               "not a forcelfd session, or one too long to read at once")
+        self._per_channel.update(cids)
+        events = self._channel_id(EVENT_TOPIC)
+        if events is not None:
+            self._bounded("events", self._per_channel[events], self.max_events)
+
+    def _bounded(self, what: str, n: int, limit: int) -> None:
+        if n > limit:
+            raise SessionError(f"{self.path} holds more than {limit} {what}, the most a session may have; "
+                               "not a forcelfd session, or one too long to read at once")
 
     # -- decoding ---------------------------------------------------------------------
     def _channel_id(self, topic: str) -> int | None:
@@ -1033,6 +1070,7 @@ class SessionReader:
                 raise SessionError(f"{self.path}: the cycle schema has no integer field {name}; "
                                    "this file was not written by forcelfd")
         datas = self._messages.get(cid, [])
+        self._bounded("cycle records", len(datas), self.max_records)
         fits = np.array([len(d) == dtype.itemsize for d in datas], dtype=bool)
         if not fits.all():
             self.skipped.append(f"{int((~fits).sum())} cycle messages not of the schema's {dtype.itemsize} bytes")
@@ -1043,6 +1081,7 @@ class SessionReader:
     def _decode_events(self) -> None:
         cid = self._channel_id(EVENT_TOPIC)
         bad, first = 0, ""
+        self._bounded("events", len(self._messages.get(cid, [])) if cid is not None else 0, self.max_events)
         for data in self._messages.get(cid, []) if cid is not None else ():
             try:
                 d = json.loads(data)
@@ -1254,6 +1293,8 @@ __all__ = [
     "FORMAT_VERSION",
     "MAX_CHUNK_BYTES",
     "MAX_CHUNK_RATIO",
+    "MAX_EVENTS",
+    "MAX_RECORDS",
     "PART_SUFFIX",
     "Demo",
     "Event",

@@ -474,7 +474,7 @@ def test_crafted_metadata_and_events_give_one_line_or_a_note(tmp_path):
 def test_the_reader_refuses_a_fifo_without_waiting_for_a_writer(tmp_path):
     fifo = tmp_path / "f.mcap"
     os.mkfifo(fifo)
-    with pytest.raises(SessionError, match="not a regular file"):
+    with pytest.raises(SessionError, match="is a FIFO: not a session file"):
         SessionReader(fifo)
     with pytest.raises(SessionError, match="a folder"):
         SessionReader(tmp_path)
