@@ -60,7 +60,13 @@ class _Parser(argparse.ArgumentParser):
     """argparse with its errors in one line, as the commands' own errors are."""
 
     def error(self, message):
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+        self.exit(2, f"{self.prog}: error: {one_line(message)} (see {self.prog} --help)\n")
+
+
+def one_line(text: str) -> str:
+    """``text`` with what is not printable (a newline, a terminal's control or direction
+    characters a value may carry) escaped as Python writes it: an error stays one line."""
+    return text if text.isprintable() else "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -126,8 +132,11 @@ def _version() -> str:
         return "unknown"
 
 
-def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+def parser_for(argv: list[str]) -> argparse.ArgumentParser:
+    """The parser of the command line ``argv``: every command's name, and the options of the
+    command ``argv`` names (its module imported, nothing run).  ``parser_for(argv).parse_args(argv)``
+    is what :func:`main` parses: a Namespace, or SystemExit (2 and one line on stderr for a bad
+    command line, 0 after ``--help`` or ``--version``)."""
     parser = build_parser()
     # Find the command first, then let its module add its own arguments.
     cmd = next((a for a in argv if not a.startswith("-")), None)
@@ -136,6 +145,12 @@ def main(argv: list[str] | None = None) -> int:
         module = importlib.import_module(avail[cmd][0])
         subparser = parser._subparsers._group_actions[0].choices[cmd]  # noqa: SLF001 - argparse has no public accessor
         module.add_arguments(subparser)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = parser_for(argv)
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
