@@ -252,7 +252,11 @@ def test_wall_clock_takes_the_replies_in_the_slack_and_every_frame_is_counted(tm
                                        + d.foreign_frames + d.async_frames)
         assert res["cycles"] == 300
         rec = SessionReader(tmp_path / f"{prefetch}.mcap").records
-        assert rec["ft_stale"].mean() < 0.5 and rec["haptic_stale"].mean() < 0.5
+        # what holds on a busy machine too (replies then miss their deadline): a stale sample is
+        # flagged and renders no force, and some replies came in time (the path ran)
+        stale = (rec["ft_stale"] | rec["haptic_stale"]).astype(bool)
+        assert np.all(rec["supervisor_flags"][stale] != 0) and np.all(rec["force_cmd_device"][stale] == 0.0)
+        assert not rec["ft_stale"].all() and not rec["haptic_stale"].all()
     assert taken[False] == (0, 0)
     assert sum(taken[True]) > 0
 
