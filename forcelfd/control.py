@@ -218,6 +218,11 @@ class PolicySource:
             self._lo_t, self._hi_t = np.maximum(self._lo, self._q - w), np.minimum(self._hi, self._q + w)
             self._centre = False
 
+    def sync(self, q) -> None:
+        """Move the current target to ``q`` (nq,) rad keeping the velocity until the next tick
+        (an arbitrator's hand-over ramp ended elsewhere than this source's own target)."""
+        self._q = np.array(q, dtype=float)
+
     def new_trial(self) -> None:
         """Forget the last trial: controller, observations, statistics; the next
         :meth:`reset` centres the workspace."""

@@ -1,0 +1,421 @@
+"""Confidence arbitration of a teaching session: teacher, learners and a default in one loop.
+
+Grollman and Jenkins' "dogged learning" (seeds 000 and 001, ``../shared/papers/``): every
+source gives an action and a confidence, and the most confident one acts.  Here a source is a
+command source of the 1 kHz loop (what ``pipeline.teleop`` is: ``step(handle, q)``):
+
+- **teacher**: the teleop mapping (``forcelfd.teleop.TeleopMapping``), confidence
+  ``teacher_confidence`` (1.0) while present, 0 while absent.  Present = the handle's
+  takeover button (``takeover_bit``, the clutch by default) is held, or the hand pushes the
+  handle past ``push_deadband_n``: the device holds a free handle where it was left with a
+  virtual spring of ``handle_stiffness_n_m``, so the hand's force is that stiffness times the
+  handle's displacement from there.  A push alone engages the mapping as the clutch does.
+- **learners**: one or more ``forcelfd.control.PolicySource`` (a controller ticking at its
+  rate and interpolated at 1 kHz), each confidence from its controller
+  (:mod:`forcelfd.confidence`).
+- **default**: holds the arm where it took over (the self-protecting null action), confidence
+  ``default_confidence`` (0.1).
+
+:class:`Arbitrator` decides per cycle (seed 001's Table I): teacher present -> teacher;
+else the most confident learner if its confidence is at least the default's; else the default,
+which requests a demonstration (an event, and a cue on the haptic device:
+:class:`CueRenderer`).  A learner or the default keeps control for at least ``min_dwell_s``
+before another of them takes it (the teacher takes over at once), so a confidence hovering at
+the default's does not switch the arm every tick.
+
+**Hand-overs ramp**: the incoming source starts from the arm's current command (its state is
+reset there) and each cycle's step of the command is the blend ``(1 - w) dq_out + w dq_in`` of
+the two sources' steps, ``w`` a smoothstep ``3 s^2 - 2 s^3`` over ``blend_s``: the command is
+continuous, and its velocity changes per cycle by at most ``1.5 |v_in - v_out| dt / blend_s``
+plus the sources' own changes (tested; a switch without the ramp changes it by
+``|v_in - v_out|`` in one cycle).  Blending steps rather than positions never drags the arm
+back to where the incoming source was reset (a position blend towards a teacher who grabbed
+the handle of a moving arm pulls the arm back by up to 0.7 times its speed).  After the ramp
+a learner's own target is moved onto the command (``PolicySource.sync``: a next-target learner
+acts on absolute targets); the teacher's mapping keeps the small offset the ramp left, as a
+clutch re-index would.  Every step is then scaled down as a whole to the velocity bound
+(``dq_bound``, rad/s per joint).
+
+:class:`ArbitratedSource` is told nothing about tasks: it takes the sources and the hooks.
+``on_event(kind, **labels)`` receives ``control`` (every change of source, with the cycle) and
+``demo_request``; :meth:`ArbitratedSource.add_learning_listener` is told, at every learning
+tick, the previous tick's input, what was executed over that tick and who executed it: what an
+online learner learns from.  Per cycle the arbitration costs a button test, a 3-vector norm
+and the learners' interpolation; the teleop mapping runs only while the teacher is present or
+being blended.  numpy only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .control import SourceCommand
+from .errors import ConfigError
+from .interfaces import HandleCommand
+
+TEACHER, DEFAULT = 0, 1  # source codes; learner k is 2 + k
+SOURCE_NAMES = ("teacher", "default")
+LEARN_FROM = ("teacher", "learner", "default")
+
+
+def source_name(code: int, learner_names=()) -> str:
+    """``teacher``, ``default`` or the learner's name (``learner<k>`` without names)."""
+    if code < 2:
+        return SOURCE_NAMES[code]
+    k = code - 2
+    return learner_names[k] if k < len(learner_names) else f"learner{k}"
+
+
+@dataclass(frozen=True)
+class ArbitrationConfig:
+    """Arbitration settings (SI units).
+
+    ``teacher_confidence`` / ``default_confidence``: seed 001's 100 % and 10 %.
+    ``blend_s``: hand-over ramp (0: switch at once).  ``min_dwell_s``: a learner or the default
+    keeps control at least this long.  ``takeover_bit``: the handle button that means the
+    teacher is present (0, the clutch).  ``push_deadband_n``: the hand's force on a free handle
+    above which the teacher takes over; ``handle_stiffness_n_m``: the spring the device holds a
+    free handle with (the force is this times the displacement).  ``cue_force_n``,
+    ``cue_s``, ``cue_hz``: the demonstration request's pulse on the handle (a sine along
+    ``cue_axis_device``, never beyond the renderer's clamp), repeated every ``cue_every_s``
+    while the default holds.  ``learn_from``: whose executed actions the online learners learn
+    from (``teacher``, ``learner``, ``default``); the default's hold is left out by default,
+    as learning the null action wherever the learner was unsure would teach it to stop there.
+    """
+
+    teacher_confidence: float = 1.0
+    default_confidence: float = 0.1
+    blend_s: float = 0.3
+    min_dwell_s: float = 0.2
+    takeover_bit: int = 0
+    push_deadband_n: float = 3.0
+    handle_stiffness_n_m: float = 300.0
+    cue_force_n: float = 1.5
+    cue_s: float = 0.2
+    cue_hz: float = 30.0
+    cue_every_s: float = 2.0
+    cue_axis_device: tuple = (0.0, 0.0, 1.0)
+    learn_from: tuple = ("teacher", "learner")
+
+    def __post_init__(self):
+        for name in ("teacher_confidence", "default_confidence"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
+                raise ConfigError(f"ArbitrationConfig.{name} must be in [0, 1], got {v!r}")
+        if not self.default_confidence < self.teacher_confidence:
+            raise ConfigError("the default's confidence must be below the teacher's")
+        for name in ("blend_s", "min_dwell_s", "push_deadband_n", "cue_force_n", "cue_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ConfigError(f"ArbitrationConfig.{name} must be a finite number >= 0, got {v!r}")
+        for name in ("handle_stiffness_n_m", "cue_hz", "cue_every_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"ArbitrationConfig.{name} must be a finite number > 0, got {v!r}")
+        if not (isinstance(self.takeover_bit, int) and 0 <= self.takeover_bit < 32):
+            raise ConfigError(f"takeover_bit must be a bit number 0-31, got {self.takeover_bit!r}")
+        axis = np.asarray(self.cue_axis_device, dtype=float)
+        if axis.shape != (3,) or not np.all(np.isfinite(axis)) or np.linalg.norm(axis) < 1e-9:
+            raise ConfigError(f"cue_axis_device must be a non-zero 3-vector, got {self.cue_axis_device!r}")
+        object.__setattr__(self, "cue_axis_device", tuple(float(v) for v in axis / np.linalg.norm(axis)))
+        bad = [s for s in self.learn_from if s not in LEARN_FROM]
+        if bad:
+            raise ConfigError(f"learn_from takes {', '.join(LEARN_FROM)}; got {', '.join(map(str, bad))}")
+        object.__setattr__(self, "learn_from", tuple(self.learn_from))
+
+
+class Arbitrator:
+    """The decision of one cycle (no motion): :meth:`decide` returns the source code."""
+
+    def __init__(self, config: ArbitrationConfig, dt_s: float):
+        self.config = config
+        self._dwell = int(round(config.min_dwell_s / dt_s))
+        self.reset()
+
+    def reset(self, source: int = DEFAULT) -> None:
+        self.source = source
+        self._held = self._dwell  # a start may hand over at once
+
+    def decide(self, teacher_present: bool, confidences) -> int:
+        """``confidences``: each learner's latest (None: none yet, taken as 0)."""
+        c = self.config
+        self._held += 1
+        if teacher_present:
+            want = TEACHER
+        else:
+            best, k_best = -1.0, -1
+            for k, v in enumerate(confidences):
+                v = 0.0 if v is None else v
+                if v > best:
+                    best, k_best = v, k
+            want = 2 + k_best if k_best >= 0 and best >= c.default_confidence else DEFAULT
+            if want != self.source and self.source != TEACHER and self._held < self._dwell:
+                want = self.source  # a learner or the default keeps control for min_dwell_s
+        if want != self.source:
+            self.source, self._held = want, 0
+        return self.source
+
+
+def smoothstep(s: float) -> float:
+    """``3 s^2 - 2 s^3`` on [0, 1] (0 below, 1 above)."""
+    if s <= 0.0:
+        return 0.0
+    if s >= 1.0:
+        return 1.0
+    return s * s * (3.0 - 2.0 * s)
+
+
+class ArbitratedSource:
+    """The loop's command source of a teaching session (module docstring).
+
+    ``teleop``: the teacher's ``TeleopMapping`` (its ``config`` is this source's: the loop
+    reads ``R_world_device`` and ``clutch_bit`` from it); ``learners``: ``PolicySource``s
+    (their confidence hold off: the arbitration replaces it), all at one tick rate;
+    ``names``: the learners' names; ``dq_bound`` (nq,) rad/s: the velocity bound of the
+    command; ``on_event(kind, **labels)``: where events go (a session's recorder).
+    Call :meth:`observe` after every cycle with that cycle's signals.
+    Attributes per cycle: ``source`` (code), ``blend`` (the incoming source's weight, 1 when
+    no hand-over is running), ``confidences`` (each learner's latest, None before its first
+    tick), ``requesting`` (the default holds and a demonstration is requested).
+    """
+
+    def __init__(self, teleop, learners, config: ArbitrationConfig = ArbitrationConfig(), names=(),
+                 dq_bound=None, on_event=None):
+        self.teleop = teleop
+        self.config = teleop.config
+        self.arbitration = config
+        self.learners = list(learners)
+        self.names = tuple(names) or tuple(f"learner{k}" for k in range(len(self.learners)))
+        if len(self.names) != len(self.learners):
+            raise ConfigError("give one name per learner")
+        self._dt = teleop.config.dt_s
+        self.arbitrator = Arbitrator(config, self._dt)
+        self._blend_cycles = max(1, int(round(config.blend_s / self._dt))) if config.blend_s > 0 else 0
+        self._bound = None if dq_bound is None else np.asarray(dq_bound, dtype=float)
+        self._on_event = on_event or (lambda kind, **labels: None)
+        self._clutch = 1 << teleop.config.clutch_bit
+        self._takeover = 1 << config.takeover_bit
+        self._push_m = config.push_deadband_n / config.handle_stiffness_n_m
+        self._learning_listeners: list = []
+        self.confidences: list = [None] * len(self.learners)
+        self._x: list = [None] * len(self.learners)
+        for k, src in enumerate(self.learners):
+            src.add_tick_listener(self._tick_listener(k))
+        self._cycle = 0
+        self._q = None
+        self._q_tick_measured = None
+        self.reset(teleop.q_target)  # None before the loop's first hold_at: reset() then
+
+    # -- hooks ---------------------------------------------------------------------------
+    def add_learning_listener(self, fn) -> None:
+        """``fn(x, y, source, q)`` at every learning tick (learner 0's ticks from its second):
+        ``x`` the input of the tick before (learner 0's input vector), ``y`` (nq,) what was
+        executed over that tick in the learners' output kind (a velocity: the tick mean of
+        the command; a target: the command now), ``source`` the name of who was in control at
+        that tick, ``q`` (nq,) the measured joints then.  Arrays are the listener's own."""
+        self._learning_listeners.append(fn)
+
+    def _tick_listener(self, k: int):
+        def on_tick(source, info) -> None:
+            self.confidences[k] = info.confidence
+            if k == 0:
+                self._learning_tick(info)
+            self._x[k] = info.x
+
+        return on_tick
+
+    # -- the loop's interface ------------------------------------------------------------
+    def reset(self, q) -> None:
+        """Hold at ``q`` (nq,) rad with the default in control (a trial's start, a fault)."""
+        if q is None:
+            return
+        self._q = np.array(q, dtype=float)
+        self._zero = np.zeros_like(self._q)
+        self._steps = [self._zero] * (2 + len(self.learners))  # per source: its step this cycle
+        self._teacher_q = self._q.copy()
+        self.teleop.reset(self._q)
+        for src in self.learners:
+            src.reset(self._q)
+        self.arbitrator.reset(DEFAULT)
+        self.source = DEFAULT
+        self._from = DEFAULT
+        self._k_blend = self._blend_cycles  # no hand-over running
+        self.blend = 1.0
+        self._q_tick = None
+        self._tick_source = DEFAULT
+        self._p_rest = None
+        self.requesting = False
+        self._cue_start = None
+
+    def new_trial(self) -> None:
+        """Forget the learners' trial state (each ``PolicySource.new_trial``)."""
+        for src in self.learners:
+            src.new_trial()
+        self.confidences = [None] * len(self.learners)
+        self._x = [None] * len(self.learners)
+
+    def observe(self, wrench_ext, q) -> None:
+        for src in self.learners:
+            src.observe(wrench_ext, q)
+
+    @property
+    def q_target(self) -> np.ndarray:
+        return self._q
+
+    def teacher_present(self, handle) -> bool:
+        """The takeover button is held or the hand pushes past the deadband."""
+        if handle.buttons & self._takeover:
+            return True
+        p = handle.p_device_handle
+        if self._p_rest is None:
+            self._p_rest = np.array(p, dtype=float)
+            return False
+        d0, d1, d2 = p[0] - self._p_rest[0], p[1] - self._p_rest[1], p[2] - self._p_rest[2]
+        return d0 * d0 + d1 * d1 + d2 * d2 > self._push_m * self._push_m
+
+    def step(self, handle, q) -> SourceCommand:
+        self._cycle += 1
+        present = self.teacher_present(handle)
+        steps = self._steps
+        for k, src in enumerate(self.learners):
+            before = src.q_target
+            steps[2 + k] = src.step(handle, q).q_target - before
+        prev = self.source
+        new = self.arbitrator.decide(present, self.confidences)
+        if new != prev:
+            self._hand_over(prev, new)
+        blending = self._k_blend < self._blend_cycles
+        if self.source == TEACHER or (blending and self._from == TEACHER):
+            h = handle
+            if present and not handle.buttons & self._clutch:  # a push engages the mapping too
+                h = HandleCommand(handle.t_ns, handle.p_device_handle, handle.R_device_handle,
+                                  handle.buttons | self._clutch)
+            q_teacher = self.teleop.step(h, q).q_target
+            steps[TEACHER] = q_teacher - self._teacher_q
+            self._teacher_q = q_teacher
+        else:
+            steps[TEACHER] = self._zero
+        if blending:
+            self._k_blend += 1
+            w = self.blend = smoothstep(self._k_blend / self._blend_cycles)
+            step = (1.0 - w) * steps[self._from] + w * steps[self.source]
+            if self._k_blend == self._blend_cycles and self.source >= 2:
+                self.learners[self.source - 2].sync(self._q + step)  # a target learner's targets are absolute
+        else:
+            self.blend = 1.0
+            step = steps[self.source].copy()
+        if self._bound is not None:
+            ratio = float(np.max(np.abs(step) / (self._bound * self._dt)))
+            if ratio > 1.0:
+                step /= ratio
+        self._q = self._q + step
+        if not present and self.source != TEACHER:
+            self._p_rest = np.array(handle.p_device_handle, dtype=float)  # the spring's rest follows a free handle
+        self._request(handle.t_ns)
+        return SourceCommand(self._q.copy(), step / self._dt, self.source == TEACHER)
+
+    # -- internals -----------------------------------------------------------------------
+    def _hand_over(self, prev: int, new: int) -> None:
+        q = self._q
+        if new == TEACHER:
+            self.teleop.reset(q)
+            self._teacher_q = q.copy()
+        elif new >= 2:
+            self.learners[new - 2].reset(q)
+        self._from, self.source = prev, new
+        self._k_blend = 0 if self._blend_cycles else self._blend_cycles
+        self._on_event("control", cycle=self._cycle, source=source_name(new, self.names),
+                       previous=source_name(prev, self.names),
+                       confidences=[None if c is None else round(float(c), 4) for c in self.confidences])
+
+    def _request(self, t_ns: int) -> None:
+        """The default holds: a demonstration is requested (an event when it starts)."""
+        requesting = self.source == DEFAULT
+        if requesting and not self.requesting:
+            self._cue_start = t_ns
+            self._on_event("demo_request", cycle=self._cycle,
+                           confidences=[None if c is None else round(float(c), 4) for c in self.confidences])
+        elif not requesting:
+            self._cue_start = None
+        self.requesting = requesting
+
+    def cue_phase_s(self, t_ns: int) -> float | None:
+        """Seconds into the current cue pulse, or None when no pulse is due now."""
+        if self._cue_start is None:
+            return None
+        c = self.arbitration
+        s = ((t_ns - self._cue_start) * 1e-9) % c.cue_every_s
+        return s if s < c.cue_s else None
+
+    def _learning_tick(self, info) -> None:
+        q_now = self._q
+        if self._q_tick is not None and self._x[0] is not None and self._learning_listeners:
+            if self.learners[0].controller.output == "velocity":  # the tick mean of the command
+                y = (q_now - self._q_tick) * self.learners[0].controller.rate_hz
+            else:  # the next target: the command one tick on
+                y = q_now.copy()
+            who = source_name(self._tick_source, self.names)
+            who_kind = who if self._tick_source < 2 else "learner"
+            if who_kind in self.arbitration.learn_from:
+                for fn in self._learning_listeners:
+                    fn(self._x[0].copy(), y, who, self._q_tick_measured.copy())
+        self._q_tick = q_now.copy()
+        self._q_tick_measured = np.array(info.q, dtype=float)
+        self._tick_source = self.source
+
+
+class CueRenderer:
+    """A ``forcelfd.rendering.ForceRenderer`` with the demonstration request's cue added.
+
+    ``inner``: the session's renderer (its clamp: ``inner.config.max_force_n``); ``source``: the
+    :class:`ArbitratedSource` (``cue_phase_s``); ``t_ns()``: the loop's time; ``ok()``: the
+    supervisor allows force (no cue during a fault).  The cue is a sine of ``cue_force_n``
+    along ``cue_axis_device`` at ``cue_hz``, on top of what the inner renderer gives, the sum's
+    force clamped to the inner's ``max_force_n`` and its change per cycle to the inner's rate
+    limit (the sine's own peak rate is ``2 pi cue_hz cue_force_n``).
+    """
+
+    def __init__(self, inner, source: ArbitratedSource, t_ns, ok=lambda: True):
+        self.inner, self.source, self._t_ns, self._ok = inner, source, t_ns, ok
+        self.config = inner.config
+        c = source.arbitration
+        self._amp = min(c.cue_force_n, self.config.max_force_n)
+        self._axis = np.asarray(c.cue_axis_device, dtype=float)
+        self._w = 2.0 * math.pi * c.cue_hz
+        self._step = self.config.max_force_rate_n_s * self.config.dt_s
+        self._last = np.zeros(6)
+
+    @property
+    def clamped(self) -> bool:
+        return self.inner.clamped
+
+    @property
+    def output(self) -> np.ndarray:
+        return self._last.copy()
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self._last = np.zeros(6)
+
+    def render(self, wrench_ext_sensor, R_device_sensor, active: bool) -> np.ndarray:
+        out = self.inner.render(wrench_ext_sensor, R_device_sensor, active)
+        s = self.source.cue_phase_s(self._t_ns())
+        if s is not None and self._ok():
+            f = out[:3] + (self._amp * math.sin(self._w * s)) * self._axis
+            n = float(np.linalg.norm(f))
+            if n > self.config.max_force_n:
+                f *= self.config.max_force_n / n
+            d = f - self._last[:3]
+            dn = float(np.linalg.norm(d))
+            if dn > self._step:
+                f = self._last[:3] + d * (self._step / dn)
+            out = np.concatenate([f, out[3:]])
+        self._last = out
+        return out
+
+
+__all__ = ["ArbitratedSource", "ArbitrationConfig", "Arbitrator", "CueRenderer", "DEFAULT", "TEACHER",
+           "smoothstep", "source_name"]
