@@ -48,7 +48,7 @@ being blended.  numpy only.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -81,7 +81,8 @@ class ArbitrationConfig:
     free handle with (the force is this times the displacement).  ``cue_force_n``,
     ``cue_s``, ``cue_hz``: the demonstration request's pulse on the handle (a sine along
     ``cue_axis_device``, never beyond the renderer's clamp), repeated every ``cue_every_s``
-    while the default holds.  ``learn_from``: whose executed actions the online learners learn
+    while the default holds; the request comes once the default has held ``request_after_s``
+    (a trial's first cycles, before the learners' first tick, are the default's).  ``learn_from``: whose executed actions the online learners learn
     from (``teacher``, ``learner``, ``default``); the default's hold is left out by default,
     as learning the null action wherever the learner was unsure would teach it to stop there.
     """
@@ -99,6 +100,7 @@ class ArbitrationConfig:
     cue_every_s: float = 2.0
     cue_axis_device: tuple = (0.0, 0.0, 1.0)
     learn_from: tuple = ("teacher", "learner")
+    request_after_s: float = 0.1
 
     def __post_init__(self):
         for name in ("teacher_confidence", "default_confidence"):
@@ -107,7 +109,7 @@ class ArbitrationConfig:
                 raise ConfigError(f"ArbitrationConfig.{name} must be in [0, 1], got {v!r}")
         if not self.default_confidence < self.teacher_confidence:
             raise ConfigError("the default's confidence must be below the teacher's")
-        for name in ("blend_s", "min_dwell_s", "push_deadband_n", "cue_force_n", "cue_s"):
+        for name in ("blend_s", "min_dwell_s", "push_deadband_n", "cue_force_n", "cue_s", "request_after_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"ArbitrationConfig.{name} must be a finite number >= 0, got {v!r}")
@@ -168,6 +170,17 @@ def smoothstep(s: float) -> float:
     return s * s * (3.0 - 2.0 * s)
 
 
+@dataclass
+class TeachStats:
+    """Per trial: ``cycles`` in control per source name, ``hand_overs``, ``requests``
+    (demonstrations requested), ``teacher_takeovers``."""
+
+    cycles: dict = field(default_factory=dict)
+    hand_overs: int = 0
+    requests: int = 0
+    teacher_takeovers: int = 0
+
+
 class ArbitratedSource:
     """The loop's command source of a teaching session (module docstring).
 
@@ -179,8 +192,12 @@ class ArbitratedSource:
     Call :meth:`observe` after every cycle with that cycle's signals.
     Attributes per cycle: ``source`` (code), ``blend`` (the incoming source's weight, 1 when
     no hand-over is running), ``confidences`` (each learner's latest, None before its first
-    tick), ``requesting`` (the default holds and a demonstration is requested).
+    tick), ``requesting`` (the default holds and a demonstration is requested), ``stats``
+    (:class:`TeachStats` of the trial), ``gave_up`` (always False: the teacher is there, so a
+    trial runner's confidence give-up never ends a teaching trial).
     """
+
+    gave_up = False
 
     def __init__(self, teleop, learners, config: ArbitrationConfig = ArbitrationConfig(), names=(),
                  dq_bound=None, on_event=None):
@@ -199,12 +216,14 @@ class ArbitratedSource:
         self._clutch = 1 << teleop.config.clutch_bit
         self._takeover = 1 << config.takeover_bit
         self._push_m = config.push_deadband_n / config.handle_stiffness_n_m
+        self._request_cycles = int(round(config.request_after_s / self._dt))
         self._learning_listeners: list = []
         self.confidences: list = [None] * len(self.learners)
         self._x: list = [None] * len(self.learners)
         for k, src in enumerate(self.learners):
             src.add_tick_listener(self._tick_listener(k))
         self._cycle = 0
+        self.new_trial()
         self._q = None
         self._q_tick_measured = None
         self.reset(teleop.q_target)  # None before the loop's first hold_at: reset() then
@@ -230,15 +249,14 @@ class ArbitratedSource:
     # -- the loop's interface ------------------------------------------------------------
     def reset(self, q) -> None:
         """Hold at ``q`` (nq,) rad with the default in control (a trial's start, a fault)."""
-        if q is None:
-            return
-        self._q = np.array(q, dtype=float)
-        self._zero = np.zeros_like(self._q)
-        self._steps = [self._zero] * (2 + len(self.learners))  # per source: its step this cycle
-        self._teacher_q = self._q.copy()
-        self.teleop.reset(self._q)
-        for src in self.learners:
-            src.reset(self._q)
+        if q is not None:
+            self._q = np.array(q, dtype=float)
+            self._zero = np.zeros_like(self._q)
+            self._steps = [self._zero] * (2 + len(self.learners))  # per source: its step this cycle
+            self._teacher_q = self._q.copy()
+            self.teleop.reset(self._q)
+            for src in self.learners:
+                src.reset(self._q)
         self.arbitrator.reset(DEFAULT)
         self.source = DEFAULT
         self._from = DEFAULT
@@ -249,11 +267,15 @@ class ArbitratedSource:
         self._p_rest = None
         self.requesting = False
         self._cue_start = None
+        self._default_cycles = 0
 
     def new_trial(self) -> None:
-        """Forget the learners' trial state (each ``PolicySource.new_trial``)."""
+        """Forget the learners' trial state (each ``PolicySource.new_trial``) and the trial's
+        statistics."""
         for src in self.learners:
             src.new_trial()
+        self.stats = TeachStats({name: 0 for name in SOURCE_NAMES + self.names})
+        self._names_all = SOURCE_NAMES + self.names
         self.confidences = [None] * len(self.learners)
         self._x = [None] * len(self.learners)
 
@@ -315,6 +337,7 @@ class ArbitratedSource:
         if not present and self.source != TEACHER:
             self._p_rest = np.array(handle.p_device_handle, dtype=float)  # the spring's rest follows a free handle
         self._request(handle.t_ns)
+        self.stats.cycles[self._names_all[self.source]] += 1
         return SourceCommand(self._q.copy(), step / self._dt, self.source == TEACHER)
 
     # -- internals -----------------------------------------------------------------------
@@ -326,6 +349,8 @@ class ArbitratedSource:
         elif new >= 2:
             self.learners[new - 2].reset(q)
         self._from, self.source = prev, new
+        self.stats.hand_overs += 1
+        self.stats.teacher_takeovers += new == TEACHER
         self._k_blend = 0 if self._blend_cycles else self._blend_cycles
         self._on_event("control", cycle=self._cycle, source=source_name(new, self.names),
                        previous=source_name(prev, self.names),
@@ -333,9 +358,11 @@ class ArbitratedSource:
 
     def _request(self, t_ns: int) -> None:
         """The default holds: a demonstration is requested (an event when it starts)."""
-        requesting = self.source == DEFAULT
+        self._default_cycles = self._default_cycles + 1 if self.source == DEFAULT else 0
+        requesting = self._default_cycles > self._request_cycles
         if requesting and not self.requesting:
             self._cue_start = t_ns
+            self.stats.requests += 1
             self._on_event("demo_request", cycle=self._cycle,
                            confidences=[None if c is None else round(float(c), 4) for c in self.confidences])
         elif not requesting:

@@ -37,6 +37,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "teleop": ("forcelfd.commands.teleop", "teach: run the 1 kHz haptic teleoperation loop and record sessions"),
     "identify": ("forcelfd.commands.identify", "identify the empty container's payload (mass, centre of mass, sensor bias) and write a payload file"),
     "train": ("forcelfd.commands.train", "learn: select inputs (MIFS-U), fit an HMM (BIC), write a GMRa policy"),
+    "teach": ("forcelfd.commands.teach", "teach interactively: a learner in the loop, the teacher takes over, the learner learns"),
     "replay": ("forcelfd.commands.replay", "reproduce: run a policy in closed loop on the simulated arm"),
     "evaluate": ("forcelfd.commands.evaluate", "reproduce the paper's experiments as tables and figures"),
     "inspect": ("forcelfd.commands.inspect", "print what a session file holds"),

@@ -271,6 +271,33 @@ def select_by_bic(X: np.ndarray, lengths, states=range(2, 11), config: HMMConfig
                      [f.n_params for f in fits], fits, best, bic_ess, tau, tau_columns, T, config.criterion)
 
 
+def warm_fit(X: np.ndarray, lengths, params: dict, config: HMMConfig = HMMConfig(), n_iter: int = 10,
+             seed: int = 0) -> HMMFit:
+    """EM on ``X`` (T, D) from a fitted model's ``params`` (startprob, transmat, means, covars:
+    :meth:`HMMFit.params`), with ``config``'s floor, for at most ``n_iter`` iterations: the
+    same states refined on more data (a teaching session's corrections), not a new sweep.
+    Raises ModelError when EM fails or ends degenerate."""
+    X = check_samples(X, "X")
+    lengths = check_lengths(X, lengths)
+    means = np.asarray(params["means"], dtype=float)
+    n, D = means.shape
+    if X.shape[1] != D:
+        raise DataError(f"the model has {D} columns, the data {X.shape[1]}")
+    model = _new_model(n, len(X), D, config, seed, X)
+    model.init_params = ""
+    model.startprob_ = np.asarray(params["startprob"], dtype=float)
+    model.transmat_ = np.asarray(params["transmat"], dtype=float)
+    model.means_ = means
+    model.covars_ = np.asarray(params["covars"], dtype=float)
+    run = _em(X, lengths, _Run(n, seed), model, n_iter)
+    if not run.ok:
+        raise ModelError(f"the warm-started {n}-state HMM failed: {run.error}")
+    ll = float(run.model.score(X, lengths))
+    p = n_free_parameters(n, D)
+    return HMMFit(n, run.model, ll, information_criterion(ll, p, len(X)), p, run.converged, run.iters, seed,
+                  run.history, fit_s=run.wall_s, cpu_s=run.cpu_s)
+
+
 def information_criterion(log_likelihood: float, n_params: int, n_samples: int, tau: float = 1.0) -> float:
     """``-2 log L / tau + p log(T / tau)``: BIC of ``T / tau`` effective samples; ``tau = 1``
     gives plain BIC, ``-2 log L + p log T``, to the last bit."""

@@ -92,6 +92,16 @@ class Task(abc.ABC):
     def check_start(self, runner, start) -> None:
         """Raise ConfigError when ``start`` (a given positional start) is impossible."""
 
+    def intervention(self, runner):
+        """The scripted teacher's rules for taking the handle from a learner in a teaching
+        session (``forcelfd teach``): an object with ``reset()`` (a new trial) and
+        ``wants(t_ns, requested_ns, holding) -> bool`` (world time; when the standing
+        demonstration request began, or None; whether the hand holds the handle now): whether
+        the hand holds it this period.  ``runner``: this task's runner (its ``teacher``).
+        None (the default): the application's generic rule, which only answers requests
+        (``forcelfd.app.interactive``)."""
+        return None
+
     def baseline(self, kind: str, session, rate_hz: float):
         """The baseline controller ``kind`` (one of :attr:`baselines`) for a replay session."""
         raise ConfigError(f"the {kind} controller is not a baseline of {self.name}")

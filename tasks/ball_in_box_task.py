@@ -52,6 +52,11 @@ class BallInBox(Task):
     def start_tag(self, start) -> str:
         return start if start == "random" else f"p{start}"
 
+    def intervention(self, runner):
+        from .interventions import BallIntervention
+
+        return BallIntervention(runner.teacher)
+
     def baseline(self, kind: str, session, rate_hz: float):
         from forcelfd.control import BaselineController
 

@@ -38,6 +38,11 @@ class Pouring(Task):
     def trials(self, inner, source, labels: list, stall_s: float) -> "PourTrials":
         return PourTrials(inner, source, labels, stall_s)
 
+    def intervention(self, runner):
+        from .interventions import PourIntervention
+
+        return PourIntervention(runner.teacher)
+
     def trial_labels(self, start, seed: int) -> dict:
         return {self.start_label: start, "teacher_seed": int(seed), "bottle_seed": int(seed)}
 

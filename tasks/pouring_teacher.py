@@ -120,6 +120,11 @@ class PouringTeacher(ScriptedTeacher):
         self.decision: dict = {}  # what it saw when it decided to return
         self._t_prev: int | None = None
 
+    @property
+    def tilt_first_rad(self) -> float:
+        """The bottle's tilt in the first view of this drink (0 before it): upright."""
+        return 0.0 if self._tilt_first is None else self._tilt_first
+
     def _update_flow(self, t_view_ns: int, left_ml: float) -> None:
         if self._last_seen is not None and t_view_ns > self._last_seen[0]:
             dt = (t_view_ns - self._last_seen[0]) * 1e-9

@@ -133,6 +133,11 @@ class ScriptedTeacher:
             self.seen_t_ns, self._seen = self._views.popleft()
         return self._seen
 
+    @property
+    def seen(self):
+        """The newest view at least one reaction delay old (None before the first)."""
+        return self._seen
+
     # -- motion ----------------------------------------------------------------------
     def speed_at(self, t_s: float) -> float:
         """This demonstration's speed factor, slowly varying (about one period in 3-10 s)."""

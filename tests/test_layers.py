@@ -45,6 +45,12 @@ REALTIME = [
     "forcelfd.task",
     "forcelfd.commands.teleop",
     "forcelfd.commands.inspect",
+    "forcelfd.arbitration",
+    "forcelfd.confidence",
+    "forcelfd.learners",
+    "forcelfd.teaching",
+    "forcelfd.app.interactive",
+    "forcelfd.commands.teach",
 ]
 FORBIDDEN = ("hmmlearn", "sklearn", "matplotlib")
 

@@ -94,6 +94,11 @@ def summarize(reader) -> dict:
     task = reader.metadata.get("task", {})
     if task:
         info["task"] = task.get("name", task.get("task"))
+    from ..teaching import teaching_profile
+
+    profile = teaching_profile(reader)  # a teaching session (forcelfd teach); None otherwise
+    if profile is not None:
+        info["teaching"] = profile
     return info
 
 
@@ -146,4 +151,8 @@ def _print(info: dict) -> None:
         labels = " ".join(f"{k}={v}" for k, v in d["labels"].items())
         flag = "" if d["complete"] else "  (incomplete)"
         print(f"  #{d['index']:<3} {d['duration_s']:8.3f} s {d['records']:7d} records  {labels}{flag}")
+    if info.get("teaching"):
+        from .teach import print_profile
+
+        print_profile(info["teaching"])
     print("metadata  " + "; ".join(f"{k}: {', '.join(v)}" for k, v in info["metadata"].items()))

@@ -1,0 +1,126 @@
+"""``forcelfd teach``: interactive teaching, the teleop loop with the learners inside.
+
+Examples::
+
+    forcelfd teach --policy bib.json --demos sessions/ --task ball-in-box --trials 10 --out teach.mcap
+    forcelfd teach --policy pour.json --demos pour_sessions/ --task pouring --fill-ml 500,300 --trials 4 \\
+        --out pour_teach.mcap --save-policy pour_refined.json
+    forcelfd teach --policy bib.json --demos sessions/ --learners sogp --no-refit --trials 5 --out sogp.mcap
+
+On the simulated default (simulated CAN nodes, MuJoCo arm): the policy's GMRa and an online
+SOGP act by confidence, a default holds the arm and requests a demonstration when neither is
+confident enough, and the scripted teacher intervenes by the task's rules (ball-in-box: steers
+when the ball stalls; pouring: returns the bottle when it sees the drink poured) with its
+reaction delay.  SOGP learns online from what is executed; GMRa is refitted between trials on
+the demonstrations plus the corrections (``--no-refit``: not).  One session file; ``forcelfd
+inspect`` prints its teaching profile.  See docs/teaching.md.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..errors import ConfigError
+from . import add_task_argument
+
+HELP = "teach interactively: a learner in the loop, the teacher takes over, the learner learns"
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--policy", required=True, help="policy file (forcelfd train) of the task")
+    p.add_argument("--demos", nargs="+", required=True, metavar="SESSION",
+                   help="the session files or folders the policy was trained on (confidence calibration, "
+                        "SOGP seeding, GMRa refits)")
+    add_task_argument(p)
+    p.add_argument("--learners", default="gmra,sogp", help="which learners act: gmra, sogp or gmra,sogp (default)")
+    p.add_argument("--trials", type=int, default=10, help="number of trials (default 10)")
+    p.add_argument("--positions", default="1-10", help="ball-in-box: starts the trials cycle through: 1-10, 3,4 or random")
+    p.add_argument("--fill-ml", default="500,400,300,200", help="pouring: fill levels (ml) the trials cycle through")
+    p.add_argument("--max-trial-s", type=float, default=20.0, help="time limit of a trial (default 20 s)")
+    p.add_argument("--no-refit", action="store_true", help="keep the GMRa policy as it is (no refit between trials)")
+    p.add_argument("--refit-iter", type=int, default=10, help="EM iterations of a refit (default 10)")
+    p.add_argument("--blend-s", type=float, default=None, help="hand-over ramp, s (default 0.3)")
+    p.add_argument("--default-confidence", type=float, default=None,
+                   help="the default's confidence (default 0.1, seed 001's)")
+    p.add_argument("--payload", help="payload file of the container (forcelfd identify); default: identify it first")
+    p.add_argument("--out", required=True, help="the session file to write (.mcap)")
+    p.add_argument("--save-policy", default=None, metavar="PATH", help="write the refitted GMRa policy here")
+    p.add_argument("--overwrite", action="store_true", help="replace --out / --save-policy if they exist")
+
+
+def config_from_args(args):
+    import dataclasses
+
+    from ..app.interactive import InteractiveConfig
+    from ..arbitration import ArbitrationConfig
+
+    if args.trials < 1:
+        raise ConfigError(f"--trials must be at least 1, got {args.trials}")
+    arb = {}
+    if args.blend_s is not None:
+        arb["blend_s"] = args.blend_s
+    if args.default_confidence is not None:
+        arb["default_confidence"] = args.default_confidence
+    return InteractiveConfig(task=args.task, learners=tuple(n.strip() for n in args.learners.split(",") if n.strip()),
+                             arbitration=dataclasses.replace(ArbitrationConfig(), **arb), refit=not args.no_refit,
+                             refit_iter=args.refit_iter, max_trial_s=args.max_trial_s, payload=args.payload)
+
+
+def run(args) -> int:
+    from ..app.interactive import InteractiveSession, teaching_profile
+    from ..cli import check_outputs, print_json
+    from ..parallel import trial_seed
+    from ..registry import get_task
+    from ..session import OutputFile, SessionReader
+    from ..stats import success_interval
+    from .replay import parse_fills, parse_positions
+
+    config = config_from_args(args)
+    task = get_task(args.task)
+    starts = parse_fills(args.fill_ml) if task.start_option == "fill_ml" else parse_positions(args.positions)
+    out = Path(args.out)
+    outputs = [out] + ([Path(args.save_policy)] if args.save_policy else [])
+    check_outputs(outputs, inputs=[args.policy, args.payload, *args.demos], overwrite=args.overwrite)
+    reserved = OutputFile(out, overwrite=args.overwrite)
+    try:
+        session = InteractiveSession(args.policy, args.demos, config, seed=args.seed, out=reserved)
+    except BaseException:
+        reserved.discard()
+        raise
+    progress = None if args.json else _progress
+    with session:
+        results = session.trials([starts[i % len(starts)] for i in range(args.trials)],
+                                 [trial_seed(args.seed, "teach", i) for i in range(args.trials)], progress=progress)
+        if args.save_policy:
+            session.save_policy(args.save_policy)
+        refits = session.refits
+    profile = teaching_profile(SessionReader(out))
+    ok = sum(bool(r["success"]) for r in results)
+    lo, hi = success_interval(ok, len(results))
+    doc = {"trials": results, "successes": ok, "n": len(results), "success_interval_95": [lo, hi],
+           "profile": profile, "refits": refits, "session": str(out), "policy_out": args.save_policy}
+    if args.json:
+        print_json(doc)
+        return 0
+    print(f"{ok}/{len(results)} trials succeeded (95 % interval {100 * lo:.0f}-{100 * hi:.0f} %); session {out}")
+    print_profile(profile)
+    if args.save_policy:
+        print(f"refitted policy: {args.save_policy} ({len(refits)} refits)")
+    return 0
+
+
+def _progress(done: int, total: int, r: dict) -> None:
+    cycles = r.get("cycles", {})
+    print(f"  trial {done}/{total}: {'success' if r['success'] else r.get('outcome', 'failed')}; in control "
+          + ", ".join(f"{k} {v / 1000:.1f} s" for k, v in cycles.items() if v > 0))
+
+
+def print_profile(profile: dict | None) -> None:
+    """The teaching profile (``forcelfd inspect`` prints the same)."""
+    if not profile:
+        return
+    frac = ", ".join(f"{k} {100 * v:.0f} %" for k, v in profile["fraction"].items() if v)
+    conf = ", ".join(f"{k} {v:.2f}" for k, v in profile["mean_confidence"].items() if v is not None)
+    print(f"teaching  {profile['trials']} trials; in control: {frac}")
+    print(f"          teacher {profile['teacher_minutes']:.2f} min, {profile['requests']} demonstration requests, "
+          f"{profile['hand_overs']} hand-overs, {profile['refits']} refits; mean confidence {conf or '-'}")

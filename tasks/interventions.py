@@ -1,0 +1,146 @@
+"""Intervening teachers: when the scripted teacher takes the handle from a learner.
+
+In a teaching session (``forcelfd teach``) the scripted teacher watches the whole trial (its
+strategy runs every period on what it sees one reaction delay late) and holds the handle only
+when its rules say so (the contract: :meth:`forcelfd.task.Task.intervention`):
+
+- it answers a **demonstration request** (the default holds and the handle pulses) one
+  reaction delay after the request;
+- :class:`BallIntervention` (ball-in-box) **steers when the learner stalls**: the ball it
+  sees has moved less than ``stall_m`` over the last ``stall_s`` while still in the box; it
+  steers for ``steer_s``, then lets go (the learner tries again from there);
+- :class:`PourIntervention` (pouring) **returns the bottle when its estimate of the poured
+  volume reaches the drink**: the pouring teacher's own return rule (what it has seen leave
+  plus the flow it sees times its anticipation reaches 100 ml) fires; it then keeps the handle
+  until the bottle is back (its ``rest``/``done`` phase).  Answering a request before that,
+  it pours for ``steer_s`` and lets go.
+
+When it grabs the handle its hand takes the pose of what it sees (:meth:`grab`): the hand's
+tilt becomes the container's seen tilt, so its strategy, which wants absolute tilts, goes on
+from where the learner left the container (the clutch re-indexes the mapping at that pose).
+"""
+
+from __future__ import annotations
+
+import collections
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from forcelfd.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class InterventionConfig:
+    """``stall_s`` / ``stall_m``: the ball-in-box stall rule; ``steer_s``: how long the teacher
+    keeps the handle once it took it for a stall or a request (pouring's return: until the
+    bottle is back)."""
+
+    stall_s: float = 1.5
+    stall_m: float = 0.003
+    steer_s: float = 1.5
+
+    def __post_init__(self):
+        for name in ("stall_s", "stall_m", "steer_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v > 0):
+                raise ConfigError(f"InterventionConfig.{name} must be > 0, got {v!r}")
+
+
+class Intervention:
+    """Shared rules: answer a request one reaction delay late, keep the handle ``steer_s``.
+
+    ``teacher``: the task's scripted teacher (``delay_ns``, ``seen``).  :meth:`wants` is
+    called every period with the world time, when a demonstration was requested (None: no
+    request standing) and whether the teacher holds the handle now; it returns whether the
+    hand holds it this period.  ``reason`` says why it last took it."""
+
+    def __init__(self, teacher, config: InterventionConfig = InterventionConfig()):
+        self.teacher, self.config = teacher, config
+        self.reset()
+
+    def reset(self) -> None:
+        self._grabbed_ns = None
+        self.reason = None
+
+    def wants(self, t_ns: int, requested_ns: int | None, holding: bool) -> bool:
+        if holding:
+            if self.keep(t_ns):
+                return True
+            self._grabbed_ns, self.reason = None, None
+            return False
+        why = None
+        if requested_ns is not None and t_ns - requested_ns >= self.teacher.delay_ns:
+            why = "request"
+        else:
+            why = self.rule(t_ns)
+        if why is None:
+            return False
+        self._grabbed_ns, self.reason = t_ns, why
+        self.grab()
+        return True
+
+    def keep(self, t_ns: int) -> bool:
+        """Keep holding the handle (default: for ``steer_s`` after taking it)."""
+        return self._grabbed_ns is not None and t_ns - self._grabbed_ns < self.config.steer_s * 1e9
+
+    def rule(self, t_ns: int) -> str | None:
+        """The task's own reason to take over now (None: none)."""
+        return None
+
+    def grab(self) -> None:
+        """The hand takes the handle (the task's teacher syncs its hand to what it sees)."""
+
+
+class BallIntervention(Intervention):
+    """Ball-in-box: steer when the ball stalls (module docstring)."""
+
+    def reset(self) -> None:
+        super().reset()
+        self._track: collections.deque = collections.deque()
+        self._last_view = None
+
+    def rule(self, t_ns: int) -> str | None:
+        seen = self.teacher.seen
+        if seen is None or seen.ball_out:
+            return None
+        t_seen = self.teacher.seen_t_ns
+        if seen is not self._last_view:
+            self._last_view = seen
+            self._track.append((t_seen, np.array(seen.ball_box[:2], dtype=float)))
+        horizon = t_seen - self.config.stall_s * 1e9
+        while len(self._track) > 1 and self._track[1][0] <= horizon:
+            self._track.popleft()
+        if not self._track or self._track[0][0] > horizon:
+            return None  # not watched that long yet
+        xy = np.array([p for _, p in self._track])
+        if np.max(np.linalg.norm(xy - xy[-1], axis=1)) < self.config.stall_m:
+            self._track.clear()  # watch a whole window again after this
+            return "stall"
+        return None
+
+    def grab(self) -> None:
+        t = self.teacher
+        if t.seen is not None:
+            t.tilt[:] = pin.log3(np.asarray(t.seen.R_world_box, dtype=float))[:2]
+        t.omega[:] = 0.0
+        t.rate[:] = 0.0
+
+
+class PourIntervention(Intervention):
+    """Pouring: return the bottle when the drink is in (module docstring)."""
+
+    def rule(self, t_ns: int) -> str | None:
+        return "return" if self.teacher.phase == "return" else None
+
+    def keep(self, t_ns: int) -> bool:
+        if self.teacher.phase in ("return", "rest", "done"):
+            return True
+        return super().keep(t_ns)
+
+    def grab(self) -> None:
+        t = self.teacher
+        seen = t.seen
+        if seen is not None:
+            t.tilt = float(max(seen[1].tilt_rad - t.tilt_first_rad, 0.0))
