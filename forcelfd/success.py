@@ -1,0 +1,563 @@
+"""Success models from recorded force data (SAIL, seed 004, section III-C and eq. 4).
+
+On hardware there is no simulator to say whether a trial succeeded; the wrist wrench it
+recorded can.  A trial (one demonstration of a session) becomes a **segment**: its signals
+(``wrench_ext``, or ``wrench_base``: the same in the robot's base axes) over time normalised to
+[0, 1] and resampled to ``n_samples`` points per feature (SAIL: 50), each point the mean of its
+equal bin of normalised time (an average, so the 1 kHz content above the new rate does not
+alias).  Two models read segments:
+
+- :class:`TimeGaussianModel`, SAIL's: at every time point and feature one Gaussian of the
+  success segments and one of the failures; a segment's probability of each class is the mean
+  over time points and features of a per-point probability (eq. 4).  ``score="two-sided"``
+  (default) takes the two-sided tail probability ``2 Phi(-|z|)``, ``score="cdf"`` eq. 4's
+  printed ``Phi(z)``.  The printed one is one-sided: a sample far above the class mean scores
+  1; the paper's reported figures (a success sample belongs to the success model with mean
+  0.488 and to the failure model with 0.0018) are those of the two-sided reading, whose mean
+  over in-class samples is exactly 0.5.  The decision is SAIL's ``P(success) - P(failure)``
+  in [-1, 1] (its Fig. 6).
+- a scikit-learn classifier on the same resampled features (:func:`make_classifier`:
+  standardised logistic regression, or a random forest), beside it.
+
+:func:`cross_validate` scores both out of fold (scikit-learn's stratified k-fold), with the
+ROC and AUC (scikit-learn's) and an interval.  :func:`weight_change_ml` estimates the volume
+a container lost from the change of the vertical force between two windows at rest.
+:class:`SuccessModel` is the saved file (JSON with checksum, no pickle).  This module names
+no task; ``forcelfd success-model`` drives it (docs/success-models.md).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import norm
+from sklearn.base import BaseEstimator, ClassifierMixin
+
+from .errors import ConfigError, DataError, NotFittedError
+
+N_SAMPLES = 50  # SAIL: "resampled to contain 50 samples per feature in each segment"
+SIGNALS = ("wrench_ext", "wrench_base")
+SCORES = ("two-sided", "cdf")
+CLASSIFIERS = ("logistic", "forest")
+FORMAT = "forcelfd.success-model"
+VERSION = 1
+G = 9.81
+
+
+# --------------------------------------------------------------------------- segments
+
+
+def time_normalise(X: np.ndarray, n_samples: int = N_SAMPLES) -> np.ndarray:
+    """(T, D) samples, evenly spaced in time -> (n_samples, D): the mean of each of
+    ``n_samples`` equal bins of normalised time.  A segment must have at least
+    ``n_samples`` samples (DataError)."""
+    X = np.asarray(X, dtype=np.float64)
+    if X.ndim == 1:
+        X = X[:, None]
+    T = len(X)
+    if T < n_samples:
+        raise DataError(f"a segment of {T} samples cannot be resampled to {n_samples} points; it is too short")
+    edges = np.round(np.linspace(0, T, n_samples + 1)).astype(int)
+    sums = np.add.reduceat(X, edges[:-1], axis=0)
+    return sums / np.diff(edges)[:, None]
+
+
+@dataclass(frozen=True)
+class Features:
+    """What a segment is made of: ``signals`` (cycle fields, 6 columns each; ``wrench_base``:
+    ``wrench_ext`` rotated into the robot's base axes with the recorded ``q``) and
+    ``n_samples`` points per feature."""
+
+    signals: tuple = ("wrench_ext",)
+    n_samples: int = N_SAMPLES
+
+    def __post_init__(self):
+        object.__setattr__(self, "signals", tuple(self.signals))
+        bad = [s for s in self.signals if s not in SIGNALS]
+        if not self.signals or bad:
+            raise ConfigError(f"features are {', '.join(SIGNALS)}; got {', '.join(self.signals) or 'none'}")
+        if not (isinstance(self.n_samples, int) and 2 <= self.n_samples <= 10_000):
+            raise ConfigError(f"n_samples must be an integer in [2, 10000], got {self.n_samples!r}")
+
+    @property
+    def names(self) -> list[str]:
+        axes = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
+        return [f"{a}" if len(self.signals) == 1 else f"{s}.{a}" for s in self.signals for a in axes]
+
+    def signal(self, demo, name: str) -> np.ndarray:
+        """(T, 6) of ``name`` over one demonstration (a :class:`forcelfd.session.Demo`)."""
+        if name == "wrench_ext":
+            return demo.array("wrench_ext")
+        from .robot import sensor_rotations, wrench_in_base
+
+        return wrench_in_base(demo.array("wrench_ext"), sensor_rotations(_arm(), demo.array("q")))
+
+    def segment(self, demo) -> np.ndarray:
+        """(n_samples, D) of one demonstration."""
+        return time_normalise(np.hstack([self.signal(demo, s) for s in self.signals]), self.n_samples)
+
+
+_ARM = []
+
+
+def _arm():
+    from .robot import load_arm
+
+    if not _ARM:
+        _ARM.append(load_arm())
+    return _ARM[0]
+
+
+@dataclass(frozen=True)
+class LabelRule:
+    """How a trial's recorded labels (its ``demo_end`` labels: simulation truth written by
+    ``forcelfd replay``) give success: the boolean label ``key``, or, with ``within``
+    (lo, hi), the numeric label ``key`` lying in [lo, hi]."""
+
+    key: str = "success"
+    within: tuple | None = None
+
+    @classmethod
+    def parse(cls, text: str) -> "LabelRule":
+        """``"success"`` or ``"poured_ml=85:115"``."""
+        if "=" not in text:
+            return cls(text.strip())
+        key, rng = text.split("=", 1)
+        try:
+            lo, hi = (float(v) for v in rng.split(":"))
+        except ValueError:
+            raise ConfigError(f"a label rule is KEY or KEY=LO:HI (e.g. poured_ml=85:115); got {text!r}") from None
+        if not lo <= hi:
+            raise ConfigError(f"label range {text!r}: LO must not exceed HI")
+        return cls(key.strip(), (lo, hi))
+
+    def __str__(self) -> str:
+        return self.key if self.within is None else f"{self.key}={self.within[0]:g}:{self.within[1]:g}"
+
+    def of(self, labels: dict) -> bool | None:
+        """The label of one trial, None when it has none."""
+        v = labels.get(self.key)
+        if v is None:
+            return None
+        if self.within is None:
+            return bool(v)
+        return bool(self.within[0] <= float(v) <= self.within[1])
+
+
+@dataclass
+class Segments:
+    """Segments of trials: ``X`` (N, n_samples, D), ``y`` (N,) bool or None per trial when
+    unlabelled (``labelled`` selects), ``trials`` (per segment: session, demo, labels)."""
+
+    X: np.ndarray
+    y: list
+    trials: list = field(default_factory=list)
+    skipped: list = field(default_factory=list)
+
+    @property
+    def labelled(self) -> np.ndarray:
+        return np.array([v is not None for v in self.y], dtype=bool)
+
+    def labels(self) -> np.ndarray:
+        """(N_labelled,) bool of the labelled segments."""
+        return np.array([v for v in self.y if v is not None], dtype=bool)
+
+
+def read_segments(paths, features: Features = Features(), rule: LabelRule | None = LabelRule()) -> Segments:
+    """Every complete, undamaged demonstration of the session files (folders expanded) as a
+    segment; ``rule`` None: unlabelled.  DataError when there is none."""
+    from .dataset import session_files
+    from .errors import SessionError
+    from .session import SessionReader
+
+    files, skipped = session_files(paths)
+    X, y, trials = [], [], []
+    for path in files:
+        try:
+            reader = SessionReader(path)
+        except SessionError as err:
+            skipped.append(f"{path}: {err}")
+            continue
+        for d in reader.demos:
+            if not d.complete or d.damaged:
+                skipped.append(f"{path} demo {d.index}: {'damaged' if d.damaged else 'never ended'}")
+                continue
+            try:
+                seg = features.segment(d)
+            except DataError as err:
+                skipped.append(f"{path} demo {d.index}: {err}")
+                continue
+            X.append(seg)
+            y.append(None if rule is None else rule.of(d.labels))
+            trials.append({"session": str(path), "demo": d.index, "labels": d.labels})
+    if not X:
+        raise DataError("no readable trial in " + ", ".join(map(str, paths))
+                        + (f" ({skipped[0]})" if skipped else ""))
+    return Segments(np.array(X), y, trials, skipped)
+
+
+# --------------------------------------------------------------------------- SAIL's model
+
+
+class TimeGaussianModel(ClassifierMixin, BaseEstimator):
+    """SAIL's per-time Gaussian success model (eq. 4) over segments (N, n_samples, D).
+
+    ``score``: "two-sided" (default, ``2 Phi(-|z|)``) or "cdf" (eq. 4's ``Phi(z)``; module
+    docstring).  ``min_std``: a floor on every class's standard deviation, relative to the
+    feature's standard deviation over both classes at that time (a time point where a class
+    never varies must not score infinitely sure); ``eps`` the absolute floor.  Fitted:
+    ``mean_`` and ``std_`` (2, n_samples, D), class 0 failure, 1 success.  Also a scikit-learn
+    estimator on flattened segments (N, n_samples * D) with ``n_samples`` points: ``fit``,
+    ``decision_function``, ``predict``, ``classes_``.
+    """
+
+    def __init__(self, n_samples: int = N_SAMPLES, score: str = "two-sided", min_std: float = 0.05,
+                 eps: float = 1e-9):
+        self.n_samples, self.score, self.min_std, self.eps = n_samples, score, min_std, eps
+
+    def _segments(self, S) -> np.ndarray:
+        S = np.asarray(S, dtype=np.float64)
+        if S.ndim == 2:
+            if S.shape[1] % self.n_samples:
+                raise ConfigError(f"{S.shape[1]} features are not whole segments of {self.n_samples} points")
+            S = S.reshape(len(S), self.n_samples, -1)
+        if S.ndim != 3 or S.shape[1] != self.n_samples:
+            raise ConfigError(f"segments must be (N, {self.n_samples}, D), got {S.shape}")
+        return S
+
+    def fit(self, S, y) -> "TimeGaussianModel":
+        if self.score not in SCORES:
+            raise ConfigError(f"score must be one of {', '.join(SCORES)}, got {self.score!r}")
+        S = self._segments(S)
+        y = np.asarray(y, dtype=bool)
+        if len(y) != len(S):
+            raise ConfigError(f"{len(S)} segments but {len(y)} labels")
+        if min(y.sum(), (~y).sum()) < 2:
+            raise DataError(f"a success model needs at least 2 successes and 2 failures; got {y.sum()} and {(~y).sum()}")
+        floor = self.min_std * S.std(axis=0) + self.eps
+        self.mean_ = np.stack([S[~y].mean(axis=0), S[y].mean(axis=0)])
+        self.std_ = np.maximum(np.stack([S[~y].std(axis=0, ddof=1), S[y].std(axis=0, ddof=1)]), floor)
+        self.classes_ = np.array([False, True])
+        self.n_features_ = S.shape[2]
+        return self
+
+    def _check(self):
+        if not hasattr(self, "mean_"):
+            raise NotFittedError("this TimeGaussianModel is not fitted; call fit() first")
+
+    def point_probabilities(self, S) -> np.ndarray:
+        """(N, 2, n_samples, D): each point's probability under the failure (0) and success
+        (1) Gaussians of its time and feature."""
+        self._check()
+        S = self._segments(S)
+        if S.shape[2] != self.n_features_:
+            raise ConfigError(f"the model reads {self.n_features_} features, these segments have {S.shape[2]}")
+        z = (S[:, None] - self.mean_[None]) / self.std_[None]
+        return 2.0 * norm.cdf(-np.abs(z)) if self.score == "two-sided" else norm.cdf(z)
+
+    def step_probabilities(self, S) -> np.ndarray:
+        """(N, 2, n_samples): per time step, the mean over features (failure, success)."""
+        return self.point_probabilities(S).mean(axis=3)
+
+    def class_probabilities(self, S) -> np.ndarray:
+        """(N, 2): eq. 4's P(failure) and P(success) of each segment (they need not sum to 1)."""
+        return self.point_probabilities(S).mean(axis=(2, 3))
+
+    def decision_function(self, S) -> np.ndarray:
+        """(N,) ``P(success) - P(failure)`` in [-1, 1]: > 0 reads as success."""
+        p = self.class_probabilities(S)
+        return p[:, 1] - p[:, 0]
+
+    def predict(self, S) -> np.ndarray:
+        return self.decision_function(S) > 0
+
+    def separation(self) -> np.ndarray:
+        """(n_samples, D): ``|mean_s - mean_f| / sqrt((std_s^2 + std_f^2) / 2)`` per time and
+        feature: where and in what the classes differ."""
+        self._check()
+        return np.abs(self.mean_[1] - self.mean_[0]) / np.sqrt(0.5 * (self.std_[0] ** 2 + self.std_[1] ** 2))
+
+    def to_dict(self) -> dict:
+        self._check()
+        return {"n_samples": self.n_samples, "score": self.score, "min_std": self.min_std, "eps": self.eps,
+                "mean": self.mean_.tolist(), "std": self.std_.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TimeGaussianModel":
+        m = cls(int(d["n_samples"]), str(d["score"]), float(d["min_std"]), float(d["eps"]))
+        mean, std = np.array(d["mean"], dtype=float), np.array(d["std"], dtype=float)
+        if mean.ndim != 3 or mean.shape[:2] != (2, m.n_samples) or std.shape != mean.shape:
+            raise DataError(f"success model: gaussian mean/std must be (2, {m.n_samples}, D)")
+        if not (np.all(np.isfinite(mean)) and np.all(std > 0)):
+            raise DataError("success model: gaussian mean must be finite and std positive")
+        if m.score not in SCORES:
+            raise DataError(f"success model: score must be one of {', '.join(SCORES)}")
+        m.mean_, m.std_, m.classes_, m.n_features_ = mean, std, np.array([False, True]), mean.shape[2]
+        return m
+
+
+# --------------------------------------------------------------------------- the classifier beside it
+
+
+def make_classifier(kind: str = "logistic", seed: int = 0):
+    """A scikit-learn classifier of flattened segments: "logistic" (standardised features,
+    L2 logistic regression, C = 1) or "forest" (a random forest of 200 trees)."""
+    from sklearn.ensemble import RandomForestClassifier
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    if kind == "logistic":
+        return make_pipeline(StandardScaler(), LogisticRegression(C=1.0, max_iter=5000))
+    if kind == "forest":
+        return RandomForestClassifier(n_estimators=200, random_state=seed, n_jobs=1)
+    raise ConfigError(f"classifier must be one of {', '.join(CLASSIFIERS)}, got {kind!r}")
+
+
+def _scores_of(model, X) -> np.ndarray:
+    if hasattr(model, "decision_function"):
+        return model.decision_function(X)
+    return model.predict_proba(X)[:, 1]
+
+
+def auc_interval(auc: float, n_pos: int, n_neg: int, z: float = 1.96) -> list[float]:
+    """Hanley and McNeil's (1982) normal interval of an AUC from ``n_pos`` and ``n_neg``
+    (clipped to [0, 1]; it is degenerate at AUC 1, where the accuracy's exact interval says
+    more)."""
+    q1, q2 = auc / (2 - auc), 2 * auc * auc / (1 + auc)
+    var = (auc * (1 - auc) + (n_pos - 1) * (q1 - auc * auc) + (n_neg - 1) * (q2 - auc * auc)) / (n_pos * n_neg)
+    se = math.sqrt(max(var, 0.0))
+    return [max(0.0, auc - z * se), min(1.0, auc + z * se)]
+
+
+def roc_figures(y, scores, threshold: float) -> dict:
+    """AUC (scikit-learn), its interval, the ROC curve and the accuracy at ``threshold``
+    (score > threshold reads as success) with its exact 95 % interval."""
+    from sklearn.metrics import roc_auc_score, roc_curve
+
+    from .stats import interval
+
+    y = np.asarray(y, dtype=bool)
+    scores = np.asarray(scores, dtype=float)
+    auc = float(roc_auc_score(y, scores))
+    fpr, tpr, _ = roc_curve(y, scores)
+    right = int(((scores > threshold) == y).sum())
+    return {"auc": auc, "auc_ci95": auc_interval(auc, int(y.sum()), int((~y).sum())),
+            "accuracy": right / len(y), "correct": right, "n": int(len(y)), "accuracy_ci95": interval(right, len(y)),
+            "roc": {"fpr": fpr.tolist(), "tpr": tpr.tolist()}}
+
+
+def cross_validate(S: np.ndarray, y, folds: int = 5, seed: int = 0, classifier: str = "logistic",
+                   score: str = "two-sided") -> dict:
+    """Out-of-fold scores of SAIL's model and the classifier on segments ``S`` (N, n, D)
+    with labels ``y``: stratified ``folds``-fold cross-validation (scikit-learn, shuffled with
+    ``seed``; fewer folds when a class has fewer members, at least 2), each model's
+    :func:`roc_figures` and its out-of-fold scores."""
+    from sklearn.model_selection import StratifiedKFold, cross_val_predict
+
+    S = np.asarray(S, dtype=float)
+    y = np.asarray(y, dtype=bool)
+    k = min(folds, int(y.sum()), int((~y).sum()))
+    if k < 2:
+        raise DataError(f"cross-validation needs at least 2 successes and 2 failures; got {y.sum()} and {(~y).sum()}")
+    cv = StratifiedKFold(n_splits=k, shuffle=True, random_state=seed)
+    flat = S.reshape(len(S), -1)
+    out = {"folds": k, "n": int(len(y)), "successes": int(y.sum()), "failures": int((~y).sum())}
+    gauss = TimeGaussianModel(S.shape[1], score)
+    models = {"gaussian": (gauss, 0.0), classifier: (make_classifier(classifier, seed),
+                                                       0.0 if classifier == "logistic" else 0.5)}
+    for name, (model, thr) in models.items():
+        method = "decision_function" if hasattr(model, "decision_function") else "predict_proba"
+        s = cross_val_predict(model, flat, y, cv=cv, method=method)
+        s = s[:, 1] if s.ndim == 2 else s
+        out[name] = roc_figures(y, s, thr) | {"scores": s.tolist()}
+    return out
+
+
+# --------------------------------------------------------------------------- volume from weight
+
+
+def weight_change_ml(force_up_n: np.ndarray, t_s: np.ndarray, density_kg_m3: float,
+                     start_s: tuple = (0.05, 0.3), end_s: float = 0.3) -> dict:
+    """The volume a held container lost, from its weight.
+
+    ``force_up_n`` (T,): the force the contents put on the sensor along world up (base-axes
+    ``Fz`` of the compensated wrench, whose empty container is removed: ``-m g``), ``t_s``
+    (T,) from the trial's start.  The mean of ``start_s`` (a window at rest before the pour,
+    after the filter settled) and of the last ``end_s`` seconds (at rest after it) give the
+    contents' masses; the loss ``(F_end - F_start) / g / density`` in ml (also the start and
+    end contents)."""
+    f, t = np.asarray(force_up_n, dtype=float), np.asarray(t_s, dtype=float)
+    if not (math.isfinite(density_kg_m3) and density_kg_m3 > 0):
+        raise ConfigError(f"density must be a finite number > 0 kg/m^3, got {density_kg_m3!r}")
+    a = (t >= start_s[0]) & (t < start_s[1])
+    b = t >= t[-1] - end_s
+    if a.sum() < 2 or b.sum() < 2:
+        raise DataError("a weight-change estimate needs samples in both windows; the trial is too short")
+    to_ml = 1e6 / (G * density_kg_m3)
+    f0, f1 = float(f[a].mean()), float(f[b].mean())
+    return {"start_ml": -f0 * to_ml, "end_ml": -f1 * to_ml, "lost_ml": (f1 - f0) * to_ml}
+
+
+def demo_weight_change_ml(demo, density_kg_m3: float, **windows) -> dict:
+    """:func:`weight_change_ml` of one recorded demonstration (its ``wrench_ext`` in base axes)."""
+    from .robot import sensor_rotations, wrench_in_base
+
+    w = wrench_in_base(demo.array("wrench_ext"), sensor_rotations(_arm(), demo.array("q")))
+    t = (demo.t_ns - demo.t_ns[0]) * 1e-9
+    return weight_change_ml(w[:, 2], t, density_kg_m3, **windows)
+
+
+# --------------------------------------------------------------------------- the model file
+
+
+@dataclass
+class SuccessModel:
+    """A trained success model: the features, the label rule, SAIL's Gaussian model and the
+    logistic classifier (its scaler and coefficients), the cross-validation figures and the
+    sessions trained on.  ``save`` / ``load``: JSON with a checksum."""
+
+    features: Features
+    rule: LabelRule
+    gaussian: TimeGaussianModel
+    logistic: dict
+    evaluation: dict = field(default_factory=dict)
+    task: str | None = None
+    trained_on: list = field(default_factory=list)
+
+    @classmethod
+    def train(cls, segs: Segments, features: Features, rule: LabelRule, score: str = "two-sided",
+              folds: int = 5, seed: int = 0, task: str | None = None, trained_on=()) -> "SuccessModel":
+        S, y = segs.X[segs.labelled], segs.labels()
+        evaluation = cross_validate(S, y, folds, seed, "logistic", score)
+        for name in ("gaussian", "logistic"):
+            evaluation[name].pop("scores")
+        g = TimeGaussianModel(features.n_samples, score).fit(S, y)
+        clf = make_classifier("logistic", seed).fit(S.reshape(len(S), -1), y)
+        scaler, lr = clf[0], clf[-1]
+        logistic = {"mean": scaler.mean_.tolist(), "scale": scaler.scale_.tolist(), "coef": lr.coef_[0].tolist(),
+                    "intercept": float(lr.intercept_[0])}
+        return cls(features, rule, g, logistic, evaluation, task, list(trained_on))
+
+    def logistic_scores(self, S) -> np.ndarray:
+        """(N,) the logistic classifier's log-odds of success."""
+        L = self.logistic
+        flat = np.asarray(S, dtype=float).reshape(len(S), -1)
+        if flat.shape[1] != len(L["coef"]):
+            raise ConfigError(f"the model reads {len(L['coef'])} values a segment, these have {flat.shape[1]}")
+        return ((flat - np.array(L["mean"])) / np.array(L["scale"])) @ np.array(L["coef"]) + L["intercept"]
+
+    def apply(self, segs: Segments, by: str = "gaussian") -> list[dict]:
+        """One score per segment: ``success`` (the model's, ``source`` "model", decided by
+        ``by``: "gaussian" or "logistic"), both models' scores and, when the trial carries
+        the label, the simulation's truth (``truth``, source "simulation")."""
+        if by not in ("gaussian", "logistic"):
+            raise ConfigError(f"decide by gaussian or logistic, got {by!r}")
+        p = self.gaussian.class_probabilities(segs.X)
+        lo = self.logistic_scores(segs.X)
+        rows = []
+        for i, tr in enumerate(segs.trials):
+            d = p[i, 1] - p[i, 0]
+            ok = bool(d > 0) if by == "gaussian" else bool(lo[i] > 0)
+            row = {"session": tr["session"], "demo": tr["demo"], "success": ok, "source": "model", "by": by,
+                   "p_success": float(p[i, 1]), "p_failure": float(p[i, 0]), "gaussian_score": float(d),
+                   "logistic_p": float(1.0 / (1.0 + math.exp(-float(np.clip(lo[i], -700, 700)))))}
+            truth = self.rule.of(tr["labels"])
+            if truth is not None:
+                row["truth"] = {"success": truth, "source": "simulation", "label": str(self.rule)}
+            rows.append(row)
+        return rows
+
+    # -- file ------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        body = {"format": FORMAT, "version": VERSION, "task": self.task,
+                "features": {"signals": list(self.features.signals), "n_samples": self.features.n_samples},
+                "label": {"key": self.rule.key, "within": None if self.rule.within is None else list(self.rule.within)},
+                "gaussian": self.gaussian.to_dict(), "logistic": self.logistic, "evaluation": self.evaluation,
+                "trained_on": self.trained_on}
+        return body | {"checksum": _checksum(body)}
+
+    def save(self, path) -> None:
+        from .jsonio import json_default
+
+        Path(path).write_text(json.dumps(self.to_dict(), default=json_default) + "\n")
+
+    @classmethod
+    def load(cls, path) -> "SuccessModel":
+        try:
+            text = Path(path).read_text()
+        except OSError as err:
+            raise DataError(f"cannot read success model {path}: {err.strerror}") from err
+        except UnicodeDecodeError:
+            raise DataError(f"{path} is not a forcelfd success model (not text)") from None
+        return cls.from_text(text, str(path))
+
+    @classmethod
+    def from_text(cls, text: str, source: str = "success model") -> "SuccessModel":
+        from .jsonio import parse_document
+
+        d = parse_document(text)
+        if not isinstance(d, dict) or d.get("format") != FORMAT:
+            raise DataError(f"{source} is not a forcelfd success model")
+        if d.get("version") != VERSION:
+            raise DataError(f"{source}: success model version {d.get('version')!r}; this forcelfd reads {VERSION}")
+        body = {k: v for k, v in d.items() if k != "checksum"}
+        if d.get("checksum") != _checksum(body):
+            raise DataError(f"{source}: checksum mismatch (the file was changed or damaged)")
+        try:
+            feats = Features(tuple(d["features"]["signals"]), int(d["features"]["n_samples"]))
+            lab = d["label"]
+            rule = LabelRule(str(lab["key"]), None if lab["within"] is None else tuple(map(float, lab["within"])))
+            g = TimeGaussianModel.from_dict(d["gaussian"])
+            L = d["logistic"]
+            n = len(L["coef"])
+            if g.n_features_ != len(feats.names) or g.n_samples != feats.n_samples \
+                    or n != feats.n_samples * len(feats.names) or len(L["mean"]) != n or len(L["scale"]) != n:
+                raise DataError(f"{source}: the models' shapes do not match its features")
+        except (KeyError, TypeError, ValueError) as err:
+            raise DataError(f"{source}: bad success model field ({err})") from err
+        return cls(feats, rule, g, L, d.get("evaluation", {}), d.get("task"), d.get("trained_on", []))
+
+
+def _checksum(body: dict) -> str:
+    from .jsonio import json_default
+
+    return hashlib.sha256(json.dumps(body, sort_keys=True, default=json_default).encode()).hexdigest()
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def plot_roc(ax, evaluation: dict, title: str = "") -> None:
+    """The out-of-fold ROC of each model in ``evaluation`` (:func:`cross_validate`)."""
+    for name, v in evaluation.items():
+        if isinstance(v, dict) and "roc" in v:
+            ax.plot(v["roc"]["fpr"], v["roc"]["tpr"], drawstyle="steps-post",
+                    label=f"{name}: AUC {v['auc']:.3f}")
+    ax.plot([0, 1], [0, 1], color="0.7", lw=0.8, ls="--")
+    ax.set_xlabel("false positive rate")
+    ax.set_ylabel("true positive rate")
+    ax.set_title(title or f"success model, {evaluation.get('folds', '?')}-fold cross-validation")
+    ax.legend(loc="lower right", fontsize=8)
+
+
+def plot_separation(ax, model: TimeGaussianModel, names: list[str]) -> None:
+    """Where the classes differ: :meth:`TimeGaussianModel.separation` per feature over
+    normalised time."""
+    sep = model.separation()
+    t = (np.arange(model.n_samples) + 0.5) / model.n_samples
+    for j, name in enumerate(names):
+        ax.plot(t, sep[:, j], label=name)
+    ax.set_xlabel("normalised time")
+    ax.set_ylabel("class separation (d')")
+    ax.legend(fontsize=7, ncol=2)
+
+
+__all__ = ["CLASSIFIERS", "Features", "LabelRule", "N_SAMPLES", "SCORES", "SIGNALS", "Segments", "SuccessModel",
+           "TimeGaussianModel", "auc_interval", "cross_validate", "demo_weight_change_ml", "make_classifier",
+           "plot_roc", "plot_separation", "read_segments", "roc_figures", "time_normalise", "weight_change_ml"]

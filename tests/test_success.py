@@ -1,0 +1,182 @@
+"""Success models (forcelfd.success) on known synthetic truths, against scikit-learn."""
+
+import numpy as np
+import pytest
+
+from forcelfd.errors import DataError
+from forcelfd.success import (Features, LabelRule, SuccessModel, TimeGaussianModel, cross_validate, make_classifier,
+                              read_segments, time_normalise, weight_change_ml)
+
+N, D = 50, 3
+WINDOW = range(30, 40)  # normalised time 0.6-0.8: where the classes differ
+
+
+def raw_trials(rng, n_trials, shift, feature=1):
+    """Trials of different lengths (200-800 samples); the successes (every other one) carry
+    ``shift`` on ``feature`` over normalised time 0.6-0.8."""
+    X, y = [], []
+    for i in range(n_trials):
+        T = int(rng.integers(200, 800))
+        x = rng.normal(size=(T, D))
+        ok = i % 2 == 0
+        if ok:
+            t = np.arange(T) / T
+            x[(t >= 0.6) & (t < 0.8), feature] += shift
+        X.append(x)
+        y.append(ok)
+    return X, np.array(y)
+
+
+def segments(X):
+    return np.array([time_normalise(x, N) for x in X])
+
+
+def test_time_normalise_is_the_mean_of_equal_bins():
+    T = 1000
+    ramp = np.arange(T, dtype=float)[:, None]
+    S = time_normalise(ramp, 50)
+    assert S.shape == (50, 1)
+    assert np.allclose(S[:, 0], np.arange(50) * 20 + 9.5)  # each bin of 20 samples: its mean
+    assert np.allclose(time_normalise(np.full((137, 2), 3.0), 50), 3.0)
+    with pytest.raises(DataError):
+        time_normalise(np.zeros((49, 6)), 50)
+
+
+def test_separable_classes_give_auc_near_one_and_the_discriminative_time(rng):
+    X, y = raw_trials(rng, 40, shift=3.0)
+    S = segments(X)
+    cv = cross_validate(S, y, folds=5, seed=1)
+    assert cv["folds"] == 5 and cv["n"] == 40
+    assert cv["gaussian"]["auc"] >= 0.97 and cv["logistic"]["auc"] >= 0.95
+    assert cv["gaussian"]["accuracy"] >= 0.9
+    sep = TimeGaussianModel(N).fit(S, y).separation()
+    t, f = np.unravel_index(np.argmax(sep), sep.shape)
+    assert f == 1 and t in WINDOW
+    inside = sep[list(WINDOW), 1].mean()
+    outside = np.delete(sep[:, 1], list(WINDOW)).mean()
+    assert inside > 5 * outside  # located: the window stands out of the rest
+
+
+def test_identical_classes_give_auc_near_one_half():
+    aucs = {"gaussian": [], "logistic": []}
+    for seed in range(5):
+        X, y = raw_trials(np.random.default_rng(seed), 40, shift=0.0)
+        cv = cross_validate(segments(X), y, folds=5, seed=seed)
+        for k in aucs:
+            aucs[k].append(cv[k]["auc"])
+    # null AUC of 20 against 20: sd about 0.09 per run, 0.04 over five
+    for k, v in aucs.items():
+        assert abs(np.mean(v) - 0.5) < 0.15, (k, v)
+
+
+def test_in_class_samples_average_one_half_under_their_own_model(rng):
+    """The two-sided reading of eq. 4: an in-class sample's tail probability is uniform, so
+    its mean is 0.5 (the paper reports 0.488 for success samples)."""
+    S = rng.normal(size=(4000, 10, 2))
+    y = np.arange(4000) % 2 == 0
+    S[y] += 4.0
+    m = TimeGaussianModel(10).fit(S, y)
+    fresh = rng.normal(size=(2000, 10, 2)) + 4.0
+    p = m.class_probabilities(fresh)
+    assert abs(p[:, 1].mean() - 0.5) < 0.01
+    assert p[:, 0].mean() < 0.01  # far from the failures
+    cdf = TimeGaussianModel(10, score="cdf").fit(S, y).class_probabilities(fresh)
+    assert abs(cdf[:, 1].mean() - 0.5) < 0.01 and cdf[:, 0].mean() > 0.99  # the printed Phi(z): one-sided
+
+
+def test_saved_model_reproduces_scikit_learn_and_refuses_a_changed_file(rng, tmp_path):
+    X, y = raw_trials(rng, 30, shift=2.0)
+    S = segments(X)
+    from forcelfd.success import Segments
+
+    segs = Segments(S, list(y), [{"session": "s", "demo": i, "labels": {"success": bool(v)}} for i, v in enumerate(y)])
+    model = SuccessModel.train(segs, Features(n_samples=N), LabelRule(), seed=3)
+    ref = make_classifier("logistic", 3).fit(S.reshape(len(S), -1), y)
+    assert np.allclose(model.logistic_scores(S), ref.decision_function(S.reshape(len(S), -1)), atol=1e-9)
+    rows = model.apply(segs)
+    assert all(r["source"] == "model" and r["truth"]["source"] == "simulation" for r in rows)
+    assert np.mean([r["success"] == r["truth"]["success"] for r in rows]) >= 0.9
+    d = model.to_dict()
+    assert d["evaluation"]["gaussian"]["auc"] > 0.9
+    p = tmp_path / "m.json"
+    p.write_text(__import__("json").dumps(d).replace('"score": "two-sided"', '"score": "cdf"'))
+    with pytest.raises(DataError, match="checksum"):
+        SuccessModel.load(p)
+
+
+def test_label_rules():
+    assert LabelRule.parse("success").of({"success": True}) is True
+    r = LabelRule.parse("poured_ml=85:115")
+    assert r.of({"poured_ml": 99.0}) and not r.of({"poured_ml": 120.0}) and r.of({}) is None
+    assert str(r) == "poured_ml=85:115"
+
+
+def test_weight_change_is_the_lost_volume():
+    g, rho = 9.81, 1500.0
+    t = np.arange(0, 8, 1e-3)
+    m0, m1 = 0.6, 0.45  # kg: 400 ml, then 300 ml at 1500 kg/m^3
+    mass = np.where(t < 2, m0, np.where(t > 6, m1, m0 + (m1 - m0) * (t - 2) / 4))
+    force = -mass * g + np.random.default_rng(0).normal(0, 0.01, len(t))
+    v = weight_change_ml(force, t, rho)
+    assert v["start_ml"] == pytest.approx(400, abs=0.5) and v["lost_ml"] == pytest.approx(100, abs=0.5)
+
+
+def _write_session(path, rng, n_demos, shift):
+    """A session of short synthetic trials through the real writer: successes (even demos)
+    carry ``shift`` N on Fz over normalised time 0.6-0.8."""
+    from forcelfd.session import SessionReader, SessionWriter, new_record
+
+    w = SessionWriter(path, {"task": {"name": "synthetic"}}, block=True)
+    t_ns = 0
+    for i in range(n_demos):
+        T = int(rng.integers(300, 500))
+        recs = new_record(T)
+        recs["demo"] = i
+        recs["t_ns"] = t_ns + np.arange(T) * 1_000_000
+        wr = rng.normal(0, 0.1, size=(T, 6))
+        if i % 2 == 0:
+            wr[int(0.6 * T):int(0.8 * T), 2] += shift
+        recs["wrench_ext"] = wr
+        w.event("demo_start", t_ns=int(recs["t_ns"][0]), demo=i)
+        for r in recs:
+            w.put(r)
+        w.event("demo_end", t_ns=int(recs["t_ns"][-1]), demo=i, success=i % 2 == 0)
+        t_ns = int(recs["t_ns"][-1]) + 1_000_000
+    w.close()
+    return SessionReader(path)
+
+
+def test_segments_from_sessions_and_the_command(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    rng = np.random.default_rng(4)
+    _write_session(tmp_path / "a.mcap", rng, 16, 0.5)
+    _write_session(tmp_path / "b.mcap", rng, 8, 0.5)
+    segs = read_segments([tmp_path / "a.mcap"])
+    assert segs.X.shape == (16, 50, 6) and segs.labels().sum() == 8
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "forcelfd", "success-model", *args], capture_output=True,
+                              text=True, cwd=tmp_path)
+
+    r = cli("train", "a.mcap", "--out", "m.json", "--json", "--report", "rep")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    # 10 informative points of 300: eq. 4's mean over points dilutes them, the classifier weighs them
+    assert doc["evaluation"]["logistic"]["auc"] >= 0.95 and doc["evaluation"]["gaussian"]["auc"] >= 0.8
+    assert doc["n"] == 16
+    assert (tmp_path / "rep" / "roc.png").exists()
+    again = cli("train", "a.mcap", "--out", "m.json")
+    assert again.returncode != 0 and "--overwrite" in again.stderr and len(again.stderr.strip().splitlines()) == 1
+    r = cli("apply", "m.json", "b.mcap", "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert len(out["trials"]) == 8 and all(t["source"] == "model" for t in out["trials"])
+    assert out["held_out"]["logistic"]["auc"] >= 0.9  # held out: never trained on
+    r = cli("evaluate", "a.mcap", "b.mcap", "--json", "--classifier", "forest")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["evaluation"]["forest"]["n"] == 24
+    bad = cli("apply", "a.mcap", "b.mcap")
+    assert bad.returncode != 0 and len(bad.stderr.strip().splitlines()) == 1
