@@ -43,6 +43,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "filter": ("forcelfd.commands.filter", "design a CLS low-pass FIR filter and print its measured figures"),
     "cutoff": ("forcelfd.commands.cutoff", "estimate a payload's vibration frequency from a recorded wrench"),
     "bus-budget": ("forcelfd.commands.bus_budget", "CAN bus load of one 1 kHz cycle"),
+    "success-model": ("forcelfd.commands.success_model", "success models: tell success from failure by the recorded force (train, evaluate, apply)"),
     "bench": ("forcelfd.commands.bench", "run benchmarks and print their figures as JSON"),
 }
 

@@ -66,6 +66,9 @@ def add_arguments(p) -> None:
     p.add_argument("--fill-ml", default="500,400,300,200",
                    help="pouring: fill levels (ml) the drinks cycle through (default 500,400,300,200)")
     p.add_argument("--max-trial-s", type=float, default=20.0, help="time limit of a trial (default 20 s)")
+    p.add_argument("--tail-s", type=float, default=0.0,
+                   help="keep recording this long after the ball is out (default 0; a success model "
+                        "wants about 1 s to see it, docs/success-models.md)")
     p.add_argument("--confidence-threshold", type=float, default=1e-3,
                    help="hold the arm when the policy's confidence stays below this (default 0.001; 0: never)")
     p.add_argument("--payload", help="payload file of the container (forcelfd identify); default: identify it "
@@ -91,8 +94,10 @@ def specs_from_args(args, payload: str | None = None) -> list:
         raise ConfigError("--regression and --transition-floor apply to a policy only")
     ctrl = ControllerSpec(args.controller, policy=args.policy, regression=args.regression,
                           transition_floor=args.transition_floor)
+    if not 0 <= args.tail_s <= 10:
+        raise ConfigError(f"--tail-s must be in [0, 10] s, got {args.tail_s}")
     cfg = ReplayConfig(task=args.task, max_trial_s=args.max_trial_s, confidence_threshold=args.confidence_threshold,
-                       payload=payload)
+                       payload=payload, tail_s=args.tail_s)
     task = get_task(args.task)
     starts = parse_fills(args.fill_ml) if task.start_option == "fill_ml" else parse_positions(args.positions)
     out = None if args.no_record else Path(args.out)

@@ -1,0 +1,222 @@
+"""``forcelfd success-model``: tell success from failure by the recorded wrist wrench.
+
+    forcelfd success-model train replay/ --out success.json --report success_report
+    forcelfd success-model evaluate replay/ --classifier forest --json
+    forcelfd success-model apply success.json new_trials/ --json
+    forcelfd success-model evaluate pour/ --signals wrench_base --density-kg-m3 1500 --where returned
+
+``train`` fits SAIL's per-time Gaussian model and a logistic classifier on labelled trial
+sessions (the labels ``forcelfd replay`` recorded from simulation truth; ``--label``), scores
+both by stratified k-fold cross-validation and writes the model file; ``evaluate`` only
+cross-validates (``--classifier`` picks the scikit-learn model beside SAIL's); ``apply`` scores
+new sessions with a model file: each trial's ``success`` then has ``source: "model"``, and a
+trial that carries the label also gets its ``truth`` (``source: "simulation"``) and the
+held-out AUC.  ``--density-kg-m3``: also the volume each trial's container lost, from the
+change of its weight (docs/success-models.md).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..errors import ConfigError, DataError
+
+HELP = "success models: tell success from failure by the recorded force (train, evaluate, apply)"
+ACTIONS = ("train", "evaluate", "apply")
+
+
+def add_arguments(p) -> None:
+    p.add_argument("action", choices=ACTIONS, help="train a model file, cross-validate only, or apply a model file")
+    p.add_argument("paths", nargs="+", metavar="PATH",
+                   help="session files or folders (apply: the model file first, then the sessions)")
+    p.add_argument("--signals", default="wrench_ext",
+                   help="features: wrench_ext (sensor axes, default), wrench_base (base axes) or both, comma separated")
+    p.add_argument("--samples", type=int, default=50, help="points per feature of a time-normalised trial (default 50)")
+    p.add_argument("--label", default="success",
+                   help="the trial label that says success: KEY (boolean, default success) or KEY=LO:HI")
+    p.add_argument("--score", default="two-sided", choices=["two-sided", "cdf"],
+                   help="eq. 4's per-point probability: two-sided tail (default) or the printed Phi(z)")
+    p.add_argument("--folds", type=int, default=5, help="stratified cross-validation folds (default 5)")
+    p.add_argument("--classifier", default="logistic", choices=["logistic", "forest"],
+                   help="evaluate: the scikit-learn classifier beside SAIL's model (default logistic)")
+    p.add_argument("--by", default="gaussian", choices=["gaussian", "logistic"],
+                   help="apply: which model decides success (default gaussian, SAIL's)")
+    p.add_argument("--density-kg-m3", type=float, default=None,
+                   help="also estimate each trial's lost volume from its weight change, at this density")
+    p.add_argument("--volume-truth", default="poured_ml",
+                   help="the label(s) to compare the volume with, '+'-separated (default poured_ml)")
+    p.add_argument("--tolerance-ml", type=float, default=10.0, help="volume tolerance (default 10 ml)")
+    p.add_argument("--where", default=None, help="only trials whose boolean label WHERE is true (e.g. returned)")
+    p.add_argument("--out", default="success.json", help="train: the model file (default success.json)")
+    p.add_argument("--report", default=None, help="folder for the figures (ROC, where the classes differ)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing model file or report folder")
+
+
+def _features(args):
+    from ..success import Features
+
+    return Features(tuple(s.strip() for s in args.signals.split(",") if s.strip()), args.samples)
+
+
+def _select(segs, where: str | None):
+    if where is None:
+        return segs
+    from ..success import Segments
+
+    keep = [i for i, t in enumerate(segs.trials) if t["labels"].get(where)]
+    if not keep:
+        raise DataError(f"no trial has a true {where!r} label")
+    return Segments(segs.X[keep], [segs.y[i] for i in keep], [segs.trials[i] for i in keep], segs.skipped)
+
+
+def _task(segs) -> str | None:
+    tasks = {t["labels"].get("task") for t in segs.trials}
+    if len(tasks) > 1:
+        raise ConfigError(f"the sessions hold trials of several tasks ({', '.join(map(str, sorted(tasks, key=str)))}); "
+                          "a success model is one task's")
+    return tasks.pop()
+
+
+def run(args) -> int:
+    from ..cli import check_outputs, print_json
+    from ..success import LabelRule, SuccessModel, cross_validate, read_segments
+
+    if args.folds < 2:
+        raise ConfigError(f"--folds must be at least 2, got {args.folds}")
+    features, rule = _features(args), LabelRule.parse(args.label)
+    paths = args.paths
+    model = None
+    if args.action == "apply":
+        if len(paths) < 2:
+            raise ConfigError("apply takes the model file and then the sessions to score")
+        model = SuccessModel.load(paths[0])
+        paths = paths[1:]
+        features, rule = model.features, model.rule
+    outputs = ([args.out] if args.action == "train" else []) + ([args.report] if args.report else [])
+    check_outputs(outputs, inputs=args.paths, overwrite=args.overwrite)
+    segs = _select(read_segments(paths, features, rule), args.where)
+    task = _task(segs)
+    doc = {"action": args.action, "task": task, "n": len(segs.trials), "label": str(rule),
+           "features": {"signals": list(features.signals), "n_samples": features.n_samples},
+           "score": model.gaussian.score if model is not None else args.score, "skipped": segs.skipped}
+    if args.action == "apply":
+        if model.task and task and model.task != task:
+            raise ConfigError(f"{args.paths[0]} is a {model.task} success model; these are {task} trials")
+        doc["trials"] = model.apply(segs, args.by)
+        held = [r for r in doc["trials"] if "truth" in r]
+        if held and 0 < sum(r["truth"]["success"] for r in held) < len(held):
+            doc["held_out"] = _held_out(held)
+    else:
+        y = segs.labels()
+        S = segs.X[segs.labelled]
+        doc |= {"labelled": int(len(y)), "successes": int(y.sum()), "failures": int((~y).sum())}
+        if args.action == "train":
+            model = SuccessModel.train(segs, features, rule, args.score, args.folds, args.seed, task,
+                                       sorted({t["session"] for t in segs.trials}))
+            doc["evaluation"] = model.evaluation
+            _save(model, args.out, args.overwrite)
+            doc["model"] = args.out
+        else:
+            doc["evaluation"] = cross_validate(S, y, args.folds, args.seed, args.classifier, args.score)
+    if args.density_kg_m3 is not None:
+        doc["volume"] = _volumes(segs, args)
+    if args.report:
+        _report(args.report, doc, model, features, segs)
+    if args.json:
+        print_json(doc)
+    else:
+        _print(doc)
+    return 0
+
+
+def _held_out(rows: list[dict]) -> dict:
+    import numpy as np
+
+    from ..success import roc_figures
+
+    y = np.array([r["truth"]["success"] for r in rows])
+    return {"gaussian": roc_figures(y, [r["gaussian_score"] for r in rows], 0.0),
+            "logistic": roc_figures(y, [r["logistic_p"] for r in rows], 0.5)}
+
+
+def _save(model, out: str, overwrite: bool) -> None:
+    from ..session import OutputFile
+
+    with OutputFile(Path(out), overwrite=overwrite, error=ConfigError) as reserved:
+        model.save(reserved.part)
+
+
+def _volumes(segs, args) -> dict:
+    """Each trial's volume lost by weight against the truth labels: errors, and how many lie
+    within the tolerance (with the exact interval)."""
+    import numpy as np
+
+    from ..session import SessionReader
+    from ..stats import interval
+    from ..success import demo_weight_change_ml
+
+    keys = [k.strip() for k in args.volume_truth.split("+") if k.strip()]
+    rows, by_file = [], {}
+    for tr in segs.trials:
+        reader = by_file.get(tr["session"]) or by_file.setdefault(tr["session"], SessionReader(tr["session"]))
+        demo = next(d for d in reader.demos if d.index == tr["demo"])
+        est = demo_weight_change_ml(demo, args.density_kg_m3)
+        row = {"session": tr["session"], "demo": tr["demo"], **{k: round(v, 2) for k, v in est.items()}}
+        if all(tr["labels"].get(k) is not None for k in keys):
+            row["truth_ml"] = float(sum(tr["labels"][k] for k in keys))
+            row["error_ml"] = round(est["lost_ml"] - row["truth_ml"], 2)
+        rows.append(row)
+    err = np.array([r["error_ml"] for r in rows if "error_ml" in r])
+    out = {"density_kg_m3": args.density_kg_m3, "truth": "+".join(keys), "tolerance_ml": args.tolerance_ml,
+           "trials": rows}
+    if len(err):
+        k = int((np.abs(err) <= args.tolerance_ml).sum())
+        out |= {"n": int(len(err)), "within": k, "within_rate": k / len(err), "within_ci95": interval(k, len(err)),
+                "mean_error_ml": float(err.mean()), "sd_error_ml": float(err.std(ddof=1)) if len(err) > 1 else None,
+                "max_abs_error_ml": float(np.abs(err).max())}
+    return out
+
+
+def _report(folder: str, doc: dict, model, features, segs) -> None:
+    from ..figures import figure
+    from ..success import TimeGaussianModel, plot_roc, plot_separation
+
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    ev = doc.get("evaluation") or doc.get("held_out")
+    if ev:
+        with figure(out / "roc.png", (4.5, 4.2)) as ax:
+            plot_roc(ax, ev, "" if "evaluation" in doc else "success model on held-out trials")
+    gauss = model.gaussian if model is not None else None
+    if gauss is None and segs.labelled.sum() >= 4:
+        gauss = TimeGaussianModel(features.n_samples, doc.get("score", "two-sided")).fit(segs.X[segs.labelled],
+                                                                                        segs.labels())
+    if gauss is not None:
+        with figure(out / "separation.png", (6.0, 3.6)) as ax:
+            plot_separation(ax, gauss, features.names)
+
+
+def _print(doc: dict) -> None:
+    print(f"success-model {doc['action']}: {doc['task']}, {doc['n']} trials, label {doc['label']}, "
+          f"features {'+'.join(doc['features']['signals'])} x {doc['features']['n_samples']}")
+    for title, ev in (("cross-validated", doc.get("evaluation")), ("held out", doc.get("held_out"))):
+        if not ev:
+            continue
+        extra = f", {ev['folds']} folds, {ev['successes']} successes / {ev['failures']} failures" if "folds" in ev else ""
+        print(f"  {title}{extra}:")
+        for name, v in ev.items():
+            if isinstance(v, dict) and "auc" in v:
+                lo, hi = v["auc_ci95"]
+                alo, ahi = v["accuracy_ci95"]
+                print(f"    {name:9s} AUC {v['auc']:.3f} ({lo:.3f}-{hi:.3f})   accuracy {v['correct']}/{v['n']} "
+                      f"({100 * alo:.0f}-{100 * ahi:.0f} %)")
+    if "trials" in doc:
+        ok = sum(r["success"] for r in doc["trials"])
+        print(f"  scored by the model ({doc['trials'][0]['by']}): {ok}/{len(doc['trials'])} successes")
+    v = doc.get("volume")
+    if v and "n" in v:
+        lo, hi = v["within_ci95"]
+        print(f"  volume by weight vs {v['truth']}: {v['within']}/{v['n']} within +/-{v['tolerance_ml']:g} ml "
+              f"({100 * lo:.0f}-{100 * hi:.0f} %), error {v['mean_error_ml']:+.1f} +/- {v['sd_error_ml'] or 0:.1f} ml")
+    if doc.get("model"):
+        print(f"  model: {doc['model']}")
