@@ -180,3 +180,20 @@ def test_segments_from_sessions_and_the_command(tmp_path):
     assert json.loads(r.stdout)["evaluation"]["forest"]["n"] == 24
     bad = cli("apply", "a.mcap", "b.mcap")
     assert bad.returncode != 0 and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_volume_by_weight_matches_the_simulation_on_a_recorded_drink(tmp_path):
+    """One drink of the scripted teacher through the 1 kHz loop: the weight change of the
+    recorded wrench against the simulator's poured + spilled volume and its fill level."""
+    from forcelfd.app.replay import ControllerSpec, ReplayConfig, TrialSpec, run_trial
+    from forcelfd.session import SessionReader
+    from forcelfd.success import demo_weight_change_ml
+    from forcelfd.tasks.pouring import FluidConfig
+
+    out = tmp_path / "drink.mcap"
+    r = run_trial(TrialSpec(ControllerSpec("teacher"), 300.0, seed=3, config=ReplayConfig(task="pouring"), out=str(out)))
+    demo = SessionReader(out).demos[0]
+    v = demo_weight_change_ml(demo, FluidConfig().bulk_density_kg_m3)
+    assert r["poured_ml"] > 50
+    assert v["start_ml"] == pytest.approx(r["fill_ml"], abs=5.0)
+    assert v["lost_ml"] == pytest.approx(r["poured_ml"] + r["spilled_ml"], abs=5.0)
