@@ -152,6 +152,25 @@ class SOGP:
         self._dims: tuple[int, int] | None = None  # (D, M) once fitted
         self.n_seen_ = self.n_added_ = self.n_projected_ = self.n_deleted_ = 0
 
+    def copy(self) -> "SOGP":
+        """An independent copy, learning on from the same posterior. (``C``, ``Q`` and
+        ``alpha`` are views of one array: a plain ``copy.deepcopy`` of the arrays would part
+        them, so the views are made again; ``copy.deepcopy`` calls this.)"""
+        new = object.__new__(SOGP)
+        for name, v in self.__dict__.items():
+            if isinstance(v, np.ndarray):
+                v = v.copy(order="K")
+            elif isinstance(v, list):
+                v = list(v)
+            new.__dict__[name] = v
+        if self._dims is not None:
+            m, CQA = self._m, new._CQA
+            new._C, new._Q, new._alpha = CQA[:, :m], CQA[:, m:2 * m], CQA[:, 2 * m:]
+        return new
+
+    def __deepcopy__(self, memo):
+        return self.copy()
+
     # -- learned state ---------------------------------------------------------------------
     @property
     def n_basis_(self) -> int:

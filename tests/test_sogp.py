@@ -2,6 +2,7 @@
 own identities (Q = K^-1, G = posterior precision) and a numerical minimisation of the KL
 divergence that a deletion is meant to minimise."""
 
+import copy
 import subprocess
 import sys
 
@@ -246,3 +247,16 @@ def test_imports_no_learning_stack():
             "if m in sys.modules]; print(','.join(bad))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
+
+
+def test_copy_learns_on_independently_as_the_original_would():
+    rng = np.random.default_rng(4)
+    X, Y = rng.uniform(-3, 3, (80, 2)), rng.standard_normal((80, 2))
+    cfg = SOGPConfig(length_scales=1.0, capacity=20)
+    a = SOGP(cfg).partial_fit(X[:40], Y[:40])
+    b = copy.deepcopy(a)
+    b.partial_fit(X[40:], Y[40:])  # the copy learns on; the original keeps its posterior
+    ref = SOGP(cfg).partial_fit(X, Y)
+    np.testing.assert_array_equal(b.alpha_, ref.alpha_)
+    np.testing.assert_array_equal(b.predict(X[:5]), ref.predict(X[:5]))
+    np.testing.assert_array_equal(a.predict(X[:5]), SOGP(cfg).partial_fit(X[:40], Y[:40]).predict(X[:5]))

@@ -1,0 +1,242 @@
+"""Run-time regressors of the multimap learners: ROGER's experts and the HDP-HMM's switch.
+
+Both pick **one** expert (state) per tick and return its single-valued prediction, where GMR
+averages the experts and GMRa weighs them by the forward variable:
+
+- :class:`RogerPredictor` (seed 000, :mod:`forcelfd.roger`): the best particle's experts,
+  each an SOGP posterior (basis vectors, alpha, C) and a Student-t input region. At tick t the
+  expert of largest
+
+      score_k = log n_k / (n + alpha) + log p(x_t | gate_k) + sum_{s in the last W ticks} log p(y_s | x_s, expert k)
+
+  is chosen and its SOGP mean returned. ``y_s`` is the output the predictor returned at tick s
+  (or the one :meth:`RogerPredictor.observe` says was applied instead): the *recent context*,
+  which keeps the choice on the branch it is on where the experts' regions overlap (ROGER
+  treats points as independent, so nothing else in the model carries the past). W =
+  ``context``; 0 chooses by prior and gate alone. After :meth:`reset` the context is empty.
+- :class:`StateSwitch` (seed 002, eqs. 2-5): an HMM's states as single-valued experts; with
+  the previous tick's chosen state ``z'``, ``z_t = argmax_z log A_{z' z} + log N(x_t;
+  mu_z^x, Sigma_z^xx) + log N(y_z(x_t); y_z(x_t), Sigma_z^{y|x})`` (the last term is the
+  conditional Gaussian's peak, ``-0.5 log det(2 pi Sigma^{y|x})``), and ``y_z(x_t)`` is that
+  state's linear regression (GMR's). The first tick after :meth:`reset` uses pi for the row
+  of A.
+
+Each has ``reset()``, ``step(x) -> y``, ``weights`` (the normalised scores of the last tick)
+and ``confidence`` (log density of the input, nats). numpy only: this module is on the
+policy's real-time path (never hmmlearn, scikit-learn, matplotlib or scipy.special).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .errors import DataError
+from .gmr import GMR
+
+_LOG_2PI = math.log(2.0 * math.pi)
+_LOG_PI = math.log(math.pi)
+
+
+def _lgamma(v: float) -> float:
+    return math.lgamma(v)
+
+
+class RogerPredictor:
+    """ROGER's run-time regressor (module docstring).
+
+    ``experts``: list of dicts with ``n`` (points), ``basis`` (n_bv, Dx), ``alpha``
+    (n_bv, Dy), ``C`` (n_bv, n_bv), ``gate_mean`` (Dx,), ``gate_scale`` (Dx, Dx),
+    ``gate_dof``, all in the model's (standardised) units; ``length_scales`` (Dx,) or a
+    number, ``signal_var``, ``noise_var``, ``alpha`` (the CRP concentration) as fitted;
+    ``context`` W ticks; the scalers map physical inputs to model units
+    (``(x - input_mean) / input_scale``) and outputs back. Raises DataError for bad shapes.
+    """
+
+    def __init__(self, experts, length_scales, signal_var, noise_var, alpha, context=5,
+                 input_mean=None, input_scale=None, output_mean=None, output_scale=None):
+        if not experts:
+            raise DataError("ROGER needs at least one expert")
+        self.n_experts = len(experts)
+        dx = np.asarray(experts[0]["basis"]).shape[1]
+        dy = np.asarray(experts[0]["alpha"]).shape[1]
+        self.n_inputs, self.n_outputs = dx, dy
+        ls = np.broadcast_to(np.asarray(length_scales, dtype=float), (dx,))
+        self._inv_ls = 1.0 / ls
+        self._sf2, self._sn2 = float(signal_var), float(noise_var)
+        self._B, self._A, self._C, self._gm, self._gl, self._gc, self._gdof = [], [], [], [], [], [], []
+        counts = []
+        for e in experts:
+            B = np.asarray(e["basis"], dtype=float)
+            A = np.asarray(e["alpha"], dtype=float)
+            C = np.asarray(e["C"], dtype=float)
+            n = len(B)
+            if B.shape != (n, dx) or A.shape != (n, dy) or C.shape != (n, n) or n == 0:
+                raise DataError("an expert's basis, alpha and C must be (n, Dx), (n, Dy), (n, n) with n > 0")
+            S = np.asarray(e["gate_scale"], dtype=float)
+            chol = np.linalg.cholesky(S)  # LinAlgError: not positive definite
+            dof = float(e["gate_dof"])
+            self._B.append(B * self._inv_ls)
+            self._A.append(A)
+            self._C.append(C)
+            self._gm.append(np.asarray(e["gate_mean"], dtype=float))
+            self._gl.append(np.linalg.inv(chol))
+            self._gdof.append(dof)
+            self._gc.append(_lgamma((dof + dx) / 2.0) - _lgamma(dof / 2.0) - 0.5 * dx * (math.log(dof) + _LOG_PI)
+                            - float(np.log(np.diagonal(chol)).sum()))
+            counts.append(float(e["n"]))
+        counts = np.array(counts)
+        self._log_prior = np.log(counts / (counts.sum() + float(alpha)))
+        self._im = np.zeros(dx) if input_mean is None else np.asarray(input_mean, dtype=float)
+        self._is = np.ones(dx) if input_scale is None else np.asarray(input_scale, dtype=float)
+        self._om = np.zeros(dy) if output_mean is None else np.asarray(output_mean, dtype=float)
+        self._os = np.ones(dy) if output_scale is None else np.asarray(output_scale, dtype=float)
+        self._log_jac = float(np.log(self._is).sum())
+        self.context = int(context)
+        self._ctx = np.zeros((max(self.context, 1), self.n_experts))
+        self._means = np.empty((self.n_experts, dy))
+        self._vars = np.empty(self.n_experts)
+        self.weights = np.exp(self._log_prior - np.logaddexp.reduce(self._log_prior))
+        self.chosen = -1
+        self.reset()
+
+    def reset(self) -> None:
+        """Start an execution: the context is emptied."""
+        self._ctx[:] = 0.0
+        self._row = 0
+        self._filled = False
+        self.chosen = -1
+        self.confidence = float("nan")
+
+    def step(self, x) -> np.ndarray:
+        """Output (Dy,) in physical units for the input x (Dx,) in physical units."""
+        gate = self._evaluate(x)
+        base = self._log_prior + gate
+        score = base + (self._ctx.sum(axis=0) if self.context > 0 else 0.0)
+        k = int(np.argmax(score))
+        w = np.exp(score - score[k])
+        self.weights = w / w.sum()
+        self.chosen = k
+        self.confidence = float(np.logaddexp.reduce(base)) - self._log_jac
+        ys = self._means[k].copy()
+        self._record(ys)
+        return ys * self._os + self._om
+
+    def expert_outputs(self, x) -> np.ndarray:
+        """(K, Dy) every expert's prediction at x (Dx,), physical units; the context is untouched."""
+        self._evaluate(x)
+        return self._means * self._os + self._om
+
+    def _evaluate(self, x) -> np.ndarray:
+        """Every expert's SOGP mean and predictive variance at x (into buffers); returns the
+        (K,) log gate densities, model units."""
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.n_inputs,):
+            raise DataError(f"input must have shape ({self.n_inputs},), got {x.shape}")
+        if not np.isfinite(x).all():
+            raise DataError("input holds NaN or inf; the sensor value is invalid")
+        xs = (x - self._im) / self._is
+        xk = xs * self._inv_ls
+        gate = np.empty(self.n_experts)
+        for k in range(self.n_experts):
+            d = self._B[k] - xk
+            kv = self._sf2 * np.exp(-0.5 * np.einsum("ij,ij->i", d, d))
+            self._means[k] = kv @ self._A[k]
+            var = min(max(self._sf2 + float(kv @ (self._C[k] @ kv)), 0.0), self._sf2)
+            self._vars[k] = var + self._sn2
+            z = self._gl[k] @ (xs - self._gm[k])
+            gate[k] = self._gc[k] - 0.5 * (self._gdof[k] + self.n_inputs) * math.log1p(float(z @ z) / self._gdof[k])
+        return gate
+
+    def observe(self, y) -> None:
+        """The output actually applied at the last tick (physical units), in place of the one
+        :meth:`step` returned, for the context (e.g. a teacher's correction)."""
+        y = np.asarray(y, dtype=float)
+        if y.shape != (self.n_outputs,) or not np.isfinite(y).all():
+            raise DataError(f"observe takes a finite output of shape ({self.n_outputs},)")
+        if self.chosen < 0:
+            return
+        self._row = (self._row - 1) % len(self._ctx)
+        self._record((y - self._om) / self._os)
+
+    def _record(self, ys: np.ndarray) -> None:
+        if self.context <= 0:
+            return
+        r = ys[None, :] - self._means
+        self._ctx[self._row] = -0.5 * (self.n_outputs * (_LOG_2PI + np.log(self._vars))
+                                       + np.einsum("ij,ij->i", r, r) / self._vars)
+        self._row = (self._row + 1) % len(self._ctx)
+
+    def filter(self, X) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`reset` then :meth:`step` over X (T, Dx): outputs (T, Dy), chosen experts (T,)."""
+        self.reset()
+        Y = np.empty((len(X), self.n_outputs))
+        z = np.empty(len(X), dtype=int)
+        for t, x in enumerate(np.asarray(X, dtype=float)):
+            Y[t] = self.step(x)
+            z[t] = self.chosen
+        return Y, z
+
+
+class StateSwitch(GMR):
+    """Seed 002's prediction (module docstring) over an HMM: ``startprob`` (N,), ``transmat``
+    (N, N), ``means`` (N, D), ``covars`` (N, D, D) of the joint space; ``in_idx``/``out_idx``
+    as :class:`forcelfd.gmr.GMR`. :attr:`chosen` is the state of the last tick, :attr:`weights`
+    the posterior over the states given the previous choice and the input, :attr:`confidence`
+    ``log sum_z A_{z' z} N(x_t; z)``."""
+
+    def __init__(self, startprob, transmat, means, covars, in_idx, out_idx):
+        super().__init__(startprob, means, covars, in_idx, out_idx)
+        n = self.n_components
+        A = np.asarray(transmat, dtype=float)
+        if A.shape != (n, n) or not np.all(np.isfinite(A)) or np.any(A < 0):
+            raise DataError(f"transmat must be a ({n}, {n}) matrix of probabilities")
+        if not np.allclose(A.sum(axis=1), 1.0, atol=1e-8):
+            raise DataError("every row of transmat must sum to 1")
+        self.transmat = A
+        self.startprob = self.priors
+        self._log_A = np.where(A > 0, np.log(np.maximum(A, 1e-300)), -1e30)
+        self._log_pi = np.where(self.priors > 0, np.log(np.maximum(self.priors, 1e-300)), -1e30)
+        # the peak of each state's conditional Gaussian of the outputs: -0.5 log det(2 pi S^{y|x})
+        syy = covars[:, out_idx][:, :, out_idx]
+        cond = syy - np.einsum("nij,nkj->nik", self.gain, covars[:, out_idx][:, :, in_idx])
+        sign, logdet = np.linalg.slogdet(cond)
+        if np.any(sign <= 0):
+            raise DataError("a state's conditional output covariance is not positive definite")
+        self._peak = -0.5 * (len(out_idx) * _LOG_2PI + logdet)
+        self.reset()
+
+    def reset(self) -> None:
+        self.chosen = -1
+        self.confidence = float("nan")
+
+    def step(self, x) -> np.ndarray:
+        X = self._check_batch(np.asarray(x, dtype=float).reshape(1, -1) if np.ndim(x) == 1 else x)
+        if X.shape[0] != 1:
+            raise DataError(f"input must have shape ({self.n_inputs},), got {np.shape(x)}")
+        le = self.log_emissions(X)[0]
+        prior = self._log_pi if self.chosen < 0 else self._log_A[self.chosen]
+        lp = prior + le
+        top = lp.max()
+        w = np.exp(lp - top)
+        s = w.sum()
+        self.weights = w / s
+        self.confidence = float(top + math.log(s))
+        k = int(np.argmax(lp + self._peak))
+        self.chosen = k
+        return self.gain[k] @ X[0] + self.offset[k]
+
+    def filter(self, X) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`reset` then :meth:`step` over X (T, Dx): outputs (T, Dy), chosen states (T,)."""
+        X = self._check_batch(X)
+        self.reset()
+        Y = np.empty((len(X), self.n_outputs))
+        z = np.empty(len(X), dtype=int)
+        for t, x in enumerate(X):
+            Y[t] = self.step(x)
+            z[t] = self.chosen
+        return Y, z
+
+
+__all__ = ["RogerPredictor", "StateSwitch"]

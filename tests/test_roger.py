@@ -1,0 +1,108 @@
+"""ROGER (forcelfd.roger, forcelfd.multimap.RogerPredictor) on seed 000's square-root
+multimap (its Fig. 7): y = +/- sqrt(x), each x seen on both branches."""
+
+import numpy as np
+import pytest
+from sklearn.mixture import GaussianMixture
+
+from forcelfd.errors import ConfigError, DataError, NotFittedError
+from forcelfd.gmr import GMR
+from forcelfd.roger import Roger, RogerConfig, branch_purity
+from forcelfd.sogp import SOGP
+
+
+def square_root(seed, n=400, noise=0.05):
+    """x ~ U(0, 4), y = s sqrt(x) + noise with s = +/-1 at random (Fig. 7: sqrt(4) in {2, -2}),
+    standardised as seed 000 requires; returns X (n, 1), Y (n,), branch s (n,) and the scalers
+    (x mean, x std, y mean, y std)."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(0.0, 4.0, n)
+    s = rng.choice([-1, 1], n)
+    y = s * np.sqrt(x) + noise * rng.standard_normal(n)
+    scale = (x.mean(), x.std(), y.mean(), y.std())
+    return ((x - scale[0]) / scale[1])[:, None], (y - scale[2]) / scale[3], s, scale
+
+
+def predictor(r, scale, context=5):
+    return r.predictor(context=context, input_mean=[scale[0]], input_scale=[scale[1]],
+                       output_mean=[scale[2]], output_scale=[scale[3]])
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    X, Y, s, scale = square_root(0)
+    return Roger(RogerConfig(), seed=0).fit(X, Y), X, Y, s, scale
+
+
+def test_roger_assigns_the_branches_where_gmr_averages_them(fitted):
+    r, X, Y, s, scale = fitted
+    # seed 000's configuration (P = 10, cap 333, alpha 0.5): each point's expert holds its branch
+    assert branch_purity(r.assignments_, s) >= 0.95  # measured 0.9975 (1 point of 400 on the wrong side)
+    # GMR of a 5-component mixture of the same data answers the branches' mean, about 0
+    gm = GaussianMixture(5, covariance_type="full", random_state=0).fit(np.column_stack([X[:, 0], Y]))
+    gmr = GMR(gm.weights_, gm.means_, gm.covariances_, [0], [1])
+    x = np.linspace(1.0, 4.0, 31)
+    y_gmr = gmr.predict(((x - scale[0]) / scale[1])[:, None])[:, 0] * scale[3] + scale[2]
+    nearest = np.minimum(np.abs(y_gmr - np.sqrt(x)), np.abs(y_gmr + np.sqrt(x)))
+    assert np.mean(nearest) > 0.8  # between the branches (|y| <= 0.52 measured; they are >= 1 away)
+    # ROGER's large experts each follow one branch, both branches covered
+    pred = predictor(r, scale)
+    ys = np.array([pred.expert_outputs(np.array([v]))[:, 0] for v in x])  # (31, K)
+    signs = []
+    for k, e in enumerate(r.experts()):
+        if e["n"] >= 50:
+            sign = np.sign(np.median(ys[:, k]))
+            signs.append(sign)
+            assert np.max(np.abs(ys[:, k] - sign * np.sqrt(x))) < 0.15
+    assert sorted(set(signs)) == [-1.0, 1.0]
+
+
+def test_prediction_keeps_the_branch_of_the_recent_context(fitted):
+    r, X, Y, s, scale = fitted
+    pred = predictor(r, scale, context=5)
+    x = np.linspace(0.5, 4.0, 40)
+    for branch in (-1, 1):
+        pred.reset()
+        for v in x[:3]:  # three ticks on the branch, as applied by a teacher
+            pred.step(np.array([v]))
+            pred.observe(np.array([branch * np.sqrt(v)]))
+        out = np.array([pred.step(np.array([v]))[0] for v in x[3:]])  # then on its own outputs
+        assert np.max(np.abs(out - branch * np.sqrt(x[3:]))) < 0.15
+
+
+def test_same_seed_same_assignments_and_experts_are_their_points_sogp():
+    X, Y, s, _ = square_root(3, n=150)
+    cfg = RogerConfig(n_particles=6)
+    a = Roger(cfg, seed=5).fit(X, Y)
+    b = Roger(cfg, seed=5).fit(X, Y)
+    assert a.n_resampled_ > 0  # resampling (and copy on write) took place
+    for p in range(cfg.n_particles):
+        assert np.array_equal(a.particle_assignments(p), b.particle_assignments(p))
+    # copy on write: every particle's expert k is exactly the SOGP of the points it assigned to k
+    for p in range(cfg.n_particles):
+        z = a.particle_assignments(p)
+        for k, e in enumerate(a.experts(p)):
+            ref = SOGP(cfg.sogp).partial_fit(X[z == k], Y[z == k])
+            assert e["n"] == int(np.sum(z == k))
+            np.testing.assert_allclose(e["alpha"], ref.alpha_, rtol=1e-10, atol=1e-12)
+            np.testing.assert_allclose(e["gate_mean"], (0.1 * 0 + X[z == k].sum(0)) / (0.1 + e["n"]), rtol=1e-12)
+
+
+def test_one_expert_when_the_prior_forbids_more():
+    # a tiny CRP concentration: the new-expert term is negligible, one SOGP takes every point
+    X, Y, _, _ = square_root(1, n=60)
+    r = Roger(RogerConfig(alpha=1e-300, n_particles=2), seed=0).fit(X, Y)
+    assert r.n_experts_ == 1 and np.all(r.assignments_ == 0)
+
+
+def test_bad_input():
+    with pytest.raises(ConfigError, match="n_particles"):
+        RogerConfig(n_particles=0)
+    with pytest.raises(ConfigError, match="alpha"):
+        RogerConfig(alpha=-1.0)
+    with pytest.raises(NotFittedError):
+        Roger().assignments_
+    with pytest.raises(DataError, match="same T"):
+        Roger().fit(np.zeros((3, 1)), np.zeros(4))
+    with pytest.raises(DataError, match="NaN"):
+        Roger().fit(np.array([[np.nan]]), np.zeros(1))
