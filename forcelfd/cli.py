@@ -40,6 +40,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("forcelfd.commands.replay", "reproduce: run a policy in closed loop on the simulated arm"),
     "evaluate": ("forcelfd.commands.evaluate", "reproduce the paper's experiments as tables and figures"),
     "inspect": ("forcelfd.commands.inspect", "print what a session file holds"),
+    "export": ("forcelfd.commands.export", "write sessions as Parquet, CSV, a LeRobot dataset or ROS 2 MCAP"),
     "filter": ("forcelfd.commands.filter", "design a CLS low-pass FIR filter and print its measured figures"),
     "cutoff": ("forcelfd.commands.cutoff", "estimate a payload's vibration frequency from a recorded wrench"),
     "bus-budget": ("forcelfd.commands.bus_budget", "CAN bus load of one 1 kHz cycle"),
