@@ -343,6 +343,18 @@ class WallClock(Clock):
             self.notes.append(f"SCHED_FIFO priority {self.priority} failed ({err}); the loop runs at normal priority")
 
 
+def wall_reference() -> dict:
+    """The epoch clock and the monotonic clock read together, ns: ``{"epoch_ns", "monotonic_ns"}``
+    (the monotonic reading is the midpoint of two around the epoch one).  A wall-clock session
+    records it, so its monotonic times map to dates: ``epoch = t_ns + epoch_ns - monotonic_ns``
+    (``forcelfd.ros2``).  Simulated sessions do not: their time is the simulation's, and the same
+    seed must give the same file."""
+    m0 = time.monotonic_ns()
+    epoch = time.time_ns()
+    m1 = time.monotonic_ns()
+    return {"epoch_ns": epoch, "monotonic_ns": (m0 + m1) // 2}
+
+
 def rt_limit(root: str = "/proc/sys/kernel") -> tuple[int, int] | None:
     """The kernel's real-time bandwidth limit: (``sched_rt_runtime_us``, ``sched_rt_period_us``)
     when SCHED_FIFO / SCHED_RR threads may run only that much of each period (Linux default:
@@ -355,4 +367,4 @@ def rt_limit(root: str = "/proc/sys/kernel") -> tuple[int, int] | None:
     return None if runtime < 0 or runtime >= period else (runtime, period)
 
 
-__all__ = ["PERIOD_1KHZ_NS", "Clock", "SimClock", "Tick", "WallClock", "rt_limit"]
+__all__ = ["PERIOD_1KHZ_NS", "Clock", "SimClock", "Tick", "WallClock", "rt_limit", "wall_reference"]

@@ -52,11 +52,13 @@ LEROBOT_NAMES = {"q": "observation.state", "dq": "observation.velocity", "wrench
 class ExportConfig:
     """``format``: one of :data:`FORMATS`.  ``action`` (lerobot): the cycle field exported as
     ``action``; None: each session's ``task`` metadata ``action`` (``dq_cmd`` if absent).
-    ``overwrite``: replace files of an earlier export in the folder."""
+    ``overwrite``: replace files of an earlier export in the folder.  ``rate_hz`` (ros2): keep
+    every n-th record, n = the recording rate / ``rate_hz`` (None: every record)."""
 
     format: str
     action: str | None = None
     overwrite: bool = False
+    rate_hz: float | None = None
 
     def __post_init__(self):
         if self.format not in FORMATS:
@@ -187,9 +189,7 @@ def export(files, out, config: ExportConfig) -> dict:
     if out.exists() and not out.is_dir():
         raise ConfigError(f"{out} is a file; --out names a folder")
     if config.format == "ros2":
-        from .ros2 import export_ros2
-
-        return export_ros2(files, out, overwrite=config.overwrite)
+        raise ConfigError("the ros2 format is written by forcelfd.ros2.export_ros2")
     require_pyarrow()
     readers = [_read(f) for f in files]
     names = _names(files)

@@ -45,7 +45,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..clock import WallClock
+from ..clock import WallClock, wall_reference
 from ..errors import ConfigError, DataError, DeviceError
 from ..interfaces import Arm, ArmState, InProcessDevice
 from ..registry import ARMS, FT_SENSORS, HAPTIC_DEVICES, get_task
@@ -454,7 +454,7 @@ class ProcessTeachSession:
             "rendering": asdict(c.render),
             "safety": asdict(c.safety),
             "clock": {"kind": "wall", "period_ns": self.clock.period_ns, "devices": "own process",
-                      "pipelined_io": c.pipelined_io},
+                      "pipelined_io": c.pipelined_io} | wall_reference(),
         }
 
     def _write(self, next_deadline_ns: int) -> None:

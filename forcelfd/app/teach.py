@@ -31,7 +31,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..clock import SimClock, WallClock
+from ..clock import SimClock, WallClock, wall_reference
 from ..errors import ConfigError
 from ..filters import FilterConfig
 from ..loop import Loop, Pipeline
@@ -405,7 +405,7 @@ class TeachSession:
             "rendering": asdict(c.render),
             "safety": asdict(c.safety),
             "clock": {"kind": "wall" if c.realtime else "simulated", "period_ns": self.clock.period_ns,
-                      "pipelined_io": c.pipelined_io},
+                      "pipelined_io": c.pipelined_io} | (wall_reference() if c.realtime else {}),
         }
 
     # -- per cycle --------------------------------------------------------------------

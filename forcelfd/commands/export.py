@@ -25,6 +25,8 @@ def add_arguments(p) -> None:
     p.add_argument("--out", required=True, help="output folder (created; must be new or empty unless --overwrite)")
     p.add_argument("--action", default=None,
                    help="lerobot: the cycle field exported as 'action' (default: the task's, dq_cmd or q_cmd)")
+    p.add_argument("--rate-hz", type=float, default=None,
+                   help="ros2: write every n-th record, n = the recording rate / RATE_HZ (default: every record)")
     p.add_argument("--overwrite", action="store_true", help="write into a folder that holds files, replacing "
                    "those of the same names")
 
@@ -36,16 +38,21 @@ def run(args) -> int:
     from ..dataset import session_files
     from ..export import ExportConfig, export
 
-    config = ExportConfig(args.format, action=args.action, overwrite=args.overwrite)
+    config = ExportConfig(args.format, action=args.action, overwrite=args.overwrite, rate_hz=args.rate_hz)
     files, notes = session_files(args.sessions)
     check_outputs([args.out], inputs=files, overwrite=args.overwrite)
     for n in notes:
         print(f"forcelfd export: note: {n}", file=sys.stderr)
-    summary = export(files, args.out, config)
+    if config.format == "ros2":
+        from ..ros2 import export_ros2
+
+        summary = export_ros2(files, args.out, overwrite=config.overwrite, rate_hz=config.rate_hz)
+    else:
+        summary = export(files, args.out, config)
     if args.json:
         print_json(summary)
     else:
         what = (f"{summary['episodes']} episodes, {summary['frames']} frames at {summary['fps']} Hz"
-                if args.format == "lerobot" else f"{len(summary['sessions'])} sessions")
+                if args.format == "lerobot" else f"{len(summary['sessions'])} session(s)")
         print(f"exported {what} to {summary['out']} ({len(summary['files'])} files, {args.format})")
     return 0
