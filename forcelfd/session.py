@@ -198,6 +198,23 @@ def _encode_metadata(name: str, values: dict) -> dict[str, str]:
         raise ConfigError(f"session metadata {name!r} is not JSON serialisable: {err}") from err
 
 
+# The reader's bounds on what a file can make it allocate (docs/session.md, "Damaged files"):
+# a chunk declaring more than MAX_CHUNK_BYTES uncompressed, or more than MAX_CHUNK_RATIO times
+# its compressed size, is skipped before it is decompressed.  forcelfd's chunks hold at most
+# 1 s of records (about 0.7 MB); the most compressible ones, records of zeros but for the times,
+# shrink 111:1 with zstd and 41:1 with lz4 (measured, docs/session.md).
+MAX_CHUNK_BYTES = 256 << 20
+MAX_CHUNK_RATIO = 1000
+# ... and a file holding more cycle records or events than these is refused as it is read, before
+# they are decoded (a crafted file of tiny messages would otherwise make millions of objects from
+# each MiB: about 100 bytes of Python per message whatever its size).  2**23 records are 2.3 h at
+# 1 kHz (about 6 GB of records: more than a teaching session, and than this reader can hold);
+# forcelfd writes a few events per demonstration and one per supervisor transition.  The writer
+# stops a recording at MAX_RECORDS, so it never writes a file its reader refuses.
+MAX_RECORDS = 1 << 23
+MAX_EVENTS = 1 << 20
+
+
 # --------------------------------------------------------------------------- output files
 
 PART_SUFFIX = ".part"
@@ -412,6 +429,8 @@ class SessionWriter:
     in the format: readers, ours and Foxglove, find every message through the chunk index; most
     of a chunk's closing cost is building them in Python, which the wall-clock slack writer
     cannot afford).  ``fields``: the record layout (default :data:`CYCLE_FIELDS`).
+    ``max_records``: the most records a file gets (default the reader's bound,
+    :data:`MAX_RECORDS`): the next :meth:`put` raises SessionError and the file stays readable.
 
     ``path``: the session file, written as ``NAME.part`` (created exclusively, locked) and
     renamed to ``path`` when closed (:class:`OutputFile`, which ``path`` may also be: a
@@ -429,7 +448,8 @@ class SessionWriter:
 
     def __init__(self, path, metadata: dict | None = None, *, queue_size: int = 4096, block: bool = False,
                  chunk_period_ns: int = 500_000_000, compression: str = "zstd", fields=CYCLE_FIELDS,
-                 thread: bool = True, message_index: bool = True, overwrite: bool = False):
+                 thread: bool = True, message_index: bool = True, overwrite: bool = False,
+                 max_records: int = MAX_RECORDS):
         if queue_size < 1:
             raise ConfigError(f"queue_size must be at least 1, got {queue_size}")
         if compression not in _COMPRESSION:
@@ -437,6 +457,7 @@ class SessionWriter:
         if not 0 < chunk_period_ns <= 1_000_000_000:
             raise ConfigError("chunk_period_ns must be in (0, 1 s] so a killed session loses at most 1 s")
         self._fields = tuple(fields)
+        self._max_records = int(max_records)
         self._message_index = bool(message_index)
         self._dtype = _dtype_of(self._fields)
         meta = {META_SESSION: _versions()}
@@ -496,6 +517,9 @@ class SessionWriter:
         if len(data) != self._itemsize:
             raise DataError(f"cycle record has {len(data)} bytes, expected {self._itemsize}; "
                             "build it with forcelfd.session.new_record()")
+        if self.put_count >= self._max_records:  # a file its reader would refuse: stop here
+            raise SessionError(f"{self._path} holds {self._max_records} records, the most a session may have "
+                               "(forcelfd.session.MAX_RECORDS); the recording stopped: record the rest in another file")
         self.put_count += 1
         q = self._q
         if self._block:  # this thread writes, now
@@ -806,20 +830,6 @@ def field_array(records: np.ndarray, *names: str) -> np.ndarray:
     return np.concatenate(cols, axis=1) if len(cols) > 1 else np.ascontiguousarray(cols[0])
 
 
-# The reader's bounds on what a file can make it allocate (docs/session.md, "Damaged files"):
-# a chunk declaring more than MAX_CHUNK_BYTES uncompressed, or more than MAX_CHUNK_RATIO times
-# its compressed size, is skipped before it is decompressed.  forcelfd's chunks hold at most
-# 1 s of records (about 0.7 MB); the most compressible ones, records of zeros but for the times,
-# shrink 111:1 with zstd and 41:1 with lz4 (measured, docs/session.md).
-MAX_CHUNK_BYTES = 256 << 20
-MAX_CHUNK_RATIO = 1000
-# ... and a file holding more cycle records or events than these is refused as it is read, before
-# they are decoded (a crafted file of tiny messages would otherwise make millions of objects from
-# each MiB: about 100 bytes of Python per message whatever its size).  2**23 records are 2.3 h at
-# 1 kHz (about 6 GB of records: more than a teaching session, and than this reader can hold);
-# forcelfd writes a few events per demonstration and one per supervisor transition.
-MAX_RECORDS = 1 << 23
-MAX_EVENTS = 1 << 20
 _MAGIC = b"\x89MCAP0\r\n"
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
 _OP_DATA_END, _OP_METADATA = 15, 12

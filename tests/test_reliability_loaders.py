@@ -214,3 +214,28 @@ def test_a_small_file_of_a_million_tiny_events_is_refused_by_the_default_bound(t
     # and the events' own bound is what refuses the file
     with pytest.raises(SessionError, match=f"holds more than {n - 1} events"):
         read_bounded(bomb, max_events=n - 1, max_records=1 << 30)
+
+
+@pytest.mark.parametrize("mode", [{"block": True}, {"thread": False}, {}])
+def test_the_writer_stops_at_the_readers_record_bound_and_the_file_reads(tmp_path, mode):
+    """A recording never makes a file its reader refuses: at ``max_records`` (default the
+    reader's MAX_RECORDS) the next put is one line, and the file closes whole."""
+    from forcelfd.session import MAX_RECORDS, SessionWriter, new_record
+
+    assert SessionWriter.__init__.__kwdefaults__["max_records"] == MAX_RECORDS
+    path = tmp_path / "s.mcap"
+    w = SessionWriter(path, {"task": {"name": "x"}}, max_records=100, **mode)
+    recs = new_record(150)
+    recs["t_ns"] = np.arange(150) * 1_000_000
+    stopped = None
+    for i, r in enumerate(recs):
+        try:
+            w.put(r)
+        except SessionError as err:
+            stopped = i, str(err)
+            break
+    assert stopped is not None and stopped[0] == 100
+    assert "holds 100 records, the most a session may have" in stopped[1] and "\n" not in stopped[1]
+    assert w.close()["records"] == 100
+    r = SessionReader(path, max_records=100)
+    assert not r.truncated and r.records.tobytes() == recs[:100].tobytes()
