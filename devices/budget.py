@@ -9,6 +9,8 @@ the figure to keep under the ceiling.
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 
 from forcelfd.errors import ConfigError
@@ -84,8 +86,9 @@ def budget(rate_hz: float = 1000.0, bitrate: int = 1_000_000, ceiling: float = 0
            ft_base_id: int = ati.DBC_BASE_ID, haptic_node_id: int = haptic.DBC_NODE_ID) -> dict:
     """Both configurations (separate buses, one shared bus) and whether each bus keeps under
     ``ceiling`` in the worst case."""
-    if rate_hz <= 0 or bitrate <= 0 or not 0 < ceiling <= 1 or heartbeat_s <= 0:
-        raise ConfigError("bus budget needs a positive rate, bitrate and heartbeat period, and a ceiling in (0, 1]")
+    if not (0 < rate_hz < math.inf and 0 < bitrate < math.inf and 0 < ceiling <= 1 and 0 < heartbeat_s < math.inf):
+        # (also NaN, which every comparison refuses)
+        raise ConfigError("bus budget needs a finite positive rate, bitrate and heartbeat period, and a ceiling in (0, 1]")
     ft, hp = ft_frames(), haptic_frames(rate_hz, heartbeat_s)
     separate = {"ft": bus_load(ft, rate_hz, bitrate), "haptic": bus_load(hp, rate_hz, bitrate)}
     shared = {"shared": bus_load(ft + hp, rate_hz, bitrate)}

@@ -456,3 +456,15 @@ def test_the_device_process_exits_within_a_second_of_its_parent_killed(when):
             parent.kill()
         if child is not None and _running(child):
             os.kill(child, signal.SIGKILL)
+
+
+@pytest.mark.parametrize("kw", [{"rate_hz": float("inf")}, {"rate_hz": float("nan")}, {"bitrate": float("inf")},
+                                {"heartbeat_s": float("nan")}, {"ceiling": float("nan")}])
+def test_the_bus_budget_refuses_non_finite_figures_in_one_line(kw):
+    """``forcelfd bus-budget --rate-hz inf`` printed an 'inf%' load as if it were a figure."""
+    from forcelfd.devices.budget import budget
+
+    with pytest.raises(ConfigError, match="finite positive rate") as info:
+        budget(**kw)
+    assert "\n" not in str(info.value)
+    assert budget()["configurations"]  # the defaults still give their figures
