@@ -24,7 +24,7 @@ from ..figures import (figure, plot_poured_volumes, plot_rmse_per_joint, plot_su
                        plot_success_by_states, plot_tilt_trajectories, plot_time_by_start)
 from ..jsonio import json_default
 from ..learn import TrainSettings, train
-from ..parallel import BACKENDS, run_parallel, trial_seed
+from ..parallel import check_backend, run_parallel, trial_seed
 from ..stats import (greater_p_value, interval, median_ratio, rate, successes, summarize, trajectory_rmse,
                      trials_of)
 from ..tables import (markdown_table, mean_sd, mifs_table, pct, positions_table, rate_cell, scores_table,
@@ -60,7 +60,8 @@ class EvalConfig:
     then).  ``eventual_s`` defaults to 60 s: time for a dozen attempts of the slowest
     demonstration (the scripted teacher takes the ball out in 1.5 to 5 s), while a trial
     that has stopped trying ends earlier anyway (the stall and give-up rules of
-    :class:`forcelfd.app.replay.ReplayConfig`).  ``n_jobs`` / ``backend``: joblib.
+    :class:`forcelfd.app.replay.ReplayConfig`).  ``n_jobs`` / ``backend`` / ``address``: the trial
+    runner's (:func:`forcelfd.parallel.run_parallel`; a Ray or Dask cluster's address, docs/cluster.md).
     ``sessions``: which trial sessions to keep ("all", "failures", "none").  ``train``: the
     training settings (the paper's defaults).
     ``joint_inputs``: ball-in-box joint positions also taken as inputs (``(4, 6)``: the box's
@@ -82,6 +83,7 @@ class EvalConfig:
     pouring_payload: str | None = None
     n_jobs: int = 2
     backend: str = "loky"
+    address: str | None = None
     seed: int = 0
     sessions: str = "failures"
     train: TrainSettings = field(default_factory=TrainSettings)
@@ -107,8 +109,7 @@ class EvalConfig:
             raise ConfigError(f"state_counts must be positive, got {self.state_counts!r}")
         if self.sessions not in KEEP:
             raise ConfigError(f"sessions must be one of {', '.join(KEEP)}, got {self.sessions!r}")
-        if self.backend not in BACKENDS:
-            raise ConfigError(f"--backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+        check_backend(self.backend, self.address)
         ReplayConfig(max_trial_s=self.max_trial_s)
         ReplayConfig(max_trial_s=self.eventual_s)
         if self.eventual_s < self.max_trial_s:
@@ -353,7 +354,7 @@ def evaluate(sessions, out, config: EvalConfig = EvalConfig(), say=print) -> dic
             train_policy(dataset, replace(config.train, states=(n,)), path)
         specs += states_specs(policies, config, out / "trials")
     say(f"{len(specs)} trials on {config.n_jobs} worker(s) ...")
-    res["trials"] = run_parallel(run_trial, specs, config.n_jobs, config.backend, label="trials")
+    res["trials"] = run_parallel(run_trial, specs, config.n_jobs, config.backend, label="trials", address=config.address)
     res["summary"] = score(res["trials"], config.max_trial_s)
     res["targets"] = targets(res, config.max_trial_s)
     res["wall_s"] = round(time.perf_counter() - t0, 1)
@@ -785,7 +786,8 @@ def evaluate_pouring(sessions, out, config: EvalConfig = EvalConfig(), say=print
     res["starts"] = {k: v for k, v in pouring_starts(res["levels"]).items() if k in config.pouring_conditions}
     specs = pouring_specs(out / "pouring_policy.json", res["starts"], config.pouring_trials, config, out / "trials")
     say(f"pouring: {len(specs)} drinks (the policy's and the teacher's) on {config.n_jobs} worker(s) ...")
-    drinks = run_parallel(run_pour_trial, specs, config.n_jobs, config.backend, label="drinks")
+    drinks = run_parallel(run_pour_trial, specs, config.n_jobs, config.backend, label="drinks",
+                          address=config.address)
     res["trials"] = [r for r in drinks if r["controller"] != "teacher"]
     res["teacher_trials"] = [r for r in drinks if r["controller"] == "teacher"]
     compare_to_teacher(res["trials"], res["teacher_trials"])

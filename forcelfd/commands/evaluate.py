@@ -7,6 +7,7 @@ Examples::
     forcelfd evaluate sessions/ --experiments ball-in-box --random-trials 200 --out results/
     forcelfd evaluate --quick --out /tmp/quick             # a small run (minutes), same code path
     forcelfd evaluate sessions/ --experiments pouring --pouring-conditions interpolated --pouring-trials 22
+    forcelfd evaluate sessions/ --out /shared/results --backend ray --address head:6379   # on a cluster
 
 A ball-in-box trial runs until the ball is out or ``--eventual-s`` (60 s) has passed, as the
 paper scores (the robot keeps trying); the success within ``--max-trial-s`` (20 s) is taken
@@ -15,8 +16,8 @@ from the same fill level and bottle, and the tilt trajectories are compared.
 
 Writes ``results.md`` (tables), ``results_*.png`` (figures), ``results.json`` (every trial),
 ``policy.json`` with its training report, the fixed-size policies and the sessions of the
-failed trials (``--keep-sessions``).  Trials run in parallel (``--jobs``, joblib ``--backend``)
-with seeds from ``--seed``, the experiment and the trial index: any ``--jobs`` gives the same
+failed trials (``--keep-sessions``).  Trials run in parallel (``--jobs``, ``--backend``,
+``--address``: docs/cluster.md) with seeds from ``--seed``, the experiment and the trial index: any ``--jobs`` gives the same
 numbers.
 """
 
@@ -60,7 +61,11 @@ def add_arguments(p) -> None:
     p.add_argument("--quick", action="store_true",
                    help="a small run: 1 trial per position, 10 random, 2 and 5 states, 1 drink per fill level")
     p.add_argument("--jobs", type=int, default=2, help="parallel trials (default 2)")
-    p.add_argument("--backend", default="loky", choices=BACKENDS, help="joblib backend (ray, dask when installed)")
+    p.add_argument("--backend", default="loky", choices=BACKENDS,
+                   help="trial runner: loky (local processes), ray or dask (the forcelfd[ray] / [dask] extras)")
+    p.add_argument("--address", default=None,
+                   help="a running Ray cluster (host:6379, ray://host:10001) or Dask scheduler (tcp://host:8786) "
+                        "to run the trials on; none: a local runtime of --jobs workers (docs/cluster.md)")
     p.add_argument("--keep-sessions", default="failures", choices=KEEP, help="trial sessions to keep (failures)")
     p.add_argument("--k", type=int, help="MIFS-U: keep exactly K inputs (default: phi = 0.3)")
     p.add_argument("--phi", type=float, help="MIFS-U threshold (default 0.3)")
@@ -85,7 +90,7 @@ def config_from_args(args):
     if args.quick:
         kw |= QUICK
     return EvalConfig(**kw, max_trial_s=args.max_trial_s, eventual_s=args.eventual_s, n_jobs=args.jobs,
-                      backend=args.backend, seed=args.seed, sessions=args.keep_sessions,
+                      backend=args.backend, address=args.address, seed=args.seed, sessions=args.keep_sessions,
                       joint_inputs=parse_joint_inputs(args.joint_inputs),
                       train=TrainSettings(mifs=MIFSConfig(k=args.k, phi=0.3 if args.k is None and args.phi is None
                                                           else args.phi),

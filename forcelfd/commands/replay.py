@@ -75,7 +75,9 @@ def add_arguments(p) -> None:
                    help="replace trial sessions and payload.json already in --out (never the policy or payload read)")
     p.add_argument("--no-record", action="store_true", help="record no session files")
     p.add_argument("--jobs", type=int, default=1, help="parallel trials (default 1)")
-    p.add_argument("--backend", default="loky", choices=["loky", "ray", "dask"], help="joblib backend")
+    p.add_argument("--backend", default="loky", choices=["loky", "ray", "dask"],
+                   help="trial runner: loky (local processes), ray or dask (docs/cluster.md)")
+    p.add_argument("--address", default=None, help="a Ray cluster's or Dask scheduler's address (docs/cluster.md)")
 
 
 def specs_from_args(args, payload: str | None = None) -> list:
@@ -110,11 +112,12 @@ def specs_from_args(args, payload: str | None = None) -> list:
 def run(args) -> int:
     from ..app.replay import run_trial
     from ..cli import check_outputs, print_json
-    from ..parallel import run_parallel
+    from ..parallel import check_backend, run_parallel
     from ..policy import Policy
     from ..registry import get_task
     from ..stats import summarize
 
+    check_backend(args.backend, args.address)
     specs = specs_from_args(args)  # every argument checked before anything runs
     identified = None if args.payload or args.no_record else Path(args.out) / "payload.json"
     check_outputs([s.out for s in specs if s.out] + ([identified] if identified else []),
@@ -123,7 +126,8 @@ def run(args) -> int:
         Policy.load(args.policy)  # a corrupt file: one clear line before any trial starts
     payload = args.payload or _identify_once(args)
     specs = specs_from_args(args, payload)
-    results = run_parallel(run_trial, specs, args.jobs, args.backend, progress=not args.json, label="replay trials")
+    results = run_parallel(run_trial, specs, args.jobs, args.backend, progress=not args.json, label="replay trials",
+                           address=args.address)
     positional = get_task(args.task).positional_starts
     if not positional:
         for r in results:
