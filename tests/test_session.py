@@ -493,7 +493,8 @@ def test_writer_without_thread_closes_a_chunk_only_when_the_slack_has_time_for_i
     for r in random_records(60, seed=8)[:60]:
         r["t_ns"] += 120 * MS
         w.put(r)
-    w.write_pending(time.monotonic_ns() + 1_000_000)  # 1 ms left: records, but no close
+    # time for the records (a busy machine may take more than 1 ms for them), 1 ms for a close
+    w.write_pending(time.monotonic_ns() + 10**9, close_by_ns=time.monotonic_ns() + 1_000_000)
     assert w._flush_due and os.path.getsize(live) == closed
     left = len(w._q)
     w.write_pending(time.monotonic_ns() + 1_000_000)
@@ -506,7 +507,7 @@ def test_writer_without_thread_closes_a_chunk_only_when_the_slack_has_time_for_i
     for r in random_records(60, seed=9)[:60]:
         r["t_ns"] += 180 * MS
         w.put(r)
-    w.write_pending(time.monotonic_ns() + 1_000_000)
+    w.write_pending(time.monotonic_ns() + 10**9, close_by_ns=time.monotonic_ns() + 1_000_000)
     assert w._flush_due
     time.sleep(FORCE_CLOSE_PERIODS * 0.05 + 0.001)  # open that long: forced even with no time left
     w.write_pending(time.monotonic_ns() - 1)
