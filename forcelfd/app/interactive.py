@@ -56,7 +56,9 @@ class InteractiveConfig:
     ``arbitration``, ``sogp``, ``calibration``: their configs.  ``refit``: refit GMRa between
     trials; ``refit_iter``: its EM iterations.  ``max_trial_s``: a trial's time limit.
     ``steer_s``: how long a teacher without task rules keeps the handle after a request.
-    ``payload``: the container's payload file (None: identified first in simulation)."""
+    ``payload``: the container's payload file (None: identified first in simulation).
+    ``seed_sogp``: the SOGP learns the training demonstrations first (False: it starts empty,
+    confidence 0, and learns only from the session: seed 001's from-scratch teaching)."""
 
     task: str = "ball-in-box"
     learners: tuple = LEARNERS
@@ -68,6 +70,7 @@ class InteractiveConfig:
     max_trial_s: float = 20.0
     steer_s: float = 1.5
     payload: str | None = None
+    seed_sogp: bool = True
 
     def __post_init__(self):
         get_task(self.task)
@@ -137,7 +140,11 @@ class InteractiveRunner:
             self._requested = None
         holding = self.intervention.wants(t, self._requested, self._holding)  # before the hand moves
         if holding and not self._holding:
-            self.takeovers.append({"t_s": round(t * 1e-9, 3), "reason": getattr(self.intervention, "reason", None)})
+            teacher = getattr(self.trials.inner, "teacher", None)
+            self.takeovers.append({
+                "t_s": round(t * 1e-9, 3), "reason": getattr(self.intervention, "reason", None),
+                "after_request_s": None if self._requested is None else round((t - self._requested) * 1e-9, 4),
+                "reaction_delay_s": None if teacher is None else round(teacher.delay_ns * 1e-9, 4)})
         self._holding = holding
         h = self.trials.inner.teacher_step()  # the teacher watches and moves its hand throughout
         return h if holding else self._still
@@ -179,7 +186,8 @@ class InteractiveSession:
                 ctrl = GMRaLearner(p, conf)
             else:
                 ctrl = SOGPLearner(p, config.sogp)
-                ctrl.seed(self.Xs, self.Ys)
+                if config.seed_sogp:
+                    ctrl.seed(self.Xs, self.Ys)
             self.learners[name] = ctrl
             controllers.append(ctrl)
         self.setup_s = round(time.perf_counter() - t0, 3)
@@ -274,7 +282,7 @@ class InteractiveSession:
         c = self.config
         return jsonable({
             "learners": list(c.learners), "arbitration": jsonable(asdict(c.arbitration)),
-            "sogp": asdict(c.sogp), "calibration": conf.calibration.to_dict(), "refit": c.refit,
+            "sogp": asdict(c.sogp), "sogp_seeded": c.seed_sogp, "calibration": conf.calibration.to_dict(), "refit": c.refit,
             "refit_iter": c.refit_iter, "demos": [str(d) for d in demos], "policy_task": self.policy.task,
             "training_sequences": len(self.Xs), "training_samples": int(sum(len(x) for x in self.Xs)),
         })

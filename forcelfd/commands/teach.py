@@ -38,6 +38,8 @@ def add_arguments(p) -> None:
     p.add_argument("--fill-ml", default="500,400,300,200", help="pouring: fill levels (ml) the trials cycle through")
     p.add_argument("--max-trial-s", type=float, default=20.0, help="time limit of a trial (default 20 s)")
     p.add_argument("--no-refit", action="store_true", help="keep the GMRa policy as it is (no refit between trials)")
+    p.add_argument("--no-seed-sogp", action="store_true",
+                   help="the SOGP starts empty and learns only from this session (default: from the --demos first)")
     p.add_argument("--refit-iter", type=int, default=10, help="EM iterations of a refit (default 10)")
     p.add_argument("--blend-s", type=float, default=None, help="hand-over ramp, s (default 0.3)")
     p.add_argument("--default-confidence", type=float, default=None,
@@ -63,7 +65,8 @@ def config_from_args(args):
         arb["default_confidence"] = args.default_confidence
     return InteractiveConfig(task=args.task, learners=tuple(n.strip() for n in args.learners.split(",") if n.strip()),
                              arbitration=dataclasses.replace(ArbitrationConfig(), **arb), refit=not args.no_refit,
-                             refit_iter=args.refit_iter, max_trial_s=args.max_trial_s, payload=args.payload)
+                             refit_iter=args.refit_iter, max_trial_s=args.max_trial_s, payload=args.payload,
+                             seed_sogp=not args.no_seed_sogp)
 
 
 def run(args) -> int:

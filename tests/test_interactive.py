@@ -1,0 +1,108 @@
+"""Interactive teaching in the real loop (simulated CAN nodes, MuJoCo, compensation, FIR,
+supervisor): the teacher answers a demonstration request one reaction delay late, the
+learners learn from what was executed, GMRa's refit never lowers the likelihood, the session
+holds the teaching profile.  Budget: about 30 s (one training set of five demonstrations)."""
+
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from forcelfd.app.experiments import record_training_set, train_policy
+from forcelfd.app.interactive import InteractiveConfig, InteractiveSession
+from forcelfd.arbitration import ArbitrationConfig
+from forcelfd.confidence import CalibrationConfig
+from forcelfd.dataset import DatasetConfig, load_sessions
+from forcelfd.hmm import HMMConfig
+from forcelfd.learn import TrainSettings
+from forcelfd.session import SessionReader
+from forcelfd.teaching import teaching_profile
+
+
+@pytest.fixture(scope="module")
+def trained():
+    with tempfile.TemporaryDirectory(prefix="forcelfd-teach-") as tmp:
+        folder = Path(tmp)
+        files, _ = record_training_set(folder / "sessions", 5, seed=1, n_jobs=1, positions=[4], max_demo_s=6)
+        train_policy(load_sessions(files, DatasetConfig(task="ball-in-box")),
+                     TrainSettings(states=(2, 3), hmm=HMMConfig(n_jobs=1)), folder / "policy.json")
+        yield folder
+
+
+def test_the_teacher_answers_requests_and_gmra_refits_on_the_corrections(trained):
+    folder = trained
+    # GMRa's confidence as the plain CDF of training log densities (median tick 0.5) and a
+    # default at 0.999: the default holds, requests, and the teacher answers
+    cfg = InteractiveConfig(learners=("gmra",), arbitration=ArbitrationConfig(default_confidence=0.999),
+                            calibration=CalibrationConfig(reference_quantile=1.0), max_trial_s=6.0)
+    out = folder / "requests.mcap"
+    with InteractiveSession(str(folder / "policy.json"), [folder / "sessions"], cfg, seed=3, out=out) as s:
+        results = s.trials([4, 4], [11, 12])
+        takeovers = s.runner.takeovers
+        refits = s.refits
+    assert all(r["success"] for r in results)
+    assert all(r["cycles"]["teacher"] > 0 and r["requests"] >= 1 for r in results)
+    assert takeovers and {t["reason"] for t in takeovers} == {"request"}
+    assert refits and refits[0]["corrections"] >= 1
+    # exact EM from the warm start never lowers the likelihood of the data it refits on
+    assert refits[0]["loglik_per_sample_after"] >= refits[0]["loglik_per_sample_before"] - 1e-6
+    reader = SessionReader(out)
+    events = reader.events
+    requests = [e.t_ns for e in events if e.kind == "demo_request"]
+    grabs = [e.t_ns for e in events if e.kind == "control" and e.data["source"] == "teacher"]
+    assert requests and len(grabs) == len(takeovers)
+    # each take-over comes one reaction delay (that trial's teacher's) after the request
+    for t in takeovers:
+        assert t["reaction_delay_s"] <= t["after_request_s"] <= t["reaction_delay_s"] + 0.002
+    profile = teaching_profile(reader)
+    total = sum(profile["seconds"].values())
+    assert total == pytest.approx(sum(len(d) for d in reader.demos) / 1000.0, abs=0.01)
+    assert profile["seconds"]["teacher"] == pytest.approx(sum(r["cycles"]["teacher"] for r in results) / 1000, abs=0.01)
+    assert profile["refits"] == len(refits) and profile["requests"] == len(requests)
+    conf = [e for e in events if e.kind == "confidence"]
+    assert len(conf) > 100 and all(0.0 <= e.data["gmra"] <= 1.0 for e in conf if e.data["gmra"] is not None)
+    assert reader.metadata["teaching"]["learners"] == ["gmra"]
+
+
+def test_an_empty_sogp_learns_from_the_teacher_until_it_acts(trained):
+    """Seed 001's from-scratch teaching: confidence 0, the default requests, the teacher
+    demonstrates, the SOGP learns every tick of it and then acts itself."""
+    folder = trained
+    cfg = InteractiveConfig(learners=("sogp",), seed_sogp=False, refit=False, max_trial_s=6.0,
+                            arbitration=ArbitrationConfig(learn_from=("teacher",)))
+    with InteractiveSession(str(folder / "policy.json"), [folder / "sessions"], cfg, seed=5) as s:
+        sogp = s.learners["sogp"]
+        assert sogp.n_learned == 0
+        results = s.trials([4, 4, 4], [31, 32, 33])
+    first, last = results[0]["cycles"], results[-1]["cycles"]
+    assert first["teacher"] > 0 and results[0]["requests"] >= 1
+    taught_ticks = sum(r["cycles"]["teacher"] for r in results) / 20
+    assert sogp.n_learned == pytest.approx(taught_ticks, abs=3 * len(results) + 5)
+    assert last["sogp"] > 0 and last["sogp"] / sum(last.values()) > first["sogp"] / sum(first.values())
+
+
+def test_from_a_trained_start_the_learners_do_the_task(trained):
+    folder = trained
+    cfg = InteractiveConfig(max_trial_s=6.0, refit=False)
+    with InteractiveSession(str(folder / "policy.json"), [folder / "sessions"], cfg, seed=4) as s:
+        (r,) = s.trials([4], [21])
+    c = r["cycles"]
+    assert r["success"]
+    assert c["gmra"] + c["sogp"] > 0.8 * sum(c.values())
+    assert c["teacher"] == 0
+
+
+def test_teach_command_refuses_an_existing_session_and_needs_demos(trained, tmp_path):
+    folder = trained
+    out = tmp_path / "t.mcap"
+    out.write_bytes(b"keep")
+    cmd = [sys.executable, "-m", "forcelfd", "teach", "--policy", str(folder / "policy.json"), "--demos",
+           str(folder / "sessions"), "--trials", "1", "--out", str(out)]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert p.returncode != 0 and "exists" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    assert out.read_bytes() == b"keep"
+    p = subprocess.run(cmd[:6] + ["--out", str(tmp_path / "u.mcap")], capture_output=True, text=True, timeout=120)
+    assert p.returncode != 0 and "--demos" in p.stderr

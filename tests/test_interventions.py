@@ -1,0 +1,63 @@
+"""The intervening teachers' rules (tasks/interventions.py) on the real scripted teachers:
+ball-in-box steers when the ball it sees has stalled, pouring returns the bottle when its own
+return rule fires; both answer a request one reaction delay late."""
+
+import numpy as np
+
+from forcelfd.tasks.interventions import BallIntervention, InterventionConfig, PourIntervention
+from forcelfd.tasks.pouring_teacher import PouringTeacher
+from forcelfd.tasks.teacher import BallInBoxTeacher, BallInBoxView
+
+MS = 1_000_000
+
+
+def _watch(teacher, rule, views, requested_ns=None):
+    """Feed one view per ms; returns the first time (ms) the rule takes the handle, or None."""
+    for k, view in enumerate(views):
+        if rule.wants(k * MS, requested_ns, False):
+            return k
+        teacher.step(k * MS, view)
+    return None
+
+
+def _ball(x, y):
+    return BallInBoxView(np.array([x, y, 0.01]), np.eye(3), False)
+
+
+def test_a_resting_ball_is_steered_after_the_stall_window_a_rolling_one_is_not():
+    cfg = InterventionConfig(stall_s=1.0, stall_m=0.003)
+    teacher = BallInBoxTeacher()
+    teacher.reset(3)
+    rule = BallIntervention(teacher, cfg)
+    k = _watch(teacher, rule, [_ball(-0.05, 0.0)] * 3000)
+    delay_ms = teacher.delay_ns / MS
+    assert k is not None and rule.reason == "stall"
+    assert 1000 + delay_ms <= k <= 1000 + delay_ms + 2
+    teacher.reset(3)
+    rule = BallIntervention(teacher, cfg)
+    rolling = [_ball(-0.05 + 0.01 * k / 1000, 0.0) for k in range(3000)]  # 10 mm/s
+    assert _watch(teacher, rule, rolling) is None
+
+
+def test_a_request_is_answered_one_reaction_delay_late_and_the_hand_takes_the_box_tilt():
+    teacher = BallInBoxTeacher()
+    teacher.reset(4)
+    rule = BallIntervention(teacher)
+    tilted = BallInBoxView(np.array([-0.05, 0.0, 0.01]), np.array(
+        [[1, 0, 0], [0, np.cos(0.03), -np.sin(0.03)], [0, np.sin(0.03), np.cos(0.03)]]), False)
+    k = _watch(teacher, rule, [tilted] * 1000, requested_ns=100 * MS)
+    assert k == 100 + int(np.ceil(teacher.delay_ns / MS)) and rule.reason == "request"
+    assert np.allclose(teacher.tilt, [0.03, 0.0], atol=1e-9)  # the hand grabbed the box as it is
+    assert rule.wants((k + 1) * MS, None, True)  # it keeps the handle for steer_s
+
+
+def test_the_pouring_teacher_takes_over_to_return_and_keeps_the_handle_until_back():
+    teacher = PouringTeacher()
+    teacher.reset(1)
+    rule = PourIntervention(teacher)
+    assert not rule.wants(0, None, False)
+    teacher.phase = "return"  # what its return rule sets when it sees the drink in
+    assert rule.wants(MS, None, False) and rule.reason == "return"
+    assert rule.wants(10_000 * MS, None, True)  # beyond steer_s: still returning
+    teacher.phase = "done"
+    assert rule.wants(20_000 * MS, None, True)
