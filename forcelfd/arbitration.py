@@ -33,8 +33,7 @@ back to where the incoming source was reset (a position blend towards a teacher 
 the handle of a moving arm pulls the arm back by up to 0.7 times its speed).  After the ramp
 a learner's own target is moved onto the command (``PolicySource.sync``: a next-target learner
 acts on absolute targets); the teacher's mapping keeps the small offset the ramp left, as a
-clutch re-index would.  Every step is then scaled down as a whole to the velocity bound
-(``dq_bound``, rad/s per joint).
+clutch re-index would.
 
 :class:`ArbitratedSource` is told nothing about tasks: it takes the sources and the hooks.
 ``on_event(kind, **labels)`` receives ``control`` (every change of source, with the cycle) and
@@ -187,8 +186,10 @@ class ArbitratedSource:
     ``teleop``: the teacher's ``TeleopMapping`` (its ``config`` is this source's: the loop
     reads ``R_world_device`` and ``clutch_bit`` from it); ``learners``: ``PolicySource``s
     (their confidence hold off: the arbitration replaces it), all at one tick rate;
-    ``names``: the learners' names; ``dq_bound`` (nq,) rad/s: the velocity bound of the
-    command; ``on_event(kind, **labels)``: where events go (a session's recorder).
+    ``names``: the learners' names; ``on_event(kind, **labels)``: where events go (a
+    session's recorder).  Every source bounds its own velocity (the mapping and the
+    ``PolicySource`` scale a step down as a whole to the teleop bound), and so does the ramp:
+    a convex combination of two steps within a per-joint bound is within it.
     Call :meth:`observe` after every cycle with that cycle's signals.
     Attributes per cycle: ``source`` (code), ``blend`` (the incoming source's weight, 1 when
     no hand-over is running), ``confidences`` (each learner's latest, None before its first
@@ -200,7 +201,7 @@ class ArbitratedSource:
     gave_up = False
 
     def __init__(self, teleop, learners, config: ArbitrationConfig = ArbitrationConfig(), names=(),
-                 dq_bound=None, on_event=None):
+                 on_event=None):
         self.teleop = teleop
         self.config = teleop.config
         self.arbitration = config
@@ -211,11 +212,10 @@ class ArbitratedSource:
         self._dt = teleop.config.dt_s
         self.arbitrator = Arbitrator(config, self._dt)
         self._blend_cycles = max(1, int(round(config.blend_s / self._dt))) if config.blend_s > 0 else 0
-        self._bound = None if dq_bound is None else np.asarray(dq_bound, dtype=float)
         self._on_event = on_event or (lambda kind, **labels: None)
         self._clutch = 1 << teleop.config.clutch_bit
         self._takeover = 1 << config.takeover_bit
-        self._push_m = config.push_deadband_n / config.handle_stiffness_n_m
+        self._push_m2 = (config.push_deadband_n / config.handle_stiffness_n_m) ** 2
         self._request_cycles = int(round(config.request_after_s / self._dt))
         self._learning_listeners: list = []
         self.confidences: list = [None] * len(self.learners)
@@ -223,6 +223,7 @@ class ArbitratedSource:
         for k, src in enumerate(self.learners):
             src.add_tick_listener(self._tick_listener(k))
         self._cycle = 0
+        self._cmds = [None] * len(self.learners)
         self.new_trial()
         self._q = None
         self._q_tick_measured = None
@@ -252,8 +253,8 @@ class ArbitratedSource:
         if q is not None:
             self._q = np.array(q, dtype=float)
             self._zero = np.zeros_like(self._q)
-            self._steps = [self._zero] * (2 + len(self.learners))  # per source: its step this cycle
-            self._teacher_q = self._q.copy()
+            self._prev = [self._q] * (2 + len(self.learners))  # per source: its target last cycle
+            self._hold_cmd = SourceCommand(self._q.copy(), self._zero, False)
             self.teleop.reset(self._q)
             for src in self.learners:
                 src.reset(self._q)
@@ -265,6 +266,7 @@ class ArbitratedSource:
         self._q_tick = None
         self._tick_source = DEFAULT
         self._p_rest = None
+        self._offset = None
         self.requesting = False
         self._cue_start = None
         self._default_cycles = 0
@@ -274,8 +276,8 @@ class ArbitratedSource:
         statistics."""
         for src in self.learners:
             src.new_trial()
-        self.stats = TeachStats({name: 0 for name in SOURCE_NAMES + self.names})
-        self._names_all = SOURCE_NAMES + self.names
+        self._counts = [0] * (2 + len(self.learners))
+        self._hand_overs = self._requests = self._takeovers = 0
         self.confidences = [None] * len(self.learners)
         self._x = [None] * len(self.learners)
 
@@ -288,69 +290,107 @@ class ArbitratedSource:
         return self._q
 
     def teacher_present(self, handle) -> bool:
-        """The takeover button is held or the hand pushes past the deadband."""
+        """The takeover button is held or the hand pushes past the deadband (the handle's
+        displacement from where it rested when last free)."""
         if handle.buttons & self._takeover:
             return True
-        p = handle.p_device_handle
+        x, y, z = handle.p_device_handle.tolist()
         if self._p_rest is None:
-            self._p_rest = np.array(p, dtype=float)
+            self._p_rest = (x, y, z)
             return False
-        d0, d1, d2 = p[0] - self._p_rest[0], p[1] - self._p_rest[1], p[2] - self._p_rest[2]
-        return d0 * d0 + d1 * d1 + d2 * d2 > self._push_m * self._push_m
+        x0, y0, z0 = self._p_rest
+        return (x - x0) ** 2 + (y - y0) ** 2 + (z - z0) ** 2 > self._push_m2
 
-    def step(self, handle, q) -> SourceCommand:
+    def step(self, handle, q):
+        """This cycle's command (a ``SourceCommand``, or the source's own command object when
+        one source is in control with no ramp running: ``q_target``, ``dq_cmd``)."""
         self._cycle += 1
         present = self.teacher_present(handle)
-        steps = self._steps
+        cmds = self._cmds
         for k, src in enumerate(self.learners):
-            before = src.q_target
-            steps[2 + k] = src.step(handle, q).q_target - before
+            cmds[k] = src.step(handle, q)
         prev = self.source
         new = self.arbitrator.decide(present, self.confidences)
         if new != prev:
             self._hand_over(prev, new)
+        src = self.source
         blending = self._k_blend < self._blend_cycles
-        if self.source == TEACHER or (blending and self._from == TEACHER):
+        tc = None
+        if src == TEACHER or (blending and self._from == TEACHER):
             h = handle
             if present and not handle.buttons & self._clutch:  # a push engages the mapping too
                 h = HandleCommand(handle.t_ns, handle.p_device_handle, handle.R_device_handle,
                                   handle.buttons | self._clutch)
-            q_teacher = self.teleop.step(h, q).q_target
-            steps[TEACHER] = q_teacher - self._teacher_q
-            self._teacher_q = q_teacher
-        else:
-            steps[TEACHER] = self._zero
+            tc = self.teleop.step(h, q)
         if blending:
-            self._k_blend += 1
-            w = self.blend = smoothstep(self._k_blend / self._blend_cycles)
-            step = (1.0 - w) * steps[self._from] + w * steps[self.source]
-            if self._k_blend == self._blend_cycles and self.source >= 2:
-                self.learners[self.source - 2].sync(self._q + step)  # a target learner's targets are absolute
+            out = self._blended(cmds, tc)
+        elif src >= 2:
+            out = cmds[src - 2]
+        elif src == TEACHER:
+            out = tc if self._offset is None else SourceCommand(tc.q_target + self._offset, tc.dq_cmd, True)
         else:
-            self.blend = 1.0
-            step = steps[self.source].copy()
-        if self._bound is not None:
-            ratio = float(np.max(np.abs(step) / (self._bound * self._dt)))
-            if ratio > 1.0:
-                step /= ratio
-        self._q = self._q + step
-        if not present and self.source != TEACHER:
-            self._p_rest = np.array(handle.p_device_handle, dtype=float)  # the spring's rest follows a free handle
+            out = self._hold_cmd
+        self._q = out.q_target
+        self._keep_targets(cmds, tc)
         self._request(handle.t_ns)
-        self.stats.cycles[self._names_all[self.source]] += 1
-        return SourceCommand(self._q.copy(), step / self._dt, self.source == TEACHER)
+        self._counts[src] += 1
+        return out
+
+    def _keep_targets(self, cmds, tc) -> None:
+        """Each source's target of this cycle (the next blend's steps are differences)."""
+        prev = self._prev
+        for k, c in enumerate(cmds):
+            prev[2 + k] = c.q_target
+        if tc is not None:
+            prev[TEACHER] = tc.q_target
+
+    def _blended(self, cmds, tc) -> SourceCommand:
+        """One cycle of the ramp: the two sources' steps blended."""
+        self._k_blend += 1
+        w = self.blend = smoothstep(self._k_blend / self._blend_cycles)
+        steps = [self._source_step(c, cmds, tc) for c in (self._from, self.source)]
+        # each source's step is within its velocity bound, so is their convex combination
+        step = (1.0 - w) * steps[0] + w * steps[1]
+        q = self._q + step
+        if self._k_blend == self._blend_cycles:  # the ramp ends: the incoming source from here on
+            self.blend = 1.0
+            if self.source >= 2:
+                self.learners[self.source - 2].sync(q)  # a target learner's targets are absolute
+            elif self.source == TEACHER:
+                self._offset = q - tc.q_target  # kept while the teacher holds, as a re-index would
+            else:
+                self._hold_cmd = SourceCommand(q.copy(), self._zero, False)
+        return SourceCommand(q, step / self._dt, self.source == TEACHER)
+
+    def _source_step(self, code: int, cmds, tc) -> np.ndarray:
+        if code == DEFAULT:
+            return self._zero
+        now = tc.q_target if code == TEACHER else cmds[code - 2].q_target
+        return now - self._prev[code]
+
+    @property
+    def stats(self) -> TeachStats:
+        """The trial's :class:`TeachStats` (cycles per source, hand-overs, requests)."""
+        names = SOURCE_NAMES + self.names
+        return TeachStats(dict(zip(names, map(int, self._counts))), self._hand_overs, self._requests,
+                          self._takeovers)
 
     # -- internals -----------------------------------------------------------------------
     def _hand_over(self, prev: int, new: int) -> None:
         q = self._q
+        self._offset = None
+        if prev == TEACHER:
+            self._p_rest = None  # the spring's rest: where the hand leaves the handle
         if new == TEACHER:
             self.teleop.reset(q)
-            self._teacher_q = q.copy()
+            self._prev[TEACHER] = q
         elif new >= 2:
             self.learners[new - 2].reset(q)
+            self._prev[new] = q
+        self._hold_cmd = SourceCommand(q.copy(), self._zero, False)
         self._from, self.source = prev, new
-        self.stats.hand_overs += 1
-        self.stats.teacher_takeovers += new == TEACHER
+        self._hand_overs += 1
+        self._takeovers += new == TEACHER
         self._k_blend = 0 if self._blend_cycles else self._blend_cycles
         self._on_event("control", cycle=self._cycle, source=source_name(new, self.names),
                        previous=source_name(prev, self.names),
@@ -362,7 +402,7 @@ class ArbitratedSource:
         requesting = self._default_cycles > self._request_cycles
         if requesting and not self.requesting:
             self._cue_start = t_ns
-            self.stats.requests += 1
+            self._requests += 1
             self._on_event("demo_request", cycle=self._cycle,
                            confidences=[None if c is None else round(float(c), 4) for c in self.confidences])
         elif not requesting:
@@ -402,7 +442,8 @@ class CueRenderer:
     supervisor allows force (no cue during a fault).  The cue is a sine of ``cue_force_n``
     along ``cue_axis_device`` at ``cue_hz``, on top of what the inner renderer gives, the sum's
     force clamped to the inner's ``max_force_n`` and its change per cycle to the inner's rate
-    limit (the sine's own peak rate is ``2 pi cue_hz cue_force_n``).
+    limit (the sine's own peak rate is ``2 pi cue_hz cue_force_n``), also as a pulse ends.
+    While the supervisor is not OK (``ok()`` false) the output is the inner's (zero) at once.
     """
 
     def __init__(self, inner, source: ArbitratedSource, t_ns, ok=lambda: True):
@@ -410,10 +451,12 @@ class CueRenderer:
         self.config = inner.config
         c = source.arbitration
         self._amp = min(c.cue_force_n, self.config.max_force_n)
-        self._axis = np.asarray(c.cue_axis_device, dtype=float)
+        self._axis_l = tuple(c.cue_axis_device)
+        self._max = self.config.max_force_n
         self._w = 2.0 * math.pi * c.cue_hz
         self._step = self.config.max_force_rate_n_s * self.config.dt_s
         self._last = np.zeros(6)
+        self._last_f = None  # the last output's force while a pulse or its decay runs
 
     @property
     def clamped(self) -> bool:
@@ -426,20 +469,38 @@ class CueRenderer:
     def reset(self) -> None:
         self.inner.reset()
         self._last = np.zeros(6)
+        self._last_f = None  # the last output's force while a pulse or its decay runs
 
     def render(self, wrench_ext_sensor, R_device_sensor, active: bool) -> np.ndarray:
         out = self.inner.render(wrench_ext_sensor, R_device_sensor, active)
+        if self._last_f is None and not self.source.requesting:  # the common case: no cue
+            self._last = out
+            return out
         s = self.source.cue_phase_s(self._t_ns())
-        if s is not None and self._ok():
-            f = out[:3] + (self._amp * math.sin(self._w * s)) * self._axis
-            n = float(np.linalg.norm(f))
-            if n > self.config.max_force_n:
-                f *= self.config.max_force_n / n
-            d = f - self._last[:3]
-            dn = float(np.linalg.norm(d))
-            if dn > self._step:
-                f = self._last[:3] + d * (self._step / dn)
-            out = np.concatenate([f, out[3:]])
+        ok = self._ok()
+        cue = s is not None and ok
+        if not ok or (not cue and self._last_f is None):  # a fault: zero at once, as the inner's
+            self._last, self._last_f = out, None
+            return out
+        # on Python floats, as the inner renderer works: 3-vectors are cheaper so than in numpy
+        f0, f1, f2 = out[:3].tolist()
+        if cue:
+            a = self._amp * math.sin(self._w * s)
+            ax, ay, az = self._axis_l
+            f0, f1, f2 = f0 + a * ax, f1 + a * ay, f2 + a * az
+            n = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+            if n > self._max:
+                k = self._max / n
+                f0, f1, f2 = f0 * k, f1 * k, f2 * k
+        l0, l1, l2 = self._last_f or self._last[:3].tolist()
+        d0, d1, d2 = f0 - l0, f1 - l1, f2 - l2
+        dn = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        if dn > self._step:  # also after a pulse: back to the inner's output at the rate limit
+            k = self._step / dn
+            f0, f1, f2 = l0 + d0 * k, l1 + d1 * k, l2 + d2 * k
+        out[0], out[1], out[2] = f0, f1, f2
+        settled = not cue and dn <= self._step
+        self._last_f = None if settled else (f0, f1, f2)
         self._last = out
         return out
 

@@ -43,8 +43,7 @@ def _source(arm, controllers, config=ArbitrationConfig(), events=None):
     mapping = TeleopMapping(arm, teleop_cfg)
     replay = ReplayConfig(task="ball-in-box", confidence_threshold=0.0, workspace_rad=3.0)
     learners = [PolicySource(c, arm, teleop_cfg, replay, lambda q: np.eye(3)) for c in controllers]
-    bound = teleop_cfg.velocity_limit_fraction * np.asarray(arm.dq_max)
-    src = ArbitratedSource(mapping, learners, config, names=[f"l{k}" for k in range(len(learners))], dq_bound=bound,
+    src = ArbitratedSource(mapping, learners, config, names=[f"l{k}" for k in range(len(learners))],
                            on_event=(lambda kind, **kw: events.append((kind, kw))) if events is not None else None)
     src.reset(Q0)
     return src

@@ -194,9 +194,8 @@ class InteractiveSession:
         hold_off = _NoHold(self.task.workspace_rad)
         sources = [PolicySource(c, s.arm_model, s.teleop_config, hold_off, s.pipeline.R_world_sensor)
                    for c in controllers]
-        bound = s.teleop_config.velocity_limit_fraction * np.asarray(s.arm_model.dq_max, dtype=float)
         self.source = ArbitratedSource(s.pipeline.teleop, sources, config.arbitration, names=config.learners,
-                                       dq_bound=bound, on_event=self._event)
+                                       on_event=self._event)
         s.pipeline.teleop = self.source
         sup = s.pipeline.supervisor
         s.pipeline.renderer = CueRenderer(s.pipeline.renderer, self.source, lambda: s.loop.t_ns,

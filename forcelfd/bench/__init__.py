@@ -24,6 +24,7 @@ SECTIONS: dict[str, tuple[str, str]] = {
     "learn": ("forcelfd.bench.learn", "training time and GMRa step cost vs the gmr package"),
     "replay": ("forcelfd.bench.replay", "policy in the loop per cycle vs the teleop mapping; replay vs teach trial speed"),
     "sogp": ("forcelfd.bench.sogp", "SOGP predict + update at capacity 200 vs refitting scikit-learn's GP"),
+    "teach": ("forcelfd.bench.teach", "the arbitration's and the learners' cost in the loop's compute vs replay"),
 }
 
 
