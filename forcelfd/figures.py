@@ -136,3 +136,16 @@ def plot_tilt_trajectories(ax, pairs: list[tuple[dict, dict]], title: str = "") 
         ax.set_title(title)
     if pairs:
         ax.legend(fontsize=7)
+
+
+def plot_teaching_profile(ax, profile: dict, label: str | None = None) -> None:
+    """Cumulative teaching time over session time (seed 001's Fig. 6) from
+    :func:`forcelfd.teaching.teaching_profile`: a line through its points (one per change of
+    source), rising while the teacher is in control, flat otherwise."""
+    t, taught = zip(*profile["timeline"]) if profile.get("timeline") else ((0.0,), (0.0,))
+    ax.plot(t, taught, label=label)
+    ax.set_xlabel("session time (s)")
+    ax.set_ylabel("teacher in control, cumulative (s)")
+    ax.set_title("Teaching profile")
+    if label:
+        ax.legend()

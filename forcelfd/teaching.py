@@ -3,8 +3,8 @@
 A teaching session (``forcelfd teach``, :mod:`forcelfd.app.interactive`) records an event
 ``control`` at every change of source (teacher, default, a learner), ``demo_request``,
 ``confidence`` at every learning tick and ``refit`` between trials, and a metadata block
-``teaching``.  :func:`teaching_profile` reads them back; :func:`plot_profile` draws teaching
-time over session time on an axis (matplotlib is the caller's).  A trial starts with the
+``teaching``.  :func:`teaching_profile` reads them back;
+:func:`forcelfd.figures.plot_teaching_profile` draws teaching time over session time.  A trial starts with the
 default in control (the source is reset with the arm at each trial's start).
 """
 
@@ -64,14 +64,4 @@ def teaching_profile(reader) -> dict | None:
     }
 
 
-def plot_profile(ax, profile: dict, label: str | None = None):
-    """Teaching time over session time (seed 001, Fig. 6) on ``ax``."""
-    t, taught = zip(*profile["timeline"]) if profile["timeline"] else ((0,), (0,))
-    ax.step(t, taught, where="post", label=label)
-    ax.set_xlabel("session time (s)")
-    ax.set_ylabel("teaching time (s)")
-    ax.set_title("Teaching profile")
-    return ax
-
-
-__all__ = ["plot_profile", "teaching_profile"]
+__all__ = ["teaching_profile"]

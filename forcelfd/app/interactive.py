@@ -17,7 +17,8 @@ Learning:
   queued and learned (at the tick on the simulated clock, in the slack on the wall clock).  It
   is first seeded with the training demonstrations when they are given.
 - **GMRa between trials**: the HMM warm-started and refitted on the demonstrations plus every
-  correction so far (:mod:`forcelfd.refine` says why), then its confidence recalibrated on the
+  correction so far (a stretch the teacher alone was in control of, its ramps left out;
+  :mod:`forcelfd.refine` says why), then its confidence recalibrated on the
   same data; the next trial runs the refitted policy.  ``refit`` off: the policy stays.
 
 Recorded in the session besides the loop's records: events ``control`` (each change of who is
@@ -234,7 +235,8 @@ class InteractiveSession:
         i = r["n"]
         r["t"][i] = rec["t_ns"]
         r["w"][i], r["q"][i], r["qc"][i] = rec["wrench_ext"], rec["q"], rec["q_cmd"]
-        r["src"][i] = self.source.source
+        a = self.source
+        r["src"][i] = a.source if a.blend >= 1.0 else -1  # a ramp's cycles are no one's alone
         r["n"] = i + 1
 
     def _before_trial(self, labels: dict) -> None:

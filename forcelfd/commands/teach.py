@@ -47,7 +47,9 @@ def add_arguments(p) -> None:
     p.add_argument("--payload", help="payload file of the container (forcelfd identify); default: identify it first")
     p.add_argument("--out", required=True, help="the session file to write (.mcap)")
     p.add_argument("--save-policy", default=None, metavar="PATH", help="write the refitted GMRa policy here")
-    p.add_argument("--overwrite", action="store_true", help="replace --out / --save-policy if they exist")
+    p.add_argument("--figure", default=None, metavar="PNG",
+                   help="draw the teaching profile (teaching time over session time, seed 001's Fig. 6) here")
+    p.add_argument("--overwrite", action="store_true", help="replace --out / --save-policy / --figure if they exist")
 
 
 def config_from_args(args):
@@ -82,7 +84,7 @@ def run(args) -> int:
     task = get_task(args.task)
     starts = parse_fills(args.fill_ml) if task.start_option == "fill_ml" else parse_positions(args.positions)
     out = Path(args.out)
-    outputs = [out] + ([Path(args.save_policy)] if args.save_policy else [])
+    outputs = [out] + [Path(p) for p in (args.save_policy, args.figure) if p]
     check_outputs(outputs, inputs=[args.policy, args.payload, *args.demos], overwrite=args.overwrite)
     reserved = OutputFile(out, overwrite=args.overwrite)
     try:
@@ -98,10 +100,16 @@ def run(args) -> int:
             session.save_policy(args.save_policy)
         refits = session.refits
     profile = teaching_profile(SessionReader(out))
+    if args.figure:
+        from ..figures import figure, plot_teaching_profile
+
+        with figure(args.figure, (5.0, 3.4)) as ax:
+            plot_teaching_profile(ax, profile)
     ok = sum(bool(r["success"]) for r in results)
     lo, hi = success_interval(ok, len(results))
     doc = {"trials": results, "successes": ok, "n": len(results), "success_interval_95": [lo, hi],
-           "profile": profile, "refits": refits, "session": str(out), "policy_out": args.save_policy}
+           "profile": profile, "refits": refits, "session": str(out), "policy_out": args.save_policy,
+           "figure": args.figure}
     if args.json:
         print_json(doc)
         return 0
