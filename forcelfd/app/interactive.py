@@ -17,7 +17,8 @@ Learning:
   queued and learned (at the tick on the simulated clock, in the slack on the wall clock).  It
   is first seeded with the training demonstrations when they are given.
 - **GMRa between trials**: the HMM warm-started and refitted on the demonstrations plus every
-  correction so far (:mod:`forcelfd.refine` says why), then its confidence recalibrated on the
+  correction so far (a stretch the teacher alone was in control of, its ramps left out;
+  :mod:`forcelfd.refine` says why), then its confidence recalibrated on the
   same data; the next trial runs the refitted policy.  ``refit`` off: the policy stays.
 
 Recorded in the session besides the loop's records: events ``control`` (each change of who is
@@ -56,7 +57,9 @@ class InteractiveConfig:
     ``arbitration``, ``sogp``, ``calibration``: their configs.  ``refit``: refit GMRa between
     trials; ``refit_iter``: its EM iterations.  ``max_trial_s``: a trial's time limit.
     ``steer_s``: how long a teacher without task rules keeps the handle after a request.
-    ``payload``: the container's payload file (None: identified first in simulation)."""
+    ``payload``: the container's payload file (None: identified first in simulation).
+    ``seed_sogp``: the SOGP learns the training demonstrations first (False: it starts empty,
+    confidence 0, and learns only from the session: seed 001's from-scratch teaching)."""
 
     task: str = "ball-in-box"
     learners: tuple = LEARNERS
@@ -68,6 +71,7 @@ class InteractiveConfig:
     max_trial_s: float = 20.0
     steer_s: float = 1.5
     payload: str | None = None
+    seed_sogp: bool = True
 
     def __post_init__(self):
         get_task(self.task)
@@ -137,7 +141,11 @@ class InteractiveRunner:
             self._requested = None
         holding = self.intervention.wants(t, self._requested, self._holding)  # before the hand moves
         if holding and not self._holding:
-            self.takeovers.append({"t_s": round(t * 1e-9, 3), "reason": getattr(self.intervention, "reason", None)})
+            teacher = getattr(self.trials.inner, "teacher", None)
+            self.takeovers.append({
+                "t_s": round(t * 1e-9, 3), "reason": getattr(self.intervention, "reason", None),
+                "after_request_s": None if self._requested is None else round((t - self._requested) * 1e-9, 4),
+                "reaction_delay_s": None if teacher is None else round(teacher.delay_ns * 1e-9, 4)})
         self._holding = holding
         h = self.trials.inner.teacher_step()  # the teacher watches and moves its hand throughout
         return h if holding else self._still
@@ -179,16 +187,16 @@ class InteractiveSession:
                 ctrl = GMRaLearner(p, conf)
             else:
                 ctrl = SOGPLearner(p, config.sogp)
-                ctrl.seed(self.Xs, self.Ys)
+                if config.seed_sogp:
+                    ctrl.seed(self.Xs, self.Ys)
             self.learners[name] = ctrl
             controllers.append(ctrl)
         self.setup_s = round(time.perf_counter() - t0, 3)
         hold_off = _NoHold(self.task.workspace_rad)
         sources = [PolicySource(c, s.arm_model, s.teleop_config, hold_off, s.pipeline.R_world_sensor)
                    for c in controllers]
-        bound = s.teleop_config.velocity_limit_fraction * np.asarray(s.arm_model.dq_max, dtype=float)
         self.source = ArbitratedSource(s.pipeline.teleop, sources, config.arbitration, names=config.learners,
-                                       dq_bound=bound, on_event=self._event)
+                                       on_event=self._event)
         s.pipeline.teleop = self.source
         sup = s.pipeline.supervisor
         s.pipeline.renderer = CueRenderer(s.pipeline.renderer, self.source, lambda: s.loop.t_ns,
@@ -227,7 +235,8 @@ class InteractiveSession:
         i = r["n"]
         r["t"][i] = rec["t_ns"]
         r["w"][i], r["q"][i], r["qc"][i] = rec["wrench_ext"], rec["q"], rec["q_cmd"]
-        r["src"][i] = self.source.source
+        a = self.source
+        r["src"][i] = a.source if a.blend >= 1.0 else -1  # a ramp's cycles are no one's alone
         r["n"] = i + 1
 
     def _before_trial(self, labels: dict) -> None:
@@ -274,7 +283,7 @@ class InteractiveSession:
         c = self.config
         return jsonable({
             "learners": list(c.learners), "arbitration": jsonable(asdict(c.arbitration)),
-            "sogp": asdict(c.sogp), "calibration": conf.calibration.to_dict(), "refit": c.refit,
+            "sogp": asdict(c.sogp), "sogp_seeded": c.seed_sogp, "calibration": conf.calibration.to_dict(), "refit": c.refit,
             "refit_iter": c.refit_iter, "demos": [str(d) for d in demos], "policy_task": self.policy.task,
             "training_sequences": len(self.Xs), "training_samples": int(sum(len(x) for x in self.Xs)),
         })

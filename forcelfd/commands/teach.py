@@ -38,6 +38,8 @@ def add_arguments(p) -> None:
     p.add_argument("--fill-ml", default="500,400,300,200", help="pouring: fill levels (ml) the trials cycle through")
     p.add_argument("--max-trial-s", type=float, default=20.0, help="time limit of a trial (default 20 s)")
     p.add_argument("--no-refit", action="store_true", help="keep the GMRa policy as it is (no refit between trials)")
+    p.add_argument("--no-seed-sogp", action="store_true",
+                   help="the SOGP starts empty and learns only from this session (default: from the --demos first)")
     p.add_argument("--refit-iter", type=int, default=10, help="EM iterations of a refit (default 10)")
     p.add_argument("--blend-s", type=float, default=None, help="hand-over ramp, s (default 0.3)")
     p.add_argument("--default-confidence", type=float, default=None,
@@ -45,7 +47,9 @@ def add_arguments(p) -> None:
     p.add_argument("--payload", help="payload file of the container (forcelfd identify); default: identify it first")
     p.add_argument("--out", required=True, help="the session file to write (.mcap)")
     p.add_argument("--save-policy", default=None, metavar="PATH", help="write the refitted GMRa policy here")
-    p.add_argument("--overwrite", action="store_true", help="replace --out / --save-policy if they exist")
+    p.add_argument("--figure", default=None, metavar="PNG",
+                   help="draw the teaching profile (teaching time over session time, seed 001's Fig. 6) here")
+    p.add_argument("--overwrite", action="store_true", help="replace --out / --save-policy / --figure if they exist")
 
 
 def config_from_args(args):
@@ -63,7 +67,8 @@ def config_from_args(args):
         arb["default_confidence"] = args.default_confidence
     return InteractiveConfig(task=args.task, learners=tuple(n.strip() for n in args.learners.split(",") if n.strip()),
                              arbitration=dataclasses.replace(ArbitrationConfig(), **arb), refit=not args.no_refit,
-                             refit_iter=args.refit_iter, max_trial_s=args.max_trial_s, payload=args.payload)
+                             refit_iter=args.refit_iter, max_trial_s=args.max_trial_s, payload=args.payload,
+                             seed_sogp=not args.no_seed_sogp)
 
 
 def run(args) -> int:
@@ -79,7 +84,7 @@ def run(args) -> int:
     task = get_task(args.task)
     starts = parse_fills(args.fill_ml) if task.start_option == "fill_ml" else parse_positions(args.positions)
     out = Path(args.out)
-    outputs = [out] + ([Path(args.save_policy)] if args.save_policy else [])
+    outputs = [out] + [Path(p) for p in (args.save_policy, args.figure) if p]
     check_outputs(outputs, inputs=[args.policy, args.payload, *args.demos], overwrite=args.overwrite)
     reserved = OutputFile(out, overwrite=args.overwrite)
     try:
@@ -95,10 +100,16 @@ def run(args) -> int:
             session.save_policy(args.save_policy)
         refits = session.refits
     profile = teaching_profile(SessionReader(out))
+    if args.figure:
+        from ..figures import figure, plot_teaching_profile
+
+        with figure(args.figure, (5.0, 3.4)) as ax:
+            plot_teaching_profile(ax, profile)
     ok = sum(bool(r["success"]) for r in results)
     lo, hi = success_interval(ok, len(results))
     doc = {"trials": results, "successes": ok, "n": len(results), "success_interval_95": [lo, hi],
-           "profile": profile, "refits": refits, "session": str(out), "policy_out": args.save_policy}
+           "profile": profile, "refits": refits, "session": str(out), "policy_out": args.save_policy,
+           "figure": args.figure}
     if args.json:
         print_json(doc)
         return 0
