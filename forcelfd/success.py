@@ -379,6 +379,93 @@ def cross_validate(S: np.ndarray, y, folds: int = 5, seed: int = 0, classifier: 
     return out
 
 
+# --------------------------------------------------------------------------- which label to ask for
+
+STRATEGIES = ("informative", "least-sampled")
+
+
+def label_curve(S: np.ndarray, y, strategy: str, groups=None, n_start: int = 4, seed: int = 0,
+                score: str = "two-sided") -> list[dict]:
+    """Pool-based label choice with SAIL's model: start from ``n_start`` labels drawn at
+    random (half successes, half failures: the model needs two of each), then ask for one
+    label at a time until the pool is labelled, refitting after each.  ``strategy``:
+    "informative" (SAIL: the unlabelled segment with the smallest ``|P(failure) - P(success)|``)
+    or "least-sampled" (an unlabelled segment of the ``groups`` value with the fewest labels
+    so far, at random among ties; ``groups`` None: every segment its own, i.e. at random).
+    Returns per step ``labels`` and the model's ``accuracy`` over the whole pool."""
+    if strategy not in STRATEGIES:
+        raise ConfigError(f"strategy must be one of {', '.join(STRATEGIES)}, got {strategy!r}")
+    S, y = np.asarray(S, dtype=float), np.asarray(y, dtype=bool)
+    groups = np.arange(len(y)) if groups is None else np.asarray(groups)
+    rng = np.random.default_rng(seed)
+    half = n_start // 2
+    if min(y.sum(), (~y).sum()) < max(half, 2):
+        raise DataError(f"a label curve needs at least {max(half, 2)} successes and failures in the pool")
+    labelled = list(rng.choice(np.flatnonzero(y), half, replace=False)) + \
+        list(rng.choice(np.flatnonzero(~y), n_start - half, replace=False))
+    curve = []
+    while True:
+        model = TimeGaussianModel(S.shape[1], score).fit(S[labelled], y[labelled])
+        curve.append({"labels": len(labelled), "accuracy": float((model.predict(S) == y).mean())})
+        rest = np.setdiff1d(np.arange(len(y)), labelled)
+        if not len(rest):
+            return curve
+        if strategy == "informative":
+            p = model.class_probabilities(S[rest])
+            pick = rest[int(np.argmin(np.abs(p[:, 0] - p[:, 1])))]
+        else:
+            counts = {g: 0 for g in np.unique(groups)}
+            for i in labelled:
+                counts[groups[i]] += 1
+            c = np.array([counts[groups[i]] for i in rest])
+            pick = rng.choice(rest[c == c.min()])
+        labelled.append(int(pick))
+
+
+def label_curves(S: np.ndarray, y, groups=None, repeats: int = 10, n_start: int = 4, seed: int = 0) -> dict:
+    """:func:`label_curve` of both strategies from the same ``repeats`` random starts: per
+    strategy the mean and standard deviation of the accuracy at each label count, the area
+    under each repeat's curve (its mean accuracy over the label counts) and the labels at
+    which the mean curve first reaches the least-sampled curve's final mean (``labels_to_goal``);
+    ``test``: Wilcoxon's signed-rank test of the paired areas (scipy; two-sided)."""
+    from scipy.stats import wilcoxon
+
+    out = {"repeats": repeats, "n_start": n_start, "pool": int(len(y))}
+    areas = {}
+    for strategy in STRATEGIES:
+        acc = np.array([[c["accuracy"] for c in label_curve(S, y, strategy, groups, n_start, seed + r)]
+                        for r in range(repeats)])
+        areas[strategy] = acc.mean(axis=1)
+        out[strategy] = {"labels": list(range(n_start, n_start + acc.shape[1])), "mean": acc.mean(axis=0).tolist(),
+                         "sd": acc.std(axis=0, ddof=1).tolist() if repeats > 1 else None,
+                         "area_mean": float(areas[strategy].mean())}
+    goal = out["least-sampled"]["mean"][-1]
+    for strategy in STRATEGIES:
+        m = np.array(out[strategy]["mean"])
+        hit = np.flatnonzero(m >= goal - 1e-12)
+        out[strategy]["labels_to_goal"] = int(out[strategy]["labels"][hit[0]]) if len(hit) else None
+    out["goal_accuracy"] = goal
+    diff = areas["informative"] - areas["least-sampled"]
+    out["test"] = ({"test": "wilcoxon signed-rank, paired areas", "p": float(wilcoxon(diff).pvalue),
+                    "median_difference": float(np.median(diff))} if repeats > 1 and np.any(diff != 0) else None)
+    return out
+
+
+def plot_label_curves(ax, curves: dict) -> None:
+    """Accuracy against the number of labels, both strategies (mean +/- sd)."""
+    for strategy in STRATEGIES:
+        c = curves[strategy]
+        x, m = np.array(c["labels"]), np.array(c["mean"])
+        ax.plot(x, m, label=strategy)
+        if c["sd"] is not None:
+            sd = np.array(c["sd"])
+            ax.fill_between(x, m - sd, m + sd, alpha=0.2)
+    ax.set_xlabel("labels")
+    ax.set_ylabel("accuracy over the pool")
+    ax.set_title(f"label choice, {curves['repeats']} random starts, pool of {curves['pool']}")
+    ax.legend(loc="lower right", fontsize=8)
+
+
 # --------------------------------------------------------------------------- volume from weight
 
 
@@ -558,6 +645,7 @@ def plot_separation(ax, model: TimeGaussianModel, names: list[str]) -> None:
     ax.legend(fontsize=7, ncol=2)
 
 
-__all__ = ["CLASSIFIERS", "Features", "LabelRule", "N_SAMPLES", "SCORES", "SIGNALS", "Segments", "SuccessModel",
-           "TimeGaussianModel", "auc_interval", "cross_validate", "demo_weight_change_ml", "make_classifier",
-           "plot_roc", "plot_separation", "read_segments", "roc_figures", "time_normalise", "weight_change_ml"]
+__all__ = ["CLASSIFIERS", "Features", "LabelRule", "N_SAMPLES", "SCORES", "SIGNALS", "STRATEGIES", "Segments",
+           "SuccessModel", "TimeGaussianModel", "auc_interval", "cross_validate", "demo_weight_change_ml",
+           "label_curve", "label_curves", "make_classifier", "plot_label_curves", "plot_roc", "plot_separation",
+           "read_segments", "roc_figures", "time_normalise", "weight_change_ml"]

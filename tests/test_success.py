@@ -197,3 +197,18 @@ def test_volume_by_weight_matches_the_simulation_on_a_recorded_drink(tmp_path):
     assert r["poured_ml"] > 50
     assert v["start_ml"] == pytest.approx(r["fill_ml"], abs=5.0)
     assert v["lost_ml"] == pytest.approx(r["poured_ml"] + r["spilled_ml"], abs=5.0)
+
+
+def test_label_curves_run_to_the_full_pool(rng):
+    from forcelfd.success import label_curve, label_curves
+
+    X, y = raw_trials(rng, 24, shift=3.0)
+    S = segments(X)
+    full = (TimeGaussianModel(N).fit(S, y).predict(S) == y).mean()
+    for strategy in ("informative", "least-sampled"):
+        c = label_curve(S, y, strategy, groups=np.arange(24) % 3, n_start=4, seed=2)
+        assert [r["labels"] for r in c] == list(range(4, 25))
+        assert c[-1]["accuracy"] == pytest.approx(full)  # every label: the model fitted on the pool
+        assert c == label_curve(S, y, strategy, groups=np.arange(24) % 3, n_start=4, seed=2)  # seeded
+    both = label_curves(S, y, repeats=3)
+    assert both["goal_accuracy"] == pytest.approx(full) and len(both["informative"]["mean"]) == 21
