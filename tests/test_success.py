@@ -212,3 +212,26 @@ def test_label_curves_run_to_the_full_pool(rng):
         assert c == label_curve(S, y, strategy, groups=np.arange(24) % 3, n_start=4, seed=2)  # seeded
     both = label_curves(S, y, repeats=3)
     assert both["goal_accuracy"] == pytest.approx(full) and len(both["informative"]["mean"]) == 21
+
+
+def test_replay_scores_its_trials_with_a_model(tmp_path):
+    """forcelfd replay --success-model: each recorded trial gets a model score beside the
+    simulation's success; with --no-record it is refused before any trial runs."""
+    import subprocess
+    import sys
+
+    from forcelfd.commands.replay import _model_scores
+
+    rng = np.random.default_rng(6)
+    _write_session(tmp_path / "a.mcap", rng, 16, 0.5)
+    _write_session(tmp_path / "b.mcap", rng, 2, 0.5)
+    segs = read_segments([tmp_path / "a.mcap"])
+    model = SuccessModel.train(segs, Features(), LabelRule(), seed=0)
+    model.save(tmp_path / "m.json")
+    results = [{"success": True, "session": str(tmp_path / "b.mcap")}, {"success": False, "session": None}]
+    _model_scores(SuccessModel.load(tmp_path / "m.json"), results)
+    assert results[0]["model_score"]["source"] == "model" and results[0]["success_source"] == "simulation"
+    assert "model_score" not in results[1]
+    r = subprocess.run([sys.executable, "-m", "forcelfd", "replay", "--controller", "random", "--no-record",
+                        "--success-model", str(tmp_path / "m.json")], capture_output=True, text=True)
+    assert r.returncode != 0 and "--no-record" in r.stderr and len(r.stderr.strip().splitlines()) == 1

@@ -77,6 +77,9 @@ def add_arguments(p) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="replace trial sessions and payload.json already in --out (never the policy or payload read)")
     p.add_argument("--no-record", action="store_true", help="record no session files")
+    p.add_argument("--success-model", default=None, metavar="FILE",
+                   help="also score each trial with this success model (forcelfd success-model train): "
+                        "the result's model_score has source 'model' beside the simulation's success")
     p.add_argument("--jobs", type=int, default=1, help="parallel trials (default 1)")
     p.add_argument("--backend", default="loky", choices=["loky", "ray", "dask"], help="joblib backend")
 
@@ -126,9 +129,12 @@ def run(args) -> int:
                   inputs=[args.policy, args.payload], overwrite=args.overwrite)
     if args.policy:
         Policy.load(args.policy)  # a corrupt file: one clear line before any trial starts
+    model = _success_model(args)
     payload = args.payload or _identify_once(args)
     specs = specs_from_args(args, payload)
     results = run_parallel(run_trial, specs, args.jobs, args.backend, progress=not args.json, label="replay trials")
+    if model is not None:
+        _model_scores(model, results)
     positional = get_task(args.task).positional_starts
     if not positional:
         for r in results:
@@ -142,6 +148,33 @@ def run(args) -> int:
         return 0
     print_summary(results, summary)
     return 0
+
+
+def _success_model(args):
+    """The ``--success-model`` file, loaded before any trial runs (None without one)."""
+    if args.success_model is None:
+        return None
+    from ..success import SuccessModel
+
+    if args.no_record:
+        raise ConfigError("--success-model reads the trials' sessions; it cannot be used with --no-record")
+    model = SuccessModel.load(args.success_model)
+    if model.task and model.task != args.task:
+        raise ConfigError(f"{args.success_model} is a {model.task} success model, not {args.task}")
+    return model
+
+
+def _model_scores(model, results: list[dict]) -> None:
+    """Each result's ``model_score`` (source "model") from its recorded session; the
+    trial's own ``success`` is the simulation's (``success_source``)."""
+    from ..success import read_segments
+
+    for r in results:
+        r["success_source"] = "simulation"
+        if not r.get("session"):
+            continue
+        row = model.apply(read_segments([r["session"]], model.features, model.rule))[0]
+        r["model_score"] = {k: row[k] for k in ("success", "source", "by", "p_success", "p_failure", "logistic_p")}
 
 
 def failed_starts(results: list[dict]) -> list[list[float]]:
@@ -183,6 +216,11 @@ def print_summary(results: list[dict], summary: list[dict]) -> None:
         mean = "-" if r["mean_s"] is None else f"{r['mean_s']:.2f} s"
         std = "-" if r["std_s"] is None else f"{r['std_s']:.2f}"
         print(f"{r['start']:>7} {r['n']:>6} {100 * r['success']:>7.0f}% {mean:>10} {std:>6}")
+    scored = [r for r in results if "model_score" in r]
+    if scored:
+        agree = sum(r["model_score"]["success"] == r["success"] for r in scored)
+        print(f"success model: {sum(r['model_score']['success'] for r in scored)}/{len(scored)} successes by the "
+              f"recorded force; agrees with the simulation on {agree}/{len(scored)}")
     tally = {o: sum(r["outcome"] == o for r in results) for o in sorted({r["outcome"] for r in results})}
     print("outcomes: " + ", ".join(f"{k} {v}" for k, v in tally.items()))
     failed = failed_starts(results)  # ball-in-box only: pouring trials have no start_xy
