@@ -158,8 +158,11 @@ def _report(out: Path, doc: dict) -> None:
              f"translation {s['ranges']['trans_m']:.4f} m.", "",
              f"- {s['perturbations']} perturbations simulated; the top {s['kept']} by psi kept (`fig4.png`). "
              f"Spearman rho(d_a, d_e) = {s['spearman']['rho']:.2f} (p = {s['spearman']['p']:.2g}, n = {s['spearman']['n']}).",
-             f"- in simulation the ball was out in {s['sim_success']['all']}/{s['perturbations']} perturbations, "
-             f"{s['sim_success']['kept']}/{s['kept']} of the kept ones; the original: {s['original']['success']}."]
+             (f"- succeeded in simulation: {s['sim_success']['all']}/{s['perturbations']} perturbations, "
+              f"{s['sim_success']['kept']}/{s['kept']} of the kept ones; the original: {s['original']['success']}."
+              if s["original"]["success"] is not None else
+              "- the physics-only simulation does not score this task (its trial runner decides with a controller "
+              "acting): only the effect distance ranks it.")]
     if s["executions"]:
         for name in ("kept", "rest"):
             k, n = s[f"executed_success_{name}"]

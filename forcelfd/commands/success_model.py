@@ -47,6 +47,12 @@ def add_arguments(p) -> None:
                    help="the label(s) to compare the volume with, '+'-separated (default poured_ml)")
     p.add_argument("--tolerance-ml", type=float, default=10.0, help="volume tolerance (default 10 ml)")
     p.add_argument("--where", default=None, help="only trials whose boolean label WHERE is true (e.g. returned)")
+    p.add_argument("--label-curves", type=int, default=0, metavar="REPEATS",
+                   help="evaluate: also the label-choice learning curves (informative vs least-sampled) "
+                        "from this many random starts (default 0: none)")
+    p.add_argument("--groups", default=None, metavar="KEY",
+                   help="the trial label whose values are the least-sampled choice's groups (e.g. initial_position, "
+                        "fill_ml; default: every trial its own)")
     p.add_argument("--out", default="success.json", help="train: the model file (default success.json)")
     p.add_argument("--report", default=None, help="folder for the figures (ROC, where the classes differ)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing model file or report folder")
@@ -118,6 +124,12 @@ def run(args) -> int:
             doc["model"] = args.out
         else:
             doc["evaluation"] = cross_validate(S, y, args.folds, args.seed, args.classifier, args.score)
+            if args.label_curves:
+                from ..success import label_curves
+
+                trials = [t for t, v in zip(segs.trials, segs.y) if v is not None]
+                groups = None if args.groups is None else [str(t["labels"].get(args.groups)) for t in trials]
+                doc["label_curves"] = label_curves(S, y, groups, args.label_curves, 4, args.seed)
     if args.density_kg_m3 is not None:
         doc["volume"] = _volumes(segs, args)
     if args.report:
@@ -191,6 +203,11 @@ def _report(folder: str, doc: dict, model, features, segs) -> None:
     if gauss is None and segs.labelled.sum() >= 4:
         gauss = TimeGaussianModel(features.n_samples, doc.get("score", "two-sided")).fit(segs.X[segs.labelled],
                                                                                         segs.labels())
+    if doc.get("label_curves"):
+        from ..success import plot_label_curves
+
+        with figure(out / "label_curves.png", (5.0, 3.8)) as ax:
+            plot_label_curves(ax, doc["label_curves"])
     if gauss is not None:
         with figure(out / "separation.png", (6.0, 3.6)) as ax:
             plot_separation(ax, gauss, features.names)
@@ -210,6 +227,16 @@ def _print(doc: dict) -> None:
                 alo, ahi = v["accuracy_ci95"]
                 print(f"    {name:9s} AUC {v['auc']:.3f} ({lo:.3f}-{hi:.3f})   accuracy {v['correct']}/{v['n']} "
                       f"({100 * alo:.0f}-{100 * ahi:.0f} %)")
+    lc = doc.get("label_curves")
+    if lc:
+        print(f"  label choice, {lc['repeats']} random starts of {lc['n_start']} labels, pool {lc['pool']}:")
+        for k in ("informative", "least-sampled"):
+            c = lc[k]
+            print(f"    {k:13s} mean accuracy over the curve {c['area_mean']:.3f}; at 4/8/16 labels "
+                  + "/".join(f"{m:.3f}" for n, m in zip(c["labels"], c["mean"]) if n in (4, 8, 16))
+                  + f"; reaches {lc['goal_accuracy']:.3f} at {c['labels_to_goal']} labels")
+        if lc["test"]:
+            print(f"    {lc['test']['test']}: p = {lc['test']['p']:.3g}")
     if "trials" in doc:
         ok = sum(r["success"] for r in doc["trials"])
         print(f"  scored by the model ({doc['trials'][0]['by']}): {ok}/{len(doc['trials'])} successes")
