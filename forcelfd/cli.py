@@ -44,7 +44,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "cutoff": ("forcelfd.commands.cutoff", "estimate a payload's vibration frequency from a recorded wrench"),
     "bus-budget": ("forcelfd.commands.bus_budget", "CAN bus load of one 1 kHz cycle"),
     "success-model": ("forcelfd.commands.success_model", "success models: tell success from failure by the recorded force (train, evaluate, apply)"),
-    "explore": ("forcelfd.commands.explore", "SAIL: perturb a demonstration's keyframes, simulate, keep the top 25 %, execute and label"),
+    "explore": ("forcelfd.commands.explore", "SAIL: perturb a demonstration's keyframes, simulate, keep the top quarter, execute and label"),
     "bench": ("forcelfd.commands.bench", "run benchmarks and print their figures as JSON"),
 }
 

@@ -20,7 +20,7 @@ from pathlib import Path
 from ..errors import ConfigError, DataError
 from . import add_task_argument
 
-HELP = "SAIL: perturb a demonstration's keyframes, simulate, keep the top 25 %, execute and label"
+HELP = "SAIL: perturb a demonstration's keyframes, simulate, keep the top quarter, execute and label"
 
 
 def add_arguments(p) -> None:
