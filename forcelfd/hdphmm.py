@@ -61,7 +61,11 @@ class HDPConfig:
     ``kappa0``: the NIW prior's weight of its mean (in samples); ``emission_scale``: the
     prior's mean state covariance as a fraction of the data covariance. ``n_iter``: sweeps;
     ``burn_in``: sweeps not counted in the state-count estimate. ``min_occupancy``: the
-    fraction of the samples a state must hold to count."""
+    fraction of the samples a state must hold to count. ``ess``: raise the emission likelihood
+    to the power 1 / tau, tau the data's integrated autocorrelation time
+    (:func:`forcelfd.hmm.integrated_time`, :func:`forcelfd.hmm.sample_tau`): the samples count
+    as T / tau independent ones, as BIC-ESS counts them (a departure from Fox et al.; False:
+    every sample is evidence, as there)."""
 
     n_states: int = 20
     gamma: float = 1.0
@@ -72,6 +76,7 @@ class HDPConfig:
     n_iter: int = 300
     burn_in: int = 200
     min_occupancy: float = 0.01
+    ess: bool = False
 
     def __post_init__(self):
         for name in ("n_states", "n_iter"):
@@ -102,7 +107,8 @@ class HDPHMM:
     """The sampler (module docstring). ``fit(X, lengths)`` with X (T, D) and hmmlearn's
     ``lengths``; learned: ``n_states_`` (the estimate), ``state_counts_`` (per sweep),
     ``z_`` (T,) the last sweep's states (labels 0..L-1), ``log_likelihood_`` (per sweep, of the
-    data given the sweep's parameters, by the forward pass). :meth:`params` the final HMM."""
+    data given the sweep's parameters, by the forward pass; tempered with ``ess``), ``tau_``
+    (1 without ``ess``). :meth:`params` the final HMM."""
 
     def __init__(self, config: HDPConfig | None = None, seed: int = 0):
         self.config = config if config is not None else HDPConfig()
@@ -125,6 +131,13 @@ class HDPHMM:
         nu0 = D + 2.0
         self._prior = _Prior(X.mean(axis=0), float(c.kappa0), nu0, c.emission_scale * cov * (nu0 - D - 1.0))
         starts = np.r_[0, np.cumsum(lengths)[:-1]]
+        if c.ess:
+            from .hmm import integrated_time, sample_tau
+
+            self.tau_ = sample_tau(integrated_time(X, lengths))
+        else:
+            self.tau_ = 1.0
+        w = self._power = 1.0 / self.tau_
         self._X, self._starts, self._lengths = X, starts, lengths
         # start: every state's Gaussian about a random sample (the prior's mean covariance),
         # uniform transitions, the states sampled given those; each sweep then draws the
@@ -135,7 +148,8 @@ class HDPHMM:
         means = X[rng.choice(T, size=L, replace=T < L)].copy()
         covs = np.broadcast_to(c.emission_scale * cov, (L, D, D)).copy()
         beta = np.full(L, 1.0 / L)
-        z, _ = _sample_states(rng, _log_gaussians(X, means, covs), np.full((L, L), 1.0 / L), beta, starts, lengths)
+        z, _ = _sample_states(rng, w * _log_gaussians(X, means, covs), np.full((L, L), 1.0 / L), beta, starts,
+                              lengths)
         self.state_counts_, self.log_likelihood_ = [], []
         for _ in range(c.n_iter):
             n, n0 = _transition_counts(z, starts, lengths, L)
@@ -143,7 +157,7 @@ class HDPHMM:
             pi = np.array([_dirichlet(rng, c.alpha * beta + c.kappa * (np.arange(L) == j) + n[j]) for j in range(L)])
             pi0 = _dirichlet(rng, c.alpha * beta + n0)
             means, covs = self._sample_gaussians(rng, z, L)
-            z, ll = _sample_states(rng, _log_gaussians(X, means, covs), pi, pi0, starts, lengths)
+            z, ll = _sample_states(rng, w * _log_gaussians(X, means, covs), pi, pi0, starts, lengths)
             occ = np.bincount(z, minlength=L) / T
             self.state_counts_.append(int(np.sum(occ >= c.min_occupancy)))
             self.log_likelihood_.append(float(ll))
@@ -178,15 +192,15 @@ class HDPHMM:
 
     def _posterior(self, Xk: np.ndarray):
         p = self._prior
-        n = len(Xk)
-        if n == 0:
+        if len(Xk) == 0:
             return p.mu0, p.kappa0, p.nu0, p.psi0
+        n = self._power * len(Xk)  # the samples' weight: T / tau of them count with ``ess``
         xbar = Xk.mean(axis=0)
         R = Xk - xbar
         kappa_n, nu_n = p.kappa0 + n, p.nu0 + n
         mu_n = (p.kappa0 * p.mu0 + n * xbar) / kappa_n
         d = xbar - p.mu0
-        psi_n = p.psi0 + R.T @ R + (p.kappa0 * n / kappa_n) * np.outer(d, d)
+        psi_n = p.psi0 + self._power * (R.T @ R) + (p.kappa0 * n / kappa_n) * np.outer(d, d)
         return mu_n, kappa_n, nu_n, psi_n
 
     def params(self) -> dict:

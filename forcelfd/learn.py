@@ -55,7 +55,12 @@ class TrainSettings:
     (:attr:`forcelfd.policy.Policy.output_range`). ``transition_floor``: written into the
     policy; GMRa's filter then runs on ``(1 - eps) A + eps / N`` (:class:`forcelfd.gmr.GMRa`;
     0: the HMM's transitions as fitted). ``parametric`` (pouring): the ``@start`` inputs are
-    parameters of a parametric HMM (:mod:`forcelfd.hmm`) rather than emitted by its states."""
+    parameters of a parametric HMM (:mod:`forcelfd.hmm`) rather than emitted by its states.
+    ``model``: what learns the states, ``hmm`` (the BIC sweep), ``hdp`` (the sticky HDP-HMM,
+    ``hdp`` its :class:`forcelfd.hdphmm.HDPConfig`) or ``roger`` (ROGER's experts, ``roger`` its
+    :class:`forcelfd.roger.RogerConfig`); :mod:`forcelfd.multimap_learn`, ``docs/multimap.md``.
+    ``regression`` may then also be ``switch`` (seed 002's one state per tick) and, with
+    ``roger``, ``roger``."""
 
     mifs: object = field(default_factory=_default_mifs)
     hmm: object = field(default_factory=_default_hmm)
@@ -66,10 +71,21 @@ class TrainSettings:
     clamp_outputs: bool = True
     transition_floor: float = TRANSITION_FLOOR
     parametric: bool = False
+    model: str = "hmm"
+    hdp: object = None
+    roger: object = None
 
     def __post_init__(self):
-        if self.regression not in ("gmra", "gmr"):
-            raise ConfigError(f"regression must be gmra or gmr, got {self.regression!r}")
+        if self.model not in ("hmm", "hdp", "roger"):
+            raise ConfigError(f"model must be hmm, hdp or roger, got {self.model!r}")
+        if self.regression not in ("gmra", "gmr", "switch", "roger"):
+            raise ConfigError(f"regression must be gmra, gmr, switch or roger, got {self.regression!r}")
+        if self.regression == "roger" and self.model != "roger":
+            raise ConfigError("regression roger needs model roger (ROGER's experts)")
+        if self.regression == "switch" and self.model == "roger":
+            raise ConfigError("regression switch runs on an HMM's states: model hmm or hdp")
+        if self.parametric and self.model != "hmm":
+            raise ConfigError("a parametric HMM is fitted by the BIC sweep: model hmm")
         if not (isinstance(self.joint_scale_rad, (int, float)) and 0 <= self.joint_scale_rad < np.inf):
             raise ConfigError(f"joint_scale_rad must be a finite number >= 0, got {self.joint_scale_rad!r}")
         if not valid_transition_floor(self.transition_floor):
@@ -119,8 +135,14 @@ def train(dataset, settings: TrainSettings = TrainSettings(), progress=None) -> 
             raise ConfigError("a parametric HMM needs @start inputs (pouring's --start-inputs) as its parameters")
         n_sel = len(mifs.selected)
         hmm = dataclasses.replace(hmm, parameters=tuple(range(n_sel, n_sel + len(dataset.start_inputs))))
-    bic = select_by_bic(Z, dataset.lengths, settings.states, hmm, settings.seed,
-                        progress=lambda done, total, n: say("hmm", done, total))
+    if settings.model == "hmm":
+        bic = select_by_bic(Z, dataset.lengths, settings.states, hmm, settings.seed,
+                            progress=lambda done, total, n: say("hmm", done, total))
+    else:  # the multimap learners: the HDP-HMM's states or ROGER's experts
+        from .multimap_learn import fit_state_model
+
+        bic = fit_state_model(Z, dataset.lengths, X.shape[1], settings,
+                              progress=lambda done, total, n: say(settings.model, done, total))
     t2 = time.perf_counter()
     policy = make_policy(dataset, settings, mifs, scaler, bic, Z)
     say("replay", 0, 1)
@@ -163,7 +185,7 @@ def make_policy(dataset, settings: TrainSettings, mifs, scaler, bic, Z):
                   for s in dataset.sessions],
         versions=library_versions(), output_offset=offset,
         output_range=_output_range(dataset) if settings.clamp_outputs and target else None,
-        transition_floor=settings.transition_floor,
+        transition_floor=settings.transition_floor, experts=getattr(bic, "experts", None),
     )
 
 
@@ -175,10 +197,11 @@ def _output_range(dataset) -> list:
 
 def reproduction_rmse(policy, dataset, selected) -> dict:
     """RMSE per output of the policy replayed on every training demonstration (inputs from the
-    recording, one reset per demonstration), with GMRa and with GMR on the same states."""
+    recording, one reset per demonstration), with the policy's regression and with GMRa and
+    GMR on the same states."""
 
     out = {}
-    for reg in ("gmra", "gmr"):
+    for reg in dict.fromkeys((policy.regression, "gmra", "gmr")):
         p = policy if policy.regression == reg else dataclasses.replace(policy, regression=reg)
         err = []
         for d in dataset.demos:
@@ -193,4 +216,6 @@ def reproduction_rmse(policy, dataset, selected) -> dict:
 def _settings_dict(s: TrainSettings) -> dict:
     return {"mifs": asdict(s.mifs), "hmm": asdict(s.hmm), "states": list(s.states),
             "regression": s.regression, "seed": s.seed, "joint_scale_rad": s.joint_scale_rad,
-            "clamp_outputs": s.clamp_outputs, "transition_floor": s.transition_floor, "parametric": s.parametric}
+            "clamp_outputs": s.clamp_outputs, "transition_floor": s.transition_floor, "parametric": s.parametric,
+            **({"model": s.model, s.model: asdict(getattr(s, s.model)) if getattr(s, s.model) else None}
+               if s.model != "hmm" else {})}

@@ -179,6 +179,80 @@ class RogerPredictor:
         return Y, z
 
 
+MAX_EXPERTS = 256
+MAX_BASIS = 4096
+MAX_CONTEXT = 1000
+
+
+def roger_block(experts, length_scales, signal_var, noise_var, alpha, context) -> dict:
+    """The JSON-ready ``experts`` block of a ROGER policy (:func:`check_roger_block` reads it):
+    ``experts`` as :class:`RogerPredictor` takes them, kernel, CRP concentration and context."""
+    def arr(a):
+        return np.asarray(a, dtype=float).tolist()
+
+    return {"length_scales": arr(np.atleast_1d(length_scales)), "signal_var": float(signal_var),
+            "noise_var": float(noise_var), "alpha": float(alpha), "context": int(context),
+            "experts": [{"n": int(e["n"]), "basis": arr(e["basis"]), "alpha": arr(e["alpha"]), "C": arr(e["C"]),
+                         "gate_mean": arr(e["gate_mean"]), "gate_scale": arr(e["gate_scale"]),
+                         "gate_dof": float(e["gate_dof"])} for e in experts]}
+
+
+def check_roger_block(block, dx: int, dy: int) -> dict:
+    """A policy file's ROGER block, checked: the same fields with arrays, DataError (one line)
+    naming the first field that is wrong (type, shape, NaN or inf, a variance or count that
+    is not positive, C not symmetric, more than MAX_EXPERTS experts or MAX_BASIS basis
+    vectors in one)."""
+    if not isinstance(block, dict):
+        raise DataError("must be an object")
+
+    def number(d, key, where, low=0.0, integer=False):
+        v = d.get(key)
+        ok = isinstance(v, int) if integer else isinstance(v, (int, float))
+        if not ok or isinstance(v, bool) or not math.isfinite(v) or not v > low:
+            raise DataError(f"{where}{key} must be a finite number > {low:g}, got {v!r}")
+        return v
+
+    def array(d, key, shape, where):
+        try:
+            a = np.array(d.get(key), dtype=float)
+        except (TypeError, ValueError):
+            raise DataError(f"{where}{key} is not a numeric array") from None
+        if a.shape != shape or not np.isfinite(a).all():
+            raise DataError(f"{where}{key} must be a finite array of shape {shape}, got {a.shape}")
+        return a
+
+    out = {"length_scales": array(block, "length_scales", (dx,), ""),
+           "signal_var": number(block, "signal_var", ""), "noise_var": number(block, "noise_var", ""),
+           "alpha": number(block, "alpha", "")}
+    if np.any(out["length_scales"] <= 0):
+        raise DataError("length_scales must be positive")
+    ctx = block.get("context")
+    if not (isinstance(ctx, int) and not isinstance(ctx, bool) and 0 <= ctx <= MAX_CONTEXT):
+        raise DataError(f"context must be an integer in 0..{MAX_CONTEXT}, got {ctx!r}")
+    out["context"] = ctx
+    experts = block.get("experts")
+    if not (isinstance(experts, list) and 1 <= len(experts) <= MAX_EXPERTS):
+        raise DataError(f"experts must be a list of 1..{MAX_EXPERTS} experts")
+    out["experts"] = []
+    for k, e in enumerate(experts):
+        where = f"experts[{k}]."
+        if not isinstance(e, dict):
+            raise DataError(f"{where[:-1]} must be an object")
+        B = e.get("basis")
+        nb = len(B) if isinstance(B, list) else -1
+        if not 1 <= nb <= MAX_BASIS:
+            raise DataError(f"{where}basis must list 1..{MAX_BASIS} basis vectors")
+        C = array(e, "C", (nb, nb), where)
+        if np.max(np.abs(C - C.T)) > 1e-9 * max(np.max(np.abs(C)), 1e-300):
+            raise DataError(f"{where}C is not symmetric")
+        out["experts"].append({
+            "n": number(e, "n", where, 0, integer=True), "basis": array(e, "basis", (nb, dx), where),
+            "alpha": array(e, "alpha", (nb, dy), where), "C": C,
+            "gate_mean": array(e, "gate_mean", (dx,), where), "gate_scale": array(e, "gate_scale", (dx, dx), where),
+            "gate_dof": number(e, "gate_dof", where)})
+    return out
+
+
 class StateSwitch(GMR):
     """Seed 002's prediction (module docstring) over an HMM: ``startprob`` (N,), ``transmat``
     (N, N), ``means`` (N, D), ``covars`` (N, D, D) of the joint space; ``in_idx``/``out_idx``
@@ -239,4 +313,4 @@ class StateSwitch(GMR):
         return Y, z
 
 
-__all__ = ["RogerPredictor", "StateSwitch"]
+__all__ = ["RogerPredictor", "StateSwitch", "check_roger_block", "roger_block"]

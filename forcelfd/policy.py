@@ -13,6 +13,14 @@ probabilities sum to 1, and raises :class:`~forcelfd.errors.PolicyError` with on
 what is wrong. Format 1 files (no ``offset``: every model predicted its outputs directly) load
 as they always did. Loading imports numpy and :mod:`forcelfd.gmr` only (never hmmlearn).
 
+Format 4 adds the multimap regressions (``docs/multimap.md``): ``switch`` (seed 002's
+choice of one HMM state per tick, :class:`forcelfd.multimap.StateSwitch`, on the same
+``hmm`` block) and ``roger`` (seed 000's experts, :class:`forcelfd.multimap.RogerPredictor`:
+an ``experts`` block with every expert's SOGP and input region; the ``hmm`` block then holds
+one Gaussian per expert over the points it was given, which GMR, GMRa and the confidence
+read). A file is written with the lowest version that holds what it uses, so GMRa and GMR
+files stay format 3.
+
 At load the standardisation is folded into the model (means ``m * s + mu``, covariances
 ``S C S``): conditioning commutes with affine maps, so the regression is the same and a step
 needs no scaling. :attr:`Policy.confidence` is therefore the log density of the input in its
@@ -32,11 +40,14 @@ import numpy as np
 
 from .errors import DataError, PolicyError
 from .gmr import GMR, GMRa, valid_transition_floor
+from .multimap import RogerPredictor, StateSwitch, check_roger_block
 from .jsonio import json_default, parse_document
 
 FORMAT = "forcelfd.policy"
-FORMAT_VERSION = 3  # 2: outputs.offset (learned increments over inputs); 3: hmm.transition_floor
-REGRESSIONS = ("gmra", "gmr")
+FORMAT_VERSION = 4  # 2: outputs.offset (learned increments over inputs); 3: hmm.transition_floor;
+# 4: the multimap regressions switch and roger, and roger's experts block
+REGRESSIONS = ("gmra", "gmr", "switch", "roger")
+MULTIMAP = ("switch", "roger")  # need format 4
 SIGNALS = ("wrench_ext", "wrench_base", "q", "wrench_ext@start", "wrench_base@start")
 # The outputs are joint commands: a velocity (``dq_cmd``, rad/s), a target (``q_cmd(t+1)``, rad)
 # or one tick's increment of either.  No joint of the arms this drives goes further or faster
@@ -63,6 +74,8 @@ class Policy:
     the demonstrations cannot command a joint where no demonstration went).
     ``transition_floor``: GMRa's filter runs on ``(1 - eps) A + eps / N`` (and pi likewise),
     see :class:`forcelfd.gmr.GMRa`; 0 (files before format 3) is the HMM as fitted.
+    ``experts``: None, or (regression ``roger``, format 4) ROGER's experts in standardised units
+    (:func:`forcelfd.multimap.check_roger_block` gives the fields).
 
     Use: ``p = Policy.load(path); p.reset(); y = p.step(x)`` once per tick at ``rate_hz``,
     ``x`` (Dx,) in physical units in the order of ``input_names`` (see :meth:`inputs_from`).
@@ -91,6 +104,7 @@ class Policy:
     output_offset: list | None = None
     output_range: list | None = None
     transition_floor: float = 0.0
+    experts: dict | None = None
 
     def __post_init__(self):
         self._regressor = None
@@ -164,7 +178,7 @@ class Policy:
     # -- files -------------------------------------------------------------------------
     def to_dict(self) -> dict:
         body = {
-            "format": FORMAT, "format_version": FORMAT_VERSION,
+            "format": FORMAT, "format_version": FORMAT_VERSION if self.regression in MULTIMAP else 3,
             "task": self.task, "regression": self.regression, "rate_hz": self.rate_hz,
             "inputs": {"names": self.input_names, "sources": self.input_sources,
                        "mean": self.input_mean.tolist(), "scale": self.input_scale.tolist()},
@@ -177,6 +191,8 @@ class Policy:
             "features": self.features, "training": self.training, "sessions": self.sessions,
             "versions": self.versions,
         }
+        if self.experts is not None:
+            body["experts"] = self.experts
         body = json.loads(json.dumps(body, default=json_default, allow_nan=False))
         body["checksum"] = _checksum(body)
         return body
@@ -239,6 +255,8 @@ class Policy:
         regression = _typed(doc, "regression", str)
         if regression not in REGRESSIONS:
             raise PolicyError(f"unknown regression {regression!r}; this forcelfd knows {', '.join(REGRESSIONS)}")
+        if regression in MULTIMAP and version < 4:
+            raise PolicyError(f"regression {regression!r} needs format_version 4, the file says {version}")
         rate = _typed(doc, "rate_hz", (int, float))
         if not (0 < rate <= 1000):
             raise PolicyError(f"rate_hz {rate} is out of range (0, 1000]")
@@ -258,6 +276,7 @@ class Policy:
             _optional(doc, "features", dict), _optional(doc, "training", dict), _optional(doc, "sessions", list),
             _optional(doc, "versions", dict),
             _offset(out, version, dx, dy), _range(out, dy), _transition_floor(hmm, version),
+            _optional(doc, "experts", dict) if version >= 4 and "experts" in doc else None,
         )
 
     # -- internals ---------------------------------------------------------------------
@@ -289,10 +308,37 @@ class Policy:
             if self.regression == "gmra":
                 self._regressor = GMRa(self.startprob, self.transmat, means, covars, in_idx, out_idx,
                                        transition_floor=self.transition_floor)
+            elif self.regression == "switch":
+                self._regressor = StateSwitch(self.startprob, self.transmat, means, covars, in_idx, out_idx)
             else:
                 self._regressor = GMR(self.priors, means, covars, in_idx, out_idx)
         except DataError as err:
             raise PolicyError(f"the HMM in this policy is unusable: {err}") from err
+        if self.regression == "roger":
+            self._regressor = self._roger()
+
+    def _roger(self) -> RogerPredictor:
+        """ROGER's regressor from the ``experts`` block, checked (shapes, finite values,
+        positive definite gates, sizes bounded, every expert's outputs at its own basis
+        vectors within :data:`OUTPUT_BOUND` in physical units)."""
+        if self.experts is None:
+            raise PolicyError("regression 'roger' needs the policy's 'experts' block (a ROGER policy)")
+        dx, dy = len(self.input_names), len(self.output_names)
+        try:
+            block = check_roger_block(self.experts, dx, dy)
+            pred = RogerPredictor(block["experts"], block["length_scales"], block["signal_var"], block["noise_var"],
+                                  block["alpha"], block["context"], self.input_mean, self.input_scale,
+                                  self.output_mean, self.output_scale)
+            worst = max(float(np.max(np.abs(pred.expert_outputs(b * self.input_scale + self.input_mean))))
+                        for e in block["experts"] for b in e["basis"])
+        except DataError as err:
+            raise PolicyError(f"field 'experts': {err}") from err
+        except np.linalg.LinAlgError:
+            raise PolicyError("field 'experts': an expert's gate_scale is not positive definite") from None
+        if not worst <= OUTPUT_BOUND:
+            raise PolicyError(f"field 'experts' gives an output of {worst:.3g} at an expert's own basis vector, "
+                              f"beyond any joint's range (|y| <= {OUTPUT_BOUND:.2f} rad or rad/s)")
+        return pred
 
 
     def _check_covariances(self) -> None:

@@ -51,8 +51,10 @@ _LOG_2PI = math.log(2.0 * math.pi)
 
 
 def _default_sogp():
-    # seed 000's robot run: cap 333; kernel width and noise for standardised data
-    return SOGPConfig(length_scales=1.0, signal_var=1.0, noise_var=0.01, capacity=333)
+    # seed 000's robot run: cap = 333 and Theta = {1, 0.1, 0.1}, read as signal variance A = 1 and
+    # noise n = 0.1 (a variance); its width w = 0.1 has no stated form, so the RBF length
+    # scale is 1 in the standardised inputs
+    return SOGPConfig(length_scales=1.0, signal_var=1.0, noise_var=0.1, capacity=333)
 
 
 @dataclass(frozen=True)
@@ -64,7 +66,8 @@ class RogerConfig:
     None is the input dimension D (the least that makes the prior proper is D - 1 + a bit;
     we take max(D, D - 1 + 0.5)). ``gate``: score the inputs under each expert's region
     (False: assignments from the outputs alone). ``resample_ess``: resample when the
-    effective sample size is below this fraction of P."""
+    effective sample size is below this fraction of P. ``context``: the ticks of recent
+    context the run-time predictor weighs (:class:`forcelfd.multimap.RogerPredictor`)."""
 
     n_particles: int = 10
     alpha: float = 0.5
@@ -75,6 +78,7 @@ class RogerConfig:
     psi0: float = 1.0
     gate: bool = True
     resample_ess: float = 0.5
+    context: int = 5
 
     def __post_init__(self):
         if not (isinstance(self.n_particles, (int, np.integer)) and not isinstance(self.n_particles, bool)
@@ -90,6 +94,9 @@ class RogerConfig:
             raise ConfigError(f"nu0 must be None or a positive number, got {self.nu0!r}")
         if not isinstance(self.sogp, SOGPConfig):
             raise ConfigError("sogp must be a forcelfd.sogp.SOGPConfig")
+        if not (isinstance(self.context, (int, np.integer)) and not isinstance(self.context, bool)
+                and 0 <= self.context <= 1000):
+            raise ConfigError(f"context must be an integer in 0..1000 ticks, got {self.context!r}")
         if not (0.0 <= self.resample_ess <= 1.0):
             raise ConfigError(f"resample_ess must be in [0, 1], got {self.resample_ess!r}")
 
@@ -313,15 +320,26 @@ class Roger:
                         "gate_dof": float(e.gate.dof)})
         return out
 
-    def predictor(self, context: int = 5, input_mean=None, input_scale=None, output_mean=None, output_scale=None):
-        """:class:`forcelfd.multimap.RogerPredictor` of the best particle; the optional
-        scalers map physical inputs into the units fitted and outputs back."""
+    def block(self) -> dict:
+        """The best particle as a policy file's ``experts`` block (:func:`forcelfd.multimap.roger_block`)."""
+        from .multimap import roger_block
+
+        c = self.config.sogp
+        d = self._dims[0]
+        ls = np.broadcast_to(np.asarray(c.length_scales, dtype=float), (d,))
+        return roger_block(self.experts(), ls, c.signal_var, c.noise_var, self.config.alpha, self.config.context)
+
+    def predictor(self, context: int | None = None, input_mean=None, input_scale=None, output_mean=None,
+                  output_scale=None):
+        """:class:`forcelfd.multimap.RogerPredictor` of the best particle (``context`` None:
+        the config's); the optional scalers map physical inputs into the units fitted and
+        outputs back."""
         from .multimap import RogerPredictor
 
         d, m = self._dims
         c = self.config.sogp
         return RogerPredictor(self.experts(), c.length_scales, c.signal_var, c.noise_var, self.config.alpha,
-                              context=context,
+                              context=self.config.context if context is None else context,
                               input_mean=np.zeros(d) if input_mean is None else input_mean,
                               input_scale=np.ones(d) if input_scale is None else input_scale,
                               output_mean=np.zeros(m) if output_mean is None else output_mean,

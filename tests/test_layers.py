@@ -38,6 +38,7 @@ REALTIME = [
     "forcelfd.session",
     "forcelfd.gmr",
     "forcelfd.policy",
+    "forcelfd.multimap",
     "forcelfd.devices",
     "forcelfd.app.teach",
     "forcelfd.control",

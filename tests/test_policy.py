@@ -154,7 +154,7 @@ def test_offset_round_trip_and_the_output_is_the_increment_plus_the_input(tmp_pa
     p = _pouring_policy(rng)
     path = p.save(tmp_path / "p.json")
     doc = json.loads(path.read_text())
-    assert doc["format_version"] == FORMAT_VERSION == 3 and doc["outputs"]["offset"] == [2, 3, 4, 5, 6, 7]
+    assert doc["format_version"] == 3 and doc["outputs"]["offset"] == [2, 3, 4, 5, 6, 7]  # GMRa files stay format 3
     q = Policy.load(path)
     assert q.output_offset == [2, 3, 4, 5, 6, 7]
     from dataclasses import replace

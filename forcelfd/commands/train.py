@@ -46,7 +46,14 @@ def add_arguments(p) -> None:
     p.add_argument("--criterion", default=DEFAULT_CRITERION, choices=["bic-ess", "bic"],
                    help="how the state count is chosen: BIC with the effective sample size T / tau (default; "
                         "50 Hz samples are correlated) or plain BIC, reported beside it either way")
-    p.add_argument("--regression", default="gmra", choices=["gmra", "gmr"], help="regression in the policy")
+    p.add_argument("--model", default="hmm", choices=["hmm", "hdp", "roger"],
+                   help="what learns the states: an HMM by the BIC sweep (default), the sticky HDP-HMM, or "
+                        "ROGER's experts (docs/multimap.md)")
+    p.add_argument("--hdp-ess", action="store_true",
+                   help="--model hdp: the emission likelihood to the power 1/tau (the samples count as T/tau, "
+                        "as BIC-ESS counts them; docs/multimap.md)")
+    p.add_argument("--regression", default=None, choices=["gmra", "gmr", "switch", "roger"],
+                   help="regression in the policy (default: gmra; switch with --model hdp; roger with --model roger)")
     p.add_argument("--rate-hz", type=float, default=50.0, help="learning and policy tick rate (default 50)")
     p.add_argument("--wrench-frame", default=None, choices=["base", "sensor"],
                    help="axes of the wrench inputs (default: the dataset's, see docs/learning.md)")
@@ -94,7 +101,9 @@ def run(args) -> int:
         mifs=MIFSConfig(k=args.k, phi=0.3 if args.k is None and args.phi is None else args.phi),
         hmm=HMMConfig(n_restarts=args.restarts, covar_floor=args.covar_floor, n_jobs=args.jobs,
                       floor_mode=args.floor_mode, criterion=args.criterion),
-        states=parse_states(args.states), regression=args.regression, seed=args.seed,
+        states=parse_states(args.states), seed=args.seed, model=args.model,
+        hdp=_hdp_config(args) if args.model == "hdp" else None,
+        regression=args.regression or {"hmm": "gmra", "hdp": "switch", "roger": "roger"}[args.model],
         joint_scale_rad=args.joint_scale, clamp_outputs=not args.no_clamp, transition_floor=args.transition_floor,
         parametric=args.parametric)
     if args.parametric and (get_task(args.task).action != "q_cmd" or not _start_inputs(args.start_inputs)):
@@ -127,6 +136,12 @@ def run(args) -> int:
     else:
         _print_summary(summary)
     return 0
+
+
+def _hdp_config(args):
+    from ..hdphmm import HDPConfig
+
+    return HDPConfig(ess=args.hdp_ess)
 
 
 def add_joint_inputs_argument(p, default: str = "none") -> None:
@@ -181,6 +196,13 @@ def _print_summary(s: dict) -> None:
         for what in s["skipped"]:
             print(f"    {what}")
     print(f"  inputs (MIFS-U): {', '.join(s['selected'])}   zeta per step: {s['zeta']}")
+    if s["criterion"] in ("hdp", "roger"):
+        what = "the HDP-HMM found" if s["criterion"] == "hdp" else "ROGER found"
+        print(f"  {what} {s['best_states']} {'states' if s['criterion'] == 'hdp' else 'experts'}   "
+              f"(tau {s['tau']:.1f} ticks, T {s['n_samples']})")
+        print(f"  policy: {s['policy']}" + (f"   report: {s['report']}" if s["report"] else ""))
+        print(f"  took {s['timings_s']['total']:.1f} s")
+        return
     name = "BIC-ESS" if s["criterion"] == "bic-ess" else "BIC"
     other = "plain BIC" if s["criterion"] == "bic-ess" else "BIC-ESS"
     print(f"  {name} chose {s['best_states']} states from {s['states'][0]}-{s['states'][-1]}   "
@@ -217,7 +239,8 @@ class _Progress:
         if self._bar is None:
             return
         label = {"mifs": "MIFS-U input selection", "hmm": "HMM EM runs (BIC sweep)",
-                 "replay": "replaying the demonstrations", "report": "writing the report"}.get(stage, stage)
+                 "replay": "replaying the demonstrations", "report": "writing the report",
+                 "hdp": "HDP-HMM Gibbs sweeps", "roger": "ROGER particle filter"}.get(stage, stage)
         if stage not in self._tasks:
             self._tasks[stage] = self._bar.add_task(label, total=total)
         self._bar.update(self._tasks[stage], completed=done, total=total)
