@@ -200,3 +200,15 @@ def test_tremor_band(files):
     out = run("tremor_band.py", session)
     values = [float(v) for v in re.findall(r"(?:[FT][xyz]|q\d) ([0-9.e+-]+)", out)]
     assert len(values) == 12 and all(np.isfinite(v) and v >= 0 for v in values)
+
+
+def test_multimap_offline():
+    """One seed of each case, few sweeps: ROGER holds the square root's branches (purity and
+    distance to the nearest branch), GMR averages them, and GMRa tells the aliased phases apart
+    where GMR cannot (the invariants the results table rests on, not its figures)."""
+    doc = json.loads(run("multimap_offline.py", "--seeds", "1", "--hdp-iter", "6", "--json", timeout=180))
+    sq, al = doc["square_root"]["summary"], doc["aliasing"]["summary"]
+    assert doc["square_root"]["purity_min"] >= 0.95
+    assert sq["ROGER"]["mean"][0] < 0.2 < 1.0 < sq["GMR"]["mean"][0]
+    assert al["GMRa"]["mean"][1] < 0.3 < 0.8 < al["GMR"]["mean"][1]
+    assert set(al) == {"GMRa", "GMR", "HDP switch", "HDP GMRa", "ROGER", "ROGER, told the outputs"}

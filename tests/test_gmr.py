@@ -11,6 +11,7 @@ from hmmlearn.hmm import GaussianHMM
 from forcelfd.errors import DataError
 from forcelfd.gmr import GMR, GMRa
 from forcelfd.hmm import HMMConfig, fit_hmm
+from forcelfd.multimap_cases import aliased_demos
 
 
 def _mixture(rng, n=5, d=9):
@@ -159,16 +160,7 @@ def test_transition_floor_lets_the_filter_leave_an_absorbing_state():
         GMRa(start, A, means, covars, [0], [1], transition_floor=1.0)
 
 
-def _aliased_demos(rng, n_demos=8, k=40):
-    """x rises 0 -> 1 with y = +1, visits (1, 2] with y = 0, then falls 1 -> 0 with y = -1:
-    every x in [0, 1] is seen twice with opposite outputs (the paper's Fig. 8a in one
-    dimension); only the past tells the two apart."""
-    demos = []
-    for _ in range(n_demos):
-        x = np.r_[np.linspace(0, 1, k), np.linspace(1, 2, k // 2), np.linspace(2, 1, k // 2), np.linspace(1, 0, k)]
-        y = np.r_[np.ones(k), np.zeros(k), -np.ones(k)]
-        demos.append(np.column_stack([x + 0.02 * rng.standard_normal(x.size), y + 0.05 * rng.standard_normal(x.size)]))
-    return demos
+_aliased_demos = aliased_demos  # the case lives in forcelfd.multimap_cases (shared with the multimap learners)
 
 
 def test_gmra_resolves_perceptual_aliasing_where_gmr_averages(rng):

@@ -8,6 +8,7 @@ from hmmlearn.hmm import GaussianHMM
 from forcelfd.errors import ConfigError, DataError, NotFittedError
 from forcelfd.hdphmm import HDPConfig, HDPHMM, sample_inverse_wishart
 from forcelfd.multimap import StateSwitch
+from forcelfd.multimap_cases import aliased_demos
 
 
 def four_state_hmm(seed, n_seq=3, length=200):
@@ -67,13 +68,7 @@ def test_inverse_wishart_draws_have_its_mean():
 
 def test_switch_resolves_the_aliasing_case_on_hdp_states():
     # tests/test_gmr.py's aliasing case: x rises with y = +1 and falls with y = -1
-    rng = np.random.default_rng(0)
-    demos = []
-    for _ in range(8):
-        k = 40
-        x = np.r_[np.linspace(0, 1, k), np.linspace(1, 2, k // 2), np.linspace(2, 1, k // 2), np.linspace(1, 0, k)]
-        y = np.r_[np.ones(k), np.zeros(k), -np.ones(k)]
-        demos.append(np.column_stack([x + 0.02 * rng.standard_normal(x.size), y + 0.05 * rng.standard_normal(x.size)]))
+    demos = aliased_demos(np.random.default_rng(0))
     h = HDPHMM(HDPConfig(n_iter=100, burn_in=50), seed=0).fit(np.vstack(demos), [len(d) for d in demos])
     p = h.params()
     sw = StateSwitch(p["startprob"], p["transmat"], p["means"], p["covars"], [0], [1])

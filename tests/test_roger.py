@@ -7,20 +7,9 @@ from sklearn.mixture import GaussianMixture
 
 from forcelfd.errors import ConfigError, DataError, NotFittedError
 from forcelfd.gmr import GMR
+from forcelfd.multimap_cases import square_root
 from forcelfd.roger import Roger, RogerConfig, branch_purity
 from forcelfd.sogp import SOGP
-
-
-def square_root(seed, n=400, noise=0.05):
-    """x ~ U(0, 4), y = s sqrt(x) + noise with s = +/-1 at random (Fig. 7: sqrt(4) in {2, -2}),
-    standardised as seed 000 requires; returns X (n, 1), Y (n,), branch s (n,) and the scalers
-    (x mean, x std, y mean, y std)."""
-    rng = np.random.default_rng(seed)
-    x = rng.uniform(0.0, 4.0, n)
-    s = rng.choice([-1, 1], n)
-    y = s * np.sqrt(x) + noise * rng.standard_normal(n)
-    scale = (x.mean(), x.std(), y.mean(), y.std())
-    return ((x - scale[0]) / scale[1])[:, None], (y - scale[2]) / scale[3], s, scale
 
 
 def predictor(r, scale, context=5):

@@ -220,17 +220,25 @@ def mifs_experiment(dataset, settings: TrainSettings, folder: Path, prefix: str 
 # --------------------------------------------------------------------------- trials
 
 
-def controllers(policy_path) -> dict[str, ControllerSpec]:
+# the multimap regressions' rows (docs/multimap.md), beside GMRa and GMR on the same states
+OWN_LABELS = {"switch": "switch", "roger": "ROGER"}
+
+
+def controllers(policy_path, regression: str | None = None) -> dict[str, ControllerSpec]:
     """The five of Fig. 16 (plain GMR added): the teacher, the learned GMRa and GMR on the same
-    HMM, the hand-coded if-then rules and the random controller."""
+    HMM, the hand-coded if-then rules and the random controller; with a multimap
+    ``regression`` (the policy's own, ``switch`` or ``roger``) also that one."""
     path = str(policy_path)
-    return {
+    out = {
         "teacher": ControllerSpec("teacher", name="teacher"),
         "GMRa": ControllerSpec("policy", policy=path, regression="gmra", name="GMRa"),
         "GMR": ControllerSpec("policy", policy=path, regression="gmr", name="GMR"),
-        "hand-coded": ControllerSpec("hand-coded", name="hand-coded"),
-        "random": ControllerSpec("random", name="random"),
     }
+    if regression in OWN_LABELS:
+        label = OWN_LABELS[regression]
+        out[label] = ControllerSpec("policy", policy=path, regression=regression, name=label)
+    return out | {"hand-coded": ControllerSpec("hand-coded", name="hand-coded"),
+                  "random": ControllerSpec("random", name="random")}
 
 
 def start_seed(seed: int, start, j: int) -> int:
@@ -257,9 +265,10 @@ def trial_specs(ctrl: ControllerSpec, starts, n: int, config: EvalConfig, folder
 def ball_in_box_specs(policy_path, config: EvalConfig, folder: Path | None) -> list[TrialSpec]:
     """Fig. 16 trials: every controller from the ten positions, then random starts."""
     specs = []
-    for name, ctrl in controllers(policy_path).items():
+    for name, ctrl in controllers(policy_path, config.train.regression).items():
         specs += trial_specs(ctrl, POSITIONS, config.trials_per_position, config, folder, "positions")
-        n = config.random_trials if name in ("teacher", "GMRa", "GMR") else config.baseline_random_trials
+        n = config.random_trials if name in ("teacher", "GMRa", "GMR", *OWN_LABELS.values()) \
+            else config.baseline_random_trials
         specs += trial_specs(ctrl, ["random"], n, config, folder, "random")
     return specs
 
@@ -350,7 +359,9 @@ def evaluate(sessions, out, config: EvalConfig = EvalConfig(), say=print) -> dic
         say(f"training HMMs of {', '.join(map(str, config.state_counts))} states ...")
         policies = {n: out / "policies" / f"states-{n}.json" for n in config.state_counts}
         for n, path in policies.items():
-            train_policy(dataset, replace(config.train, states=(n,)), path)
+            # the model-size experiment is the BIC sweep's HMM at each size, whatever --model
+            train_policy(dataset, replace(config.train, states=(n,), model="hmm", regression="gmra", hdp=None,
+                                          roger=None), path)
         specs += states_specs(policies, config, out / "trials")
     say(f"{len(specs)} trials on {config.n_jobs} worker(s) ...")
     res["trials"] = run_parallel(run_trial, specs, config.n_jobs, config.backend, label="trials")
@@ -376,7 +387,8 @@ def _config_dict(config: EvalConfig) -> dict:
 
     d = asdict(config)
     d["train"] = {"mifs": asdict(config.train.mifs), "hmm": asdict(config.train.hmm),
-                  "states": list(config.train.states), "regression": config.train.regression, "seed": config.train.seed}
+                  "states": list(config.train.states), "regression": config.train.regression, "seed": config.train.seed,
+                  "model": config.train.model}
     return d
 
 
@@ -479,7 +491,7 @@ def targets(res: dict, strict_s: float | None = None) -> list[dict]:
 
 def markdown(res: dict) -> str:
     tr = res["training"]
-    names = list(controllers("policy.json"))
+    names = list(controllers("policy.json", res["config"]["train"]["regression"]))
     lines = ["# forcelfd evaluate: ball-in-box", "",
              f"Training set: {tr['demos']} demonstrations ({tr['samples']} samples at 50 Hz). "
              f"MIFS-U selected **{', '.join(tr['selected'])}**; BIC chose **{tr['best_states']} states** "
@@ -521,7 +533,7 @@ def write_figures(res: dict, out: Path) -> list[Path]:
         with figure(paths[-1], (7, 3.6)) as ax:
             plot_rmse_per_joint(ax, res["mifs"])
     if res["summary"].get("positions"):
-        summary, names = res["summary"]["positions"] + res["summary"]["random"], list(controllers("policy.json"))
+        summary, names = res["summary"]["positions"] + res["summary"]["random"], list(controllers("policy.json", res["config"]["train"]["regression"]))
         starts = [str(p) for p in POSITIONS] + ["random"]
         paths.append(out / "results_positions.png")
         with figure(paths[-1], (10, 5.5), 2, 1, sharex=True) as (top, bottom):

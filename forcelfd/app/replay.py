@@ -107,8 +107,8 @@ class ControllerSpec:
             raise ConfigError(f"controller must be one of {', '.join(CONTROLLERS)}, got {self.kind!r}")
         if (self.kind == "policy") != (self.policy is not None):
             raise ConfigError("a policy controller needs a policy file, and only it takes one")
-        if self.regression not in (None, "gmra", "gmr"):
-            raise ConfigError(f"regression must be gmra or gmr, got {self.regression!r}")
+        if self.regression not in (None, "gmra", "gmr", "switch", "roger"):
+            raise ConfigError(f"regression must be gmra, gmr, switch or roger, got {self.regression!r}")
         if self.transition_floor is not None:
             if self.kind != "policy":
                 raise ConfigError("a transition floor applies to a policy only")

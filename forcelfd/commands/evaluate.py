@@ -66,8 +66,24 @@ def add_arguments(p) -> None:
     p.add_argument("--phi", type=float, help="MIFS-U threshold (default 0.3)")
     p.add_argument("--criterion", default=DEFAULT_CRITERION, choices=["bic-ess", "bic"],
                    help="the HMM's size: BIC with the effective sample size (default) or plain BIC")
+    p.add_argument("--model", default="hmm", choices=["hmm", "hdp", "roger"],
+                   help="ball-in-box: the states by the BIC sweep (default), the sticky HDP-HMM or ROGER; "
+                        "with hdp or roger the policy's own regression (switch, ROGER) runs beside GMRa and "
+                        "GMR on the same states (docs/multimap.md)")
+    p.add_argument("--hdp-ess", action="store_true", help="--model hdp: emissions tempered by 1/tau")
     add_joint_inputs_argument(p)
     add_joint_scale_argument(p)
+
+
+def _model_settings(args) -> dict:
+    if args.model == "hmm":
+        return {}
+    hdp = None
+    if args.model == "hdp":
+        from ..hdphmm import HDPConfig
+
+        hdp = HDPConfig(ess=args.hdp_ess)
+    return {"model": args.model, "regression": {"hdp": "switch", "roger": "roger"}[args.model], "hdp": hdp}
 
 
 def config_from_args(args):
@@ -90,7 +106,7 @@ def config_from_args(args):
                       train=TrainSettings(mifs=MIFSConfig(k=args.k, phi=0.3 if args.k is None and args.phi is None
                                                           else args.phi),
                                           hmm=HMMConfig(n_jobs=args.jobs, criterion=args.criterion), seed=args.seed,
-                                          joint_scale_rad=args.joint_scale))
+                                          joint_scale_rad=args.joint_scale, **_model_settings(args)))
 
 
 def run(args) -> int:

@@ -58,7 +58,8 @@ def add_arguments(p) -> None:
     p.add_argument("--sim", action="store_true", help="on the simulated arm (the only arm there is; the default)")
     p.add_argument("--controller", default="policy", choices=["policy", "teacher", "hand-coded", "random"],
                    help="what acts: the policy (default), the scripted teacher or a baseline")
-    p.add_argument("--regression", choices=["gmra", "gmr"], help="override the policy's regression")
+    p.add_argument("--regression", choices=["gmra", "gmr", "switch", "roger"],
+                   help="override the policy's regression (roger: a ROGER policy only)")
     p.add_argument("--transition-floor", type=float, default=None, metavar="EPS",
                    help="override the policy's GMRa transition floor (0: the HMM's transitions as fitted)")
     p.add_argument("--trials", type=int, default=10, help="number of trials (default 10)")
