@@ -377,7 +377,25 @@ class ServicedNode(Protocol):
         """Handle pending frames; return how many frames it sent (None: unknown)."""
 
 
-class ServicedBus(can.BusABC):
+class WrappedBus(can.BusABC):
+    """A bus over another one, ``bus``: its state is ``bus``'s, and ``shutdown()`` closes
+    ``bus`` only if ``own_bus`` (a bus given to a driver is closed by whoever opened it)."""
+
+    def __init__(self, bus: can.BusABC, own_bus: bool = True, **kwargs):
+        self._bus, self._own = bus, own_bus
+        super().__init__(channel=getattr(bus, "channel_id", None), **kwargs)
+
+    @property
+    def state(self):
+        return self._bus.state
+
+    def shutdown(self) -> None:
+        if self._own:
+            self._bus.shutdown()
+        super().shutdown()
+
+
+class ServicedBus(WrappedBus):
     """A bus whose ``send()`` also runs the registered simulated nodes in the caller's thread.
 
     ``recv()`` never blocks: with every node serviced, nothing else can arrive, so an empty
@@ -388,13 +406,11 @@ class ServicedBus(can.BusABC):
     """
 
     def __init__(self, bus: can.BusABC, nodes=(), own_bus: bool = True):
-        self._bus = bus
         self._waiting = empty_check(bus)  # frames waiting in the host queue (None: unknown)
-        self._own = own_bus
         self._nodes: list[ServicedNode] = list(nodes)
         self._fail_sends = 0
         self.channel_info = f"serviced {bus.channel_info}"
-        super().__init__(channel=getattr(bus, "channel_id", None))
+        super().__init__(bus, own_bus)
 
     def register(self, node: ServicedNode) -> None:
         self._nodes.append(node)
@@ -434,12 +450,3 @@ class ServicedBus(can.BusABC):
                 msg = bus.recv(0)
             if msg is None or self._filters is None or self._matches_filters(msg):
                 return msg
-
-    @property
-    def state(self):
-        return self._bus.state
-
-    def shutdown(self) -> None:
-        if self._own:
-            self._bus.shutdown()
-        super().shutdown()

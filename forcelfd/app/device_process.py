@@ -50,7 +50,8 @@ from ..errors import ConfigError, DataError, DeviceError
 from ..interfaces import Arm, ArmState, InProcessDevice
 from ..registry import ARMS, FT_SENSORS, HAPTIC_DEVICES, get_task
 from . import device_child
-from .teach import TeachConfig, TeachSession, _Latest, build_loop, given_payload, make_runner, teleop_metadata
+from .teach import (TeachConfig, TeachSession, _Latest, build_loop, given_payload, make_runner, tap_buses,
+                    teleop_metadata)
 
 GROUP = "ff11::7079"  # interface-local scope: multicast that never leaves the host
 WRITE_MARGIN_NS = 300_000  # the session writer stops this long before the next deadline
@@ -395,6 +396,7 @@ class ProcessTeachSession:
         if device_priority is None and c.rt_priority is not None:
             device_priority = max(1, c.rt_priority - 1)
         self.recorder = NullRecorder()
+        self.wall_reference = wall_reference()  # recorded in the metadata, used by the capture
         self._closers: list[Callable[[], None]] = []
         # before the device process starts, so the identification has the machine to itself
         self.identified, self.payload_source = None, "simulation model (not identified)"
@@ -405,8 +407,12 @@ class ProcessTeachSession:
         try:
             self.clock.notes.extend(self.devices.notes)
             ft_link, haptic_link = (link_config(self.devices.link, ports) for ports in self.devices.ports)
-            self.ft = self.ft_plugin.open(ft_link, self.devices.ft_bus, self.clock.now_ns)
-            self.haptic = self.haptic_plugin.open(haptic_link, self.devices.haptic_bus, self.clock.now_ns)
+            ft_obj, haptic_obj = self.devices.ft_bus, self.devices.haptic_bus
+            self.capture = None
+            if c.capture is not None:
+                ft_obj, haptic_obj = tap_buses(self, {"ft": (ft_link, ft_obj), "haptic": (haptic_link, haptic_obj)})
+            self.ft = self.ft_plugin.open(ft_link, ft_obj, self.clock.now_ns)
+            self.haptic = self.haptic_plugin.open(haptic_link, haptic_obj, self.clock.now_ns)
             self.ft.connect()
             self._closers.append(self.ft.disconnect)
             self.haptic.connect()
@@ -454,7 +460,7 @@ class ProcessTeachSession:
             "rendering": asdict(c.render),
             "safety": asdict(c.safety),
             "clock": {"kind": "wall", "period_ns": self.clock.period_ns, "devices": "own process",
-                      "pipelined_io": c.pipelined_io} | wall_reference(),
+                      "pipelined_io": c.pipelined_io} | self.wall_reference,
         }
 
     def _write(self, next_deadline_ns: int) -> None:
@@ -506,6 +512,8 @@ class ProcessTeachSession:
         self.devices.conn.send(("start", self._schedule[0]))
         _, labels, q0 = self.devices._expect(30.0, "started")
         self._begin(labels, q0)
+        if self.capture is not None:
+            self.capture.start()
         t0 = time.perf_counter()
         stats = self.loop.run(max_cycles=max_cycles)
         wall = time.perf_counter() - t0

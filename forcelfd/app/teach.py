@@ -78,6 +78,8 @@ class TeachConfig:
     ``ft_device`` / ``haptic_device`` / ``arm``: the devices by registered name
     (:mod:`forcelfd.registry`; ``forcelfd teleop --ft-device`` ...): a driver on the bus given,
     or its simulated node without one.
+    ``capture``: a folder for ``ft.blf`` and ``haptic.blf``, every frame the drivers send and
+    receive while the loop runs, stamped with the session's clock (``forcelfd teleop --capture``).
     """
 
     task: str = "ball-in-box"
@@ -107,6 +109,10 @@ class TeachConfig:
     ft_device: str = "ati-netcanoem"
     haptic_device: str = "canopen-haptic"
     arm: str = "sim-ur5"
+    # a folder: every frame on each device's bus as NAME.blf, on the session's clock
+    # (forcelfd.devices.capture.SessionCapture); capture_overwrite: replace files there
+    capture: object = None
+    capture_overwrite: bool = False
 
     @property
     def pipelined_io(self) -> bool:
@@ -181,6 +187,32 @@ def teleop_metadata(teleop: TeleopConfig, c: TeachConfig) -> dict:
     """The session's ``teleop`` metadata: the mapping's config and the step that runs (``ik``)."""
     return jsonable({k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in asdict(teleop).items()}) \
         | {"ik": c.ik_step}
+
+
+def tap_buses(session, buses: dict) -> list:
+    """``session.capture`` (a :class:`forcelfd.devices.capture.SessionCapture` into
+    ``config.capture``, on ``session.clock``) and each of ``buses`` (``name -> (bus,
+    bus_obj)``) tapped by it, in order: ``bus_obj``, or the bus opened here when None (the
+    driver would have opened it).  The taps close after the capture, the capture after the
+    drivers (closers run in reverse)."""
+    from ..devices import BusConfig, open_bus
+    from ..devices.capture import SessionCapture
+
+    c = session.config
+    ref = session.wall_reference
+    cap = session.capture = SessionCapture(c.capture, session.clock.now_ns, threaded=c.realtime,
+                                           overwrite=c.capture_overwrite,
+                                           offset_ns=ref["epoch_ns"] - ref["monotonic_ns"] if ref else 0)
+    out = []
+    try:
+        for name, (bus, obj) in buses.items():
+            own = obj is None
+            tap = cap.tap(name, open_bus(BusConfig.parse(bus)) if own else obj, own_bus=own)
+            session._closers.append(tap.shutdown)
+            out.append(tap)
+    finally:
+        session._closers.append(cap.stop)
+    return out
 
 
 def device_metadata(session) -> dict:
@@ -262,6 +294,8 @@ class TeachSession:
                       if c.realtime else SimClock())
         self._closers: list[Callable[[], None]] = []
         self.recorder = NullRecorder()
+        # the wall clock's dates: recorded in the session's metadata, used by its capture
+        self.wall_reference = wall_reference() if c.realtime else {}
         try:
             self._build(out)
         except BaseException:
@@ -315,6 +349,9 @@ class TeachSession:
         if c.haptic_bus is None:
             self.haptic_node, hap_obj = self._node(self.haptic_plugin, hap_bus, pose_source=self._handle.get,
                                                    force_sink=self._set_force, faults=self.haptic_faults)
+        self.capture = None
+        if c.capture is not None:
+            ft_obj, hap_obj = tap_buses(self, {"ft": (ft_bus, ft_obj), "haptic": (hap_bus, hap_obj)})
         self.ft = self.ft_plugin.open(ft_bus, ft_obj, clock_ns)
         self.haptic = self.haptic_plugin.open(hap_bus, hap_obj, clock_ns)
         self.ft.connect()
@@ -405,7 +442,7 @@ class TeachSession:
             "rendering": asdict(c.render),
             "safety": asdict(c.safety),
             "clock": {"kind": "wall" if c.realtime else "simulated", "period_ns": self.clock.period_ns,
-                      "pipelined_io": c.pipelined_io} | (wall_reference() if c.realtime else {}),
+                      "pipelined_io": c.pipelined_io} | self.wall_reference,
         }
 
     # -- per cycle --------------------------------------------------------------------
@@ -463,6 +500,8 @@ class TeachSession:
         self._progress = progress
         self._demo = None
         self._next_demo()
+        if self.capture is not None:
+            self.capture.start()
         t0 = time.perf_counter()
         stats = self.loop.run(max_cycles=max_cycles)
         wall = time.perf_counter() - t0

@@ -72,6 +72,9 @@ def add_arguments(p) -> None:
                    help="the teleop step: compiled (forcelfd._ikstep, Pinocchio's C++), python, or auto (the "
                         "default: compiled with --realtime when built, python on the simulated clock, whose "
                         "sessions then stay as recorded; docs/teleop.md)")
+    p.add_argument("--capture", metavar="DIR", default=None,
+                   help="also log every frame on each device bus to DIR/ft.blf and DIR/haptic.blf, stamped with "
+                        "the session's clock (python -m can.player replays them; docs/export.md)")
     p.add_argument("--payload", metavar="FILE", default=None,
                    help="identified payload (forcelfd identify); default: identify the empty container in "
                         "simulation first (needed with --ft-bus)")
@@ -125,9 +128,14 @@ def run(args) -> int:
     cfg = TeachConfig(task=args.task, realtime=args.realtime, ft_bus=args.ft_bus, haptic_bus=args.haptic_bus,
                       seed=args.seed, max_demo_s=args.max_demo_s, rt_priority=args.rt_priority, cpu=args.cpu,
                       payload=payload, random_demos=args.random_demos, starts=starts, ik=args.ik,
-                      ft_device=args.ft_device, haptic_device=args.haptic_device, arm=args.arm)
+                      ft_device=args.ft_device, haptic_device=args.haptic_device, arm=args.arm,
+                      capture=args.capture, capture_overwrite=args.overwrite)
     path = session_path(args.out, args.task, args.seed)
     check_outputs([path], inputs=[args.payload], overwrite=args.overwrite)
+    if args.capture is not None:
+        capture = Path(args.capture)
+        check_outputs([capture / "ft.blf", capture / "haptic.blf"], inputs=[args.payload, path],
+                      overwrite=args.overwrite)
     reserved = OutputFile(path, overwrite=args.overwrite)  # a second recording of it fails now, not later
     if args.realtime and not cfg.ik_compiled:
         print("forcelfd teleop: note: the Python teleop step runs on the wall clock "
