@@ -20,12 +20,12 @@ from typing import Callable, NamedTuple
 import can
 import numpy as np
 
-from forcelfd.errors import ConfigError, DataError, DeviceError, ProtocolError
+from forcelfd.errors import ConfigError, ProtocolError
 from forcelfd.ftcal import FTCalibration
 from forcelfd.interfaces import FTSample, FTSensor
 
 from .bus import BusConfig, frame
-from .driver_base import CanDriver, check_link_config
+from .driver_base import CanDriver, HostBias, check_link_config
 
 OP_GAUGES, OP_GAUGES_B = 0x0, 0x1
 OP_MATRIX = 0x2  # replies on 0x2, 0x3, 0x4
@@ -211,7 +211,7 @@ class ATIFTConfig:
             raise ConfigError("ATI saturation_counts must be in 1..32768")
 
 
-class ATIFTDriver(CanDriver, FTSensor):
+class ATIFTDriver(HostBias, CanDriver, FTSensor):
     """NETCANOEM F/T sensor over any python-can bus (hardware or simulated node alike).
 
     ``bus``: an open python-can bus to use (not closed on disconnect); None opens
@@ -320,19 +320,6 @@ class ATIFTDriver(CanDriver, FTSensor):
             self._last_gauges, self._last_wrench = gauges, wrench
         return FTSample(now, gauges, wrench, status, flags, False)
 
-    def tare(self, n: int = 100) -> np.ndarray:
-        """Average the gauges of ``n`` polls (valid ones only) as the host bias; returns it (6,)."""
-        if not isinstance(n, int) or n < 1:
-            raise DataError(f"tare needs a positive number of readings, got {n!r}")
-        good = [s.gauges for s in (self.read() for _ in range(n)) if s.ok]
-        if len(good) < (n + 1) // 2:
-            raise DeviceError(f"{self.name}: only {len(good)} of {n} tare readings were valid; check the sensor status and the bus")
-        self._bias = np.mean(good, axis=0)
-        return self._bias.copy()
-
-    @property
-    def bias(self) -> np.ndarray:
-        return self._bias.copy()
 
 
 def _si_calibration(rows: np.ndarray, counts, units, serial: str, name: str) -> FTCalibration:

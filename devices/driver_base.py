@@ -25,8 +25,9 @@ from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
 import can
+import numpy as np
 
-from forcelfd.errors import ConfigError, DeviceError, DeviceTimeoutError, ProtocolError
+from forcelfd.errors import ConfigError, DataError, DeviceError, DeviceTimeoutError, ProtocolError
 from forcelfd.interfaces import DeviceStats
 
 from .bus import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED, BusConfig, open_bus
@@ -349,3 +350,29 @@ class CanDriver:
         if ex.problems:
             raise ProtocolError(f"{where}: bad reply to the {what} request ({', '.join(sorted(set(ex.problems)))}); check the device ID and the protocol")
         raise DeviceTimeoutError(f"{where} did not answer the {what} request within {timeout_s:g} s; check the bus arguments, the device ID, the bitrate and the power")
+
+
+def host_tare(read, n: int, name: str) -> np.ndarray:
+    """The host bias of an F/T sensor: the mean gauges of the valid samples among ``n``
+    calls of ``read()`` (at least half must be valid).  DataError for a bad ``n``, DeviceError
+    when too few are valid."""
+    if not isinstance(n, int) or n < 1:
+        raise DataError(f"tare needs a positive number of readings, got {n!r}")
+    good = [s.gauges for s in (read() for _ in range(n)) if s.ok]
+    if len(good) < (n + 1) // 2:
+        raise DeviceError(f"{name}: only {len(good)} of {n} tare readings were valid; check the sensor status and the link")
+    return np.mean(good, axis=0)
+
+
+class HostBias:
+    """An F/T driver's host bias (tare): ``tare(n)`` and ``bias``, over the driver's
+    ``read()``, ``name`` and ``_bias`` (6,) that its ``read()`` subtracts."""
+
+    def tare(self, n: int = 100) -> np.ndarray:
+        """Average the gauges of ``n`` reads (valid ones only) as the host bias; returns it (6,)."""
+        self._bias = host_tare(self.read, n, self.name)
+        return self._bias.copy()
+
+    @property
+    def bias(self) -> np.ndarray:
+        return self._bias.copy()

@@ -4,7 +4,9 @@
 - ``ati-netcanoem``: the ATI NETCANOEM F/T sensor (:class:`.ati.ATIFTDriver`), simulated by
   :class:`.sim_nodes.SimFTNode` answering with the same frames;
 - ``canopen-haptic``: the CANopen-style haptic master (:class:`.haptic.HapticDriver`),
-  simulated by :class:`.sim_nodes.SimHapticNode`.
+  simulated by :class:`.sim_nodes.SimHapticNode`;
+- ``ati-netft``: an ATI Net F/T box over RDT/UDP (:class:`.netft.NetFTDriver`); its "bus" is
+  the box's ``HOST[:PORT]``; no simulated CAN node (:class:`.netft.SimNetFT` streams on UDP).
 """
 
 from __future__ import annotations
@@ -34,6 +36,23 @@ def _describe_haptic(h: HapticDriver) -> dict:
             "torque_limit_nm": c.torque_limit_nm}
 
 
+def _open_netft(bus: str, bus_obj=None, clock_ns=None):
+    from .netft import NetFTConfig, NetFTDriver
+
+    if bus_obj is not None:
+        from forcelfd.errors import ConfigError
+
+        raise ConfigError("the Net F/T speaks UDP, not CAN: give its address (--ft-bus HOST[:PORT]), not a CAN bus")
+    return NetFTDriver(NetFTConfig.parse(bus), clock_ns=clock_ns)
+
+
+def _describe_netft(ft) -> dict:
+    c = ft.config
+    return {"bus": f"{c.host}:{c.port}", "protocol": "ATI RDT over UDP", "serial": ft.serial,
+            "counts_per_force": c.counts_per_force, "counts_per_torque": c.counts_per_torque}
+
+
 ATI_NETCANOEM = DevicePlugin("ati-netcanoem", "ft", open=_open_ft, simulate=SimFTNode, describe=_describe_ft)
 CANOPEN_HAPTIC = DevicePlugin("canopen-haptic", "haptic", open=_open_haptic, simulate=SimHapticNode,
                               describe=_describe_haptic)
+ATI_NETFT = DevicePlugin("ati-netft", "ft", open=_open_netft, simulate=None, describe=_describe_netft)

@@ -207,7 +207,13 @@ def tap_buses(session, buses: dict) -> list:
     try:
         for name, (bus, obj) in buses.items():
             own = obj is None
-            tap = cap.tap(name, open_bus(BusConfig.parse(bus)) if own else obj, own_bus=own)
+            if own:
+                try:
+                    config = BusConfig.parse(bus)
+                except ConfigError:  # not a CAN bus (a Net F/T's address): its driver's own link, not captured
+                    out.append(None)
+                    continue
+            tap = cap.tap(name, open_bus(config) if own else obj, own_bus=own)
             session._closers.append(tap.shutdown)
             out.append(tap)
     finally:
