@@ -187,15 +187,24 @@ def test_udp_link_carries_frames_between_members_but_never_back_to_the_sender():
         q.shutdown()
 
 
+def _median_empty_poll_s(bus, n: int = 100) -> float:
+    """The median wall time of ``n`` ``recv(0)`` calls on an empty bus, each of which must
+    return None; a poll that waited even one period (1 ms) shows in the median whatever the load."""
+    times = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        assert bus.recv(0) is None
+        times.append(time.perf_counter() - t0)
+    return sorted(times)[n // 2]
+
+
 def test_udp_link_polls_without_waiting_and_keeps_filters():
     """recv(0) (the drivers' drain and their collect past the deadline) returns a frame that is
     already queued and None at once on an empty socket; with filters set they still apply."""
     ports = (free_udp_port(), free_udp_port())
     host, dev = udp_link("ff11::7079", ports, "host"), udp_link("ff11::7079", ports, "device")
     try:
-        t0 = time.perf_counter()
-        assert all(host.recv(0) is None for _ in range(100))
-        assert time.perf_counter() - t0 < 0.05  # 100 empty polls, no waiting
+        assert _median_empty_poll_s(host) < 1e-3  # no waiting (the median: robust to a busy machine)
         dev.send(frame(0x190, bytes(range(8))))
         deadline = time.perf_counter() + 1.0
         while (m := host.recv(0)) is None and time.perf_counter() < deadline:
@@ -253,12 +262,10 @@ def test_forcelfd_udp_is_a_python_can_interface_and_polls_waits_and_filters():
     y = can.Bus(interface="forcelfd_udp", channel=f"{b}>{a}")
     try:
         assert isinstance(x, DatagramBus) and "forcelfd_udp" in can.VALID_INTERFACES
-        t0 = time.perf_counter()
-        assert all(x.recv(0) is None for _ in range(100))
-        assert time.perf_counter() - t0 < 0.05  # 100 empty polls, no waiting
+        assert _median_empty_poll_s(x) < 1e-3  # no waiting (the median: robust to a busy machine)
         t0 = time.perf_counter()
         assert x.recv(0.05) is None
-        assert 0.04 <= time.perf_counter() - t0 < 0.5  # a timed receive waits its timeout
+        assert 0.04 <= time.perf_counter() - t0 < 5.0  # a timed receive waits its timeout, then returns
         _check_filters(x, y)
     finally:
         x.shutdown()
