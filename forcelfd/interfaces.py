@@ -206,6 +206,8 @@ class DevicePlugin:
     simulated device): a simulated device answering on ``node_bus`` with the same frames as
     the hardware, fed by the simulated world through ``sources`` (an F/T sensor:
     ``gauge_source``, ``faults``; a haptic device: ``pose_source``, ``force_sink``, ``faults``).
+    A haptic device's ``open`` also takes ``render=`` (the renderer's ``RenderConfig``), whose
+    force clamp and rate limit the driver keeps at its output.
     An arm has no bus here: ``open(world, None, clock_ns)`` (the simulated arm takes the world).
     ``describe(device) -> dict``: what a session records of it.
     """

@@ -478,3 +478,26 @@ def test_the_reader_refuses_a_fifo_without_waiting_for_a_writer(tmp_path):
         SessionReader(fifo)
     with pytest.raises(SessionError, match="a folder"):
         SessionReader(tmp_path)
+
+
+def test_evaluate_of_unreadable_sessions_leaves_no_folder_behind(tmp_path):
+    """The sessions are read before anything is made in --out: a bad input leaves nothing."""
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not a session")
+    out = tmp_path / "ev"
+    p = cli("evaluate", str(bad), "--out", str(out), "--quick")
+    assert p.returncode != 0 and "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    assert not out.exists() or not any(out.rglob("*"))
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-1"])
+def test_evaluate_names_the_time_limit_the_user_gave(tmp_path, value):
+    p = cli("evaluate", str(tmp_path / "none.mcap"), "--out", str(tmp_path / "ev"), "--eventual-s", value)
+    one_line_error(p, 2, "eventual_s")
+
+
+def test_cutoff_on_a_fifo_says_it_is_not_a_regular_file(tmp_path):
+    fifo = tmp_path / "f.npy"
+    os.mkfifo(fifo)
+    p = cli("cutoff", str(fifo), timeout=30)
+    one_line_error(p, 1, "not a regular file")

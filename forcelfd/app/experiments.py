@@ -14,6 +14,8 @@ with seeds from :func:`forcelfd.parallel.trial_seed`; the statistics are
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -110,6 +112,10 @@ class EvalConfig:
         if self.sessions not in KEEP:
             raise ConfigError(f"sessions must be one of {', '.join(KEEP)}, got {self.sessions!r}")
         check_backend(self.backend, self.address)
+        for name in ("max_trial_s", "eventual_s", "pouring_max_trial_s"):  # named as the user gave them
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"{name} must be a finite number of seconds > 0, got {v!r}")
         ReplayConfig(max_trial_s=self.max_trial_s)
         ReplayConfig(max_trial_s=self.eventual_s)
         if self.eventual_s < self.max_trial_s:
@@ -326,9 +332,9 @@ def learn(sessions, task: str, out: Path, config: EvalConfig, policy_name: str, 
     from ..dataset import DatasetConfig, load_sessions
     from ..report import write_report
 
-    (out / "policies").mkdir(parents=True, exist_ok=True)
     joints = config.joint_inputs if task == "ball-in-box" else ()
-    dataset = load_sessions(sessions, DatasetConfig(task=task, joint_inputs=joints))
+    dataset = load_sessions(sessions, DatasetConfig(task=task, joint_inputs=joints))  # bad input: nothing made yet
+    (out / "policies").mkdir(parents=True, exist_ok=True)
     say(f"{task}: training on {len(dataset.demos)} demonstrations ...")
     result = train_policy(dataset, config.train, out / policy_name)
     write_report(result, out / report_name)

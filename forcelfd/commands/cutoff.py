@@ -34,8 +34,10 @@ def add_arguments(p) -> None:
 
 def load_signal(path: str) -> np.ndarray:
     """(T, D) float64 samples from a .npy or .csv file; DataError with one line otherwise."""
-    if not os.path.isfile(path):
+    if not os.path.exists(path):
         raise DataError(f"cannot read {path}: no such file")
+    if not os.path.isfile(path):
+        raise DataError(f"cannot read {path}: not a regular file (a .npy or .csv file is needed)")
     ext = os.path.splitext(path)[1].lower()
     try:
         if ext == ".npy":
