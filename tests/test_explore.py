@@ -2,8 +2,6 @@
 
 import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -69,18 +67,21 @@ def test_perturbations_are_drawn_as_sail_does():
     assert traj[:, 0].tolist() == [0.0, 0.25, 0.5, 0.75, 1.0, 1.0, 1.0]
 
 
-def test_explore_command_end_to_end(tmp_path):
+def test_explore_command_end_to_end(tmp_path, capsys):
     """One teacher demonstration, four perturbations: simulated, ranked, the kept one and the
     original executed in the 1 kHz loop and recorded with their truth."""
     from forcelfd.app.teach import TeachConfig, TeachSession
+    from forcelfd.cli import main
 
     demo = tmp_path / "demo.mcap"
     with TeachSession(TeachConfig(seed=2), out=demo) as s:
         s.record(1)
-    r = subprocess.run([sys.executable, "-m", "forcelfd", "explore", str(demo), "--perturbations", "4", "--out",
-                        str(tmp_path / "ex"), "--json"], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    doc = json.loads(r.stdout)
+        s.identified.save(tmp_path / "payload.json")  # one identification for the demonstration and the executions
+    code = main(["explore", str(demo), "--perturbations", "4", "--out", str(tmp_path / "ex"), "--json",
+                 "--payload", str(tmp_path / "payload.json")])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    doc = json.loads(out)
     assert doc["perturbations"] == 4 and doc["kept"] == 1 and doc["executions"] == 2
     assert doc["original"]["success"] is True
     full = json.loads((tmp_path / "ex" / "results.json").read_text())
@@ -94,6 +95,5 @@ def test_explore_command_end_to_end(tmp_path):
         labels = SessionReader(e["session"]).demos[0].labels
         assert labels["success"] == e["success"] and labels["controller"] == (
             "original" if e["perturbation_index"] < 0 else f"perturbation-{e['perturbation_index']}")
-    again = subprocess.run([sys.executable, "-m", "forcelfd", "explore", str(demo), "--out", str(tmp_path / "ex")],
-                           capture_output=True, text=True)
-    assert again.returncode != 0 and "--overwrite" in again.stderr
+    assert main(["explore", str(demo), "--out", str(tmp_path / "ex")]) != 0
+    assert "--overwrite" in capsys.readouterr().err

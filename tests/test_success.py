@@ -146,40 +146,42 @@ def _write_session(path, rng, n_demos, shift):
     return SessionReader(path)
 
 
-def test_segments_from_sessions_and_the_command(tmp_path):
+def test_segments_from_sessions_and_the_command(tmp_path, capsys, monkeypatch):
     import json
-    import subprocess
-    import sys
+
+    from forcelfd.cli import main
 
     rng = np.random.default_rng(4)
     _write_session(tmp_path / "a.mcap", rng, 16, 0.5)
     _write_session(tmp_path / "b.mcap", rng, 8, 0.5)
     segs = read_segments([tmp_path / "a.mcap"])
     assert segs.X.shape == (16, 50, 6) and segs.labels().sum() == 8
+    monkeypatch.chdir(tmp_path)
 
     def cli(*args):
-        return subprocess.run([sys.executable, "-m", "forcelfd", "success-model", *args], capture_output=True,
-                              text=True, cwd=tmp_path)
+        code = main(["success-model", *args])
+        out, err = capsys.readouterr()
+        return code, out, err
 
-    r = cli("train", "a.mcap", "--out", "m.json", "--json", "--report", "rep")
-    assert r.returncode == 0, r.stderr
-    doc = json.loads(r.stdout)
+    code, out, err = cli("train", "a.mcap", "--out", "m.json", "--json", "--report", "rep")
+    assert code == 0, err
+    doc = json.loads(out)
     # 10 informative points of 300: eq. 4's mean over points dilutes them, the classifier weighs them
     assert doc["evaluation"]["logistic"]["auc"] >= 0.95 and doc["evaluation"]["gaussian"]["auc"] >= 0.8
     assert doc["n"] == 16
     assert (tmp_path / "rep" / "roc.png").exists()
-    again = cli("train", "a.mcap", "--out", "m.json")
-    assert again.returncode != 0 and "--overwrite" in again.stderr and len(again.stderr.strip().splitlines()) == 1
-    r = cli("apply", "m.json", "b.mcap", "--json")
-    assert r.returncode == 0, r.stderr
-    out = json.loads(r.stdout)
-    assert len(out["trials"]) == 8 and all(t["source"] == "model" for t in out["trials"])
-    assert out["held_out"]["logistic"]["auc"] >= 0.9  # held out: never trained on
-    r = cli("evaluate", "a.mcap", "b.mcap", "--json", "--classifier", "forest")
-    assert r.returncode == 0, r.stderr
-    assert json.loads(r.stdout)["evaluation"]["forest"]["n"] == 24
-    bad = cli("apply", "a.mcap", "b.mcap")
-    assert bad.returncode != 0 and len(bad.stderr.strip().splitlines()) == 1
+    code, _, err = cli("train", "a.mcap", "--out", "m.json")
+    assert code != 0 and "--overwrite" in err and len(err.strip().splitlines()) == 1
+    code, out, err = cli("apply", "m.json", "b.mcap", "--json")
+    assert code == 0, err
+    doc = json.loads(out)
+    assert len(doc["trials"]) == 8 and all(t["source"] == "model" for t in doc["trials"])
+    assert doc["held_out"]["logistic"]["auc"] >= 0.9  # held out: never trained on
+    code, out, err = cli("evaluate", "a.mcap", "b.mcap", "--json", "--classifier", "forest")
+    assert code == 0, err
+    assert json.loads(out)["evaluation"]["forest"]["n"] == 24
+    code, _, err = cli("apply", "a.mcap", "b.mcap")
+    assert code != 0 and len(err.strip().splitlines()) == 1
 
 
 def test_volume_by_weight_matches_the_simulation_on_a_recorded_drink(tmp_path):
@@ -214,12 +216,10 @@ def test_label_curves_run_to_the_full_pool(rng):
     assert both["goal_accuracy"] == pytest.approx(full) and len(both["informative"]["mean"]) == 21
 
 
-def test_replay_scores_its_trials_with_a_model(tmp_path):
+def test_replay_scores_its_trials_with_a_model(tmp_path, capsys):
     """forcelfd replay --success-model: each recorded trial gets a model score beside the
     simulation's success; with --no-record it is refused before any trial runs."""
-    import subprocess
-    import sys
-
+    from forcelfd.cli import main
     from forcelfd.commands.replay import _model_scores
 
     rng = np.random.default_rng(6)
@@ -232,6 +232,6 @@ def test_replay_scores_its_trials_with_a_model(tmp_path):
     _model_scores(SuccessModel.load(tmp_path / "m.json"), results)
     assert results[0]["model_score"]["source"] == "model" and results[0]["success_source"] == "simulation"
     assert "model_score" not in results[1]
-    r = subprocess.run([sys.executable, "-m", "forcelfd", "replay", "--controller", "random", "--no-record",
-                        "--success-model", str(tmp_path / "m.json")], capture_output=True, text=True)
-    assert r.returncode != 0 and "--no-record" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    code = main(["replay", "--controller", "random", "--no-record", "--success-model", str(tmp_path / "m.json")])
+    err = capsys.readouterr().err
+    assert code != 0 and "--no-record" in err and len(err.strip().splitlines()) == 1
