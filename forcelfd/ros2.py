@@ -75,7 +75,7 @@ def epoch_offset_ns(reader) -> tuple[int, str]:
     return os.stat(reader.path).st_mtime_ns - last, "file modification time"
 
 
-class _Kinematics:
+class Kinematics:
     """Pinocchio forward kinematics as ROS transforms: each link on its parent link."""
 
     def __init__(self, arm):
@@ -100,22 +100,40 @@ class _Kinematics:
     def name(self, i: int) -> str:
         return self.model.frames[i].name
 
-    def transforms(self, q, pairs) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
-        """(parent, child, translation (3,), rotation (3, 3)) at joint positions ``q``."""
+    def transforms(self, q, pairs) -> list[tuple[str, str, list[float]]]:
+        """(parent, child, [x, y, z, qx, qy, qz, qw]) at joint positions ``q`` (Pinocchio's
+        ``SE3ToXYZQUAT`` of the child's placement in the parent)."""
         pin = self.pin
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
-        out = []
+        oMf, out = self.data.oMf, []
         for p, c in pairs:
-            rel = self.data.oMf[p].actInv(self.data.oMf[c])
-            out.append((self.name(p), self.name(c), np.array(rel.translation), np.array(rel.rotation)))
+            out.append((self.name(p), self.name(c), pin.SE3ToXYZQUAT(oMf[p].actInv(oMf[c])).tolist()))
         return out
 
 
+def quaternion(R) -> list[float]:
+    """[x, y, z, w] of one rotation matrix (Pinocchio); the identity for a matrix that is no
+    rotation (a record of zeros, before any handle state arrived)."""
+    import pinocchio as pin
+
+    R = np.asarray(R, dtype=np.float64).reshape(3, 3)
+    if not np.isfinite(R).all() or abs(float(R[0] @ R[0]) - 1.0) > 0.1 or abs(float(R[2] @ R[2]) - 1.0) > 0.1:
+        return [0.0, 0.0, 0.0, 1.0]
+    return pin.Quaternion(R).coeffs().tolist()
+
+
 def _quaternions(R: np.ndarray) -> np.ndarray:
-    """(T, 4) unit quaternions [x, y, z, w] of rotation matrices (T, 3, 3)."""
+    """(T, 4) unit quaternions [x, y, z, w] of rotation matrices (T, 3, 3); a matrix that is
+    no rotation (a record of zeros, before any handle state arrived) gives the identity."""
     from scipy.spatial.transform import Rotation
 
-    return Rotation.from_matrix(R).as_quat()
+    R = np.asarray(R, dtype=np.float64)
+    out = np.tile([0.0, 0.0, 0.0, 1.0], (len(R), 1))
+    ok = np.isfinite(R).all(axis=(1, 2))
+    ok[ok] = np.linalg.det(R[ok]) > 0.5
+    if ok.any():
+        out[ok] = Rotation.from_matrix(R[ok]).as_quat()
+    return out
 
 
 class _Messages:
@@ -153,13 +171,10 @@ class _Messages:
 
     def tf(self, t_ns, transforms):
         out = []
-        for parent, child, p, R in transforms:
-            quat = _quaternions(R[None])[0]
+        for parent, child, (x, y, z, qx, qy, qz, qw) in transforms:
             out.append(self.TransformStamped(header=self.header(t_ns, parent), child_frame_id=child,
-                                             transform=self.Transform(
-                                                 translation=self.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-                                                 rotation=self.Quaternion(x=float(quat[0]), y=float(quat[1]),
-                                                                          z=float(quat[2]), w=float(quat[3])))))
+                                             transform=self.Transform(translation=self.Vector3(x=x, y=y, z=z),
+                                                                      rotation=self.Quaternion(x=qx, y=qy, z=qz, w=qw))))
         return self.TFMessage(transforms=out)
 
     def string(self, text: str):
@@ -182,7 +197,7 @@ def write_ros2(reader, path, overwrite: bool = False, every: int = 1) -> dict:
     ts = _typestore()
     msgs = _Messages(ts)
     arm = load_arm()
-    kin = _Kinematics(arm)
+    kin = Kinematics(arm)
     joint_names = list(arm.model.names[1:])
     recs = reader.records[::every]
     offset, source = epoch_offset_ns(reader)
@@ -215,7 +230,7 @@ def write_ros2(reader, path, overwrite: bool = False, every: int = 1) -> dict:
         static = kin.transforms(np.zeros(arm.model.nq), kin.pairs_fixed)
         R_world_device = reader.metadata.get("teleop", {}).get("R_world_device")
         if R_world_device is not None:  # the device frame's orientation (its origin is not recorded)
-            static.append((WORLD_FRAME, DEVICE_FRAME, np.zeros(3), np.asarray(R_world_device, dtype=float)))
+            static.append((WORLD_FRAME, DEVICE_FRAME, [0.0, 0.0, 0.0, *quaternion(R_world_device)]))
         put("/tf_static", TYPES["tf"], t0, msgs.tf(t0, static))
         names = recs.dtype.names
         quats = _quaternions(recs["R_device_handle"].reshape(-1, 3, 3)) if "R_device_handle" in names else None
@@ -264,4 +279,4 @@ def export_ros2(files, out, overwrite: bool = False, rate_hz: float | None = Non
     return summary
 
 
-__all__ = ["TYPES", "WRENCH_TOPICS", "epoch_offset_ns", "export_ros2", "write_ros2"]
+__all__ = ["TYPES", "WRENCH_TOPICS", "Kinematics", "epoch_offset_ns", "export_ros2", "quaternion", "write_ros2"]

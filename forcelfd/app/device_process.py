@@ -50,8 +50,8 @@ from ..errors import ConfigError, DataError, DeviceError
 from ..interfaces import Arm, ArmState, InProcessDevice
 from ..registry import ARMS, FT_SENSORS, HAPTIC_DEVICES, get_task
 from . import device_child
-from .teach import (TeachConfig, TeachSession, _Latest, build_loop, given_payload, make_runner, tap_buses,
-                    teleop_metadata)
+from .teach import (TeachConfig, TeachSession, _Latest, attach_live, build_loop, given_payload, make_runner,
+                    tap_buses, teleop_metadata)
 
 GROUP = "ff11::7079"  # interface-local scope: multicast that never leaves the host
 WRITE_MARGIN_NS = 300_000  # the session writer stops this long before the next deadline
@@ -436,6 +436,7 @@ class ProcessTeachSession:
                                               compression="lz4", message_index=False)
                 self.clock.add_stepper(self._write)
             self.pipeline, self.loop = build_loop(self)
+            attach_live(self)
         except BaseException:
             self.close()
             raise

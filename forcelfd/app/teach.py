@@ -80,6 +80,8 @@ class TeachConfig:
     or its simulated node without one.
     ``capture``: a folder for ``ft.blf`` and ``haptic.blf``, every frame the drivers send and
     receive while the loop runs, stamped with the session's clock (``forcelfd teleop --capture``).
+    ``live``: a port for a Foxglove WebSocket live view of the loop at ``live_rate_hz``
+    (``forcelfd teleop --live``; docs/live.md).
     """
 
     task: str = "ball-in-box"
@@ -113,6 +115,9 @@ class TeachConfig:
     # (forcelfd.devices.capture.SessionCapture); capture_overwrite: replace files there
     capture: object = None
     capture_overwrite: bool = False
+    # a port: the Foxglove live view (forcelfd.live.LiveView) at live_rate_hz; None: none
+    live: int | None = None
+    live_rate_hz: float = 50.0
 
     @property
     def pipelined_io(self) -> bool:
@@ -150,6 +155,8 @@ class TeachConfig:
             if not task.positional_starts:
                 raise ConfigError(f"given starts are an option of tasks with positional starts, not {self.task}")
         _check_payload_config(self)
+        if self.live is not None and not (isinstance(self.live, int) and 0 <= self.live <= 65535):
+            raise ConfigError(f"the live view's port must be 0-65535 (0: any free one), got {self.live!r}")
 
 
 class _Latest:
@@ -187,6 +194,29 @@ def teleop_metadata(teleop: TeleopConfig, c: TeachConfig) -> dict:
     """The session's ``teleop`` metadata: the mapping's config and the step that runs (``ik``)."""
     return jsonable({k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in asdict(teleop).items()}) \
         | {"ik": c.ik_step}
+
+
+def attach_live(session) -> None:
+    """``session.live``: the Foxglove live view of ``config.live`` (None without), a listener of
+    the session's loop; it publishes in the wall clock's slack, or from its own thread on the
+    simulated clock; closed with the session."""
+    session.live = None
+    c = session.config
+    if c.live is None:
+        return
+    from ..live import LiveView
+
+    ref = session.wall_reference
+    offset = ref["epoch_ns"] - ref["monotonic_ns"] if ref else time.time_ns()  # simulated time from now
+    live = session.live = LiveView(port=c.live, rate_hz=c.live_rate_hz, period_ns=session.clock.period_ns,
+                                   arm=session.arm_model, epoch_offset_ns=offset,
+                                   R_world_device=session.teleop_config.R_world_device)
+    session._closers.append(live.close)
+    session.loop.add_cycle_listener(live)
+    if isinstance(session.clock, WallClock):
+        session.clock.add_slack_task(live.slack_task)
+    else:
+        live.start_thread()
 
 
 def tap_buses(session, buses: dict) -> list:
@@ -319,6 +349,7 @@ class TeachSession:
         if out is not None:
             self.recorder = SessionWriter(out, self.metadata(), block=not c.realtime)
         self.pipeline, self.loop = build_loop(self)
+        attach_live(self)
         self.clock.add_stepper(self._advance)
 
     def _build_sensing(self) -> None:

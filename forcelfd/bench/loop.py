@@ -15,7 +15,8 @@ Measured in the same run: the obvious alternative for pacing (plain ``time.sleep
 deadline, no spin), the replies received in the read stage instead of the slack (two 10 s
 runs back to back, without and with), python-can's ``udp_multicast`` between the processes
 (10 s, right after the second of those), the teleop step in Python instead of compiled
-(``forcelfd._ikstep``, the wall clock's default when built; 10 s, between those two), the in-process wiring of ``forcelfd.app.teach.TeachSession`` (nodes serviced in
+(``forcelfd._ikstep``, the wall clock's default when built; 10 s, between those two), the
+Foxglove live view on (``forcelfd teleop --live``, 10 s, right after the second of those), the in-process wiring of ``forcelfd.app.teach.TeachSession`` (nodes serviced in
 the loop's thread, world stepped in the slack, writer thread) at SCHED_FIFO and at normal
 priority, and the simulated clock's speed as a multiple of real time (normal priority, and
 SCHED_FIFO pinned: what the process gets on a quiet machine), with the compute stage's time
@@ -56,14 +57,15 @@ def _rt(fifo: bool) -> dict:
 
 
 def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fifo: bool = False,
-              process: bool = False, prefetch: bool = True, link: str = "forcelfd_udp", ik: str = "auto") -> dict:
+              process: bool = False, prefetch: bool = True, link: str = "forcelfd_udp", ik: str = "auto",
+              live: bool = False) -> dict:
     from ..app.teach import TeachConfig, TeachSession
     from ..app.device_process import ProcessTeachSession
 
     n = int(seconds * 1000)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "bench.mcap"
-        cfg = TeachConfig(realtime=True, seed=seed, prefetch=prefetch, ik=ik,
+        cfg = TeachConfig(realtime=True, seed=seed, prefetch=prefetch, ik=ik, live=0 if live else None,
                           **({} if process else {"threaded_nodes": threaded}), **_rt(fifo))
         session = (ProcessTeachSession(cfg, out=out, link=link, true_payload=True) if process
                    else TeachSession(cfg, out=out))
@@ -86,6 +88,9 @@ def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fif
         prefetching = session.loop.prefetching
         compiled = session.pipeline.teleop.compiled
         gc_slack = getattr(session.loop.clock, "gc_collections", None)
+        view = session.live
+        live_counts = None if view is None else {"published": view.published, "dropped": view.dropped,
+                                                  "skipped_slacks": view.skipped_slacks, "errors": view.errors}
     cycles = len(timing)
     periods = cycles + res["skipped"]
     lat, read, comp, write, skips, force = (timing[:, i] for i in range(TIMING_COLUMNS))
@@ -125,6 +130,7 @@ def _wall_run(seconds: float, seed: int, threaded: bool = False, clock=None, fif
         "writer_dropped": summary["dropped"],
         "session_bytes_per_cycle": round(size / max(cycles, 1), 1),
         "notes": res["notes"],
+        **({} if live_counts is None else {"live_view": live_counts}),
     }
 
 
@@ -204,6 +210,7 @@ def run(seed: int = 0, quick: bool = False) -> dict:
         realtime=True, priority=50, cpu=(os.cpu_count() or 1) - 1))
     no_prefetch = _wall_run(2.0 if quick else 10.0, seed, fifo=True, process=True, prefetch=False)
     with_prefetch = _wall_run(2.0 if quick else 10.0, seed, fifo=True, process=True)
+    live = _wall_run(2.0 if quick else 10.0, seed, fifo=True, process=True, live=True)
     python_ik = _wall_run(2.0 if quick else 10.0, seed, fifo=True, process=True, ik="python")
     multicast = _wall_run(2.0 if quick else 10.0, seed, fifo=True, process=True, link="udp_multicast")
     inproc_fifo = _wall_run(2.0 if quick else 10.0, seed, fifo=True)
@@ -227,6 +234,11 @@ def run(seed: int = 0, quick: bool = False) -> dict:
         "read_p50_ratio_no_prefetch_over_prefetch": _ratio(no_prefetch["read_bus_io_us"]["p50"],
                                                             with_prefetch["read_bus_io_us"]["p50"]),
         "missed_ratio_no_prefetch_over_prefetch": _ratio(no_prefetch["missed_pct"], with_prefetch["missed_pct"]),
+        # the Foxglove live view on (forcelfd teleop --live, 50 Hz, no client), right after
+        # prefetch_again (the same wiring without it): issue 25's target is at most 10 us on the
+        # compute p99
+        "with_live_view": live,
+        "compute_p99_added_by_live_view_us": round(live["compute_us"]["p99"] - with_prefetch["compute_us"]["p99"], 1),
         # the teleop step in Python instead of compiled (the main run's wiring otherwise), right
         # after prefetch_again
         "alternative_python_teleop_step": python_ik,

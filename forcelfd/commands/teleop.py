@@ -75,6 +75,10 @@ def add_arguments(p) -> None:
     p.add_argument("--capture", metavar="DIR", default=None,
                    help="also log every frame on each device bus to DIR/ft.blf and DIR/haptic.blf, stamped with "
                         "the session's clock (python -m can.player replays them; docs/export.md)")
+    p.add_argument("--live", nargs="?", type=int, const=8765, default=None, metavar="PORT",
+                   help="serve a Foxglove live view of the loop on ws://127.0.0.1:PORT (default 8765; "
+                        "foxglove-sdk; docs/live.md)")
+    p.add_argument("--live-rate-hz", type=float, default=50.0, help="the live view's rate (default 50 Hz)")
     p.add_argument("--payload", metavar="FILE", default=None,
                    help="identified payload (forcelfd identify); default: identify the empty container in "
                         "simulation first (needed with --ft-bus)")
@@ -129,7 +133,8 @@ def run(args) -> int:
                       seed=args.seed, max_demo_s=args.max_demo_s, rt_priority=args.rt_priority, cpu=args.cpu,
                       payload=payload, random_demos=args.random_demos, starts=starts, ik=args.ik,
                       ft_device=args.ft_device, haptic_device=args.haptic_device, arm=args.arm,
-                      capture=args.capture, capture_overwrite=args.overwrite)
+                      capture=args.capture, capture_overwrite=args.overwrite, live=args.live,
+                      live_rate_hz=args.live_rate_hz)
     path = session_path(args.out, args.task, args.seed)
     check_outputs([path], inputs=[args.payload], overwrite=args.overwrite)
     if args.capture is not None:
@@ -158,6 +163,12 @@ def run(args) -> int:
         summary = session.close()
     res |= {"session": str(path), "records": summary["records"], "dropped": summary["dropped"],
             "teleop_step": cfg.ik_step}
+    if getattr(session, "live", None) is not None:
+        live = session.live
+        res["live"] = {"port": live.port, "published": live.published, "dropped": live.dropped,
+                       "skipped_slacks": live.skipped_slacks, "errors": live.errors}
+    if getattr(session, "capture", None) is not None:
+        res["capture"] = {"folder": str(cfg.capture), "frames": dict(session.capture.frames)}
     for note in res["notes"]:
         print(f"forcelfd teleop: note: {note}", file=sys.stderr)
     if args.json:
