@@ -115,6 +115,12 @@ class CanDriver:
         if bus is not None and self._given_bus is None:
             bus.shutdown()
 
+    def link(self) -> can.BusABC:
+        """The open bus (for a slow exchange between cycles, such as SDO: read it only while the
+        loop does not run, and hand every frame that is not yours to :meth:`offer`).
+        DeviceError when not connected."""
+        return self._require_bus()
+
     def _require_bus(self) -> can.BusABC:
         if self._bus is None:
             raise DeviceError(f"{self.name} is not connected; call connect() first (or use it as a context manager)")

@@ -293,6 +293,9 @@ class HapticConfig:
     12 N, 0.15 N m, 500 N/s and 10 N m/s at 1 kHz), so the clamp and the rate limit hold on the
     bus, not only before quantisation (:meth:`for_renderer` takes another renderer's).
     ``connect_timeout_s`` / ``connect_retries``: waiting for the heartbeat after NMT start.
+    ``sdo``: at connect, also write the force and torque limits to the device over SDO and
+    read back what it enforces, with its identity (:attr:`HapticDriver.device_config`;
+    python-canopen, :mod:`.haptic_canopen`; the device must implement ``haptic.eds``).
     """
 
     bus: BusConfig | str = BusConfig("virtual", "haptic0")
@@ -304,6 +307,7 @@ class HapticConfig:
     torque_limit_nm: float = _RENDER.max_torque_nm
     force_step_n: float | None = _RENDER.max_force_rate_n_s * _RENDER.dt_s
     torque_step_nm: float | None = _RENDER.max_torque_rate_nm_s * _RENDER.dt_s
+    sdo: bool = False
 
     def __post_init__(self):
         check_link_config(self, "haptic")
@@ -350,6 +354,7 @@ class HapticDriver(CanDriver, HapticDevice):
         self._seq = 0
         self.nmt_state: int | None = None
         self.emergency = False
+        self.device_config: dict | None = None  # what the device reported over SDO (config.sdo)
         self.last_emcy: tuple[int, int, int] | None = None
         self._last = (np.zeros(3), np.eye(3), 0, 0)
         self._sent = _ZERO_RAW  # the counts of the last command on the bus (the step limit's origin)
@@ -392,6 +397,10 @@ class HapticDriver(CanDriver, HapticDevice):
         self._sent = _ZERO_RAW  # a started node applies no force
         try:
             self._start_node()
+            if self.config.sdo:
+                from .haptic_canopen import configure
+
+                self.device_config = configure(self, self.config.force_limit_n, self.config.torque_limit_nm)
         except BaseException:
             self._close_bus()
             raise

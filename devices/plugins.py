@@ -32,8 +32,11 @@ def _open_haptic(bus: str, bus_obj=None, clock_ns=None) -> HapticDriver:
 
 def _describe_haptic(h: HapticDriver) -> dict:
     c = h.config
-    return {"bus": str(c.bus), "node_id": c.node_id, "force_limit_n": c.force_limit_n,
-            "torque_limit_nm": c.torque_limit_nm}
+    out = {"bus": str(c.bus), "node_id": c.node_id, "force_limit_n": c.force_limit_n,
+           "torque_limit_nm": c.torque_limit_nm}
+    if h.device_config is not None:  # read over SDO at connect (HapticConfig.sdo)
+        out["device"] = h.device_config
+    return out
 
 
 def _open_netft(bus: str, bus_obj=None, clock_ns=None):

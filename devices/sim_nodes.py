@@ -48,6 +48,13 @@ class SimNode:
         self._restart_pending = False
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._frame_handlers: list = []
+
+    def add_frame_handler(self, fn: Callable[[int, bytes], list | None]) -> None:
+        """``fn(arbitration_id, data)`` sees each data frame first; when it returns a list of
+        frames the node sends them and does nothing else with the frame (None: not handled).
+        A public hook for services beside the protocol, such as SDO (``haptic_canopen``)."""
+        self._frame_handlers.append(fn)
 
     # --- operation ------------------------------------------------------------------
     def attach(self, sbus: ServicedBus) -> "SimNode":
@@ -354,6 +361,12 @@ class SimHapticNode(SimNode):
         if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame:
             return
         aid, data = msg.arbitration_id, bytes(msg.data)
+        for fn in self._frame_handlers:
+            replies = fn(aid, data)
+            if replies is not None:
+                for f in replies:
+                    self._emit(f)
+                return
         if aid == haptic.COB_NMT and len(data) == 2 and data[1] in (0, self.config.node_id):
             self._nmt(data[0])
         elif self.nmt_state != haptic.STATE_OPERATIONAL:

@@ -149,3 +149,80 @@ def test_the_configuration_objects_answer_sdo():
     finally:
         srv_net.disconnect()
         cli_net.disconnect()
+
+
+@pytest.mark.parametrize("threaded", [False, True], ids=["serviced", "threaded"])
+def test_the_driver_writes_its_limits_to_the_simulated_node_over_sdo(threaded):
+    """SDO on the loop's own devices: the simulated node serves the EDS (python-canopen's
+    LocalNode), the driver's connect writes its limits there and reads back what the device
+    enforces; the 1 kHz exchange goes on unchanged and the node applies the new limit."""
+    from forcelfd.devices.haptic_canopen import serve_objects
+    from forcelfd.devices.sim_nodes import SimHapticNode
+
+    channel = f"canopen-sdo-{threaded}"
+    if threaded:
+        node = SimHapticNode(can.Bus(interface="virtual", channel=channel))
+        host = can.Bus(interface="virtual", channel=channel)
+    else:
+        host, node = serviced_haptic(channel)
+    serve_objects(node)
+    if threaded:
+        node.start()
+    cfg = H.HapticConfig(bus=f"virtual:{channel}", sdo=True, force_limit_n=6.0, torque_limit_nm=0.1,
+                         force_step_n=None, reply_timeout_s=0.05)
+    drv = H.HapticDriver(cfg, bus=host)
+    try:
+        drv.connect()
+        assert drv.device_config["force_limit_n"] == pytest.approx(6.0)
+        assert drv.device_config["torque_limit_nm"] == pytest.approx(0.1)
+        assert drv.device_config["watchdog_ms"] == 10 and drv.device_config["identity"]["product_code"] == 1
+        assert node.config.force_limit_n == pytest.approx(6.0)  # the node enforces the written limit
+        assert drv.nmt_state == H.STATE_OPERATIONAL and drv.read().p_device_handle.shape == (3,)
+        if not threaded:  # (a threaded node's 10 ms watchdog would race this check)
+            # the node clamps to the limit written: a 9 N command, past the host's clamp by the
+            # raw codec, as the device would see a faulty host's
+            host.send(can.Message(arbitration_id=drv.ids["rpdo1"], data=H.encode_wrench([9.0, 0, 0, 0, 0, 0], 1),
+                                  is_extended_id=False))
+            assert node.applied[0] == pytest.approx(6.0)
+    finally:
+        drv.disconnect()
+        if not threaded:
+            host.shutdown()
+        node.close()
+        if threaded:
+            host.shutdown()
+
+
+def test_sdo_refuses_a_limit_beyond_the_wire_range_in_one_line():
+    from forcelfd.devices.haptic_canopen import configure, serve_objects
+    from forcelfd.errors import DeviceError
+
+    host, node = serviced_haptic("canopen-sdo-range")
+    serve_objects(node)
+    drv = H.HapticDriver(H.HapticConfig(bus="virtual:canopen-sdo-range"), bus=host)
+    try:
+        drv.connect()
+        with pytest.raises(DeviceError, match="refused an SDO transfer") as err:
+            configure(drv, force_limit_n=50.0)
+        assert "\n" not in str(err.value) and node.config.force_limit_n == SimHapticConfig().force_limit_n
+    finally:
+        drv.disconnect()
+        host.shutdown()
+        node.close()
+
+
+def test_a_device_without_sdo_is_a_one_line_timeout():
+    from forcelfd.devices.haptic_canopen import configure
+    from forcelfd.errors import DeviceError
+
+    host, node = serviced_haptic("canopen-no-sdo")  # the plain simulated node: no object dictionary served
+    drv = H.HapticDriver(H.HapticConfig(bus="virtual:canopen-no-sdo"), bus=host)
+    try:
+        drv.connect()
+        with pytest.raises(DeviceError, match="did not answer SDO"):
+            configure(drv, timeout_s=0.02)
+        assert drv.read().p_device_handle.shape == (3,)  # the driver still works
+    finally:
+        drv.disconnect()
+        host.shutdown()
+        node.close()
