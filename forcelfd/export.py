@@ -52,8 +52,9 @@ LEROBOT_NAMES = {"q": "observation.state", "dq": "observation.velocity", "wrench
 class ExportConfig:
     """``format``: one of :data:`FORMATS`.  ``action`` (lerobot): the cycle field exported as
     ``action``; None: each session's ``task`` metadata ``action`` (``dq_cmd`` if absent).
-    ``overwrite``: replace files of an earlier export in the folder.  ``rate_hz`` (ros2): keep
-    every n-th record, n = the recording rate / ``rate_hz`` (None: every record)."""
+    ``overwrite``: replace files of an earlier export in the folder.  ``rate_hz`` (lerobot,
+    ros2): keep every n-th record, n = the recording rate / ``rate_hz`` (None: every record;
+    a LeRobot dataset's rate is an integer: n must divide the recording rate into one)."""
 
     format: str
     action: str | None = None
@@ -63,6 +64,10 @@ class ExportConfig:
     def __post_init__(self):
         if self.format not in FORMATS:
             raise ConfigError(f"export format must be one of {', '.join(FORMATS)}, got {self.format!r}")
+        if self.rate_hz is not None and not (isinstance(self.rate_hz, (int, float)) and 0 < self.rate_hz < 1e6):
+            raise ConfigError(f"--rate-hz must be a positive number of Hz, got {self.rate_hz!r}")
+        if self.rate_hz is not None and self.format in ("parquet", "csv"):
+            raise ConfigError("--rate-hz is for the lerobot and ros2 formats; parquet and csv keep every record")
 
 
 def require_pyarrow():
@@ -322,7 +327,13 @@ def _lerobot(readers, names, sink: _Files, config: ExportConfig) -> dict:
         raise ConfigError(f"the sessions' tasks have different actions ({', '.join(sorted(actions))}); "
                           "export them separately or pick one with --action")
     dtype, action = dtypes.pop(), actions.pop()
-    fps = _fps(readers)
+    fps, every = _fps(readers), 1
+    if config.rate_hz is not None:
+        every = max(1, round(fps / config.rate_hz))
+        if fps % every:
+            raise ConfigError(f"--rate-hz {config.rate_hz:g}: a LeRobot dataset's rate is a whole number of Hz and "
+                              f"{fps} Hz / {every} is not; choose a rate that divides {fps} Hz")
+        fps //= every
     feats = lerobot_features(dtype, action)
     tasks = sorted({e[3] for e in eps})
     task_index = {t: i for i, t in enumerate(tasks)}
@@ -332,7 +343,7 @@ def _lerobot(readers, names, sink: _Files, config: ExportConfig) -> dict:
     all_stats: dict[str, list] = {}
     ep_rows, files, cur, cur_rows, index = [], [], [], 0, 0
     for ep_i, (sname, reader, d, task, _) in enumerate(eps):
-        rec = d.records
+        rec = d.records[::every]
         T = len(rec)
         if cur and cur_rows + T > per_file:
             files.append(cur)
@@ -398,7 +409,7 @@ def _lerobot(readers, names, sink: _Files, config: ExportConfig) -> dict:
     sink.json("meta/forcelfd.json", {"action": action, "fields": {k: f for k, (f, _) in feats.items()},
                                      "sessions": [_sidecar(r, n) for r, n in zip(readers, names)]})
     _remove_stale(sink)
-    return {"format": "lerobot", "episodes": len(eps), "frames": index, "fps": fps, "tasks": tasks,
+    return {"format": "lerobot", "episodes": len(eps), "frames": index, "fps": fps, "every": every, "tasks": tasks,
             "action": action, "data_files": len(files)}
 
 

@@ -157,3 +157,17 @@ def test_lerobot_overwrite_leaves_no_stale_data_file(tmp_path, sessions):
     export(list(sessions)[:1], out, ExportConfig("lerobot", overwrite=True))
     assert not stale.exists()
     assert json.loads((out / "meta" / "info.json").read_text())["total_episodes"] == 2
+
+
+def test_lerobot_at_a_lower_rate_keeps_every_nth_record_of_each_demonstration(tmp_path, sessions):
+    out = tmp_path / "lr50"
+    summary = export(list(sessions), out, ExportConfig("lerobot", rate_hz=50))
+    assert summary["fps"] == 50 and summary["every"] == 20
+    data = pq.read_table(out / "data" / "chunk-000" / "file-000.parquet")
+    eps = pq.read_table(out / "meta" / "episodes" / "chunk-000" / "file-000.parquet").to_pylist()
+    expected = [d.records[::20] for p in sessions for d in SessionReader(p).demos]
+    assert [e["length"] for e in eps] == [len(x) for x in expected]
+    np.testing.assert_array_equal(data.column("forcelfd.t_ns").to_numpy(), np.concatenate(expected)["t_ns"])
+    assert json.loads((out / "meta" / "info.json").read_text())["fps"] == 50
+    with pytest.raises(Exception, match="whole number of Hz"):
+        export(list(sessions), tmp_path / "lr300", ExportConfig("lerobot", rate_hz=300))

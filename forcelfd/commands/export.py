@@ -26,7 +26,8 @@ def add_arguments(p) -> None:
     p.add_argument("--action", default=None,
                    help="lerobot: the cycle field exported as 'action' (default: the task's, dq_cmd or q_cmd)")
     p.add_argument("--rate-hz", type=float, default=None,
-                   help="ros2: write every n-th record, n = the recording rate / RATE_HZ (default: every record)")
+                   help="lerobot and ros2: keep every n-th record, n = the recording rate / RATE_HZ (default: every "
+                        "record; lerobot: a whole number of Hz, e.g. 50)")
     p.add_argument("--overwrite", action="store_true", help="write into a folder that holds files, replacing "
                    "those of the same names")
 
