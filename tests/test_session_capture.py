@@ -108,3 +108,19 @@ def test_wall_clock_capture_uses_the_monotonic_time_base(tmp_path):
         ts = epoch * 1e9 - offset
         assert epoch.min() > 1.6e9
         assert ts.min() >= t[0] - 2_000_000 and ts.max() <= t[-1] + 1_000_000_000
+
+
+def test_replay_captures_each_trial_beside_its_session(tmp_path, capsys):
+    out = tmp_path / "rp"
+    assert main(["replay", "--controller", "teacher", "--trials", "2", "--positions", "1,2", "--max-trial-s", "0.3",
+                 "--out", str(out), "--capture", "--json"]) == 0
+    capsys.readouterr()
+    sessions = sorted(out.glob("*.mcap"))
+    assert len(sessions) == 2
+    for s in sessions:
+        t = SessionReader(s).records["t_ns"]
+        req = [round(m.timestamp * 1e9) for m in _frames(s.with_suffix(".can") / "ft.blf")
+               if m.arbitration_id == REQUEST and not m.is_rx]
+        np.testing.assert_array_equal(req, t)  # that trial's cycles, on its clock
+    assert main(["replay", "--controller", "teacher", "--trials", "1", "--out", str(out), "--live", "--jobs", "2"]) != 0
+    assert "--jobs 1" in capsys.readouterr().err

@@ -161,10 +161,12 @@ class ReplaySession:
     """
 
     def __init__(self, spec: ControllerSpec, config: ReplayConfig = ReplayConfig(), seed: int = 0,
-                 out: Path | OutputFile | None = None):
+                 out: Path | OutputFile | None = None, capture=None, live: int | None = None,
+                 overwrite: bool = False):
         self.spec, self.replay, self.seed = spec, config, seed
         self.session = s = TeachSession(TeachConfig(task=config.task, seed=seed, max_demo_s=config.max_trial_s,
-                                                    tail_s=config.tail_s, payload=config.payload), out)
+                                                    tail_s=config.tail_s, payload=config.payload, capture=capture,
+                                                    capture_overwrite=overwrite, live=live), out)
         self.world, self.task = s.world, s.runner.task
         controller = spec.build(self)
         self.source = None
@@ -238,6 +240,8 @@ class TrialSpec:
     keep: str = "all"
     labels: dict = field(default_factory=dict)
     overwrite: bool = True
+    capture: str | None = None  # a folder for the trial's ft.blf and haptic.blf (removed with the session)
+    live: int | None = None  # the live view's port (one trial at a time)
 
 
 def run_trial(spec: TrialSpec) -> dict:
@@ -247,7 +251,8 @@ def run_trial(spec: TrialSpec) -> dict:
     out = None if spec.out is None else Path(spec.out)
     reserved = None if out is None else OutputFile(out, overwrite=spec.overwrite)
     try:
-        session = ReplaySession(spec.controller, spec.config, seed=spec.seed, out=reserved)
+        session = ReplaySession(spec.controller, spec.config, seed=spec.seed, out=reserved, capture=spec.capture,
+                                live=spec.live, overwrite=spec.overwrite)
     except BaseException:
         if reserved is not None:
             reserved.discard()
@@ -257,6 +262,10 @@ def run_trial(spec: TrialSpec) -> dict:
     kept = out is not None and not (spec.keep == "failures" and result["success"])
     if out is not None and not kept:
         out.unlink(missing_ok=True)
+        for blf in (Path(spec.capture).glob("*.blf") if spec.capture else ()):
+            blf.unlink()
+        if spec.capture and Path(spec.capture).is_dir() and not any(Path(spec.capture).iterdir()):
+            Path(spec.capture).rmdir()
     result = {**result, **spec.labels, "seed": spec.seed, "session": spec.out if kept else None,
               "wall_s": round(time.perf_counter() - t0, 2)}
     result.pop("teacher_seed", None)

@@ -74,6 +74,10 @@ def add_arguments(p) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="replace trial sessions and payload.json already in --out (never the policy or payload read)")
     p.add_argument("--no-record", action="store_true", help="record no session files")
+    p.add_argument("--capture", action="store_true",
+                   help="also log each trial's CAN frames, OUT/NAME.can/ft.blf and haptic.blf, on the session's clock")
+    p.add_argument("--live", nargs="?", type=int, const=8765, default=None, metavar="PORT",
+                   help="serve a Foxglove live view of each trial on ws://127.0.0.1:PORT (default 8765; --jobs 1)")
     p.add_argument("--jobs", type=int, default=1, help="parallel trials (default 1)")
     p.add_argument("--backend", default="loky", choices=["loky", "ray", "dask"], help="joblib backend")
 
@@ -93,6 +97,10 @@ def specs_from_args(args, payload: str | None = None) -> list:
                           transition_floor=args.transition_floor)
     cfg = ReplayConfig(task=args.task, max_trial_s=args.max_trial_s, confidence_threshold=args.confidence_threshold,
                        payload=payload)
+    if args.live is not None and args.jobs != 1:
+        raise ConfigError("--live serves one trial at a time: use it with --jobs 1")
+    if args.capture and args.no_record:
+        raise ConfigError("--capture writes beside the trial sessions: drop --no-record")
     task = get_task(args.task)
     starts = parse_fills(args.fill_ml) if task.start_option == "fill_ml" else parse_positions(args.positions)
     out = None if args.no_record else Path(args.out)
@@ -103,7 +111,8 @@ def specs_from_args(args, payload: str | None = None) -> list:
         name = f"{ctrl.label.replace(':', '-')}-{tag}-{i}.mcap"
         specs.append(TrialSpec(ctrl, start, trial_seed(args.seed, "replay", i), cfg,
                                out=None if out is None else str(out / name), labels={"start": str(start), "index": i},
-                               overwrite=args.overwrite))
+                               overwrite=args.overwrite, live=args.live,
+                               capture=str(out / name.replace(".mcap", ".can")) if args.capture else None))
     return specs
 
 
@@ -117,7 +126,8 @@ def run(args) -> int:
 
     specs = specs_from_args(args)  # every argument checked before anything runs
     identified = None if args.payload or args.no_record else Path(args.out) / "payload.json"
-    check_outputs([s.out for s in specs if s.out] + ([identified] if identified else []),
+    check_outputs([s.out for s in specs if s.out] + ([identified] if identified else [])
+                  + [Path(s.capture) / f"{n}.blf" for s in specs if s.capture for n in ("ft", "haptic")],
                   inputs=[args.policy, args.payload], overwrite=args.overwrite)
     if args.policy:
         Policy.load(args.policy)  # a corrupt file: one clear line before any trial starts
