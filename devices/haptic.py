@@ -293,9 +293,6 @@ class HapticConfig:
     12 N, 0.15 N m, 500 N/s and 10 N m/s at 1 kHz), so the clamp and the rate limit hold on the
     bus, not only before quantisation (:meth:`for_renderer` takes another renderer's).
     ``connect_timeout_s`` / ``connect_retries``: waiting for the heartbeat after NMT start.
-    ``sdo``: at connect, also write the force and torque limits to the device over SDO and
-    read back what it enforces, with its identity (:attr:`HapticDriver.device_config`;
-    python-canopen, :mod:`.haptic_canopen`; the device must implement ``haptic.eds``).
     """
 
     bus: BusConfig | str = BusConfig("virtual", "haptic0")
@@ -307,7 +304,6 @@ class HapticConfig:
     torque_limit_nm: float = _RENDER.max_torque_nm
     force_step_n: float | None = _RENDER.max_force_rate_n_s * _RENDER.dt_s
     torque_step_nm: float | None = _RENDER.max_torque_rate_nm_s * _RENDER.dt_s
-    sdo: bool = False
 
     def __post_init__(self):
         check_link_config(self, "haptic")
@@ -354,7 +350,8 @@ class HapticDriver(CanDriver, HapticDevice):
         self._seq = 0
         self.nmt_state: int | None = None
         self.emergency = False
-        self.device_config: dict | None = None  # what the device reported over SDO (config.sdo)
+        self.device_config: dict | None = None  # what the device reported of itself (haptic_canopen.use_sdo)
+        self._connect_hooks: list = []
         self.last_emcy: tuple[int, int, int] | None = None
         self._last = (np.zeros(3), np.eye(3), 0, 0)
         self._sent = _ZERO_RAW  # the counts of the last command on the bus (the step limit's origin)
@@ -397,13 +394,17 @@ class HapticDriver(CanDriver, HapticDevice):
         self._sent = _ZERO_RAW  # a started node applies no force
         try:
             self._start_node()
-            if self.config.sdo:
-                from .haptic_canopen import configure
-
-                self.device_config = configure(self, self.config.force_limit_n, self.config.torque_limit_nm)
+            for fn in self._connect_hooks:
+                fn(self)
         except BaseException:
             self._close_bus()
             raise
+
+    def add_connect_hook(self, fn: Callable[["HapticDriver"], object]) -> None:
+        """``fn(driver)`` at each :meth:`connect`, once the node is operational and before the
+        loop can run (a slow exchange such as SDO: :func:`.haptic_canopen.use_sdo`); an error
+        there fails the connect and closes the bus."""
+        self._connect_hooks.append(fn)
 
     def _nmt(self, command: int) -> None:
         self._require_bus().send(frame(COB_NMT, encode_nmt(command, self.config.node_id)))

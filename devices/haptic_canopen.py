@@ -9,7 +9,7 @@
   notifier thread (the 1 kHz driver reads that bus): each request is sent and the bus read until
   the node's response, every other frame handed to the driver (``offer``, heartbeats and EMCY)
   so nothing is lost; :func:`configure` writes the host's limits to the device and reads back
-  what it enforces, with the device's identity.
+  what it enforces, with the device's identity; :func:`use_sdo` does it at each connect.
 
 The 1 kHz exchange (SYNC, TPDO1, TPDO2, RPDO1) stays on the fast ``struct`` codecs of
 :mod:`.haptic`: python-canopen is no real-time master (its SYNC jitter was about 1.2 ms,
@@ -156,4 +156,20 @@ def configure(driver, force_limit_n: float | None = None, torque_limit_nm: float
                           "implement its object dictionary (devices/haptic.eds)?") from err
 
 
-__all__ = ["EDS", "configure", "object_dictionary", "sdo_client", "serve_objects"]
+def use_sdo(driver, force_limit_n: float | None = None, torque_limit_nm: float | None = None,
+            timeout_s: float = 0.1) -> None:
+    """At each connect of ``driver`` (a hook: :meth:`.haptic.HapticDriver.add_connect_hook`),
+    write its limits (default: the driver's own, ``HapticConfig.force_limit_n`` and
+    ``torque_limit_nm``) to the device and keep what the device reports as
+    ``driver.device_config`` (recorded in the session's ``devices`` block)."""
+    _canopen()  # the one-line error now, not at connect
+
+    def hook(d) -> None:
+        d.device_config = configure(d, d.config.force_limit_n if force_limit_n is None else force_limit_n,
+                                    d.config.torque_limit_nm if torque_limit_nm is None else torque_limit_nm,
+                                    timeout_s)
+
+    driver.add_connect_hook(hook)
+
+
+__all__ = ["EDS", "configure", "object_dictionary", "sdo_client", "serve_objects", "use_sdo"]

@@ -34,7 +34,7 @@ def _describe_haptic(h: HapticDriver) -> dict:
     c = h.config
     out = {"bus": str(c.bus), "node_id": c.node_id, "force_limit_n": c.force_limit_n,
            "torque_limit_nm": c.torque_limit_nm}
-    if h.device_config is not None:  # read over SDO at connect (HapticConfig.sdo)
+    if h.device_config is not None:  # read over SDO at connect (haptic_canopen.use_sdo)
         out["device"] = h.device_config
     return out
 

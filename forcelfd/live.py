@@ -35,6 +35,7 @@ import time
 import numpy as np
 
 from .errors import ConfigError
+from .ros2 import ARROW_M_PER_N
 
 WRENCH_FIELDS = {"/wrench/raw": "wrench_raw", "/wrench/filtered": "wrench_filtered",
                  "/wrench/external": "wrench_ext", "/handle/force": "force_cmd_device"}
@@ -47,7 +48,6 @@ _JOINTS_SCHEMA = {"type": "object", "title": "joint states [rad, rad/s]",
 _LOOP_FIELDS = ("cycle", "lateness_ns", "t_read_ns", "t_compute_ns", "t_write_ns", "t_force_ns", "skipped",
                 "supervisor_state", "supervisor_flags", "demo", "ft_stale", "haptic_stale")
 _LOOP_SCHEMA = {"type": "object", "title": "forcelfd loop", "properties": {k: {"type": "integer"} for k in _LOOP_FIELDS}}
-ARROW_M_PER_N = 0.02  # the force arrow's length per newton
 PENDING = 4  # records waiting to be published at most; older ones are dropped
 
 

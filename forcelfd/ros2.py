@@ -13,6 +13,7 @@ topic                      type                              from the cycle reco
 ``/joint_states``          sensor_msgs/msg/JointState        ``q``, ``dq`` (the model's joint names)
 ``/joint_command``         sensor_msgs/msg/JointState        ``q_cmd``, ``dq_cmd``
 ``/handle/pose``           geometry_msgs/msg/PoseStamped     ``p_device_handle``, ``R_device_handle``
+``/wrench/external/arrow`` visualization_msgs/msg/Marker    ``wrench_ext``'s force as an arrow (2 cm per N)
 ``/handle/force``          geometry_msgs/msg/WrenchStamped   ``force_cmd_device`` (frame ``haptic_device``)
 ``/tf``                    tf2_msgs/msg/TFMessage            each moving link from Pinocchio's forward kinematics of ``q``
 ``/tf_static``             tf2_msgs/msg/TFMessage            the fixed links, ``wrist_sensor`` on ``tool0``, ``haptic_device``
@@ -52,7 +53,9 @@ TYPES = {
     "pose": "geometry_msgs/msg/PoseStamped",
     "tf": "tf2_msgs/msg/TFMessage",
     "string": "std_msgs/msg/String",
+    "marker": "visualization_msgs/msg/Marker",
 }
+ARROW_M_PER_N = 0.02  # the force arrow's length per newton (the live view's too)
 
 
 def _typestore():
@@ -148,6 +151,8 @@ class _Messages:
         self.Pose, self.PoseStamped = T["geometry_msgs/msg/Pose"], T[TYPES["pose"]]
         self.Transform, self.TransformStamped = T["geometry_msgs/msg/Transform"], T["geometry_msgs/msg/TransformStamped"]
         self.TFMessage, self.String = T[TYPES["tf"]], T[TYPES["string"]]
+        self._marker_parts = (T[TYPES["marker"]], T["std_msgs/msg/ColorRGBA"], T["builtin_interfaces/msg/Duration"],
+                              T["sensor_msgs/msg/CompressedImage"], T["visualization_msgs/msg/MeshFile"])
 
     def header(self, t_ns: int, frame: str):
         sec, nsec = divmod(int(t_ns), 1_000_000_000)
@@ -179,6 +184,21 @@ class _Messages:
 
     def string(self, text: str):
         return self.String(data=text)
+
+    def arrow(self, t_ns, frame, force):
+        """A ``Marker`` ARROW from the frame's origin to ``force`` x :data:`ARROW_M_PER_N`."""
+        Marker, Color, Duration, Image, Mesh = self._marker_parts
+        f = [float(x) * ARROW_M_PER_N for x in force[:3]]
+        none = np.zeros(0, dtype=np.uint8)
+        return Marker(header=self.header(t_ns, frame), ns="wrench", id=0, type=Marker.ARROW, action=Marker.ADD,
+                      pose=self.Pose(position=self.Point(x=0.0, y=0.0, z=0.0),
+                                     orientation=self.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
+                      scale=self.Vector3(x=0.004, y=0.01, z=0.0), color=Color(r=1.0, g=0.3, b=0.1, a=1.0),
+                      lifetime=Duration(sec=0, nanosec=0), frame_locked=False,
+                      points=[self.Point(x=0.0, y=0.0, z=0.0), self.Point(x=f[0], y=f[1], z=f[2])], colors=[],
+                      texture_resource="", texture=Image(header=self.header(0, ""), format="", data=none),
+                      uv_coordinates=[], text="", mesh_resource="", mesh_file=Mesh(filename="", data=none),
+                      mesh_use_embedded_materials=False)
 
 
 def _metadata_text(values: dict) -> dict[str, str]:
@@ -239,6 +259,8 @@ def write_ros2(reader, path, overwrite: bool = False, every: int = 1) -> dict:
             for topic, field in WRENCH_TOPICS.items():
                 if field in names:
                     put(topic, TYPES["wrench"], t, msgs.wrench(t, SENSOR_FRAME, r[field]))
+            if "wrench_ext" in names:  # the force the teacher feels, as an arrow for the 3D panel
+                put("/wrench/external/arrow", TYPES["marker"], t, msgs.arrow(t, SENSOR_FRAME, r["wrench_ext"]))
             put("/joint_states", TYPES["joints"], t, msgs.joints(t, joint_names, r["q"], r["dq"]))
             if "q_cmd" in names and "dq_cmd" in names:
                 put("/joint_command", TYPES["joints"], t, msgs.joints(t, joint_names, r["q_cmd"], r["dq_cmd"]))

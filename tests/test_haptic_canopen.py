@@ -156,7 +156,7 @@ def test_the_driver_writes_its_limits_to_the_simulated_node_over_sdo(threaded):
     """SDO on the loop's own devices: the simulated node serves the EDS (python-canopen's
     LocalNode), the driver's connect writes its limits there and reads back what the device
     enforces; the 1 kHz exchange goes on unchanged and the node applies the new limit."""
-    from forcelfd.devices.haptic_canopen import serve_objects
+    from forcelfd.devices.haptic_canopen import serve_objects, use_sdo
     from forcelfd.devices.sim_nodes import SimHapticNode
 
     channel = f"canopen-sdo-{threaded}"
@@ -168,9 +168,10 @@ def test_the_driver_writes_its_limits_to_the_simulated_node_over_sdo(threaded):
     serve_objects(node)
     if threaded:
         node.start()
-    cfg = H.HapticConfig(bus=f"virtual:{channel}", sdo=True, force_limit_n=6.0, torque_limit_nm=0.1,
+    cfg = H.HapticConfig(bus=f"virtual:{channel}", force_limit_n=6.0, torque_limit_nm=0.1,
                          force_step_n=None, reply_timeout_s=0.05)
     drv = H.HapticDriver(cfg, bus=host)
+    use_sdo(drv)
     try:
         drv.connect()
         assert drv.device_config["force_limit_n"] == pytest.approx(6.0)

@@ -86,6 +86,11 @@ def test_rosbags_reads_every_record_with_its_values(tmp_path, teleop_session):
     R = np.array([_matrix(m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w)
                   for _, m in poses])
     np.testing.assert_allclose(R, rec["R_device_handle"].reshape(-1, 3, 3), atol=1e-12)
+    arrows = msgs["/wrench/external/arrow"]
+    assert types["/wrench/external/arrow"] == "visualization_msgs/msg/Marker" and len(arrows) == len(rec)
+    tips = np.array([[m.points[1].x, m.points[1].y, m.points[1].z] for _, m in arrows])
+    np.testing.assert_allclose(tips, rec["wrench_ext"][:, :3] * 0.02, rtol=1e-15, atol=0)
+    assert {m.type for _, m in arrows} == {0} and {m.header.frame_id for _, m in arrows} == {"wrist_sensor"}
     events = [json.loads(m.data) for _, m in msgs["/events"]]
     assert [e["kind"] for e in events] == [e.kind for e in reader.events]
     assert "<robot" in msgs["/robot_description"][0][1].data
