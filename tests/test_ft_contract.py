@@ -9,6 +9,7 @@ it connects, reads finite samples on time, tares, and disconnects cleanly."""
 import os
 import socket
 import struct
+import time
 
 import numpy as np
 import pytest
@@ -158,6 +159,10 @@ def test_netft_set_bias_and_status_flags():
             assert s.flags == ("error",) and not s.ok and d.stats.status_errors >= 1
         finally:
             d.disconnect()
+        for _ in range(200):  # the box's thread takes the stop command when it gets the CPU
+            if node.commands[-1] == netft.CMD_STOP:
+                break
+            time.sleep(0.01)
         assert node.commands[0] == netft.CMD_START_RT and node.commands[-1] == netft.CMD_STOP
 
 
