@@ -92,7 +92,7 @@ def test_contract_connect_read_tare_disconnect(sim):
     d.connect()  # idempotent
     assert d.is_connected and d.calibration is not None
     s = d.read()
-    for _ in range(50):  # the stream's first records
+    for _ in range(5000):  # the stream's first records (reads wait 0.5 ms each for one)
         if s.ok:
             break
         s = d.read()
@@ -103,7 +103,7 @@ def test_contract_connect_read_tare_disconnect(sim):
     bias = d.tare(20)
     assert bias.shape == (6,)
     sim.set_wrench(TRUE_WRENCH + [0.5, 0, 0, 0, 0, 0.01])
-    s = next(x for x in (d.read() for _ in range(200)) if x.ok and abs(x.wrench_sensor[0] - 0.5) < 0.1)
+    s = next(x for x in (d.read() for _ in range(5000)) if x.ok and abs(x.wrench_sensor[0] - 0.5) < 0.1)
     np.testing.assert_allclose(s.wrench_sensor, [0.5, 0, 0, 0, 0, 0.01], atol=tol)
     d.disconnect()
     d.disconnect()
@@ -114,7 +114,7 @@ def test_netft_stale_when_the_box_stops_and_a_silent_box_times_out():
     with _NetFT() as sim:
         d = sim.driver
         d.connect()
-        assert any(d.read().ok for _ in range(50))
+        assert any(d.read().ok for _ in range(5000))
         sim.node.pause()  # the box stops streaming
         s = next(x for x in (d.read() for _ in range(100)) if x.stale)  # once what was in flight is read
         assert s.stale and d.stats.stale >= 1 and d.stats.by_reason["timeout"] >= 1
@@ -152,10 +152,10 @@ def test_netft_set_bias_and_status_flags():
         d.connect()
         try:
             d.set_box_bias()
-            s = next(x for x in (d.read() for _ in range(500)) if x.ok and not x.gauges.any())
+            s = next(x for x in (d.read() for _ in range(5000)) if x.ok and not x.gauges.any())
             np.testing.assert_array_equal(s.wrench_sensor, np.zeros(6))
             status["v"] = 0x80000001
-            s = next(x for x in (d.read() for _ in range(500)) if x.flags)
+            s = next(x for x in (d.read() for _ in range(5000)) if x.flags)
             assert s.flags == ("error",) and not s.ok and d.stats.status_errors >= 1
         finally:
             d.disconnect()

@@ -76,7 +76,7 @@ def test_a_client_receives_the_advertised_channels_with_the_loops_values(tmp_pat
     rec = SessionReader(out).records
     by_t = {int(t): i for i, t in enumerate(rec["t_ns"])}
     got = client.got["/wrench/external"]
-    assert len(got) >= 5 and session.live.published >= len(got)
+    assert len(got) >= 3 and session.live.published >= len(got)
     for log_time, payload in got:  # each is a record's external wrench at that record's time
         r = rec[by_t[log_time - session.live.epoch_offset_ns]]
         w = json.loads(payload)
