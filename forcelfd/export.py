@@ -209,6 +209,7 @@ def export(files, out, config: ExportConfig) -> dict:
                                         "demos": len(reader.demos)})
     summary["out"] = str(out)
     summary["files"] = [str(p.relative_to(out)) for p in sink.written]
+    summary["warnings"] = [w for r in readers for w in r.warnings]  # truncated or damaged: read as far as it goes
     return summary
 
 

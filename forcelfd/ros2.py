@@ -290,10 +290,11 @@ def export_ros2(files, out, overwrite: bool = False, rate_hz: float | None = Non
     _typestore()  # the one-line error before anything is read
     if rate_hz is not None and not (isinstance(rate_hz, (int, float)) and rate_hz > 0):
         raise ConfigError(f"--rate-hz must be a positive number, got {rate_hz!r}")
-    summary = {"format": "ros2", "sessions": [], "files": [], "out": str(out)}
+    summary = {"format": "ros2", "sessions": [], "files": [], "out": str(out), "warnings": []}
     for f, name in zip(files, _names(files)):
         reader = _read(f)
         every = 1 if rate_hz is None else max(1, round(_fps([reader]) / rate_hz))
+        summary["warnings"].extend(reader.warnings)
         info = write_ros2(reader, Path(out) / f"{name}.mcap", overwrite=overwrite, every=every)
         summary["sessions"].append({"session": name, "source": str(reader.path), "records": len(reader.records),
                                     **info})

@@ -171,3 +171,18 @@ def test_lerobot_at_a_lower_rate_keeps_every_nth_record_of_each_demonstration(tm
     assert json.loads((out / "meta" / "info.json").read_text())["fps"] == 50
     with pytest.raises(Exception, match="whole number of Hz"):
         export(list(sessions), tmp_path / "lr300", ExportConfig("lerobot", rate_hz=300))
+
+
+def test_a_truncated_session_exports_what_it_holds_and_says_so(tmp_path, sessions, capsys):
+    src = next(iter(sessions))
+    cut = tmp_path / "cut.mcap"
+    data = src.read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 3])  # a recording killed before it closed
+    with pytest.warns(UserWarning):
+        held = SessionReader(cut).records
+    assert main(["export", str(cut), "--format", "parquet", "--out", str(tmp_path / "o"), "--json"]) == 0
+    err = capsys.readouterr().err
+    assert "warning" in err and "truncated" in err
+    back = records_from_table(pq.read_table(tmp_path / "o" / "cut.parquet"), CYCLE_DTYPE)
+    assert 0 < len(back) < len(sessions[src])
+    np.testing.assert_array_equal(back, held)

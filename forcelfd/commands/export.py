@@ -50,6 +50,8 @@ def run(args) -> int:
         summary = export_ros2(files, args.out, overwrite=config.overwrite, rate_hz=config.rate_hz)
     else:
         summary = export(files, args.out, config)
+    for w in summary.get("warnings", []):
+        print(f"forcelfd export: warning: {w}", file=sys.stderr)
     if args.json:
         print_json(summary)
     else:
