@@ -122,3 +122,15 @@ def test_on_the_wall_clock_the_view_publishes_in_the_loops_slack(tmp_path):
     for log_time, payload in got:  # epoch times by the session's recorded reference
         r = rec[by_t[log_time - session.live.epoch_offset_ns]]
         np.testing.assert_array_equal(list(json.loads(payload).values()), r["wrench_ext"])
+
+
+def test_teleop_live_reports_the_view_in_its_summary(tmp_path, capsys):
+    from forcelfd.cli import main
+
+    assert main(["teleop", "--sim", "--demos", "1", "--max-demo-s", "0.2", "--out", str(tmp_path / "s.mcap"),
+                 "--live", "0", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["live"]["port"] > 0 and res["live"]["errors"] == 0
+    assert main(["teleop", "--sim", "--demos", "1", "--out", str(tmp_path / "t.mcap"), "--live", "70000"]) != 0
+    assert "port must be 0-65535" in capsys.readouterr().err
+    assert not list(tmp_path.glob("t.mcap*"))  # refused before anything was reserved
