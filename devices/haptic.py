@@ -350,6 +350,8 @@ class HapticDriver(CanDriver, HapticDevice):
         self._seq = 0
         self.nmt_state: int | None = None
         self.emergency = False
+        self.device_config: dict | None = None  # what the device reported of itself (haptic_canopen.use_sdo)
+        self._connect_hooks: list = []
         self.last_emcy: tuple[int, int, int] | None = None
         self._last = (np.zeros(3), np.eye(3), 0, 0)
         self._sent = _ZERO_RAW  # the counts of the last command on the bus (the step limit's origin)
@@ -392,9 +394,17 @@ class HapticDriver(CanDriver, HapticDevice):
         self._sent = _ZERO_RAW  # a started node applies no force
         try:
             self._start_node()
+            for fn in self._connect_hooks:
+                fn(self)
         except BaseException:
             self._close_bus()
             raise
+
+    def add_connect_hook(self, fn: Callable[["HapticDriver"], object]) -> None:
+        """``fn(driver)`` at each :meth:`connect`, once the node is operational and before the
+        loop can run (a slow exchange such as SDO: :func:`.haptic_canopen.use_sdo`); an error
+        there fails the connect and closes the bus."""
+        self._connect_hooks.append(fn)
 
     def _nmt(self, command: int) -> None:
         self._require_bus().send(frame(COB_NMT, encode_nmt(command, self.config.node_id)))

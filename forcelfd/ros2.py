@@ -13,6 +13,7 @@ topic                      type                              from the cycle reco
 ``/joint_states``          sensor_msgs/msg/JointState        ``q``, ``dq`` (the model's joint names)
 ``/joint_command``         sensor_msgs/msg/JointState        ``q_cmd``, ``dq_cmd``
 ``/handle/pose``           geometry_msgs/msg/PoseStamped     ``p_device_handle``, ``R_device_handle``
+``/wrench/external/arrow`` visualization_msgs/msg/Marker    ``wrench_ext``'s force as an arrow (2 cm per N)
 ``/handle/force``          geometry_msgs/msg/WrenchStamped   ``force_cmd_device`` (frame ``haptic_device``)
 ``/tf``                    tf2_msgs/msg/TFMessage            each moving link from Pinocchio's forward kinematics of ``q``
 ``/tf_static``             tf2_msgs/msg/TFMessage            the fixed links, ``wrist_sensor`` on ``tool0``, ``haptic_device``
@@ -52,7 +53,9 @@ TYPES = {
     "pose": "geometry_msgs/msg/PoseStamped",
     "tf": "tf2_msgs/msg/TFMessage",
     "string": "std_msgs/msg/String",
+    "marker": "visualization_msgs/msg/Marker",
 }
+ARROW_M_PER_N = 0.02  # the force arrow's length per newton (the live view's too)
 
 
 def _typestore():
@@ -75,7 +78,7 @@ def epoch_offset_ns(reader) -> tuple[int, str]:
     return os.stat(reader.path).st_mtime_ns - last, "file modification time"
 
 
-class _Kinematics:
+class Kinematics:
     """Pinocchio forward kinematics as ROS transforms: each link on its parent link."""
 
     def __init__(self, arm):
@@ -100,22 +103,40 @@ class _Kinematics:
     def name(self, i: int) -> str:
         return self.model.frames[i].name
 
-    def transforms(self, q, pairs) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
-        """(parent, child, translation (3,), rotation (3, 3)) at joint positions ``q``."""
+    def transforms(self, q, pairs) -> list[tuple[str, str, list[float]]]:
+        """(parent, child, [x, y, z, qx, qy, qz, qw]) at joint positions ``q`` (Pinocchio's
+        ``SE3ToXYZQUAT`` of the child's placement in the parent)."""
         pin = self.pin
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
-        out = []
+        oMf, out = self.data.oMf, []
         for p, c in pairs:
-            rel = self.data.oMf[p].actInv(self.data.oMf[c])
-            out.append((self.name(p), self.name(c), np.array(rel.translation), np.array(rel.rotation)))
+            out.append((self.name(p), self.name(c), pin.SE3ToXYZQUAT(oMf[p].actInv(oMf[c])).tolist()))
         return out
 
 
+def quaternion(R) -> list[float]:
+    """[x, y, z, w] of one rotation matrix (Pinocchio); the identity for a matrix that is no
+    rotation (a record of zeros, before any handle state arrived)."""
+    import pinocchio as pin
+
+    R = np.asarray(R, dtype=np.float64).reshape(3, 3)
+    if not np.isfinite(R).all() or abs(float(R[0] @ R[0]) - 1.0) > 0.1 or abs(float(R[2] @ R[2]) - 1.0) > 0.1:
+        return [0.0, 0.0, 0.0, 1.0]
+    return pin.Quaternion(R).coeffs().tolist()
+
+
 def _quaternions(R: np.ndarray) -> np.ndarray:
-    """(T, 4) unit quaternions [x, y, z, w] of rotation matrices (T, 3, 3)."""
+    """(T, 4) unit quaternions [x, y, z, w] of rotation matrices (T, 3, 3); a matrix that is
+    no rotation (a record of zeros, before any handle state arrived) gives the identity."""
     from scipy.spatial.transform import Rotation
 
-    return Rotation.from_matrix(R).as_quat()
+    R = np.asarray(R, dtype=np.float64)
+    out = np.tile([0.0, 0.0, 0.0, 1.0], (len(R), 1))
+    ok = np.isfinite(R).all(axis=(1, 2))
+    ok[ok] = np.linalg.det(R[ok]) > 0.5
+    if ok.any():
+        out[ok] = Rotation.from_matrix(R[ok]).as_quat()
+    return out
 
 
 class _Messages:
@@ -130,6 +151,8 @@ class _Messages:
         self.Pose, self.PoseStamped = T["geometry_msgs/msg/Pose"], T[TYPES["pose"]]
         self.Transform, self.TransformStamped = T["geometry_msgs/msg/Transform"], T["geometry_msgs/msg/TransformStamped"]
         self.TFMessage, self.String = T[TYPES["tf"]], T[TYPES["string"]]
+        self._marker_parts = (T[TYPES["marker"]], T["std_msgs/msg/ColorRGBA"], T["builtin_interfaces/msg/Duration"],
+                              T["sensor_msgs/msg/CompressedImage"], T["visualization_msgs/msg/MeshFile"])
 
     def header(self, t_ns: int, frame: str):
         sec, nsec = divmod(int(t_ns), 1_000_000_000)
@@ -153,17 +176,29 @@ class _Messages:
 
     def tf(self, t_ns, transforms):
         out = []
-        for parent, child, p, R in transforms:
-            quat = _quaternions(R[None])[0]
+        for parent, child, (x, y, z, qx, qy, qz, qw) in transforms:
             out.append(self.TransformStamped(header=self.header(t_ns, parent), child_frame_id=child,
-                                             transform=self.Transform(
-                                                 translation=self.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-                                                 rotation=self.Quaternion(x=float(quat[0]), y=float(quat[1]),
-                                                                          z=float(quat[2]), w=float(quat[3])))))
+                                             transform=self.Transform(translation=self.Vector3(x=x, y=y, z=z),
+                                                                      rotation=self.Quaternion(x=qx, y=qy, z=qz, w=qw))))
         return self.TFMessage(transforms=out)
 
     def string(self, text: str):
         return self.String(data=text)
+
+    def arrow(self, t_ns, frame, force):
+        """A ``Marker`` ARROW from the frame's origin to ``force`` x :data:`ARROW_M_PER_N`."""
+        Marker, Color, Duration, Image, Mesh = self._marker_parts
+        f = [float(x) * ARROW_M_PER_N for x in force[:3]]
+        none = np.zeros(0, dtype=np.uint8)
+        return Marker(header=self.header(t_ns, frame), ns="wrench", id=0, type=Marker.ARROW, action=Marker.ADD,
+                      pose=self.Pose(position=self.Point(x=0.0, y=0.0, z=0.0),
+                                     orientation=self.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
+                      scale=self.Vector3(x=0.004, y=0.01, z=0.0), color=Color(r=1.0, g=0.3, b=0.1, a=1.0),
+                      lifetime=Duration(sec=0, nanosec=0), frame_locked=False,
+                      points=[self.Point(x=0.0, y=0.0, z=0.0), self.Point(x=f[0], y=f[1], z=f[2])], colors=[],
+                      texture_resource="", texture=Image(header=self.header(0, ""), format="", data=none),
+                      uv_coordinates=[], text="", mesh_resource="", mesh_file=Mesh(filename="", data=none),
+                      mesh_use_embedded_materials=False)
 
 
 def _metadata_text(values: dict) -> dict[str, str]:
@@ -182,7 +217,7 @@ def write_ros2(reader, path, overwrite: bool = False, every: int = 1) -> dict:
     ts = _typestore()
     msgs = _Messages(ts)
     arm = load_arm()
-    kin = _Kinematics(arm)
+    kin = Kinematics(arm)
     joint_names = list(arm.model.names[1:])
     recs = reader.records[::every]
     offset, source = epoch_offset_ns(reader)
@@ -215,7 +250,7 @@ def write_ros2(reader, path, overwrite: bool = False, every: int = 1) -> dict:
         static = kin.transforms(np.zeros(arm.model.nq), kin.pairs_fixed)
         R_world_device = reader.metadata.get("teleop", {}).get("R_world_device")
         if R_world_device is not None:  # the device frame's orientation (its origin is not recorded)
-            static.append((WORLD_FRAME, DEVICE_FRAME, np.zeros(3), np.asarray(R_world_device, dtype=float)))
+            static.append((WORLD_FRAME, DEVICE_FRAME, [0.0, 0.0, 0.0, *quaternion(R_world_device)]))
         put("/tf_static", TYPES["tf"], t0, msgs.tf(t0, static))
         names = recs.dtype.names
         quats = _quaternions(recs["R_device_handle"].reshape(-1, 3, 3)) if "R_device_handle" in names else None
@@ -224,6 +259,8 @@ def write_ros2(reader, path, overwrite: bool = False, every: int = 1) -> dict:
             for topic, field in WRENCH_TOPICS.items():
                 if field in names:
                     put(topic, TYPES["wrench"], t, msgs.wrench(t, SENSOR_FRAME, r[field]))
+            if "wrench_ext" in names:  # the force the teacher feels, as an arrow for the 3D panel
+                put("/wrench/external/arrow", TYPES["marker"], t, msgs.arrow(t, SENSOR_FRAME, r["wrench_ext"]))
             put("/joint_states", TYPES["joints"], t, msgs.joints(t, joint_names, r["q"], r["dq"]))
             if "q_cmd" in names and "dq_cmd" in names:
                 put("/joint_command", TYPES["joints"], t, msgs.joints(t, joint_names, r["q_cmd"], r["dq_cmd"]))
@@ -253,10 +290,11 @@ def export_ros2(files, out, overwrite: bool = False, rate_hz: float | None = Non
     _typestore()  # the one-line error before anything is read
     if rate_hz is not None and not (isinstance(rate_hz, (int, float)) and rate_hz > 0):
         raise ConfigError(f"--rate-hz must be a positive number, got {rate_hz!r}")
-    summary = {"format": "ros2", "sessions": [], "files": [], "out": str(out)}
+    summary = {"format": "ros2", "sessions": [], "files": [], "out": str(out), "warnings": []}
     for f, name in zip(files, _names(files)):
         reader = _read(f)
         every = 1 if rate_hz is None else max(1, round(_fps([reader]) / rate_hz))
+        summary["warnings"].extend(reader.warnings)
         info = write_ros2(reader, Path(out) / f"{name}.mcap", overwrite=overwrite, every=every)
         summary["sessions"].append({"session": name, "source": str(reader.path), "records": len(reader.records),
                                     **info})
@@ -264,4 +302,4 @@ def export_ros2(files, out, overwrite: bool = False, rate_hz: float | None = Non
     return summary
 
 
-__all__ = ["TYPES", "WRENCH_TOPICS", "epoch_offset_ns", "export_ros2", "write_ros2"]
+__all__ = ["TYPES", "WRENCH_TOPICS", "Kinematics", "epoch_offset_ns", "export_ros2", "quaternion", "write_ros2"]
