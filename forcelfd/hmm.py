@@ -84,8 +84,28 @@ this module decides how it is started, regularised, checked and compared:
   and ``Sigma_i`` the residual scatter, eigenvalues clipped to the floor. BIC counts ``W_i,
   b_i, Sigma_i`` per state, not a ``theta`` marginal per state.
 
-Restarts and state counts run in parallel with joblib (``n_jobs``). Multiple demonstrations go
-in as ``X`` plus ``lengths`` (hmmlearn's convention). Never imported by the real-time path.
+Restarts and state counts run in parallel with joblib (``n_jobs``), the largest models first.
+Multiple demonstrations go in as ``X`` plus ``lengths`` (hmmlearn's convention). Never imported
+by the real-time path.
+
+- **Speed** (``HMMConfig.estep``, :class:`FastGaussianHMM`, the base of the floored and
+  parametric classes). hmmlearn's log-space forward-backward spends most of an EM iteration in
+  ``exp``/``log``; its densities factor every state's covariance once per demonstration; its
+  scatter is a three-operand ``einsum``. The ``"fast"`` E-step (the default) runs hmmlearn's
+  scaled forward-backward (``implementation="scaling"``) on emissions divided by their largest
+  state at each sample, ``b_t(i) / max_j b_t(j)``: a constant per sample, which leaves the
+  posteriors and the transition counts unchanged and adds ``sum_t log max_j b_t(j)`` to the
+  log-likelihood, and keeps the pass from underflowing on samples far from every state (an
+  iteration whose scaled pass still underflows, a zero transition into the only state that
+  explains a sample, is done in log space); the states' Cholesky factors once per iteration
+  and every state's densities in one batched product; the scatter ``sum_t gamma_t(i) x_t
+  x_t^T`` as one batched matrix product. Same EM, other rounding: on the 40-demonstration
+  benchmark set the sweep's iterations, the chosen state count and the inputs are the same,
+  the policy's states agree to 2e-13, and the sweep takes a sixth of the CPU time
+  (docs/benchmarks.md, "learn"; ``tests/test_hmm_estep.py`` against hmmlearn's E-step and
+  scipy's densities). ``estep="hmmlearn"`` is hmmlearn's own, unchanged. Warm starts: the kept
+  short run is continued where it stopped; a state count is not started from the fit of
+  another (that finds another local optimum, so another result).
 """
 
 from __future__ import annotations
@@ -103,6 +123,7 @@ from .mi import check_samples
 
 FLOOR_MODES = ("clip", "prior")
 CRITERIA = ("bic", "bic-ess")
+ESTEPS = ("fast", "hmmlearn")
 SOKAL_C = 5.0  # Sokal's window constant (his notes suggest 4-10; emcee's default)
 
 
@@ -120,7 +141,12 @@ class HMMConfig:
     parametric (module docstring): every state's other columns are a linear function of them.
     ``()``: an ordinary HMM of every column. ``criterion``: what :func:`select_by_bic` picks the
     state count by, ``"bic"`` (``-2 log L + p log T``) or ``"bic-ess"`` (``-2 log L / tau + p
-    log(T / tau)``, the demonstrations' autocorrelation time ``tau``; module docstring)."""
+    log(T / tau)``, the demonstrations' autocorrelation time ``tau``; module docstring).
+    ``estep``: how EM's E-step is computed. ``"fast"`` (default): the scaled forward-backward
+    on emissions shifted by their largest state per sample, all states' densities from one
+    Cholesky factor each per iteration, the scatter as one batched product (a log-space pass
+    for an iteration whose scaled pass underflows); ``"hmmlearn"``: hmmlearn's own log-space
+    E-step, the reference. The two agree to rounding (module docstring, "Speed")."""
 
     n_restarts: int = 2
     probe_iter: int = 10
@@ -132,6 +158,7 @@ class HMMConfig:
     floor_mode: str = "clip"
     parameters: tuple = ()
     criterion: str = "bic"
+    estep: str = "fast"
 
     def __post_init__(self):
         for name in ("n_restarts", "probe_iter", "n_iter", "n_jobs"):
@@ -154,6 +181,8 @@ class HMMConfig:
             raise ConfigError("a parametric HMM (parameters) takes floor_mode 'clip'")
         if self.criterion not in CRITERIA:
             raise ConfigError(f"criterion must be {' or '.join(CRITERIA)}, got {self.criterion!r}")
+        if self.estep not in ESTEPS:
+            raise ConfigError(f"estep must be {' or '.join(ESTEPS)}, got {self.estep!r}")
 
 
 @dataclass
@@ -361,7 +390,8 @@ def _sweep(X, lengths, states, config: HMMConfig, seed: int, progress) -> list[H
     for n, run in zip(states, best):
         if not run.ok:
             raise ModelError(f"every EM run for {n} states failed ({run.error}); raise covar_floor or use fewer states")
-        group = [r for r in starts if r.n_states == n]
+        # the kept run as finished (a worker returns a copy of it), its other restarts as probed
+        group = [run if r.seed == run.seed else r for r in starts if r.n_states == n]
         fits.append(_to_fit(X, lengths, run, group))
     return fits
 
@@ -372,13 +402,130 @@ def clip_eigenvalues(covars: np.ndarray, floor: float) -> np.ndarray:
     return np.einsum("nij,nj,nkj->nik", V, np.maximum(w, floor), V)
 
 
+def gaussian_factors(covars: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, D, D) covariances -> (N, D, D) inverse lower Cholesky factors ``L^-1`` and (N,)
+    ``log det``; ``numpy.linalg.LinAlgError`` when one is not positive definite."""
+    L = np.linalg.cholesky(covars)
+    return np.linalg.inv(L), 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
+
+
+def log_gaussian_densities(X: np.ndarray, means: np.ndarray, factors) -> np.ndarray:
+    """(T, N) ``log N(x_t; mu_i, Sigma_i)`` of ``X`` (T, D) under ``means`` (N, D), with
+    ``factors`` from :func:`gaussian_factors` (every state in one batched product)."""
+    inv_L, log_det = factors
+    sol = np.matmul(X[None, :, :] - means[:, None, :], inv_L.transpose(0, 2, 1))  # rows L^-1 (x - mu)
+    maha = np.einsum("ntd,ntd->tn", sol, sol)
+    return -0.5 * (maha + (X.shape[1] * np.log(2.0 * np.pi) + log_det))
+
+
+def _fast_class():
+    """:class:`FastGaussianHMM`, created on first use (hmmlearn is imported only then)."""
+    global _FAST
+    if _FAST is None:
+        from hmmlearn import _hmmc, _utils
+        from hmmlearn._emissions import BaseGaussianHMM
+        from hmmlearn.hmm import GaussianHMM
+
+        class FastGaussianHMM(GaussianHMM):
+            """hmmlearn's full-covariance GaussianHMM with the E-step of ``HMMConfig.estep``
+            (``estep = "fast"``: module docstring, "Speed"; else hmmlearn's own, unchanged)."""
+
+            estep = "hmmlearn"
+            _factors = None  # the states' Cholesky factors while an E-step runs
+
+            def _do_estep(self, X, lengths):
+                if self.estep != "fast":
+                    return super()._do_estep(X, lengths)
+                try:
+                    self._factors = gaussian_factors(self._covars_)
+                except np.linalg.LinAlgError:
+                    self._factors = None  # hmmlearn's density below: its own fallback and error
+                try:
+                    return super()._do_estep(X, lengths)
+                except ValueError:  # the scaled pass underflowed: this iteration in log space
+                    return self._in_log_space(super()._do_estep, X, lengths)
+                finally:
+                    self._factors = None
+
+            def _score(self, X, lengths=None, *, compute_posteriors):
+                if self.estep != "fast":
+                    return super()._score(X, lengths, compute_posteriors=compute_posteriors)
+                try:
+                    return super()._score(X, lengths, compute_posteriors=compute_posteriors)
+                except ValueError:
+                    return self._in_log_space(super()._score, X, lengths, compute_posteriors=compute_posteriors)
+
+            def _in_log_space(self, fn, *args, **kwargs):
+                self.implementation = "log"
+                try:
+                    return fn(*args, **kwargs)
+                finally:
+                    self.implementation = "scaling"
+
+            def _compute_log_likelihood(self, X):
+                if self.estep != "fast":
+                    return super()._compute_log_likelihood(X)
+                factors = self._factors
+                if factors is None:
+                    try:
+                        factors = gaussian_factors(self._covars_)
+                    except np.linalg.LinAlgError:
+                        return super()._compute_log_likelihood(X)
+                return log_gaussian_densities(X, self.means_, factors)
+
+            def _shifted_likelihood(self, X):
+                """exp(log b - its largest state) per sample, and the sum of the shifts: the
+                scaled pass's posteriors do not change, its log-likelihood gains the sum."""
+                log_b = self._compute_log_likelihood(X)
+                shift = log_b.max(axis=1, keepdims=True)
+                return np.exp(log_b - shift), float(shift.sum())
+
+            def _fit_scaling(self, X):
+                if self.estep != "fast":
+                    return super()._fit_scaling(X)
+                b, shift = self._shifted_likelihood(X)
+                log_prob, fwd, scale = _hmmc.forward_scaling(self.startprob_, self.transmat_, b)
+                bwd = _hmmc.backward_scaling(self.startprob_, self.transmat_, b, scale)
+                return b, log_prob + shift, self._compute_posteriors_scaling(fwd, bwd), fwd, bwd
+
+            def _score_scaling(self, X, lengths=None, *, compute_posteriors):
+                if self.estep != "fast":
+                    return super()._score_scaling(X, lengths, compute_posteriors=compute_posteriors)
+                log_prob, post = 0.0, [np.empty((0, self.n_components))]
+                for sub in _utils.split_X_lengths(X, lengths):
+                    b, shift = self._shifted_likelihood(sub)
+                    lp, fwd, scale = _hmmc.forward_scaling(self.startprob_, self.transmat_, b)
+                    log_prob += lp + shift
+                    if compute_posteriors:
+                        bwd = _hmmc.backward_scaling(self.startprob_, self.transmat_, b, scale)
+                        post.append(self._compute_posteriors_scaling(fwd, bwd))
+                return log_prob, np.concatenate(post)
+
+            def _accumulate_sufficient_statistics(self, stats, X, lattice, posteriors, fwdlattice, bwdlattice):
+                if self.estep != "fast":
+                    return super()._accumulate_sufficient_statistics(stats, X, lattice, posteriors, fwdlattice,
+                                                                     bwdlattice)
+                # start and transitions as hmmlearn's base does them; the Gaussian moments here
+                super(BaseGaussianHMM, self)._accumulate_sufficient_statistics(
+                    stats, X, lattice, posteriors, fwdlattice, bwdlattice)
+                if self._needs_sufficient_statistics_for_mean():
+                    stats["post"] += posteriors.sum(axis=0)
+                    stats["obs"] += posteriors.T @ X
+                if self._needs_sufficient_statistics_for_covars():
+                    # sum_t gamma_t(i) x_t x_t^T for every i: one batched product, not einsum's loop
+                    stats["obs*obs.T"] += np.matmul(posteriors.T[:, None, :] * X.T[None], X)
+
+        FastGaussianHMM.__module__, FastGaussianHMM.__qualname__ = __name__, "FastGaussianHMM"
+        _FAST = FastGaussianHMM
+    return _FAST
+
+
 def _floored_class():
     """:class:`FlooredGaussianHMM`, created on first use (hmmlearn is imported only then)."""
     global _FLOORED
     if _FLOORED is None:
-        from hmmlearn.hmm import GaussianHMM
 
-        class FlooredGaussianHMM(GaussianHMM):
+        class FlooredGaussianHMM(_fast_class()):
             """hmmlearn's GaussianHMM whose M-step raises every state covariance's
             eigenvalues to ``covar_floor`` (the constrained maximiser; module docstring)."""
 
@@ -403,6 +550,7 @@ def _floored_class():
     return _FLOORED
 
 
+_FAST = None
 _FLOORED = None
 _PARAMETRIC = None
 
@@ -462,6 +610,8 @@ def _parametric_class():
 
 
 def __getattr__(name):  # pickling (joblib workers) finds the class by name
+    if name == "FastGaussianHMM":
+        return _fast_class()
     if name == "FlooredGaussianHMM":
         return _floored_class()
     if name == "ParametricGaussianHMM":
@@ -470,13 +620,14 @@ def __getattr__(name):  # pickling (joblib workers) finds the class by name
 
 
 def _new_model(n_states, T, D, config: HMMConfig, seed: int, X=None):
+    fast = config.estep == "fast"
     common = dict(covariance_type="full", tol=config.tol * T, init_params="c", params="stmc", random_state=seed,
-                  implementation="log")
+                  implementation="scaling" if fast else "log")
     if config.floor_mode == "prior":
-        from hmmlearn.hmm import GaussianHMM
-
         prior, weight = make_prior(n_states, D, T, config)
-        return GaussianHMM(n_states, covars_prior=prior, covars_weight=weight, **common)
+        model = _fast_class()(n_states, covars_prior=prior, covars_weight=weight, **common)
+        model.estep = config.estep
+        return model
     # no prior at all (hmmlearn's default adds 0.01 I to every scatter)
     if config.parameters:
         if X is None or max(config.parameters) >= D:
@@ -487,7 +638,7 @@ def _new_model(n_states, T, D, config: HMMConfig, seed: int, X=None):
         model.theta_mean, model.theta_cov = theta.mean(axis=0), np.atleast_2d(np.cov(theta, rowvar=False))
     else:
         model = _floored_class()(n_states, covars_prior=0.0, covars_weight=0.0, **common)
-    model.covar_floor = config.covar_floor
+    model.covar_floor, model.estep = config.covar_floor, config.estep
     return model
 
 

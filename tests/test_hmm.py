@@ -175,7 +175,8 @@ def test_prior_floor_widens_a_small_state_by_its_occupancy():
     X, lengths = _resting_arm_data()
     floor = 1e-3
     fit = fit_hmm(X, lengths, 4, HMMConfig(covar_floor=floor, floor_mode="prior"), seed=0)
-    assert type(fit.model).__name__ == "GaussianHMM"
+    # hmmlearn's GaussianHMM with its prior (the fast E-step only), not the clipping subclass
+    assert isinstance(fit.model, GaussianHMM) and type(fit.model).__name__ == "FastGaussianHMM"
     eig = np.array([np.linalg.eigvalsh(c) for c in fit.model.covars_])
     assert eig.min() >= floor * (1 - 1e-9)
     occupancy = fit.model.predict_proba(X, lengths).sum(axis=0)

@@ -1,7 +1,8 @@
 """Bench section ``learn``: full training time and the GMRa step cost.
 
 1. Training (MIFS-U plus the BIC sweep over 2-10 states) on a 40-demonstration ball-in-box set
-   at the learning rate (50 Hz), beside the same sweep on the undecimated 1 kHz data. Until
+   at the learning rate (50 Hz), with the fast E-step and with hmmlearn's own (the path before)
+   in the same run, beside the same sweep on the undecimated 1 kHz data. Until
    recorded sessions exist the set is synthetic with the real shape (40 demonstrations of
    about 10 s at 1 kHz, 6 wrench inputs, 6 joint-velocity outputs; :func:`synthetic_ball_in_box`);
    set ``FORCELFD_BENCH_SESSIONS`` to a folder of sessions to bench on those instead.
@@ -126,23 +127,34 @@ def _datasets(seed: int, quick: bool):
 
 
 def bench_training(seed: int, quick: bool) -> dict:
-    """MIFS-U + BIC sweep at 50 Hz; beside it the same sweep at 1 kHz (quick: one timed EM
-    iteration per state count at each rate instead of the 1 kHz sweep)."""
+    """MIFS-U + BIC sweep at 50 Hz with the fast E-step and with hmmlearn's own (the path
+    before, ``HMMConfig.estep="hmmlearn"``) in the same run, the chosen models compared;
+    beside them the same sweep at 1 kHz (quick: one timed EM iteration per state count at
+    each rate instead of the 1 kHz sweep)."""
+    import dataclasses
+
     from ..learn import TrainSettings, train
 
     slow, fast_1k, source = _datasets(seed, quick)
     load_before = os.getloadavg()[0]  # other jobs on the shared cores slow everything here
     settings = TrainSettings(seed=seed, states=tuple(range(2, 7 if quick else 11)))
     cfg = settings.hmm
+    reference = dataclasses.replace(settings, hmm=dataclasses.replace(cfg, estep="hmmlearn"))
+    res_ref = train(slow, reference)
     res = train(slow, settings)
+    seconds = {r: round(x.timings_s["mifs"] + x.timings_s["hmm_bic"], 3) for r, x in (("fast", res), ("ref", res_ref))}
     out = {"source": source, "demos": len(slow.demos), "samples_50hz": slow.n_samples,
            "samples_1khz": fast_1k.n_samples, "states": list(settings.states), "restarts": cfg.n_restarts,
-           "probe_iter": cfg.probe_iter, "n_jobs": cfg.n_jobs, "selected": res.mifs.selected_names,
+           "probe_iter": cfg.probe_iter, "n_jobs": cfg.n_jobs, "estep": cfg.estep, "selected": res.mifs.selected_names,
            "best_states": res.bic.best.n_states, "load_average_before": round(load_before, 2),
            "em_iterations": [f.n_iter for f in res.bic.fits], "not_converged": res.bic.not_converged,
-           "train_50hz_s": round(res.timings_s["mifs"] + res.timings_s["hmm_bic"], 3),
+           "train_50hz_s": seconds["fast"],
            "train_50hz_em_cpu_s": round(sum(f.cpu_s for f in res.bic.fits), 3),
-           "target_s": 30.0}
+           "train_50hz_hmmlearn_estep_s": seconds["ref"],
+           "train_50hz_hmmlearn_estep_em_cpu_s": round(sum(f.cpu_s for f in res_ref.bic.fits), 3),
+           "ratio_hmmlearn_estep_over_fast": round(seconds["ref"] / seconds["fast"], 2),
+           "same_model_as_hmmlearn_estep": _same_model(res, res_ref),
+           "load_average_after": round(os.getloadavg()[0], 2), "target_s": 15.0}
     if quick:
         out.update(_em_iteration_costs(slow, fast_1k, res, settings))
         return out
@@ -152,6 +164,17 @@ def bench_training(seed: int, quick: bool) -> dict:
                 "em_iterations_1khz": [f.n_iter for f in res_1k.bic.fits]})
     out["ratio_1khz_over_50hz"] = round(out["train_1khz_s"] / out["train_50hz_s"], 2)
     return out
+
+
+def _same_model(a, b) -> dict:
+    """Whether two training results chose the same inputs, state count and EM iterations, and
+    how far their policies' states are apart (largest absolute difference, standardised units)."""
+    pa, pb = a.policy, b.policy
+    return {"inputs": a.mifs.selected_names == b.mifs.selected_names, "states": a.bic.best.n_states == b.bic.best.n_states,
+            "em_iterations": [f.n_iter for f in a.bic.fits] == [f.n_iter for f in b.bic.fits],
+            "max_abs_diff": {k: float(np.max(np.abs(getattr(pa, k) - getattr(pb, k))))
+                             for k in ("means", "covars", "transmat", "priors")}
+            if a.bic.best.n_states == b.bic.best.n_states else None}
 
 
 def _em_iteration_costs(slow, fast_1k, res, settings) -> dict:
