@@ -25,7 +25,8 @@ from ..gmr import valid_transition_floor
 from ..registry import get_task
 from ..session import OutputFile
 from ..task import jsonable
-from .teach import TeachConfig, TeachSession
+from ..teleop import compiled_available
+from .teach import IK_CHOICES, TeachConfig, TeachSession
 
 CONTROLLERS = ("policy", "teacher", "hand-coded", "random")
 
@@ -48,7 +49,12 @@ class ReplayConfig:
     the ball out in 1.5 to 5 s, and a policy creeping this slowly while the ball rests is
     not going to (0: never).  ``payload``: the container's payload file (``forcelfd
     identify``, or :func:`identify_payload_file`); None: every session identifies it first
-    in the simulated world (about 5 s of simulation).
+    in the simulated world (about 5 s of simulation).  ``ik``: the teleop step of the
+    scripted teacher's trials: "compiled" (``forcelfd._ikstep``; ConfigError when it is not
+    built), "python" (the reference) or "auto" (the default: compiled when built).  The two
+    agree to rounding over whole trials (``tests/test_replay_speed.py``: the same outcomes and
+    times, commands within 1e-12 rad), and the compiled step makes a teacher's trial about 15 %
+    faster (docs/benchmarks.md, "replay").
     """
 
     task: str = "ball-in-box"
@@ -62,9 +68,17 @@ class ReplayConfig:
     push_s: tuple = (0.0, 0.0)
     stall_s: float = 5.0
     payload: str | None = None
+    ik: str = "auto"
+
+    @property
+    def ik_step(self) -> str:
+        """The teacher's teleop step that runs: "compiled" or "python" (``ik``)."""
+        return ("compiled" if compiled_available() else "python") if self.ik == "auto" else self.ik
 
     def __post_init__(self):
         task = get_task(self.task)
+        if self.ik not in IK_CHOICES:
+            raise ConfigError(f"unknown teleop step {self.ik!r}; choose one of {', '.join(IK_CHOICES)}")
         if self.workspace_rad is None:
             object.__setattr__(self, "workspace_rad", task.workspace_rad)
         for name in ("max_trial_s", "hold_after_s", "give_up_s", "workspace_rad"):
@@ -164,7 +178,8 @@ class ReplaySession:
                  out: Path | OutputFile | None = None):
         self.spec, self.replay, self.seed = spec, config, seed
         self.session = s = TeachSession(TeachConfig(task=config.task, seed=seed, max_demo_s=config.max_trial_s,
-                                                    tail_s=config.tail_s, payload=config.payload), out)
+                                                    tail_s=config.tail_s, payload=config.payload, ik=config.ik_step),
+                                     out)
         self.world, self.task = s.world, s.runner.task
         controller = spec.build(self)
         self.source = None

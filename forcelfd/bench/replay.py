@@ -5,7 +5,8 @@
    interpolated cycles) beside the ``TeleopMapping.step`` it replaces (engaged, differential
    IK), in interleaved rounds.  Also the tick alone and the confidence alone.
 2. One replay trial (the hand-coded controller, 2 s of simulated time, a shared payload file)
-   beside one scripted-teacher trial in the same loop: simulated seconds per wall second.
+   beside scripted-teacher trials in the same loop with the Python and the compiled teleop
+   step: simulated seconds per wall second and each loop stage's median cost per cycle.
 """
 
 from __future__ import annotations
@@ -79,24 +80,57 @@ def per_cycle(seed: int, quick: bool) -> dict:
 
 
 def trial_speed(seed: int, quick: bool) -> dict:
+    """One trial from position 5 with a shared payload file and no file written, per
+    controller: the hand-coded baseline in the policy's place, and the scripted teacher through
+    the teleop mapping with the Python step (the path before) and with the compiled one (the
+    default when built).  Each: simulated seconds per wall second of the loop (``x_real_time``;
+    ``build_s`` apart) and the median per-cycle cost of every loop stage, timed by a
+    :class:`forcelfd.loop.StageTimes` listener on ``time.perf_counter_ns``; ``outside_stages``
+    is the rest of a cycle (the simulated clock's world step, sensor model and teacher, the
+    cycle listeners)."""
     import tempfile
     from pathlib import Path
 
-    from ..app.replay import ControllerSpec, ReplayConfig, TrialSpec, identify_payload_file, run_trial
+    from ..app.replay import ReplayConfig, identify_payload_file
+    from ..teleop import compiled_available
 
     sim_s = 1.0 if quick else 2.0
+    runs = [("hand-coded", "python"), ("teacher", "python")] + ([("teacher", "compiled")] if compiled_available() else [])
     with tempfile.TemporaryDirectory() as tmp:
         payload = str(identify_payload_file(Path(tmp) / "payload.json", "ball-in-box", seed))
-        cfg = ReplayConfig(max_trial_s=sim_s, payload=payload, stall_s=0.0)
         out = {}
-        for name in ("hand-coded", "teacher"):
-            t0 = time.perf_counter()
-            r = run_trial(TrialSpec(ControllerSpec(name), 5, seed, cfg))
-            wall = time.perf_counter() - t0
-            out[name] = {"sim_s": r["duration_s"], "wall_s": round(wall, 3),
-                         "x_real_time": round(r["duration_s"] / wall, 3)}
-    out["ratio_replay_over_teach"] = round(out["hand-coded"]["x_real_time"] / out["teacher"]["x_real_time"], 2)
+        for name, ik in runs:
+            cfg = ReplayConfig(max_trial_s=sim_s, payload=payload, stall_s=0.0, ik=ik)
+            out[name if name != "teacher" else f"teacher_{ik}"] = _staged_trial(name, cfg, seed, int(sim_s * 1000) + 10)
+    out["ratio_replay_over_teach"] = round(out["hand-coded"]["x_real_time"] / out["teacher_python"]["x_real_time"], 2)
+    if "teacher_compiled" in out:
+        c, p = out["teacher_compiled"], out["teacher_python"]
+        out["ratio_teacher_compiled_over_python"] = round(c["x_real_time"] / p["x_real_time"], 2)
+        out["ratio_compute_arm_python_over_compiled"] = round(p["stage_us"]["compute_arm"] / c["stage_us"]["compute_arm"], 2)
     return out
+
+
+def _staged_trial(controller: str, cfg, seed: int, n_cycles: int) -> dict:
+    from ..app.replay import ControllerSpec, ReplaySession
+    from ..loop import STAGES, StageTimes
+
+    t0 = time.perf_counter()
+    with ReplaySession(ControllerSpec(controller), cfg, seed=seed) as session:
+        loop = session.session.loop
+        times = StageTimes(n_cycles)
+        loop.stage_time_ns = time.perf_counter_ns
+        loop.add_stage_listener(times)
+        t1 = time.perf_counter()
+        r = session.trials([5], [seed])[0]
+        wall = time.perf_counter() - t1
+    k = min(times.cycles, n_cycles)
+    cycle = np.diff(times.start[:k, 0])  # read start to the next read start
+    inside = times.durations_ns()[: k - 1]
+    stage_us = {s: round(float(np.median(times.durations_ns(s)[:k])) / 1e3, 2) for s in STAGES}
+    stage_us["outside_stages"] = round(float(np.median(cycle - inside)) / 1e3, 2)
+    stage_us["cycle"] = round(float(np.median(cycle)) / 1e3, 2)
+    return {"sim_s": r["duration_s"], "wall_s": round(wall, 3), "build_s": round(t1 - t0, 3),
+            "x_real_time": round(r["duration_s"] / wall, 3), "stage_us": stage_us}
 
 
 def run(seed: int = 0, quick: bool = False) -> dict:
