@@ -7,7 +7,10 @@ A lab points the drivers at hardware by changing only a :class:`BusConfig`
 ``BusABC`` wrapping a real bus (normally ``virtual``) whose ``send()`` forwards the frame and
 then lets the registered in-process simulated nodes service their pending frames in the
 caller's thread.  So every reply is on the bus before the driver waits for it, no thread is
-involved, and the frames still cross a real python-can bus.
+involved, and the frames still cross a real python-can bus.  :func:`linked_pair` is the
+lighter bus for that one-thread case: two ``BusABC`` ends whose ``send`` copies the frame into
+the other end's deque (what python-can's virtual bus does, without its queue locks and timed
+waits: about 3 us a frame instead of 11).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from __future__ import annotations
 import copy
 import select
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -120,6 +124,13 @@ def empty_check(bus: can.BusABC):
     ``recv`` still raises there."""
     from can.interfaces.virtual import VirtualBus
 
+    if isinstance(bus, LinkedBus):
+        rx = bus._rx  # noqa: SLF001 - this module's own class
+
+        def waiting_linked() -> bool:
+            return len(rx) > 0 or not bus._open  # noqa: SLF001
+
+        return waiting_linked
     rx = getattr(bus, "queue", None) if isinstance(bus, VirtualBus) else None
     items = getattr(rx, "queue", None)  # the deque queue.Queue keeps its items in
     if items is None or not hasattr(bus, "_open"):
@@ -148,6 +159,59 @@ def frame(arbitration_id: int, data: bytes = b"") -> Frame:
     f.bitrate_switch = False
     f.error_state_indicator = False
     return f
+
+
+class LinkedBus(can.BusABC):
+    """One end of an in-process CAN link whose two ends live in one thread (:func:`linked_pair`:
+    a serviced simulated node and its driver's :class:`ServicedBus`).  ``send`` puts a copy of
+    the frame, as python-can's virtual bus makes it (``deepcopy``, ``timestamp`` the send time,
+    ``channel``, ``is_rx``), on the peer's receive deque; ``recv`` takes the oldest or returns
+    None at once: with both ends in one thread nothing can arrive while it would wait.  Not for
+    threaded nodes (the wall clock): they need python-can's virtual bus."""
+
+    def __init__(self, channel: str):
+        self._rx: deque = deque()
+        self._peer: LinkedBus | None = None
+        self._open = True
+        self.channel_id = channel
+        self.channel_info = f"linked channel '{channel}'"
+        super().__init__(channel=channel)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if not self._open or self._peer is None or not self._peer._open:
+            raise can.CanOperationError("the linked bus is closed")
+        # a Frame's own copy straight away (copy.deepcopy's memo and dispatch cost more than it)
+        c = msg.__deepcopy__({}) if type(msg) is Frame else copy.deepcopy(msg)
+        c.timestamp, c.channel, c.is_rx = time.time(), self.channel_id, True
+        self._peer._rx.append(c)
+
+    def _recv_internal(self, timeout):
+        if not self._open:
+            raise can.CanOperationError("the linked bus is closed")
+        return (self._rx.popleft() if self._rx else None), False
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        # never waits (class docstring): the oldest frame that passes the filters, or None
+        if not self._open:
+            raise can.CanOperationError("the linked bus is closed")
+        rx = self._rx
+        while rx:
+            msg = rx.popleft()
+            if self._filters is None or self._matches_filters(msg):
+                return msg
+        return None
+
+    def shutdown(self) -> None:
+        self._open = False
+        self._rx.clear()
+        super().shutdown()
+
+
+def linked_pair(channel: str) -> tuple[LinkedBus, LinkedBus]:
+    """(host end, node end) of one in-thread link (:class:`LinkedBus`)."""
+    a, b = LinkedBus(channel), LinkedBus(channel)
+    a._peer, b._peer = b, a  # noqa: SLF001 - this module's own class
+    return a, b
 
 
 class PeerBus(can.BusABC):

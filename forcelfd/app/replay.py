@@ -54,7 +54,9 @@ class ReplayConfig:
     built), "python" (the reference) or "auto" (the default: compiled when built).  The two
     agree to rounding over whole trials (``tests/test_replay_speed.py``: the same outcomes and
     times, commands within 1e-12 rad), and the compiled step makes a teacher's trial about 15 %
-    faster (docs/benchmarks.md, "replay").
+    faster (docs/benchmarks.md, "replay").  ``serviced_link``: the simulated nodes' link to
+    their drivers (:class:`forcelfd.app.teach.TeachConfig`'s: "linked", the default, or
+    "virtual", python-can's virtual bus; the same trial bit for bit).
     """
 
     task: str = "ball-in-box"
@@ -69,6 +71,7 @@ class ReplayConfig:
     stall_s: float = 5.0
     payload: str | None = None
     ik: str = "auto"
+    serviced_link: str = "linked"
 
     @property
     def ik_step(self) -> str:
@@ -178,7 +181,8 @@ class ReplaySession:
                  out: Path | OutputFile | None = None):
         self.spec, self.replay, self.seed = spec, config, seed
         self.session = s = TeachSession(TeachConfig(task=config.task, seed=seed, max_demo_s=config.max_trial_s,
-                                                    tail_s=config.tail_s, payload=config.payload, ik=config.ik_step),
+                                                    tail_s=config.tail_s, payload=config.payload, ik=config.ik_step,
+                                                    serviced_link=config.serviced_link),
                                      out)
         self.world, self.task = s.world, s.runner.task
         controller = spec.build(self)

@@ -45,6 +45,7 @@ from ..task import jsonable
 from ..teleop import TeleopConfig, TeleopMapping, compiled_available
 
 IK_CHOICES = ("auto", "python", "compiled")  # TeachConfig.ik
+SERVICED_LINKS = ("linked", "virtual")  # TeachConfig.serviced_link
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,10 @@ class TeachConfig:
     ``ft_device`` / ``haptic_device`` / ``arm``: the devices by registered name
     (:mod:`forcelfd.registry`; ``forcelfd teleop --ft-device`` ...): a driver on the bus given,
     or its simulated node without one.
+    ``serviced_link``: what carries the frames between a serviced node and its driver:
+    "linked" (default: ``forcelfd.devices.bus.linked_pair``, two deques in one thread) or
+    "virtual" (python-can's virtual bus, the reference); the same frames in the same order, so
+    the same session (``tests/test_replay_speed.py``).
     """
 
     task: str = "ball-in-box"
@@ -107,6 +112,7 @@ class TeachConfig:
     ft_device: str = "ati-netcanoem"
     haptic_device: str = "canopen-haptic"
     arm: str = "sim-ur5"
+    serviced_link: str = "linked"
 
     @property
     def pipelined_io(self) -> bool:
@@ -127,6 +133,8 @@ class TeachConfig:
         task = get_task(self.task)
         if self.ik not in IK_CHOICES:
             raise ConfigError(f"unknown teleop step {self.ik!r}; choose one of {', '.join(IK_CHOICES)}")
+        if self.serviced_link not in SERVICED_LINKS:
+            raise ConfigError(f"serviced_link must be one of {', '.join(SERVICED_LINKS)}, got {self.serviced_link!r}")
         if (self.ft_bus or self.haptic_bus) and not self.realtime:
             raise ConfigError("hardware buses need the wall clock: add --realtime")
         if self.threaded_nodes and not self.realtime:
@@ -328,16 +336,21 @@ class TeachSession:
         import can
 
         from ..devices import BusConfig, ServicedBus
+        from ..devices.bus import linked_pair
 
         cls = plugin.simulator()
         channel = BusConfig.parse(bus).channel
-        node_bus = can.Bus(interface="virtual", channel=channel)
         threaded = self.config.realtime if self.config.threaded_nodes is None else self.config.threaded_nodes
         if threaded:
-            node = cls(node_bus, clock_ns=self.clock.now_ns, **kw).start()
+            node = cls(can.Bus(interface="virtual", channel=channel), clock_ns=self.clock.now_ns, **kw).start()
             self._closers.append(node.close)
             return node, None
-        host = ServicedBus(can.Bus(interface="virtual", channel=channel))
+        if self.config.serviced_link == "linked":
+            host_bus, node_bus = linked_pair(channel)
+        else:
+            host_bus, node_bus = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual",
+                                                                                        channel=channel)
+        host = ServicedBus(host_bus)
         self._closers.append(host.shutdown)  # the driver does not close a bus it was given
         node = cls(node_bus, clock_ns=self.clock.now_ns, **kw)
         node.attach(host)

@@ -80,11 +80,15 @@ def per_cycle(seed: int, quick: bool) -> dict:
 
 
 def trial_speed(seed: int, quick: bool) -> dict:
-    """One trial from position 5 with a shared payload file and no file written, per
-    controller: the hand-coded baseline in the policy's place, and the scripted teacher through
-    the teleop mapping with the Python step (the path before) and with the compiled one (the
-    default when built).  Each: simulated seconds per wall second of the loop (``x_real_time``;
-    ``build_s`` apart) and the median per-cycle cost of every loop stage, timed by a
+    """One trial from position 5 with a shared payload file and no file written, per path:
+    the hand-coded baseline in the policy's place and the scripted teacher through the teleop
+    mapping, each the way before (python-can's virtual bus, the Python teleop step) and now
+    (the linked bus, ``TeachConfig.serviced_link``; the compiled step when built), and the
+    teacher on the linked bus with the Python step.  Each: simulated seconds per wall second
+    of the loop (``x_real_time``; ``build_s`` apart), per CPU second of this process
+    (``x_per_cpu_s``: real time per core), ``x_median_cycle`` (1 ms over the median
+    cycle: what the ratios use, as a preempted cycle on the shared cores moves the wall time
+    and not the median) and every loop stage's median cost per cycle, timed by a
     :class:`forcelfd.loop.StageTimes` listener on ``time.perf_counter_ns``; ``outside_stages``
     is the rest of a cycle (the simulated clock's world step, sensor model and teacher, the
     cycle listeners)."""
@@ -95,18 +99,28 @@ def trial_speed(seed: int, quick: bool) -> dict:
     from ..teleop import compiled_available
 
     sim_s = 1.0 if quick else 2.0
-    runs = [("hand-coded", "python"), ("teacher", "python")] + ([("teacher", "compiled")] if compiled_available() else [])
+    ik = "compiled" if compiled_available() else "python"
+    # (label, controller, teleop step, link): each path before (python-can's virtual bus, the
+    # Python step) and now (the linked bus, the compiled step when built)
+    runs = [("hand-coded_before", "hand-coded", "python", "virtual"), ("hand-coded", "hand-coded", ik, "linked"),
+            ("teacher_before", "teacher", "python", "virtual"), ("teacher_python_linked", "teacher", "python", "linked"),
+            ("teacher", "teacher", ik, "linked")]
     with tempfile.TemporaryDirectory() as tmp:
         payload = str(identify_payload_file(Path(tmp) / "payload.json", "ball-in-box", seed))
-        out = {}
-        for name, ik in runs:
-            cfg = ReplayConfig(max_trial_s=sim_s, payload=payload, stall_s=0.0, ik=ik)
-            out[name if name != "teacher" else f"teacher_{ik}"] = _staged_trial(name, cfg, seed, int(sim_s * 1000) + 10)
-    out["ratio_replay_over_teach"] = round(out["hand-coded"]["x_real_time"] / out["teacher_python"]["x_real_time"], 2)
-    if "teacher_compiled" in out:
-        c, p = out["teacher_compiled"], out["teacher_python"]
-        out["ratio_teacher_compiled_over_python"] = round(c["x_real_time"] / p["x_real_time"], 2)
-        out["ratio_compute_arm_python_over_compiled"] = round(p["stage_us"]["compute_arm"] / c["stage_us"]["compute_arm"], 2)
+        out = {"ik": ik, "rounds": 1 if quick else 2}
+        for _ in range(out["rounds"]):  # interleaved rounds, the faster of each kept
+            for label, name, step, link in runs:
+                cfg = ReplayConfig(max_trial_s=sim_s, payload=payload, stall_s=0.0, ik=step, serviced_link=link)
+                r = _staged_trial(name, cfg, seed, int(sim_s * 1000) + 10)
+                if label not in out or r["x_median_cycle"] > out[label]["x_median_cycle"]:
+                    out[label] = r
+    # real time per median cycle: a preempted cycle on the shared cores moves the wall time, not the median
+    x = {k: v["x_median_cycle"] for k, v in out.items() if isinstance(v, dict)}
+    out["ratio_hand_coded_now_over_before"] = round(x["hand-coded"] / x["hand-coded_before"], 2)
+    out["ratio_teacher_now_over_before"] = round(x["teacher"] / x["teacher_before"], 2)
+    out["ratio_teacher_linked_over_virtual"] = round(x["teacher_python_linked"] / x["teacher_before"], 2)
+    out["ratio_teacher_step_over_python"] = round(x["teacher"] / x["teacher_python_linked"], 2)
+    out["ratio_replay_over_teach"] = round(x["hand-coded"] / x["teacher"], 2)
     return out
 
 
@@ -120,9 +134,9 @@ def _staged_trial(controller: str, cfg, seed: int, n_cycles: int) -> dict:
         times = StageTimes(n_cycles)
         loop.stage_time_ns = time.perf_counter_ns
         loop.add_stage_listener(times)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         r = session.trials([5], [seed])[0]
-        wall = time.perf_counter() - t1
+        wall, cpu = time.perf_counter() - t1, time.process_time() - c1
     k = min(times.cycles, n_cycles)
     cycle = np.diff(times.start[:k, 0])  # read start to the next read start
     inside = times.durations_ns()[: k - 1]
@@ -130,7 +144,9 @@ def _staged_trial(controller: str, cfg, seed: int, n_cycles: int) -> dict:
     stage_us["outside_stages"] = round(float(np.median(cycle - inside)) / 1e3, 2)
     stage_us["cycle"] = round(float(np.median(cycle)) / 1e3, 2)
     return {"sim_s": r["duration_s"], "wall_s": round(wall, 3), "build_s": round(t1 - t0, 3),
-            "x_real_time": round(r["duration_s"] / wall, 3), "stage_us": stage_us}
+            "x_real_time": round(r["duration_s"] / wall, 3), "x_per_cpu_s": round(r["duration_s"] / cpu, 2),
+            "x_median_cycle": round(1e3 / stage_us["cycle"], 2),
+            "stage_us": stage_us}
 
 
 def run(seed: int = 0, quick: bool = False) -> dict:
