@@ -2,9 +2,9 @@
 
 :func:`run_parallel` maps a module-level function over items on local joblib (loky)
 processes, Ray tasks or Dask futures (``backend``; local runtimes, or a cluster's ``address``)
-and returns the results in the items' order (docs/cluster.md).  :func:`trial_seed` gives every job its seed from ``(seed, experiment,
-index)`` through a numpy ``SeedSequence`` spawn key, never from worker order, so the results
-are the same for any number of workers.
+and returns the results in the items' order (docs/cluster.md).  :func:`trial_seed` gives
+every job its seed from ``(seed, experiment, index)`` through a numpy ``SeedSequence`` spawn
+key, never from worker order, so the results are the same for any number of workers.
 """
 
 from __future__ import annotations
@@ -110,7 +110,8 @@ def _dask_pairs(run, items: list, n_jobs: int, address: str | None):
     cluster = None
     try:
         if address is None:
-            cluster = LocalCluster(n_workers=n_jobs, threads_per_worker=1, processes=True, dashboard_address=None)
+            # ":0": its HTTP server on a free port (None still tries 8787, which another run may hold)
+            cluster = LocalCluster(n_workers=n_jobs, threads_per_worker=1, processes=True, dashboard_address=":0")
         client = Client(cluster if address is None else address, set_as_default=False)
     except OSError as err:
         if cluster is not None:

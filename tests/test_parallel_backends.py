@@ -1,7 +1,8 @@
 """The trial runner on a local Ray runtime and a Dask LocalCluster: the same short replay
 trials give identical results on loky, Ray and Dask (each trial seeded by its spec, never by
 the worker).  Each runtime is started once for the module (Ray takes seconds to start).
-Skipped when the ``ray`` / ``dask`` extras are not installed.  Budget: about 20 s quiet (Ray's start-up 5 s of it), 40 s at load 5."""
+Skipped when the ``ray`` / ``dask`` extras are not installed.  Budget: about 20 s quiet (Ray's
+start-up 5 s of it), 30-40 s at load 5-7."""
 
 import pytest
 
@@ -46,7 +47,7 @@ def ray_runtime():
 @pytest.fixture(scope="module")
 def dask_cluster():
     distributed = pytest.importorskip("dask.distributed")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as c:
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as c:
         yield c
 
 

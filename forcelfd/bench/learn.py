@@ -170,7 +170,8 @@ def _same_model(a, b) -> dict:
     """Whether two training results chose the same inputs, state count and EM iterations, and
     how far their policies' states are apart (largest absolute difference, standardised units)."""
     pa, pb = a.policy, b.policy
-    return {"inputs": a.mifs.selected_names == b.mifs.selected_names, "states": a.bic.best.n_states == b.bic.best.n_states,
+    return {"inputs": a.mifs.selected_names == b.mifs.selected_names,
+            "states": a.bic.best.n_states == b.bic.best.n_states,
             "em_iterations": [f.n_iter for f in a.bic.fits] == [f.n_iter for f in b.bic.fits],
             "max_abs_diff": {k: float(np.max(np.abs(getattr(pa, k) - getattr(pb, k))))
                              for k in ("means", "covars", "transmat", "priors")}

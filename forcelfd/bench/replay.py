@@ -103,7 +103,8 @@ def trial_speed(seed: int, quick: bool) -> dict:
     # (label, controller, teleop step, link): each path before (python-can's virtual bus, the
     # Python step) and now (the linked bus, the compiled step when built)
     runs = [("hand-coded_before", "hand-coded", "python", "virtual"), ("hand-coded", "hand-coded", ik, "linked"),
-            ("teacher_before", "teacher", "python", "virtual"), ("teacher_python_linked", "teacher", "python", "linked"),
+            ("teacher_before", "teacher", "python", "virtual"),
+            ("teacher_python_linked", "teacher", "python", "linked"),
             ("teacher", "teacher", ik, "linked")]
     with tempfile.TemporaryDirectory() as tmp:
         payload = str(identify_payload_file(Path(tmp) / "payload.json", "ball-in-box", seed))
