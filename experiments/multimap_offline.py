@@ -125,6 +125,62 @@ def aliasing_case(seed: int, hdp_iter: int) -> dict:
     return res
 
 
+def plot_square_root(ax, seed: int) -> None:
+    """The square root's points coloured by ROGER's expert, each large expert's SOGP mean
+    where its points are, and GMR's answer (5-component GMM)."""
+    from sklearn.mixture import GaussianMixture
+
+    from forcelfd.gmr import GMR
+    from forcelfd.multimap_cases import square_root
+    from forcelfd.roger import Roger, RogerConfig
+
+    X, Y, s, sc = square_root(seed)
+    r = Roger(RogerConfig(), seed=seed).fit(X, Y)
+    z = r.assignments_
+    x, y = X[:, 0] * sc[1] + sc[0], Y * sc[3] + sc[2]
+    ax.scatter(x, y, c=z, cmap="tab10", s=8, vmin=0, vmax=9, label="points, by ROGER's expert")
+    pred = r.predictor(input_mean=[sc[0]], input_scale=[sc[1]], output_mean=[sc[2]], output_scale=[sc[3]])
+    for k in range(r.n_experts_):
+        own = np.sort(x[z == k])
+        if len(own) >= 20:
+            ax.plot(own, [pred.expert_outputs(np.array([v]))[k, 0] for v in own], "k-", lw=1)
+    grid = np.linspace(0.05, 4.0, 80)
+    gm = GaussianMixture(5, covariance_type="full", random_state=seed).fit(np.column_stack([X[:, 0], Y]))
+    g = GMR(gm.weights_, gm.means_, gm.covariances_, [0], [1]).predict(((grid - sc[0]) / sc[1])[:, None])
+    ax.plot(grid, g[:, 0] * sc[3] + sc[2], "r--", lw=2, label="GMR")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.set_title(f"square root, seed {seed}: ROGER's experts (black) and GMR (red)")
+    ax.legend(loc="lower left", fontsize=8)
+
+
+def plot_aliasing(ax, seed: int, hdp_iter: int) -> None:
+    """The aliasing case's test demonstration and each model's answer, tick by tick."""
+    from forcelfd.gmr import GMR, GMRa
+    from forcelfd.hdphmm import HDPConfig, HDPHMM
+    from forcelfd.multimap import StateSwitch
+    from forcelfd.multimap_cases import aliased_demos
+    from forcelfd.roger import Roger, RogerConfig
+
+    demos = aliased_demos(np.random.default_rng(seed))
+    test = aliased_demos(np.random.default_rng(99 + seed), n_demos=1)[0]
+    Z, lengths = np.vstack(demos), [len(d) for d in demos]
+    x = test[:, :1]
+    p, occ = _hmm(Z, lengths, 5, seed)
+    q = HDPHMM(HDPConfig(n_iter=hdp_iter, burn_in=hdp_iter * 2 // 3), seed=seed).fit(Z, lengths).params()
+    r = Roger(RogerConfig(), seed=seed).fit(Z[:, :1], Z[:, 1])
+    ax.plot(test[:, 1], "k-", lw=3, alpha=0.3, label="demonstrated")
+    ax.plot(GMRa(p["startprob"], p["transmat"], p["means"], p["covars"], [0], [1]).filter(x)[0][:, 0], label="GMRa")
+    ax.plot(GMR(occ, p["means"], p["covars"], [0], [1]).predict(x)[:, 0], label="GMR")
+    ax.plot(StateSwitch(q["startprob"], q["transmat"], q["means"], q["covars"], [0], [1]).filter(x)[0][:, 0],
+            label="HDP switch")
+    ax.plot(r.predictor().filter(x)[0][:, 0], label="ROGER")
+    ax.set_xlabel("tick (x rises 0-1, visits 1-2, falls 1-0)")
+    ax.set_ylabel("y")
+    ax.set_title(f"aliasing case, seed {seed}")
+    ax.legend(fontsize=8)
+
+
 def summarize(rows: list[dict], names: list[str]) -> dict:
     out = {}
     for n in names:
@@ -139,7 +195,17 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     ap.add_argument("--hdp-iter", type=int, default=300, help="HDP-HMM sweeps (default 300, 2/3 burn-in)")
     ap.add_argument("--json", action="store_true", help="one JSON object")
+    ap.add_argument("--figure", default=None, metavar="PNG",
+                    help="also draw both cases for --seed into this file (and compute nothing else)")
     args = ap.parse_args(argv)
+    if args.figure:
+        from forcelfd.figures import figure
+
+        with figure(args.figure, (11, 4), 1, 2) as (left, right):
+            plot_square_root(left, args.seed)
+            plot_aliasing(right, args.seed, args.hdp_iter)
+        print(args.figure)
+        return 0
     seeds = range(args.seed, args.seed + args.seeds)
     sq = [square_root_case(s, args.hdp_iter) for s in seeds]
     al = [aliasing_case(s, args.hdp_iter) for s in seeds]

@@ -97,7 +97,7 @@ def plot_bic(ax, bic) -> None:
     ax.plot([bic.best.n_states], [bic.best.bic], "*", color="#d9822b", ms=16)
     ax.set_xlabel("number of states")
     ax.set_ylabel("BIC")
-    ax.set_title(f"BIC chose {bic.best.n_states} states")
+    ax.set_title(f"{bic.best.n_states} states {_chosen_by(bic)}")
 
 
 def plot_state_ellipses(ax, policy, dims: list[int], points: np.ndarray, title: str) -> None:
@@ -179,7 +179,7 @@ def _markdown(result) -> str:
         f"- skipped: {len(ds.skipped)}" + (" (" + "; ".join(ds.skipped[:5]) + ")" if ds.skipped else ""),
         f"- selected inputs (MIFS-U, {_rule(mifs)}): **{', '.join(mifs.selected_names)}**"
         + (f"; state inputs {', '.join(ds.state_names)}" if ds.state_names else ""),
-        f"- HMM: **{bic.best.n_states} states** chosen by BIC; regression in the policy: {p.regression}",
+        f"- HMM: **{bic.best.n_states} states** {_chosen_by(bic)}; regression in the policy: {p.regression}",
         f"- time: " + ", ".join(f"{k} {v:.1f} s" for k, v in result.timings_s.items()), "",
         "## Mutual information (nats)", "", "![MI](mi.png)", "",
         markdown_table(["input"] + mifs.output_names + ["mean"],
@@ -205,3 +205,9 @@ def _markdown(result) -> str:
 def _rule(mifs) -> str:
     c = mifs.config
     return f"k = {c.k}" if c.phi is None else (f"phi = {c.phi}" + (f", k <= {c.k}" if c.k else ""))
+
+
+def _chosen_by(bic) -> str:
+    """How the state count came: the BIC sweep, or a multimap learner (docs/multimap.md)."""
+    return {"hdp": "found by the sticky HDP-HMM", "roger": "(experts) found by ROGER"}.get(
+        getattr(bic, "criterion", ""), "chosen by BIC")
