@@ -39,6 +39,9 @@ _LOG_2PI = math.log(2.0 * math.pi)
 _LOG_PI = math.log(math.pi)
 
 
+_PAD_BUDGET = 4_000_000  # numbers in the zero-padded C blocks (32 MB)
+
+
 def _lgamma(v: float) -> float:
     return math.lgamma(v)
 
@@ -88,6 +91,26 @@ class RogerPredictor:
             counts.append(float(e["n"]))
         counts = np.array(counts)
         self._log_prior = np.log(counts / (counts.sum() + float(alpha)))
+        # every expert's basis vectors and alpha stacked: one kernel evaluation and one
+        # segmented sum per tick for all experts (a loop over 46 experts cost 2.6 ms a tick);
+        # C is block diagonal: each expert's block zero-padded to the largest (one einsum over
+        # K x n_max^2 numbers), unless that would exceed _PAD_BUDGET numbers (then a loop)
+        sizes = np.array([len(b) for b in self._B])
+        n_max = int(sizes.max())
+        self._pad = None
+        if len(sizes) * n_max * n_max <= _PAD_BUDGET:
+            Cp = np.zeros((len(sizes), n_max, n_max))
+            idx = np.full((len(sizes), n_max), int(sizes.sum()))  # the last entry of kv_ext is 0
+            for k, (C, st, n) in enumerate(zip(self._C, np.r_[0, np.cumsum(sizes)[:-1]], sizes)):
+                Cp[k, :n, :n] = C
+                idx[k, :n] = np.arange(st, st + n)
+            self._pad = (Cp, idx, np.zeros(int(sizes.sum()) + 1))
+        self._starts = np.r_[0, np.cumsum(sizes)[:-1]]
+        self._Ball = np.vstack(self._B)
+        self._Aall = np.vstack(self._A)
+        self._slices = [slice(int(a), int(a + n)) for a, n in zip(self._starts, sizes)]
+        self._Gm, self._Gl = np.array(self._gm), np.array(self._gl)
+        self._Gc, self._Gdof = np.array(self._gc), np.array(self._gdof)
         self._im = np.zeros(dx) if input_mean is None else np.asarray(input_mean, dtype=float)
         self._is = np.ones(dx) if input_scale is None else np.asarray(input_scale, dtype=float)
         self._om = np.zeros(dy) if output_mean is None else np.asarray(output_mean, dtype=float)
@@ -123,10 +146,13 @@ class RogerPredictor:
         self._record(ys)
         return ys * self._os + self._om
 
-    def expert_outputs(self, x) -> np.ndarray:
-        """(K, Dy) every expert's prediction at x (Dx,), physical units; the context is untouched."""
+    def expert_outputs(self, x, return_var: bool = False):
+        """(K, Dy) every expert's prediction at x (Dx,), physical units; with ``return_var``
+        also (K,) each one's predictive variance (noise included) in model units. The
+        context is untouched."""
         self._evaluate(x)
-        return self._means * self._os + self._om
+        means = self._means * self._os + self._om
+        return (means, self._vars.copy()) if return_var else means
 
     def _evaluate(self, x) -> np.ndarray:
         """Every expert's SOGP mean and predictive variance at x (into buffers); returns the
@@ -137,17 +163,23 @@ class RogerPredictor:
         if not np.isfinite(x).all():
             raise DataError("input holds NaN or inf; the sensor value is invalid")
         xs = (x - self._im) / self._is
-        xk = xs * self._inv_ls
-        gate = np.empty(self.n_experts)
-        for k in range(self.n_experts):
-            d = self._B[k] - xk
-            kv = self._sf2 * np.exp(-0.5 * np.einsum("ij,ij->i", d, d))
-            self._means[k] = kv @ self._A[k]
-            var = min(max(self._sf2 + float(kv @ (self._C[k] @ kv)), 0.0), self._sf2)
-            self._vars[k] = var + self._sn2
-            z = self._gl[k] @ (xs - self._gm[k])
-            gate[k] = self._gc[k] - 0.5 * (self._gdof[k] + self.n_inputs) * math.log1p(float(z @ z) / self._gdof[k])
-        return gate
+        d = self._Ball - xs * self._inv_ls
+        kv = np.exp(np.einsum("ij,ij->i", d, d) * -0.5)
+        kv *= self._sf2
+        self._means[:] = np.add.reduceat(kv[:, None] * self._Aall, self._starts, axis=0)
+        if self._pad is not None:
+            Cp, idx, ext = self._pad
+            ext[:-1] = kv
+            kp = ext[idx]
+            self._vars[:] = np.einsum("ki,ki->k", np.matmul(Cp, kp[:, :, None])[:, :, 0], kp)
+        else:
+            for k, sl in enumerate(self._slices):
+                kk = kv[sl]
+                self._vars[k] = kk @ (self._C[k] @ kk)
+        np.clip(self._vars + self._sf2, 0.0, self._sf2, out=self._vars)
+        self._vars += self._sn2
+        z = np.einsum("kij,kj->ki", self._Gl, xs - self._Gm)
+        return self._Gc - 0.5 * (self._Gdof + self.n_inputs) * np.log1p(np.einsum("ki,ki->k", z, z) / self._Gdof)
 
     def observe(self, y) -> None:
         """The output actually applied at the last tick (physical units), in place of the one

@@ -99,3 +99,33 @@ def test_bad_input():
         Roger().fit(np.zeros((3, 1)), np.zeros(4))
     with pytest.raises(DataError, match="NaN"):
         Roger().fit(np.array([[np.nan]]), np.zeros(1))
+
+
+def _reference_outputs(experts, x, ls, sf2, sn2):
+    """Each expert's SOGP mean and predictive variance at x, one by one (the definitions)."""
+    out = []
+    for e in experts:
+        d = (e["basis"] - x) / ls
+        kv = sf2 * np.exp(-0.5 * np.sum(d * d, axis=1))
+        var = min(max(sf2 + kv @ e["C"] @ kv, 0.0), sf2) + sn2
+        out.append((kv @ e["alpha"], var))
+    return out
+
+
+@pytest.mark.parametrize("sizes", [(3, 7, 12), (1500, 1500)])  # padded blocks; past the padding budget, a loop
+def test_predictor_evaluates_every_expert_as_defined(sizes):
+    from forcelfd.multimap import RogerPredictor
+
+    rng = np.random.default_rng(len(sizes))
+    experts = []
+    for n in sizes:
+        M = rng.standard_normal((n, n)) / n
+        experts.append({"n": n, "basis": rng.uniform(-2, 2, (n, 2)), "alpha": rng.standard_normal((n, 3)) / n,
+                        "C": -(M @ M.T), "gate_mean": rng.standard_normal(2), "gate_scale": np.eye(2) * 0.5,
+                        "gate_dof": 3.0})
+    pred = RogerPredictor(experts, 0.7, 1.0, 0.1, 0.5)
+    x = np.array([0.3, -0.4])
+    got, variances = pred.expert_outputs(x, return_var=True)
+    for k, (mean, var) in enumerate(_reference_outputs(experts, x, 0.7, 1.0, 0.1)):
+        np.testing.assert_allclose(got[k], mean, rtol=1e-10, atol=1e-13)
+        assert variances[k] == pytest.approx(var, rel=1e-10)
