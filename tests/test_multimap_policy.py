@@ -135,3 +135,24 @@ def test_cli_train_and_replay_take_a_roger_policy(data, tmp_path, capsys):
     assert rep.returncode == 0, rep.stderr
     (trial,) = json.loads(rep.stdout)["trials"]
     assert trial["ticks"] > 0
+
+
+def test_evaluate_takes_the_model_and_adds_its_row():
+    import argparse
+
+    from forcelfd.app.experiments import ball_in_box_specs, controllers
+    from forcelfd.commands import evaluate as cmd
+
+    p = argparse.ArgumentParser()
+    p.add_argument("--seed", type=int, default=0)
+    cmd.add_arguments(p)
+    cfg = cmd.config_from_args(p.parse_args(["--model", "roger", "--random-trials", "3"]))
+    assert (cfg.train.model, cfg.train.regression) == ("roger", "roger")
+    hdp = cmd.config_from_args(p.parse_args(["--model", "hdp", "--hdp-ess"])).train
+    assert (hdp.model, hdp.regression, hdp.hdp.ess) == ("hdp", "switch", True)
+    assert list(controllers("p.json", "roger")) == ["teacher", "GMRa", "GMR", "ROGER", "hand-coded", "random"]
+    assert list(controllers("p.json")) == ["teacher", "GMRa", "GMR", "hand-coded", "random"]
+    specs = ball_in_box_specs("p.json", cfg, None)
+    rows = [s for s in specs if s.controller.name == "ROGER"]
+    assert {s.controller.regression for s in rows} == {"roger"}
+    assert sum(s.start == "random" for s in rows) == 3  # as many random starts as GMRa's
