@@ -154,6 +154,16 @@ class RogerPredictor:
         means = self._means * self._os + self._om
         return (means, self._vars.copy()) if return_var else means
 
+    def largest_output_at_basis(self) -> float:
+        """The largest |output| (physical units) any expert predicts at its own basis vectors,
+        where its data were (one kernel matrix per expert: what a policy file's check reads)."""
+        worst = 0.0
+        for B, A in zip(self._B, self._A):
+            d = B[:, None, :] - B[None, :, :]
+            K = self._sf2 * np.exp(-0.5 * np.einsum("ijk,ijk->ij", d, d))
+            worst = max(worst, float(np.max(np.abs((K @ A) * self._os + self._om))))
+        return worst
+
     def _evaluate(self, x) -> np.ndarray:
         """Every expert's SOGP mean and predictive variance at x (into buffers); returns the
         (K,) log gate densities, model units."""

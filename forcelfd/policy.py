@@ -40,8 +40,8 @@ import numpy as np
 
 from .errors import DataError, PolicyError
 from .gmr import GMR, GMRa, valid_transition_floor
-from .multimap import RogerPredictor, StateSwitch, check_roger_block
 from .jsonio import json_default, parse_document
+from .multimap import RogerPredictor, StateSwitch, check_roger_block
 
 FORMAT = "forcelfd.policy"
 FORMAT_VERSION = 4  # 2: outputs.offset (learned increments over inputs); 3: hmm.transition_floor;
@@ -329,8 +329,7 @@ class Policy:
             pred = RogerPredictor(block["experts"], block["length_scales"], block["signal_var"], block["noise_var"],
                                   block["alpha"], block["context"], self.input_mean, self.input_scale,
                                   self.output_mean, self.output_scale)
-            worst = max(float(np.max(np.abs(pred.expert_outputs(b * self.input_scale + self.input_mean))))
-                        for e in block["experts"] for b in e["basis"])
+            worst = pred.largest_output_at_basis()
         except DataError as err:
             raise PolicyError(f"field 'experts': {err}") from err
         except np.linalg.LinAlgError:
