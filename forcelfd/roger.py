@@ -192,8 +192,9 @@ class Roger:
         self._grow(len(X))
         P = self.config.n_particles
         for x, y in zip(X, Y):
+            scores: dict = {}  # an expert shared by particles (since a resampling) is scored once
             for p in self._particles:
-                self._assign(p, x, y)
+                self._assign(p, x, y, scores)
             self._t += 1
             lw = np.array([p.log_w for p in self._particles])
             w = np.exp(lw - lw.max())
@@ -222,20 +223,26 @@ class Roger:
             if p.z.size < need:
                 p.z = np.concatenate([p.z, np.full(max(need - p.z.size, p.z.size), -1, dtype=np.int32)])
 
-    def _assign(self, p: _Particle, x: np.ndarray, y: np.ndarray) -> None:
+    def _assign(self, p: _Particle, x: np.ndarray, y: np.ndarray, scores: dict) -> None:
+        """Score the point under p's experts and a new one, draw its expert, update it.
+        ``scores``: id(expert) -> its score of this point, shared by the particles holding it
+        (valid while it is unchanged: a shared expert is copied before it takes the point)."""
         c = self.config
         K = len(p.experts)
         logq = np.empty(K + 1)
         denom = math.log(self._t + c.alpha)
         sn2 = c.sogp.noise_var
         for k, e in enumerate(p.experts):
-            mean, std = e.sogp.predict(x[None, :], return_std=True)
-            var = std[0] ** 2 + sn2
-            r = y - mean[0]
-            lq = math.log(e.gate.n) - denom - 0.5 * (y.size * (_LOG_2PI + math.log(var)) + float(r @ r) / var)
-            if c.gate:
-                lq += e.gate.logpdf(x)
-            logq[k] = lq
+            lq = scores.get(id(e))
+            if lq is None:
+                mean, std = e.sogp.predict(x[None, :], return_std=True)
+                var = std[0] ** 2 + sn2
+                r = y - mean[0]
+                lq = math.log(e.gate.n) - 0.5 * (y.size * (_LOG_2PI + math.log(var)) + float(r @ r) / var)
+                if c.gate:
+                    lq += e.gate.logpdf(x)
+                scores[id(e)] = lq
+            logq[k] = lq - denom
         v = self._new_y_var
         lq = math.log(c.alpha) - denom - 0.5 * (y.size * (_LOG_2PI + math.log(v)) + float(y @ y) / v)
         if c.gate:
