@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from forcelfd.session import FORCE_CLOSE_PERIODS
 from test_hooks import toy_policy
 
 from forcelfd.app.replay import identify_payload_file
@@ -87,7 +89,9 @@ def test_loop_overruns():
     spans = r["spans"]
     assert spans["slack writer"]["runs"] == r["cycles"] - 1  # the writer steps on every wait after the first
     assert 0 < spans["prefetch"]["runs"] <= r["cycles"] - 1
-    assert spans["chunk close"]["runs"] >= r["cycles"] // 50 - 1  # 50 ms chunks of record time
+    # 50 ms chunks, each closed in a slack that fits it or at the latest after FORCE_CLOSE_PERIODS
+    # periods (a busy machine defers closes, so that bound, not one close per chunk period)
+    assert spans["chunk close"]["runs"] >= r["cycles"] // (50 * FORCE_CLOSE_PERIODS) - 1
     for o in r["overrun_cycles"]:
         b = o["cycle_before"]
         assert o["skipped"] >= 1
