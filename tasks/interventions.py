@@ -12,12 +12,16 @@ when its rules say so (the contract: :meth:`forcelfd.task.Task.intervention`):
 - :class:`PourIntervention` (pouring) **returns the bottle when its estimate of the poured
   volume reaches the drink**: the pouring teacher's own return rule (what it has seen leave
   plus the flow it sees times its anticipation reaches 100 ml) fires; it then keeps the handle
-  until the bottle is back (its ``rest``/``done`` phase).  Answering a request before that,
-  it pours for ``steer_s`` and lets go.
+  until the bottle is back (its ``rest``/``done`` phase).  It also **pours on when the pour
+  has stalled** short of the drink (neither the seen tilt nor the volume out moved by 0.02
+  rad / 2 ml over ``stall_s``), and answers a request; then it pours for ``steer_s`` and
+  lets go, unless its return rule fired meanwhile.
 
-When it grabs the handle its hand takes the pose of what it sees (:meth:`grab`): the hand's
-tilt becomes the container's seen tilt, so its strategy, which wants absolute tilts, goes on
-from where the learner left the container (the clutch re-indexes the mapping at that pose).
+While its hand is off the handle, the teacher's hand state follows what it sees
+(:meth:`Intervention.follow`): the hand's tilt is the container's seen tilt, so its
+strategy, which wants absolute tilts and ends a phase at a tilt, goes on from where the
+learner has the container, and it grabs the handle there (the clutch re-indexes the
+mapping at that pose).
 """
 
 from __future__ import annotations
@@ -70,6 +74,7 @@ class Intervention:
                 return True
             self._grabbed_ns, self.reason = None, None
             return False
+        self.follow()  # a watching hand: the strategy goes on from what the container does
         why = None
         if requested_ns is not None and t_ns - requested_ns >= self.teacher.delay_ns:
             why = "request"
@@ -78,7 +83,6 @@ class Intervention:
         if why is None:
             return False
         self._grabbed_ns, self.reason = t_ns, why
-        self.grab()
         return True
 
     def keep(self, t_ns: int) -> bool:
@@ -89,8 +93,11 @@ class Intervention:
         """The task's own reason to take over now (None: none)."""
         return None
 
-    def grab(self) -> None:
-        """The hand takes the handle (the task's teacher syncs its hand to what it sees)."""
+    def follow(self) -> None:
+        """While the hand is off the handle: the teacher's hand state from what it sees (the
+        task's teacher; nothing here), so that its strategy's own state (a tilt it believes it
+        holds, a phase that a tilt ends) follows the container the learner moves, and it
+        takes the handle from there."""
 
 
 class BallIntervention(Intervention):
@@ -120,7 +127,7 @@ class BallIntervention(Intervention):
             return "stall"
         return None
 
-    def grab(self) -> None:
+    def follow(self) -> None:
         t = self.teacher
         if t.seen is not None:
             t.tilt[:] = pin.log3(np.asarray(t.seen.R_world_box, dtype=float))[:2]
@@ -129,18 +136,47 @@ class BallIntervention(Intervention):
 
 
 class PourIntervention(Intervention):
-    """Pouring: return the bottle when the drink is in (module docstring)."""
+    """Pouring: return the bottle when the drink is in; pour on when the pour has stalled
+    (module docstring)."""
+
+    STALL_TILT_RAD, STALL_ML = 0.02, 2.0
+
+    def reset(self) -> None:
+        super().reset()
+        self._track: collections.deque = collections.deque()
+        self._last_view = None
 
     def rule(self, t_ns: int) -> str | None:
-        return "return" if self.teacher.phase == "return" else None
+        t = self.teacher
+        if t.phase == "return":
+            return "return"
+        seen = t.seen
+        if seen is None or t.phase not in ("approach", "pour") or seen is self._last_view:
+            return None
+        self._last_view = seen
+        t_view, v = seen
+        if v.left_ml >= t.strategy.drink_ml - 5.0:
+            return None
+        self._track.append((t_view, v.tilt_rad, v.left_ml))
+        horizon = t_view - self.config.stall_s * 1e9
+        while len(self._track) > 1 and self._track[1][0] <= horizon:
+            self._track.popleft()
+        if self._track[0][0] > horizon:
+            return None
+        a = np.array([(tilt, left) for _, tilt, left in self._track])
+        moved = np.abs(a - a[-1]).max(axis=0)
+        if moved[0] < self.STALL_TILT_RAD and moved[1] < self.STALL_ML:
+            self._track.clear()
+            return "stall"
+        return None
 
     def keep(self, t_ns: int) -> bool:
         if self.teacher.phase in ("return", "rest", "done"):
             return True
         return super().keep(t_ns)
 
-    def grab(self) -> None:
+    def follow(self) -> None:
         t = self.teacher
         seen = t.seen
         if seen is not None:
-            t.tilt = float(max(seen[1].tilt_rad - t.tilt_first_rad, 0.0))
+            t.tilt = float(min(max(seen[1].tilt_rad - t.tilt_first_rad, 0.0), t.strategy.max_tilt_rad))

@@ -3,6 +3,7 @@ ball-in-box steers when the ball it sees has stalled, pouring returns the bottle
 return rule fires; both answer a request one reaction delay late."""
 
 import numpy as np
+import pytest
 
 from forcelfd.tasks.interventions import BallIntervention, InterventionConfig, PourIntervention
 from forcelfd.tasks.pouring_teacher import PouringTeacher
@@ -47,7 +48,7 @@ def test_a_request_is_answered_one_reaction_delay_late_and_the_hand_takes_the_bo
         [[1, 0, 0], [0, np.cos(0.03), -np.sin(0.03)], [0, np.sin(0.03), np.cos(0.03)]]), False)
     k = _watch(teacher, rule, [tilted] * 1000, requested_ns=100 * MS)
     assert k == 100 + int(np.ceil(teacher.delay_ns / MS)) and rule.reason == "request"
-    assert np.allclose(teacher.tilt, [0.03, 0.0], atol=1e-9)  # the hand grabbed the box as it is
+    assert np.allclose(teacher.tilt, [0.03, 0.0], atol=1e-9)  # the watching hand follows the box
     assert rule.wants((k + 1) * MS, None, True)  # it keeps the handle for steer_s
 
 
@@ -61,3 +62,22 @@ def test_the_pouring_teacher_takes_over_to_return_and_keeps_the_handle_until_bac
     assert rule.wants(10_000 * MS, None, True)  # beyond steer_s: still returning
     teacher.phase = "done"
     assert rule.wants(20_000 * MS, None, True)
+
+
+def test_a_stalled_pour_is_taken_over_a_moving_one_is_not():
+    from forcelfd.tasks.pouring import PouringView
+
+    cfg = InterventionConfig(stall_s=1.0)
+    teacher = PouringTeacher()
+    teacher.reset(2)
+    rule = PourIntervention(teacher, cfg)
+    upright = [(k * MS, PouringView(0.0, 0.0, 0.05, 0.0)) for k in range(300)]
+    still = [(k * MS, PouringView(10.0, 10.0, -0.01, 1.2)) for k in range(300, 3000)]  # 10 ml out, no flow
+    k = _watch(teacher, rule, upright + still)
+    assert k is not None and rule.reason == "stall"
+    assert k >= 1300 + teacher.delay_ns / MS
+    assert teacher.tilt == pytest.approx(1.2)  # the watching hand holds the bottle's seen tilt
+    teacher.reset(2)
+    rule = PourIntervention(teacher, cfg)
+    pouring = [(k * MS, PouringView(0.03 * k, 0.03 * k, -0.01, 1.2)) for k in range(2500)]  # 30 ml/s
+    assert _watch(teacher, rule, pouring) is None
