@@ -53,9 +53,9 @@ class BallInBox(Task):
         return start if start == "random" else f"p{start}"
 
     def intervention(self, runner):
-        from .interventions import BallIntervention
+        from .interventions import BALL_CONFIG, BallIntervention
 
-        return BallIntervention(runner.teacher)
+        return BallIntervention(runner.teacher, BALL_CONFIG)
 
     def baseline(self, kind: str, session, rate_hz: float):
         from forcelfd.control import BaselineController

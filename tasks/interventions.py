@@ -37,19 +37,28 @@ from forcelfd.errors import ConfigError
 
 @dataclass(frozen=True)
 class InterventionConfig:
-    """``stall_s`` / ``stall_m``: the ball-in-box stall rule; ``steer_s``: how long the teacher
-    keeps the handle once it took it for a stall or a request (pouring's return: until the
-    bottle is back)."""
+    """``stall_s`` / ``stall_m``: the stall rules' window (and ball-in-box's distance);
+    ``steer_s``: how long the teacher keeps the handle once it took it for a stall or a request
+    (pouring's return: until the bottle is back).  ``patience_s``: a trial not done by then is
+    the teacher's to finish (it keeps the handle to the end); None: no such rule."""
 
     stall_s: float = 1.5
     stall_m: float = 0.003
     steer_s: float = 1.5
+    patience_s: float | None = None
 
     def __post_init__(self):
         for name in ("stall_s", "stall_m", "steer_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0):
                 raise ConfigError(f"InterventionConfig.{name} must be > 0, got {v!r}")
+        if self.patience_s is not None and not (isinstance(self.patience_s, (int, float)) and self.patience_s > 0):
+            raise ConfigError(f"InterventionConfig.patience_s must be > 0 or None, got {self.patience_s!r}")
+
+
+# ball-in-box: the scripted teacher takes the ball out in 1.5-5 s (docs/results.md: 2.3 +/- 0.8 s
+# from random starts); a learner still at it after 8 s has the teacher finish the trial
+BALL_CONFIG = InterventionConfig(patience_s=8.0)
 
 
 class Intervention:
@@ -66,9 +75,11 @@ class Intervention:
 
     def reset(self) -> None:
         self._grabbed_ns = None
+        self._t0 = None
         self.reason = None
 
     def wants(self, t_ns: int, requested_ns: int | None, holding: bool) -> bool:
+        self._t0 = t_ns if self._t0 is None else self._t0
         if holding:
             if self.keep(t_ns):
                 return True
@@ -76,8 +87,11 @@ class Intervention:
             return False
         self.follow()  # a watching hand: the strategy goes on from what the container does
         why = None
+        patience = self.config.patience_s
         if requested_ns is not None and t_ns - requested_ns >= self.teacher.delay_ns:
             why = "request"
+        elif patience is not None and t_ns - self._t0 >= patience * 1e9:
+            why = "patience"
         else:
             why = self.rule(t_ns)
         if why is None:
@@ -86,7 +100,9 @@ class Intervention:
         return True
 
     def keep(self, t_ns: int) -> bool:
-        """Keep holding the handle (default: for ``steer_s`` after taking it)."""
+        """Keep holding the handle: to the end once out of patience, else ``steer_s``."""
+        if self.reason == "patience":
+            return True
         return self._grabbed_ns is not None and t_ns - self._grabbed_ns < self.config.steer_s * 1e9
 
     def rule(self, t_ns: int) -> str | None:

@@ -81,3 +81,13 @@ def test_a_stalled_pour_is_taken_over_a_moving_one_is_not():
     rule = PourIntervention(teacher, cfg)
     pouring = [(k * MS, PouringView(0.03 * k, 0.03 * k, -0.01, 1.2)) for k in range(2500)]  # 30 ml/s
     assert _watch(teacher, rule, pouring) is None
+
+
+def test_out_of_patience_the_teacher_finishes_the_trial():
+    teacher = BallInBoxTeacher()
+    teacher.reset(5)
+    rule = BallIntervention(teacher, InterventionConfig(patience_s=2.0, stall_s=10.0))
+    rolling = [_ball(-0.05 + 0.01 * k / 1000, 0.0) for k in range(3000)]  # never stalls
+    k = _watch(teacher, rule, rolling)
+    assert k == 2000 and rule.reason == "patience"
+    assert rule.wants(100_000 * MS, None, True)  # to the end of the trial
