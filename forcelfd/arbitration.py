@@ -80,7 +80,10 @@ class ArbitrationConfig:
     free handle with (the force is this times the displacement).  ``cue_force_n``,
     ``cue_s``, ``cue_hz``: the demonstration request's pulse on the handle (a sine along
     ``cue_axis_device``, never beyond the renderer's clamp), repeated every ``cue_every_s``
-    while the default holds; the request comes once the default has held ``request_after_s``
+    while the default holds; the request comes once the default has held ``request_after_s``.
+    ``learner_margin``: a learner takes over from another learner only when more confident by
+    this much (seed 001 has one learner; two of similar confidence would otherwise trade the
+    arm every ``min_dwell_s``, each hand-over ramping between two opinions)
     (a trial's first cycles, before the learners' first tick, are the default's).  ``learn_from``: whose executed actions the online learners learn
     from (``teacher``, ``learner``, ``default``); the default's hold is left out by default,
     as learning the null action wherever the learner was unsure would teach it to stop there.
@@ -100,6 +103,7 @@ class ArbitrationConfig:
     cue_axis_device: tuple = (0.0, 0.0, 1.0)
     learn_from: tuple = ("teacher", "learner")
     request_after_s: float = 0.1
+    learner_margin: float = 0.05
 
     def __post_init__(self):
         for name in ("teacher_confidence", "default_confidence"):
@@ -108,7 +112,8 @@ class ArbitrationConfig:
                 raise ConfigError(f"ArbitrationConfig.{name} must be in [0, 1], got {v!r}")
         if not self.default_confidence < self.teacher_confidence:
             raise ConfigError("the default's confidence must be below the teacher's")
-        for name in ("blend_s", "min_dwell_s", "push_deadband_n", "cue_force_n", "cue_s", "request_after_s"):
+        for name in ("blend_s", "min_dwell_s", "push_deadband_n", "cue_force_n", "cue_s", "request_after_s",
+                     "learner_margin"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"ArbitrationConfig.{name} must be a finite number >= 0, got {v!r}")
@@ -150,8 +155,12 @@ class Arbitrator:
             best, k_best = -1.0, -1
             for k, v in enumerate(confidences):
                 v = 0.0 if v is None else v
+                if k + 2 == self.source:
+                    v += c.learner_margin  # the learner in control keeps it unless clearly beaten
                 if v > best:
                     best, k_best = v, k
+            if k_best >= 0 and k_best + 2 == self.source:
+                best -= c.learner_margin
             want = 2 + k_best if k_best >= 0 and best >= c.default_confidence else DEFAULT
             if want != self.source and self.source != TEACHER and self._held < self._dwell:
                 want = self.source  # a learner or the default keeps control for min_dwell_s

@@ -59,6 +59,9 @@ class InterventionConfig:
 # ball-in-box: the scripted teacher takes the ball out in 1.5-5 s (docs/results.md: 2.3 +/- 0.8 s
 # from random starts); a learner still at it after 8 s has the teacher finish the trial
 BALL_CONFIG = InterventionConfig(patience_s=8.0)
+# pouring: its drinks take 5.5-9.5 s (a bottle's first, from 500 ml, the longest); after 10 s the
+# teacher finishes the drink (the trial's limit in forcelfd teach is 20 s)
+POUR_CONFIG = InterventionConfig(patience_s=10.0)
 
 
 class Intervention:

@@ -39,9 +39,9 @@ class Pouring(Task):
         return PourTrials(inner, source, labels, stall_s)
 
     def intervention(self, runner):
-        from .interventions import PourIntervention
+        from .interventions import POUR_CONFIG, PourIntervention
 
-        return PourIntervention(runner.teacher)
+        return PourIntervention(runner.teacher, POUR_CONFIG)
 
     def trial_labels(self, start, seed: int) -> dict:
         return {self.start_label: start, "teacher_seed": int(seed), "bottle_seed": int(seed)}

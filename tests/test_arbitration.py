@@ -65,13 +65,21 @@ def _run(src, n, start=0, buttons=0, p=(0.0, 0.0, 0.0), on_cycle=None):
 
 
 def test_the_arbitration_matrix_of_seed_001():
-    a = Arbitrator(ArbitrationConfig(min_dwell_s=0.0), 0.001)
+    a = Arbitrator(ArbitrationConfig(min_dwell_s=0.0, learner_margin=0.0), 0.001)
     assert a.decide(True, [0.9]) == TEACHER and a.decide(True, [0.0]) == TEACHER
     assert a.decide(False, [0.9]) == 2
     assert a.decide(False, [0.05]) == DEFAULT
     assert a.decide(False, [0.1]) == 2  # at the default's confidence the learner acts
     assert a.decide(False, [0.3, 0.6]) == 3  # the most confident learner
     assert a.decide(False, [None]) == DEFAULT
+
+
+def test_a_learner_keeps_control_from_another_within_the_margin():
+    a = Arbitrator(ArbitrationConfig(min_dwell_s=0.0, learner_margin=0.05), 0.001)
+    assert a.decide(False, [0.6, 0.5]) == 2
+    assert a.decide(False, [0.6, 0.64]) == 2  # within the margin: no trade
+    assert a.decide(False, [0.6, 0.66]) == 3
+    assert a.decide(False, [0.08, 0.05]) == DEFAULT  # the margin never lifts a learner over the default
 
 
 def test_dwell_keeps_a_learner_from_chattering_but_not_the_teacher_out():
