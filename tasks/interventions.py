@@ -14,8 +14,9 @@ when its rules say so (the contract: :meth:`forcelfd.task.Task.intervention`):
   plus the flow it sees times its anticipation reaches 100 ml) fires; it then keeps the handle
   until the bottle is back (its ``rest``/``done`` phase).  It also **pours on when the pour
   has stalled** short of the drink (neither the seen tilt nor the volume out moved by 0.02
-  rad / 2 ml over ``stall_s``), and answers a request; then it pours for ``steer_s`` and
-  lets go, unless its return rule fired meanwhile.
+  rad / 2 ml over ``stall_s``) or **comes back early** (the seen tilt fell by 0.1 rad within
+  0.5 s after fluid began to leave, more than 15 ml short of the drink), and answers a
+  request; then it pours for ``steer_s`` and lets go, unless its return rule fired meanwhile.
 
 While its hand is off the handle, the teacher's hand state follows what it sees
 (:meth:`Intervention.follow`): the hand's tilt is the container's seen tilt, so its
@@ -159,6 +160,7 @@ class PourIntervention(Intervention):
     (module docstring)."""
 
     STALL_TILT_RAD, STALL_ML = 0.02, 2.0
+    EARLY_WINDOW_S, EARLY_DROP_RAD, SHORT_ML = 0.5, 0.1, 15.0
 
     def reset(self) -> None:
         super().reset()
@@ -177,6 +179,12 @@ class PourIntervention(Intervention):
         if v.left_ml >= t.strategy.drink_ml - 5.0:
             return None
         self._track.append((t_view, v.tilt_rad, v.left_ml))
+        if v.left_ml > 0 and v.left_ml < t.strategy.drink_ml - self.SHORT_ML:
+            # the bottle comes back with the drink short: take it and pour on
+            recent = [tilt for tv, tilt, _ in self._track if tv >= t_view - self.EARLY_WINDOW_S * 1e9]
+            if max(recent) - v.tilt_rad > self.EARLY_DROP_RAD:
+                self._track.clear()
+                return "early return"
         horizon = t_view - self.config.stall_s * 1e9
         while len(self._track) > 1 and self._track[1][0] <= horizon:
             self._track.popleft()
@@ -199,3 +207,9 @@ class PourIntervention(Intervention):
         seen = t.seen
         if seen is not None:
             t.tilt = float(min(max(seen[1].tilt_rad - t.tilt_first_rad, 0.0), t.strategy.max_tilt_rad))
+
+    def wants(self, t_ns: int, requested_ns: int | None, holding: bool) -> bool:
+        took = super().wants(t_ns, requested_ns, holding)
+        if took and not holding and self.reason != "return":
+            self.teacher.resume()  # a drink in progress: from the approach if the fluid is below the lip
+        return took

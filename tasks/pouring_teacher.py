@@ -119,6 +119,20 @@ class PouringTeacher(ScriptedTeacher):
         self.phase_t_ns: dict = {"approach": 0}  # when each phase began
         self.decision: dict = {}  # what it saw when it decided to return
         self._t_prev: int | None = None
+        self._pour_from_ml = 0.0  # the approach ends once more than this has left (resume())
+
+    def resume(self) -> None:
+        """Take over a drink in progress (an intervening teacher, ``forcelfd teach``): while
+        the fluid it sees is below the lip it goes back to the approach (quick, slowing near the
+        lip) and pours once more fluid leaves; at the lip it pours on.  A demonstration never
+        calls it, and without it the approach ends at the first fluid out, as always."""
+        seen = self.seen
+        if seen is None or self.phase not in ("approach", "pour"):
+            return
+        v = seen[1]
+        if v.headroom_m > 0:
+            self.phase = "approach"
+            self._pour_from_ml = float(v.left_ml)
 
     @property
     def tilt_first_rad(self) -> float:
@@ -136,7 +150,7 @@ class PouringTeacher(ScriptedTeacher):
     def _rate(self, seen: PouringView) -> float:
         """Signed tilt rate (rad/s at speed 1) the teacher wants now."""
         s = self.strategy
-        if self.phase == "approach" and seen.left_ml > 0:
+        if self.phase == "approach" and seen.left_ml > self._pour_from_ml:
             self.phase = "pour"
         if self.phase in ("rest", "done"):
             return 0.0

@@ -91,3 +91,16 @@ def test_out_of_patience_the_teacher_finishes_the_trial():
     k = _watch(teacher, rule, rolling)
     assert k == 2000 and rule.reason == "patience"
     assert rule.wants(100_000 * MS, None, True)  # to the end of the trial
+
+
+def test_a_bottle_coming_back_short_of_the_drink_is_taken_over():
+    from forcelfd.tasks.pouring import PouringView
+
+    teacher = PouringTeacher()
+    teacher.reset(6)
+    rule = PourIntervention(teacher, InterventionConfig(stall_s=5.0))
+    up = [(k * MS, PouringView(0.0, 0.0, 0.05, 0.0)) for k in range(200)]
+    tilt = [(k * MS, PouringView(40.0, 40.0, -0.01, 1.2 - 0.5 * (k - 200) / 1000)) for k in range(200, 1500)]  # back at 0.5 rad/s
+    k = _watch(teacher, rule, up + tilt)
+    assert k is not None and rule.reason == "early return"
+    assert 200 + teacher.delay_ns / MS + 200 <= k <= 200 + teacher.delay_ns / MS + 260  # 0.1 rad at 0.5 rad/s: 0.2 s
