@@ -130,6 +130,14 @@ class SOGPLearner:
         self.last_confidence = c
         return y, c
 
+    def predict_targets(self, X) -> np.ndarray:
+        """(T, Dy) what the model predicts for inputs X (T, Dx), in the targets' units (a
+        velocity, or the increment over the offset inputs); zeros before any data."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        if self.sogp.n_basis_ == 0:
+            return np.zeros((len(X), len(self._y_mean)))
+        return self.sogp.predict(self._z(X)) * self._y_scale + self._y_mean
+
     def target_of(self, x, y_executed) -> np.ndarray:
         """What the model learns from an executed action (the velocity, or the target less the
         offset inputs), standardised."""

@@ -200,3 +200,25 @@ def test_tremor_band(files):
     out = run("tremor_band.py", session)
     values = [float(v) for v in re.findall(r"(?:[FT][xyz]|q\d) ([0-9.e+-]+)", out)]
     assert len(values) == 12 and all(np.isfinite(v) and v >= 0 for v in values)
+
+
+def test_learners_rmse(files):
+    """Four ball-in-box demonstrations, every second held out: the three learners' RMSE on the
+    held-out samples, finite and positive, over the samples the held-out demonstrations hold."""
+    from forcelfd.dataset import DatasetConfig, load_sessions
+
+    session = files["folder"] / "rmse.mcap"
+    with TeachSession(TeachConfig(seed=2), out=session) as s:
+        s.record(4)
+    out = files["folder"] / "rmse.json"
+    printed = run("learners_rmse.py", session, "--holdout", 2, "--states", 2, "--json", out)
+    m = json.loads(out.read_text())
+    demos = load_sessions([session], DatasetConfig(task="ball-in-box")).demos
+    assert m["train_demos"] == 2 and m["held_out_demos"] == 2
+    assert m["held_out_samples"] == len(demos[1]) + len(demos[3])
+    assert set(m["rmse"]) == {"gmra", "gmr", "sogp"}
+    assert all(0 < v < 1 for v in m["rmse"].values())
+    for name, v in m["rmse"].items():
+        per = np.array(list(m["rmse_per_output"][name].values()))
+        assert v == pytest.approx(np.sqrt(np.mean(per ** 2)), rel=1e-4)  # the mean over outputs
+        assert f"{name:5s} RMSE {v:.5f}" in printed
