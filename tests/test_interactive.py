@@ -106,3 +106,12 @@ def test_teach_command_refuses_an_existing_session_and_needs_demos(trained, tmp_
     assert out.read_bytes() == b"keep"
     p = subprocess.run(cmd[:6] + ["--out", str(tmp_path / "u.mcap")], capture_output=True, text=True, timeout=120)
     assert p.returncode != 0 and "--demos" in p.stderr
+
+
+def test_without_a_teacher_nobody_takes_the_handle(trained):
+    folder = trained
+    cfg = InteractiveConfig(learners=("sogp",), teacher=False, refit=False, max_trial_s=3.0,
+                            arbitration=ArbitrationConfig(default_confidence=0.0))
+    with InteractiveSession(str(folder / "policy.json"), [folder / "sessions"], cfg, seed=6) as s:
+        (r,) = s.trials([4], [41])
+    assert r["cycles"]["teacher"] == 0 and r["cycles"]["default"] <= 1 and r["requests"] == 0

@@ -59,7 +59,9 @@ class InteractiveConfig:
     ``steer_s``: how long a teacher without task rules keeps the handle after a request.
     ``payload``: the container's payload file (None: identified first in simulation).
     ``seed_sogp``: the SOGP learns the training demonstrations first (False: it starts empty,
-    confidence 0, and learns only from the session: seed 001's from-scratch teaching)."""
+    confidence 0, and learns only from the session: seed 001's from-scratch teaching).
+    ``teacher``: False: nobody takes the handle (the learners alone in closed loop; with
+    ``ArbitrationConfig.default_confidence`` 0 the most confident learner always acts)."""
 
     task: str = "ball-in-box"
     learners: tuple = LEARNERS
@@ -72,6 +74,7 @@ class InteractiveConfig:
     steer_s: float = 1.5
     payload: str | None = None
     seed_sogp: bool = True
+    teacher: bool = True
 
     def __post_init__(self):
         get_task(self.task)
@@ -107,6 +110,19 @@ class RequestAnswer:
         if requested_ns is not None and t_ns - requested_ns >= self.delay_ns:
             self._since, self.reason = t_ns, "request"
             return True
+        return False
+
+
+class Absent:
+    """No teacher: the hand never takes the handle (the learners alone in closed loop, with
+    the default holding where they are unsure)."""
+
+    reason = None
+
+    def reset(self) -> None:
+        pass
+
+    def wants(self, t_ns: int, requested_ns, holding: bool) -> bool:
         return False
 
 
@@ -283,7 +299,7 @@ class InteractiveSession:
         c = self.config
         return jsonable({
             "learners": list(c.learners), "arbitration": jsonable(asdict(c.arbitration)),
-            "sogp": asdict(c.sogp), "sogp_seeded": c.seed_sogp, "calibration": conf.calibration.to_dict(), "refit": c.refit,
+            "sogp": asdict(c.sogp), "sogp_seeded": c.seed_sogp, "teacher": c.teacher, "calibration": conf.calibration.to_dict(), "refit": c.refit,
             "refit_iter": c.refit_iter, "demos": [str(d) for d in demos], "policy_task": self.policy.task,
             "training_sequences": len(self.Xs), "training_samples": int(sum(len(x) for x in self.Xs)),
         })
@@ -296,7 +312,7 @@ class InteractiveSession:
         labels = [{"task": task.name, **task.trial_labels(st, k), "trial": i} for i, (st, k) in enumerate(zip(starts, seeds))]
         s = self.session
         trials = task.trials(s.runner, self.source, labels, 0.0)
-        rule = task.intervention(s.runner)
+        rule = task.intervention(s.runner) if self.config.teacher else Absent()
         if rule is None:
             rule = RequestAnswer(getattr(s.runner, "teacher", None), self.config.steer_s)
         self.runner = InteractiveRunner(trials, self.source, rule, self._before_trial)

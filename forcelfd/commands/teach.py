@@ -40,6 +40,9 @@ def add_arguments(p) -> None:
     p.add_argument("--no-refit", action="store_true", help="keep the GMRa policy as it is (no refit between trials)")
     p.add_argument("--no-seed-sogp", action="store_true",
                    help="the SOGP starts empty and learns only from this session (default: from the --demos first)")
+    p.add_argument("--no-teacher", action="store_true",
+                   help="nobody takes the handle: the learners alone in closed loop (with --default-confidence 0 "
+                        "the most confident always acts)")
     p.add_argument("--refit-iter", type=int, default=10, help="EM iterations of a refit (default 10)")
     p.add_argument("--blend-s", type=float, default=None, help="hand-over ramp, s (default 0.3)")
     p.add_argument("--default-confidence", type=float, default=None,
@@ -68,7 +71,7 @@ def config_from_args(args):
     return InteractiveConfig(task=args.task, learners=tuple(n.strip() for n in args.learners.split(",") if n.strip()),
                              arbitration=dataclasses.replace(ArbitrationConfig(), **arb), refit=not args.no_refit,
                              refit_iter=args.refit_iter, max_trial_s=args.max_trial_s, payload=args.payload,
-                             seed_sogp=not args.no_seed_sogp)
+                             seed_sogp=not args.no_seed_sogp, teacher=not args.no_teacher)
 
 
 def run(args) -> int:
