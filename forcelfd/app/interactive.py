@@ -191,6 +191,7 @@ class InteractiveSession:
         self.dataset_config = DatasetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in settings.items()})
         self.Xs, self.Ys = training_arrays(p, load_sessions(demos, self.dataset_config))
         self.corrections: list = []  # (X, Y) per correction
+        self._refitted_on = 0  # corrections the last refit saw
         self.refits: list[dict] = []
         t0 = time.perf_counter()
         conf = LikelihoodConfidence.fit(p, self.Xs, config.calibration)
@@ -259,7 +260,8 @@ class InteractiveSession:
         """Between trials: keep the last trial's corrections, refit GMRa, start a new record."""
         if self._rows is not None:
             self._keep_corrections()
-            if self.config.refit and "gmra" in self.learners and self.corrections:
+            new = len(self.corrections) > self._refitted_on  # nothing new: the same fit again
+            if self.config.refit and "gmra" in self.learners and new:
                 self._refit()
         n = int(self.config.max_trial_s * 1000) + 2000
         self._rows = {"n": 0, "t": np.zeros(n, np.int64), "w": np.zeros((n, 6)), "q": np.zeros((n, 6)),
@@ -290,6 +292,7 @@ class InteractiveSession:
             return
         conf = LikelihoodConfidence.fit(policy, Xs, self.config.calibration)
         self.learners["gmra"].replace(policy, conf)
+        self._refitted_on = len(self.corrections)
         self.policy = policy
         info = info | {"ok": True, "corrections": len(self.corrections), "wall_s": round(time.perf_counter() - t0, 3)}
         self.refits.append(info)
