@@ -219,6 +219,7 @@ class ArbitratedSource:
         if len(self.names) != len(self.learners):
             raise ConfigError("give one name per learner")
         self._dt = teleop.config.dt_s
+        self._inv_dt = 1.0 / self._dt
         self.arbitrator = Arbitrator(config, self._dt)
         self._blend_cycles = max(1, int(round(config.blend_s / self._dt))) if config.blend_s > 0 else 0
         self._on_event = on_event or (lambda kind, **labels: None)
@@ -357,9 +358,13 @@ class ArbitratedSource:
         """One cycle of the ramp: the two sources' steps blended."""
         self._k_blend += 1
         w = self.blend = smoothstep(self._k_blend / self._blend_cycles)
-        steps = [self._source_step(c, cmds, tc) for c in (self._from, self.source)]
         # each source's step is within its velocity bound, so is their convex combination
-        step = (1.0 - w) * steps[0] + w * steps[1]
+        if self._from == DEFAULT:  # the default's step is zero: one product (the common ramps)
+            step = w * self._source_step(self.source, cmds, tc)
+        elif self.source == DEFAULT:
+            step = (1.0 - w) * self._source_step(self._from, cmds, tc)
+        else:
+            step = (1.0 - w) * self._source_step(self._from, cmds, tc) + w * self._source_step(self.source, cmds, tc)
         q = self._q + step
         if self._k_blend == self._blend_cycles:  # the ramp ends: the incoming source from here on
             self.blend = 1.0
@@ -369,7 +374,7 @@ class ArbitratedSource:
                 self._offset = q - tc.q_target  # kept while the teacher holds, as a re-index would
             else:
                 self._hold_cmd = SourceCommand(q.copy(), self._zero, False)
-        return SourceCommand(q, step / self._dt, self.source == TEACHER)
+        return SourceCommand(q, step * self._inv_dt, self.source == TEACHER)
 
     def _source_step(self, code: int, cmds, tc) -> np.ndarray:
         if code == DEFAULT:
