@@ -31,14 +31,14 @@ def teaching_profile(reader) -> dict | None:
     t_first = demos[0][1] if demos else 0
     for _, a, b in demos:
         who = "default"  # a trial starts with the default holding
-        cuts = [(t, s) for t, s in changes if a < t <= b]
+        cuts = [(t, s) for t, s in changes if a <= t <= b]  # a change in the first cycle too
         t_prev = a
         for t, s in cuts + [(b, None)]:
-            dt = (t - t_prev) * 1e-9
+            dt = float(t - t_prev) * 1e-9
             seconds[who] = seconds.get(who, 0.0) + dt
             if who == "teacher":
                 taught += dt
-            timeline.append((round((t - t_first) * 1e-9, 3), round(taught, 3)))
+            timeline.append((round(float(t - t_first) * 1e-9, 3), round(taught, 3)))
             t_prev = t
             if s is not None:
                 who = s

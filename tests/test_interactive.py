@@ -112,6 +112,10 @@ def test_without_a_teacher_nobody_takes_the_handle(trained):
     folder = trained
     cfg = InteractiveConfig(learners=("sogp",), teacher=False, refit=False, max_trial_s=3.0,
                             arbitration=ArbitrationConfig(default_confidence=0.0))
-    with InteractiveSession(str(folder / "policy.json"), [folder / "sessions"], cfg, seed=6) as s:
+    out = folder / "alone.mcap"
+    with InteractiveSession(str(folder / "policy.json"), [folder / "sessions"], cfg, seed=6, out=out) as s:
         (r,) = s.trials([4], [41])
     assert r["cycles"]["teacher"] == 0 and r["cycles"]["default"] <= 1 and r["requests"] == 0
+    # the learner took the arm in the trial's first cycle: the profile counts it from there
+    profile = teaching_profile(SessionReader(out))
+    assert profile["seconds"]["sogp"] == pytest.approx(r["cycles"]["sogp"] / 1000, abs=0.002)
