@@ -106,3 +106,16 @@ def test_teach_command_refuses_an_existing_session_and_needs_demos(trained, tmp_
     assert out.read_bytes() == b"keep"
     p = subprocess.run(cmd[:6] + ["--out", str(tmp_path / "u.mcap")], capture_output=True, text=True, timeout=120)
     assert p.returncode != 0 and "--demos" in p.stderr
+
+
+def test_without_a_teacher_nobody_takes_the_handle(trained):
+    folder = trained
+    cfg = InteractiveConfig(learners=("sogp",), teacher=False, refit=False, max_trial_s=3.0,
+                            arbitration=ArbitrationConfig(default_confidence=0.0))
+    out = folder / "alone.mcap"
+    with InteractiveSession(str(folder / "policy.json"), [folder / "sessions"], cfg, seed=6, out=out) as s:
+        (r,) = s.trials([4], [41])
+    assert r["cycles"]["teacher"] == 0 and r["cycles"]["default"] <= 1 and r["requests"] == 0
+    # the learner took the arm in the trial's first cycle: the profile counts it from there
+    profile = teaching_profile(SessionReader(out))
+    assert profile["seconds"]["sogp"] == pytest.approx(r["cycles"]["sogp"] / 1000, abs=0.002)

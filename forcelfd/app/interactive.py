@@ -59,7 +59,9 @@ class InteractiveConfig:
     ``steer_s``: how long a teacher without task rules keeps the handle after a request.
     ``payload``: the container's payload file (None: identified first in simulation).
     ``seed_sogp``: the SOGP learns the training demonstrations first (False: it starts empty,
-    confidence 0, and learns only from the session: seed 001's from-scratch teaching)."""
+    confidence 0, and learns only from the session: seed 001's from-scratch teaching).
+    ``teacher``: False: nobody takes the handle (the learners alone in closed loop; with
+    ``ArbitrationConfig.default_confidence`` 0 the most confident learner always acts)."""
 
     task: str = "ball-in-box"
     learners: tuple = LEARNERS
@@ -72,6 +74,7 @@ class InteractiveConfig:
     steer_s: float = 1.5
     payload: str | None = None
     seed_sogp: bool = True
+    teacher: bool = True
 
     def __post_init__(self):
         get_task(self.task)
@@ -107,6 +110,19 @@ class RequestAnswer:
         if requested_ns is not None and t_ns - requested_ns >= self.delay_ns:
             self._since, self.reason = t_ns, "request"
             return True
+        return False
+
+
+class Absent:
+    """No teacher: the hand never takes the handle (the learners alone in closed loop, with
+    the default holding where they are unsure)."""
+
+    reason = None
+
+    def reset(self) -> None:
+        pass
+
+    def wants(self, t_ns: int, requested_ns, holding: bool) -> bool:
         return False
 
 
@@ -175,6 +191,7 @@ class InteractiveSession:
         self.dataset_config = DatasetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in settings.items()})
         self.Xs, self.Ys = training_arrays(p, load_sessions(demos, self.dataset_config))
         self.corrections: list = []  # (X, Y) per correction
+        self._refitted_on = 0  # corrections the last refit saw
         self.refits: list[dict] = []
         t0 = time.perf_counter()
         conf = LikelihoodConfidence.fit(p, self.Xs, config.calibration)
@@ -243,7 +260,8 @@ class InteractiveSession:
         """Between trials: keep the last trial's corrections, refit GMRa, start a new record."""
         if self._rows is not None:
             self._keep_corrections()
-            if self.config.refit and "gmra" in self.learners and self.corrections:
+            new = len(self.corrections) > self._refitted_on  # nothing new: the same fit again
+            if self.config.refit and "gmra" in self.learners and new:
                 self._refit()
         n = int(self.config.max_trial_s * 1000) + 2000
         self._rows = {"n": 0, "t": np.zeros(n, np.int64), "w": np.zeros((n, 6)), "q": np.zeros((n, 6)),
@@ -274,6 +292,7 @@ class InteractiveSession:
             return
         conf = LikelihoodConfidence.fit(policy, Xs, self.config.calibration)
         self.learners["gmra"].replace(policy, conf)
+        self._refitted_on = len(self.corrections)
         self.policy = policy
         info = info | {"ok": True, "corrections": len(self.corrections), "wall_s": round(time.perf_counter() - t0, 3)}
         self.refits.append(info)
@@ -283,7 +302,7 @@ class InteractiveSession:
         c = self.config
         return jsonable({
             "learners": list(c.learners), "arbitration": jsonable(asdict(c.arbitration)),
-            "sogp": asdict(c.sogp), "sogp_seeded": c.seed_sogp, "calibration": conf.calibration.to_dict(), "refit": c.refit,
+            "sogp": asdict(c.sogp), "sogp_seeded": c.seed_sogp, "teacher": c.teacher, "calibration": conf.calibration.to_dict(), "refit": c.refit,
             "refit_iter": c.refit_iter, "demos": [str(d) for d in demos], "policy_task": self.policy.task,
             "training_sequences": len(self.Xs), "training_samples": int(sum(len(x) for x in self.Xs)),
         })
@@ -296,7 +315,7 @@ class InteractiveSession:
         labels = [{"task": task.name, **task.trial_labels(st, k), "trial": i} for i, (st, k) in enumerate(zip(starts, seeds))]
         s = self.session
         trials = task.trials(s.runner, self.source, labels, 0.0)
-        rule = task.intervention(s.runner)
+        rule = task.intervention(s.runner) if self.config.teacher else Absent()
         if rule is None:
             rule = RequestAnswer(getattr(s.runner, "teacher", None), self.config.steer_s)
         self.runner = InteractiveRunner(trials, self.source, rule, self._before_trial)
