@@ -4,7 +4,9 @@ takes the renderer's limits (``forcelfd.app.teach.open_haptic``), so whatever re
 renderer's output, or any other command) leaves on the bus within them.
 
 The frames are read back from the python-can virtual bus by a second bus on the session's
-channel and decoded with the protocol's codec; nothing is replaced.
+channel and decoded with the protocol's codec; nothing is replaced.  The sessions run on that
+bus (``serviced_link="virtual"``, the reference link; the default linked pair carries the same
+frames in the same order, tests/test_replay_speed.py).
 """
 
 from __future__ import annotations
@@ -61,7 +63,7 @@ def check_frames(frames, commands=None) -> None:
 
 @pytest.fixture(scope="module")
 def session():
-    with TeachSession(TeachConfig(seed=0, render=RENDER)) as s:
+    with TeachSession(TeachConfig(seed=0, render=RENDER, serviced_link="virtual")) as s:
         yield s
 
 
@@ -101,7 +103,7 @@ def test_any_command_leaves_on_the_bus_within_the_renderers_clamp_and_rate_limit
 
 def test_a_recorded_demonstration_keeps_the_limits_on_the_bus(tmp_path):
     """End to end: the loop's own output over a demonstration, rendered 4x so the clamp binds."""
-    with TeachSession(TeachConfig(seed=1, render=RENDER), out=tmp_path / "s.mcap") as s:
+    with TeachSession(TeachConfig(seed=1, render=RENDER, serviced_link="virtual"), out=tmp_path / "s.mcap") as s:
         sn = Sniffer(s)
         try:
             s.record(1, max_cycles=2500)
