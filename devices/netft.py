@@ -132,6 +132,7 @@ class NetFTDriver(HostBias, FTSensor):
         self._bias = np.zeros(6)
         self._last_rdt: int | None = None
         self._last = (np.zeros(6), np.zeros(6), 0)
+        self._requested = False
 
     # --- lifecycle ------------------------------------------------------------------
     @property
@@ -165,6 +166,7 @@ class NetFTDriver(HostBias, FTSensor):
         self._close()
 
     def _close(self) -> None:
+        self._requested = False
         sock, self._sock = self._sock, None
         if sock is not None:
             sock.close()
@@ -182,6 +184,24 @@ class NetFTDriver(HostBias, FTSensor):
         self._send(CMD_SET_BIAS)
 
     # --- cyclic ---------------------------------------------------------------------
+    # The loop's pipelined halves (forcelfd.loop): the box streams by itself, so request()
+    # only marks that a sample is wanted, and collect() is read(): the newest record then.
+    def request(self) -> None:
+        if self._sock is None:
+            raise DeviceError(f"{self.name} is not connected")
+        self._requested = True
+
+    def collect(self) -> FTSample:
+        if not self._requested:
+            raise DeviceError(f"{self.name}: collect() without request(); call read() or request() first")
+        self._requested = False
+        return self.read()
+
+    @property
+    def pending(self) -> bool:
+        """request() was called and its sample is not collected yet."""
+        return self._requested
+
     def _newest(self) -> bytes | None:
         """The newest datagram waiting, or None; the others are counted as skipped."""
         newest = None

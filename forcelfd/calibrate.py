@@ -22,8 +22,9 @@ What matters for the numbers (docs/payload.md, "Identifying a payload in the lab
 - joint positions are the measured ones (servo sag under the payload is in ``q``);
 - only valid F/T samples count (stale, status errors and saturation are dropped);
 - the identified bias is relative to the driver's host bias (tare) at identification; the
-  file keeps that host bias so a later session with another tare can convert it
-  (:meth:`IdentifiedPayload.params_for`).
+  file keeps that host bias, as the wrench it removes (N, N m: any sensor's, a NETCANOEM's
+  int16 gauges or a Net F/T's 32-bit counts), so a later session with another tare can
+  convert it (:meth:`IdentifiedPayload.params_for`).
 """
 
 from __future__ import annotations
@@ -37,13 +38,20 @@ from typing import Callable
 import numpy as np
 import pinocchio as pin
 
-from .errors import ConfigError, DataError, DeviceError
+from .errors import ConfigError, DataError, DeviceError, IdentificationError
 from .ftcal import GAUGE_MAX, GAUGE_MIN
 from .jsonio import parse_document, read_file, write_file
 from .payload import BIAS_NAMES, COND_MAX, MODES_IDENTIFY, Identification, PayloadParams, identify
 
+# The force must change between the still poses by this many times the noise of a window's
+# mean (per axis, of a difference of two means): a sensor the arm does not carry reads the same
+# wrench in every pose, and what it would give as a mass is noise.  A 20 g plate tilted 0.35 rad
+# changes it by 0.07 N; ten noise units of 267-sample windows at 0.04 N are 0.035 N.
+MIN_TURN_SIGMAS = 10.0
+
 FORMAT = "forcelfd.payload"
-VERSION = 1
+VERSION = 2  # the host bias as a wrench (N, N m); version 1 kept it as NETCANOEM gauges
+VERSIONS = (1, 2)  # read
 
 
 @dataclass(frozen=True)
@@ -118,26 +126,52 @@ class IdentifiedPayload:
     ``params``: what compensation uses.  In static mode the inertia is not identified and
     ``params`` is the identified mass and centre of mass as a point mass (about the sensor
     origin its inertia is then ``m (|c|^2 I - c c^T)``, not the zeros ``identify`` leaves).
-    ``host_bias_gauges``: (6,) the driver's host bias (tare) the bias was identified with;
-    ``sensor_serial``: the F/T sensor's serial; ``summary``: the identification's figures
-    and the procedure (JSON-ready).  ``identification``: the full result (None when loaded
-    from a file).  ``source``: where it came from (the file it was loaded from).
+    ``host_bias_wrench``: (6,) N, N m, the wrench the driver's host bias (tare) removed when
+    the bias was identified (the sensor's calibration applied to its bias readings: the same
+    for every sensor, whatever its raw readings are); ``host_bias_gauges``: instead, that host
+    bias as NETCANOEM gauges (a version 1 file; converted with the session's calibration).
+    Exactly one of the two is given.  ``sensor_serial``: the F/T sensor's serial;
+    ``summary``: the identification's figures and the procedure (JSON-ready).
+    ``identification``: the full result (None when loaded from a file).  ``source``: where it
+    came from (the file it was loaded from).
     """
 
     params: PayloadParams
-    host_bias_gauges: np.ndarray
-    sensor_serial: str
-    summary: dict
+    host_bias_gauges: np.ndarray | None = None
+    sensor_serial: str = ""
+    summary: dict = field(default_factory=dict)
     identification: Identification | None = None
     source: str = ""
+    host_bias_wrench: np.ndarray | None = None
+
+    def __post_init__(self):
+        if (self.host_bias_wrench is None) == (self.host_bias_gauges is None):
+            raise ConfigError("IdentifiedPayload takes its host bias as host_bias_wrench (N, N m) or, from a "
+                              "version 1 file, host_bias_gauges: exactly one of them")
+        for name in ("host_bias_wrench", "host_bias_gauges"):
+            value = getattr(self, name)
+            if value is not None:
+                value = np.asarray(value, dtype=np.float64)
+                if value.shape != (6,) or not np.all(np.isfinite(value)):
+                    raise ConfigError(f"IdentifiedPayload.{name} must be 6 finite numbers")
+                object.__setattr__(self, name, value)
+
+    def tare_wrench(self, calibration) -> np.ndarray:
+        """(6,) N, N m: the wrench the host bias at identification removed (a version 1
+        file's gauges through ``calibration``)."""
+        if self.host_bias_wrench is not None:
+            return self.host_bias_wrench.copy()
+        return calibration.gauges_to_wrench(self.host_bias_gauges)
 
     def params_for(self, calibration, host_bias_gauges) -> PayloadParams:
-        """``params`` with the bias converted to a driver tared at ``host_bias_gauges`` (6,).
+        """``params`` with the bias converted to a driver tared at ``host_bias_gauges`` (6,),
+        the driver's own raw units (its ``bias``) read through its ``calibration``.
 
         The reading is linear in the gauges, ``W(g - b)``: a reading tared at ``b_now``
-        equals one tared at ``b_id`` plus ``W(b_id - b_now)``.
+        equals one tared at ``b_id`` plus ``W(b_id) - W(b_now)``; ``W(b_id)`` is
+        :meth:`tare_wrench`.
         """
-        shift = calibration.gauges_to_wrench(np.asarray(self.host_bias_gauges) - np.asarray(host_bias_gauges, float))
+        shift = self.tare_wrench(calibration) - calibration.gauges_to_wrench(np.asarray(host_bias_gauges, float))
         bias = self.params.bias + shift
         rated = np.asarray(calibration.range_wrench, dtype=np.float64)
         beyond = ~(np.abs(bias) <= rated)
@@ -162,11 +196,17 @@ class IdentifiedPayload:
         return self
 
     def to_dict(self) -> dict:
+        """The file's form: version 2 with ``sensor.host_bias_wrench``; one holding a version 1
+        file's gauges writes that file back as it was."""
+        if self.host_bias_wrench is not None:
+            version, host = VERSION, {"host_bias_wrench": [float(x) for x in self.host_bias_wrench]}
+        else:
+            version, host = 1, {"host_bias_gauges": [float(x) for x in self.host_bias_gauges]}
         return {
             "format": FORMAT,
-            "version": VERSION,
+            "version": version,
             "params": self.params.to_dict(),
-            "sensor": {"serial": self.sensor_serial, "host_bias_gauges": [float(x) for x in self.host_bias_gauges]},
+            "sensor": {"serial": self.sensor_serial} | host,
             "identification": self.summary,
         }
 
@@ -178,8 +218,10 @@ class IdentifiedPayload:
 
         if not isinstance(d, dict) or d.get("format") != FORMAT:
             raise bad(f"not a forcelfd payload file (no \"format\": \"{FORMAT}\")")
-        if d.get("version") != VERSION:
-            raise bad(f"version {d.get('version')!r} is not supported (this forcelfd reads version {VERSION})")
+        version = d.get("version")
+        if isinstance(version, bool) or version not in VERSIONS:
+            raise bad(f"version {version!r} is not supported (this forcelfd reads versions "
+                      f"{', '.join(map(str, VERSIONS))})")
         try:
             params = PayloadParams.from_dict(d.get("params"))
         except ConfigError as err:
@@ -187,16 +229,19 @@ class IdentifiedPayload:
         sensor, summary = d.get("sensor"), d.get("identification")
         if not isinstance(sensor, dict) or not isinstance(summary, dict):
             raise bad("'sensor' and 'identification' must be mappings")
+        key = "host_bias_wrench" if version >= 2 else "host_bias_gauges"
         try:
-            host = np.array(sensor.get("host_bias_gauges"), dtype=np.float64)
+            host = np.array(sensor.get(key), dtype=np.float64)
         except (TypeError, ValueError) as err:
-            raise bad("sensor.host_bias_gauges must be 6 numbers") from err
-        if host.shape != (6,) or not np.all((host >= GAUGE_MIN) & (host <= GAUGE_MAX)):
+            raise bad(f"sensor.{key} must be 6 numbers") from err
+        if key == "host_bias_gauges" and (host.shape != (6,) or not np.all((host >= GAUGE_MIN) & (host <= GAUGE_MAX))):
             raise bad(f"sensor.host_bias_gauges must be 6 gauge readings in [{GAUGE_MIN}, {GAUGE_MAX}]")
+        if key == "host_bias_wrench" and (host.shape != (6,) or not np.all(np.isfinite(host))):
+            raise bad("sensor.host_bias_wrench must be 6 finite numbers (N, N m)")
         serial = sensor.get("serial", "")
         if not isinstance(serial, str):
             raise bad("sensor.serial must be a string")
-        return cls(params=params, host_bias_gauges=host, sensor_serial=serial, summary=summary, source=source)
+        return cls(params=params, sensor_serial=serial, summary=summary, source=source, **{key: host})
 
     def save(self, path) -> Path:
         """Write the JSON file (through a temporary file: a crash leaves no half file, a write
@@ -355,7 +400,7 @@ def identify_payload(ft, arm, clock, arm_model, config: IdentifyConfig = Identif
     the summary.  ``observe(i)``: called after window ``i`` (simulation reads its truth).
 
     Raises ``IdentificationError`` (poses that do not excite: the message says what to
-    change), ``DeviceError`` (a window without enough valid F/T samples), ``DataError``.
+    change; a wrench that does not change between the poses, :data:`MIN_TURN_SIGMAS`), ``DeviceError`` (a window without enough valid F/T samples), ``DataError``.
     """
     period_s = clock.period_ns * 1e-9
     q_start = np.asarray(arm.read().q, dtype=np.float64)
@@ -365,7 +410,8 @@ def identify_payload(ft, arm, clock, arm_model, config: IdentifyConfig = Identif
     if poses.ndim != 2 or poses.shape[1] != arm_model.model.nq or not np.all(np.isfinite(poses)):
         raise DataError(f"poses must be a finite (P, {arm_model.model.nq}) array, got shape {poses.shape}")
     rec = _Recorder(ft, arm, clock, q_start)
-    Q, W, noise = _still_windows(rec, poses, config, observe)
+    Q, W, noise, counts = _still_windows(rec, poses, config, observe)
+    _check_gravity_turns(arm_model, Q, W, noise, counts)
     dq = ddq = None
     n_motion = 0
     if config.mode == "dynamic":
@@ -392,7 +438,7 @@ def identify_payload(ft, arm, clock, arm_model, config: IdentifyConfig = Identif
         "duration_s": rec.cycles * period_s,
         "config": asdict(config),
     }
-    result = IdentifiedPayload(params=params, host_bias_gauges=np.asarray(ft.bias, dtype=np.float64),
+    result = IdentifiedPayload(params=params, host_bias_wrench=ft.calibration.gauges_to_wrench(ft.bias),
                                sensor_serial=str(getattr(ft, "serial", "")), summary=summary, identification=ident)
     if out is not None:
         result.save(out)
@@ -400,12 +446,13 @@ def identify_payload(ft, arm, clock, arm_model, config: IdentifyConfig = Identif
 
 
 def _still_windows(rec: _Recorder, poses: np.ndarray, config: IdentifyConfig, observe):
-    """Move to each pose, settle, average a window: (P, nq) q, (P, 6) wrench means and the
-    (P, 6) spread within each window (the noise, plus what is left of the ringing)."""
+    """Move to each pose, settle, average a window: (P, nq) q, (P, 6) wrench means, the (P, 6)
+    spread within each window (the noise, plus what is left of the ringing) and the (P,) valid
+    samples of each."""
     period_s = rec.clock.period_ns * 1e-9
     n_win = config.window_cycles(rec.clock.period_ns)
     need = math.ceil(config.min_valid * n_win)
-    Q, W, noise = [], [], []
+    Q, W, noise, counts = [], [], [], []
     for i, q_goal in enumerate(poses):
         rec.move(q_goal, config.move_s)
         rec.still(q_goal, round(config.settle_s / period_s), poll=False)
@@ -421,9 +468,35 @@ def _still_windows(rec: _Recorder, poses: np.ndarray, config: IdentifyConfig, ob
         Q.append(q.mean(axis=0))
         W.append(w.mean(axis=0))
         noise.append(w.std(axis=0))
+        counts.append(len(w))
         if observe is not None:
             observe(i)
-    return np.array(Q), np.array(W), np.array(noise)
+    return np.array(Q), np.array(W), np.array(noise), np.array(counts)
+
+
+def _check_gravity_turns(arm_model, Q: np.ndarray, W: np.ndarray, noise: np.ndarray, counts: np.ndarray) -> None:
+    """IdentificationError when the poses ``Q`` turn the sensor (gravity in its frame, from
+    Pinocchio's forward kinematics, by more than 0.05 rad between two of them) but the still
+    windows' mean forces (P, 3 of ``W``) differ by no more than :data:`MIN_TURN_SIGMAS` times
+    the noise of a difference of two window means (the windows' spread ``noise`` over their
+    ``counts`` valid samples): the sensor did not turn with the arm.  Poses that do not turn
+    it are left to :func:`forcelfd.payload.identify`, which names them ill-posed."""
+    if len(W) < 2:
+        return
+    model, data = arm_model.model, arm_model.model.createData()
+    down = []
+    for q in Q:
+        pin.framesForwardKinematics(model, data, q)
+        down.append(data.oMf[arm_model.sensor_frame_id].rotation.T @ np.array([0.0, 0.0, -1.0]))
+    turn = float(np.max(np.arccos(np.clip(np.array(down[1:]) @ down[0], -1.0, 1.0))))
+    change = float(np.max(np.linalg.norm(W[1:, :3] - W[0, :3], axis=1)))
+    sigma = float(np.sqrt(2.0) * np.max(noise[:, :3] / np.sqrt(counts)[:, None]))
+    if turn > 0.05 and not change > MIN_TURN_SIGMAS * sigma:
+        raise IdentificationError(
+            f"the wrench did not follow the poses: they turn the sensor by up to {turn:.2f} rad, but the force "
+            f"changed by at most {change:.3g} N, within {MIN_TURN_SIGMAS:g} times the noise of a window's mean "
+            f"({sigma:.2g} N); check that the arm moves this sensor (forcelfd identify --arm, docs/hardware.md) "
+            "and that it carries the container")
 
 
 def _record_motion(rec: _Recorder, targets: np.ndarray, config: IdentifyConfig, period_s: float):

@@ -317,7 +317,9 @@ def _bad_files(good: dict):
         "nan": (json.dumps(nan, allow_nan=True), "field 'params.pi[0]' is nan: JSON has no NaN or Infinity"),
         "short bias": (json.dumps(short), "bias must be 6 finite numbers"),
         "negative mass": (json.dumps(neg), "mass must be >= 0"),
-        "host bias": (edit(sensor={"serial": "FTSIM001", "host_bias_gauges": [0, 1]}), "host_bias_gauges must be 6"),
+        "host bias": (edit(sensor={"serial": "FTSIM001", "host_bias_wrench": [0, 1]}), "host_bias_wrench must be 6"),
+        "old gauges": (edit(version=1, sensor={"serial": "FTSIM001", "host_bias_gauges": [0, 1e6, 0, 0, 0, 0]}),
+                       "host_bias_gauges must be 6 gauge readings"),
         "other task": (json.dumps(pouring), "identified for the pouring container, not ball-in-box"),
     }
 

@@ -251,6 +251,17 @@ def tap_buses(session, buses: dict) -> list:
     return out
 
 
+def run_closers(closers: list) -> None:
+    """Call each of ``closers`` in reverse order (the last opened closes first), each also
+    when one before it raised, and empty the list."""
+    for close in reversed(closers):
+        try:
+            close()
+        except Exception:  # noqa: BLE001 - close the rest
+            pass
+    closers.clear()
+
+
 def device_metadata(session) -> dict:
     """The session's ``devices`` block: each device as its plug-in describes it, and whether
     it is simulated."""
@@ -577,12 +588,7 @@ class TeachSession:
         try:
             return self.recorder.close()
         finally:
-            for close in reversed(self._closers):
-                try:
-                    close()
-                except Exception:  # noqa: BLE001 - close the rest
-                    pass
-            self._closers.clear()
+            run_closers(self._closers)
 
     def __enter__(self):
         return self

@@ -13,12 +13,16 @@ def add_task_argument(p, what: str = "task") -> None:
     p.add_argument("--task", default=DEFAULT_TASK, choices=task_names(), help=f"{what} (default {DEFAULT_TASK})")
 
 
-def add_device_arguments(p) -> None:
-    """``--ft-device``, ``--haptic-device``, ``--arm``: the devices by registered name."""
+def add_device_arguments(p, kinds=("ft", "haptic", "arm")) -> None:
+    """``--ft-device``, ``--haptic-device``, ``--arm``: the devices (of ``kinds``) by registered name."""
     from ..registry import ARMS, FT_SENSORS, HAPTIC_DEVICES
 
-    p.add_argument("--ft-device", default="ati-netcanoem", choices=FT_SENSORS.names(),
-                   help="the F/T sensor (default ati-netcanoem); simulated unless --ft-bus is given")
-    p.add_argument("--haptic-device", default="canopen-haptic", choices=HAPTIC_DEVICES.names(),
-                   help="the haptic device (default canopen-haptic); simulated unless --haptic-bus is given")
-    p.add_argument("--arm", default="sim-ur5", choices=ARMS.names(), help="the arm (default sim-ur5, the MuJoCo UR5)")
+    if "ft" in kinds:
+        p.add_argument("--ft-device", default="ati-netcanoem", choices=FT_SENSORS.names(),
+                       help="the F/T sensor (default ati-netcanoem); simulated unless --ft-bus is given")
+    if "haptic" in kinds:
+        p.add_argument("--haptic-device", default="canopen-haptic", choices=HAPTIC_DEVICES.names(),
+                       help="the haptic device (default canopen-haptic); simulated unless --haptic-bus is given")
+    if "arm" in kinds:
+        p.add_argument("--arm", default="sim-ur5", choices=ARMS.names(),
+                       help="the arm (default sim-ur5, the MuJoCo UR5)")

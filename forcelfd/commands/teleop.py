@@ -45,7 +45,9 @@ def add_arguments(p) -> None:
     p.add_argument("--out", default="sessions", help="output folder or .mcap file (default sessions/)")
     p.add_argument("--realtime", action="store_true",
                    help="run on the wall clock (sleep+spin to each 1 ms deadline) instead of the fast simulated clock")
-    p.add_argument("--ft-bus", metavar="IFACE:CHANNEL", help="hardware F/T sensor bus, e.g. socketcan:can0")
+    p.add_argument("--ft-bus", metavar="IFACE:CHANNEL",
+                   help="hardware F/T sensor bus, e.g. socketcan:can0 (with --ft-device ati-netft: the Net F/T's "
+                        "HOST[:PORT], e.g. 192.168.1.1)")
     p.add_argument("--haptic-bus", metavar="IFACE:CHANNEL", help="hardware haptic device bus, e.g. socketcan:can1")
     add_device_arguments(p)
     p.add_argument("--max-demo-s", type=float, default=20.0,
