@@ -53,48 +53,84 @@ def truth():
     return world.payload_params_true(), FTCalibration().gauges_to_wrench(STILL.bias_gauges)
 
 
-@pytest.fixture(scope="module")
-def identified(tmp_path_factory):
-    """Identify through ati-netft (opened by name on the box's address) and sim-ur5."""
-    wrench = _Latest(np.zeros(6))
-    # the box streams at 2 kHz (a real one at up to 7 kHz): a record is always waiting at a read
-    box = netft.SimNetFT(wrench.get, period_s=0.0005).start()
-    host, port = box.address
+def _identify_through(ft_device: str, sensor_box):
+    """Identify with ``ft_device`` opened by name on the bus ``sensor_box`` gives and sim-ur5:
+    ``sensor_box(feed) -> (bus, close)`` starts the simulated device, which reads
+    ``feed.value`` (the sensor model's gauges of the simulated world, set by a stepper on the
+    identification's clock after each world step).  (IdentifiedPayload, driver stats, box)."""
+    gauges = _Latest(np.zeros(6))
+    bus, box, close = sensor_box(gauges)
     try:
-        with DeviceIdentify(DeviceIdentifyConfig(ft_bus=f"{host}:{port}", ft_device="ati-netft", arm="sim-ur5",
+        with DeviceIdentify(DeviceIdentifyConfig(ft_bus=bus, ft_device=ft_device, arm="sim-ur5",
                                                  seed=SEED)) as session:
             sensor = SensorModel(config=replace(STILL, seed=SEED))
 
-            def feed(t_ns: int) -> None:  # after the world's step: what the sensor reads of it now
-                gauges = sensor.gauges(session.world.sample.wrench_sensor, t_ns)
-                wrench.value = sensor.calibration.gauges_to_wrench(gauges)
+            def feed(t_ns: int) -> None:
+                gauges.value = sensor.gauges(session.world.sample.wrench_sensor, t_ns)
 
             session.clock.add_stepper(feed)
-            ident = session.run()
-            stats, sent = session.ft.stats, len(box.sent)
+            return session.run(), session.ft.stats, box
     finally:
-        box.close()
+        close()
+
+
+def _netft_box(gauges):
+    # the box streams the gauges converted to N and N m (RDT counts of 1e-6), at 2 kHz (a real
+    # one at up to 7 kHz): a record is waiting at each read
+    cal = FTCalibration()
+    box = netft.SimNetFT(lambda: cal.gauges_to_wrench(gauges.value), period_s=0.0005).start()
+    host, port = box.address
+    return f"{host}:{port}", box, box.close
+
+
+def _netcanoem_node(gauges):
+    import can
+
+    from forcelfd.devices import SimFTNode
+
+    channel = f"identify-hw-{id(gauges):x}"  # the driver opens its own bus on it, as on hardware
+    node = SimFTNode(can.Bus(interface="virtual", channel=channel), gauge_source=gauges.get).start()
+    return f"virtual:{channel}", node, node.close
+
+
+@pytest.fixture(scope="module")
+def identified(tmp_path_factory):
+    """Identify through ati-netft (opened by name on the box's address) and sim-ur5."""
+    ident, stats, box = _identify_through("ati-netft", _netft_box)
     path = tmp_path_factory.mktemp("netft") / "box.json"
     ident.save(path)
-    return ident, stats, sent, path
+    return ident, stats, len(box.sent), path
+
+
+def _check_recovered(ident, truth):
+    pi, bias = truth
+    p, s = ident.params, ident.summary
+    assert p.mass_kg == pytest.approx(pi[0], rel=0.01)
+    assert np.linalg.norm(p.com_sensor_m - pi[1:4] / pi[0]) < 2e-3
+    assert np.all(np.abs(p.bias - bias) < np.r_[0.05, 0.05, 0.05, 0.003, 0.003, 0.003])
+    return f"mass error {1e3 * (p.mass_kg - pi[0]):+.3f} g, com error " \
+           f"{1e3 * np.linalg.norm(p.com_sensor_m - pi[1:4] / pi[0]):.3f} mm, windows held {s['windows_held']}"
 
 
 def test_identify_with_the_netft_and_the_arm_by_name_recovers_the_container(identified, truth):
     ident, stats, sent, _ = identified
-    pi, bias = truth
-    p, s = ident.params, ident.summary
-    print(f"mass error {1e3 * (p.mass_kg - pi[0]):+.3f} g, com error "
-          f"{1e3 * np.linalg.norm(p.com_sensor_m - pi[1:4] / pi[0]):.3f} mm, windows held {s['windows_held']}, "
-          f"good reads {stats.good}, stale {stats.stale}, records sent {sent}")
-    assert p.mass_kg == pytest.approx(pi[0], rel=0.01)
-    assert np.linalg.norm(p.com_sensor_m - pi[1:4] / pi[0]) < 2e-3
-    assert np.all(np.abs(p.bias - bias) < np.r_[0.05, 0.05, 0.05, 0.003, 0.003, 0.003])
+    s = ident.summary
+    print(_check_recovered(ident, truth), f"good reads {stats.good}, stale {stats.stale}, records sent {sent}")
     # the F/T was read in every cycle of every window held, and each pose's valid samples were
     # good reads of records that crossed UDP (stale ones on a busy host only held more windows)
     assert stats.requests == s["window_cycles"] * sum(s["windows_held"])
     assert stats.good >= math.ceil(0.9 * s["window_cycles"]) * len(s["poses"]) and sent >= stats.good
     assert s["devices"]["ft"]["name"] == "ati-netft" and s["devices"]["ft"]["protocol"] == "ATI RDT over UDP"
     assert s["devices"]["arm"]["name"] == "sim-ur5" and s["clock"] == "wall"
+
+
+def test_identify_with_a_netcanoem_on_its_own_can_bus(truth):
+    """The CAN path as on hardware: the driver opens "virtual:CHANNEL" itself, where a
+    threaded NETCANOEM node answers (as a sensor on socketcan:can0 would)."""
+    ident, stats, node = _identify_through("ati-netcanoem", _netcanoem_node)
+    print(_check_recovered(ident, truth), f"good {stats.good}, stale {stats.stale}")
+    assert node.requests >= stats.good and ident.summary["devices"]["ft"]["serial"] == "FTSIM001"
+    assert ident.summary["devices"]["ft"]["bus"].startswith("virtual:identify-hw-")
 
 
 def test_the_payload_file_keeps_the_host_bias_as_a_wrench(identified):
