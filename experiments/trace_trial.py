@@ -1,11 +1,15 @@
 """One ball-in-box replay trial, logged at every policy tick: what the policy saw and did.
 
-    python experiments/trace_trial.py POLICY SEED OUT.npz [X Y] [--gmr] [--payload FILE] [--max-trial-s S]
+    python experiments/trace_trial.py POLICY SEED OUT.npz [X Y] [--gmr] [--payload FILE | --replay-seed S] [--max-trial-s S]
 
 ``SEED``: the trial's seed (``forcelfd replay --json`` lists each trial's ``seed`` and
 ``start_xy``); ``X Y``: the start in the box frame, m (default: the seed's random start, as in
 the replay). ``--gmr``: the same policy file run as plain GMR. ``--payload``: an identified
 payload file (``forcelfd identify``) instead of identifying it first (about 5 s).
+``--replay-seed S``: identify the payload as ``forcelfd replay --seed S`` does (once, with the
+replay's seed), so that the trace is the replay's trial: without it the payload is identified
+with the trial's own seed, and a payload identified with another seed differs by about 1 g and
+10 mN of bias, enough to change a trial's outcome (docs/notes/2026-12-24-trained-position-failures-traced.md).
 
 ``OUT.npz`` holds, per policy tick: ``t`` (s, world time), ``q`` (6,), the policy inputs ``x``,
 its output ``y``, the joint velocities sent ``dq``, the HMM state weights ``alpha`` (GMRa's
@@ -18,10 +22,12 @@ servo target ``qt``; ``result`` is the trial's JSON. It logs through a tick list
 
 import argparse
 import json
+import tempfile
+from pathlib import Path
 
 import numpy as np
 
-from forcelfd.app.replay import ControllerSpec, ReplayConfig, ReplaySession
+from forcelfd.app.replay import ControllerSpec, ReplayConfig, ReplaySession, identify_payload_file
 
 if __name__ == "__main__":
     a = argparse.ArgumentParser()
@@ -31,12 +37,17 @@ if __name__ == "__main__":
     a.add_argument("xy", nargs="*", type=float)
     a.add_argument("--gmr", action="store_true")
     a.add_argument("--payload", default=None)
+    a.add_argument("--replay-seed", type=int, default=None)
     a.add_argument("--max-trial-s", type=float, default=15.0)
     args = a.parse_args()
     if len(args.xy) not in (0, 2):
         raise SystemExit("trace_trial.py: give the start as two numbers X Y (m, box frame), or none")
     start = tuple(args.xy) if args.xy else "random"
-    cfg = ReplayConfig(max_trial_s=args.max_trial_s, payload=args.payload)
+    payload = args.payload
+    if payload is None and args.replay_seed is not None:
+        payload = str(identify_payload_file(Path(tempfile.mkdtemp(prefix="trace-payload-")) / "payload.json",
+                                            "ball-in-box", args.replay_seed))
+    cfg = ReplayConfig(max_trial_s=args.max_trial_s, payload=payload)
     sess = ReplaySession(ControllerSpec("policy", policy=args.policy, regression="gmr" if args.gmr else None),
                          cfg, seed=args.seed)
     src, world, task = sess.source, sess.world, sess.task

@@ -238,3 +238,25 @@ def test_learners_rmse(files):
         per = np.array(list(m["rmse_per_output"][name].values()))
         assert v == pytest.approx(np.sqrt(np.mean(per ** 2)), rel=1e-4)  # the mean over outputs
         assert f"{name:5s} RMSE {v:.5f}" in printed
+
+
+def test_hole_passes_recovers_a_constructed_pass(tmp_path):
+    """A ball sliding along the hole wall at 100 mm/s through the hole's mouth, level box: one
+    pass, its speed and duration recovered, and it does not count as leaving."""
+    from forcelfd.tasks.ball_in_box import BallInBoxConfig
+
+    c = BallInBoxConfig()
+    x_wall = c.interior_m[0] / 2 - c.ball_diameter_m / 2
+    t = np.arange(0.0, 2.0, 0.02)
+    ball = np.c_[np.full_like(t, x_wall), -0.1 + 0.1 * t, np.full_like(t, c.ball_diameter_m / 2)]
+    Rb = np.broadcast_to(np.eye(3), (len(t), 3, 3))
+    out = tmp_path / "pass.npz"
+    np.savez(out, t=t, ball=ball, Rb=Rb, dq=np.zeros((len(t), 6)), alpha=np.ones((len(t), 1)),
+             result=json.dumps({"outcome": "timeout"}))
+    r = json.loads(run("trace_summary.py", out, "--passes", "--json"))
+    half = (c.hole_width_m - c.ball_diameter_m) / 2
+    assert r["outcome"] == "timeout" and len(r["passes"]) == 1
+    p = r["passes"][0]
+    assert p["speed_along_wall_mm_s"] == pytest.approx(100.0, abs=0.1) and p["left"] is False
+    assert abs(p["ticks"] * 0.02 * 0.1 - 2 * half) <= 0.1 * 0.02 + 1e-12  # the mouth's span at 0.1 m/s
+    assert p["slope_to_hole_deg"] == pytest.approx(0.0, abs=1e-9)
