@@ -52,7 +52,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .control import SourceCommand
-from .errors import ConfigError
+from .errors import ConfigError, check_number
 from .interfaces import HandleCommand
 
 TEACHER, DEFAULT = 0, 1  # source codes; learner k is 2 + k
@@ -114,13 +114,9 @@ class ArbitrationConfig:
             raise ConfigError("the default's confidence must be below the teacher's")
         for name in ("blend_s", "min_dwell_s", "push_deadband_n", "cue_force_n", "cue_s", "request_after_s",
                      "learner_margin"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ConfigError(f"ArbitrationConfig.{name} must be a finite number >= 0, got {v!r}")
+            check_number(getattr(self, name), f"ArbitrationConfig.{name}", strict=False)
         for name in ("handle_stiffness_n_m", "cue_hz", "cue_every_s"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ConfigError(f"ArbitrationConfig.{name} must be a finite number > 0, got {v!r}")
+            check_number(getattr(self, name), f"ArbitrationConfig.{name}")
         if not (isinstance(self.takeover_bit, int) and 0 <= self.takeover_bit < 32):
             raise ConfigError(f"takeover_bit must be a bit number 0-31, got {self.takeover_bit!r}")
         axis = np.asarray(self.cue_axis_device, dtype=float)

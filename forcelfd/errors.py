@@ -87,3 +87,21 @@ __all__ = [
     "PolicyError",
     "DataError",
 ]
+
+
+def check_number(value, what: str, minimum: float = 0.0, strict: bool = True, unit: str = "") -> float:
+    """``value`` as a float if it is a finite real number above ``minimum`` (at least it when
+    not ``strict``), else a :class:`ConfigError` naming ``what``.  Booleans are refused: a
+    ``True`` given for a duration or a gain is a mistake, not the number 1.  The one check
+    the configuration classes share (``TeleopConfig``, ``RenderConfig``, ``SafetyConfig``,
+    ``ReplayConfig``, ...)."""
+    import math
+    import numbers
+
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+    if ok:
+        ok = value > minimum if strict else value >= minimum
+    if not ok:
+        of = f" of {unit}" if unit else ""
+        raise ConfigError(f"{what} must be a finite number{of} {'>' if strict else '>='} {minimum:g}, got {value!r}")
+    return float(value)

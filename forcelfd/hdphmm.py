@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import ConfigError, DataError, NotFittedError
+from .errors import ConfigError, DataError, NotFittedError, check_number
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -86,11 +86,8 @@ class HDPConfig:
         if not (isinstance(self.burn_in, (int, np.integer)) and 0 <= self.burn_in < self.n_iter):
             raise ConfigError(f"burn_in must be an integer in [0, n_iter), got {self.burn_in!r}")
         for name in ("gamma", "alpha", "kappa0", "emission_scale"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ConfigError(f"{name} must be a positive finite number, got {v!r}")
-        if not (isinstance(self.kappa, (int, float)) and math.isfinite(self.kappa) and self.kappa >= 0):
-            raise ConfigError(f"kappa must be a finite number >= 0, got {self.kappa!r}")
+            check_number(getattr(self, name), f"HDPConfig.{name}")
+        check_number(self.kappa, "HDPConfig.kappa", strict=False)
         if not (0.0 <= self.min_occupancy < 1.0):
             raise ConfigError(f"min_occupancy must be in [0, 1), got {self.min_occupancy!r}")
 

@@ -23,14 +23,13 @@ numpy and scipy only (the loop's tick runs them).
 from __future__ import annotations
 
 import collections
-import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from .control import PolicyController
-from .errors import ConfigError
+from .errors import check_number
 from .sogp import SOGP, SOGPConfig
 
 
@@ -74,9 +73,7 @@ class SOGPLearnerConfig:
 
     def __post_init__(self):
         for name in ("length_scale_factor", "noise_ratio"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ConfigError(f"SOGPLearnerConfig.{name} must be a finite number > 0, got {v!r}")
+            check_number(getattr(self, name), f"SOGPLearnerConfig.{name}")
 
 
 class SOGPLearner:

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ConfigError
+from .errors import check_number
 
 
 @dataclass(frozen=True)
@@ -50,13 +50,9 @@ class RenderConfig:
 
     def __post_init__(self):
         for name in ("force_scale", "torque_scale", "max_force_n", "max_torque_nm", "ramp_s"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ConfigError(f"RenderConfig.{name} must be a finite number >= 0, got {v!r}")
+            check_number(getattr(self, name), f"RenderConfig.{name}", strict=False)
         for name in ("max_force_rate_n_s", "max_torque_rate_nm_s", "dt_s"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ConfigError(f"RenderConfig.{name} must be a finite number > 0, got {v!r}")
+            check_number(getattr(self, name), f"RenderConfig.{name}")
 
 
 class ForceRenderer:

@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.special import gammaln, logsumexp
 
-from .errors import ConfigError, DataError, NotFittedError
+from .errors import ConfigError, DataError, NotFittedError, check_number
 from .sogp import SOGP, SOGPConfig
 
 _LOG_PI = math.log(math.pi)
@@ -85,9 +85,7 @@ class RogerConfig:
                 and self.n_particles >= 1):
             raise ConfigError(f"n_particles must be an integer >= 1, got {self.n_particles!r}")
         for name in ("alpha", "kappa0", "psi0"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
-                raise ConfigError(f"{name} must be a positive finite number, got {v!r}")
+            check_number(getattr(self, name), f"RogerConfig.{name}")
         if not (isinstance(self.mu0, (int, float)) and math.isfinite(self.mu0)):
             raise ConfigError(f"mu0 must be a finite number, got {self.mu0!r}")
         if self.nu0 is not None and not (isinstance(self.nu0, (int, float)) and self.nu0 > 0):

@@ -32,7 +32,7 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import ConfigError
+from .errors import ConfigError, check_number
 
 
 class Flag(enum.IntFlag):
@@ -96,9 +96,7 @@ class SafetyConfig:
         if not (math.isfinite(self.joint_limit_tol_rad) and self.joint_limit_tol_rad >= 0):
             raise ConfigError(f"SafetyConfig.joint_limit_tol_rad must be >= 0, got {self.joint_limit_tol_rad!r}")
         for name in ("max_force_n", "max_torque_nm"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ConfigError(f"SafetyConfig.{name} must be a finite number > 0, got {v!r}")
+            check_number(getattr(self, name), f"SafetyConfig.{name}")
 
 
 @dataclass(frozen=True, slots=True)

@@ -76,7 +76,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg.blas import dgemm as _dgemm
 
-from .errors import ConfigError, DataError, NotFittedError
+from .errors import ConfigError, DataError, NotFittedError, check_number
 
 SCORES = ("kl", "mean")
 _TINY_VAR = 1e-12  # floor of var_f in an update (rounding can leave it slightly below 0)
@@ -110,9 +110,7 @@ class SOGPConfig:
             raise ConfigError(f"length_scales must be positive finite numbers, got {self.length_scales!r}")
         object.__setattr__(self, "length_scales", tuple(float(v) for v in ls))
         for name in ("signal_var", "noise_var"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
-                raise ConfigError(f"{name} must be a positive finite number, got {v!r}")
+            check_number(getattr(self, name), f"SOGPConfig.{name}")
         if not (isinstance(self.capacity, (int, np.integer)) and not isinstance(self.capacity, bool)
                 and self.capacity >= 1):
             raise ConfigError(f"capacity must be an integer >= 1, got {self.capacity!r}")

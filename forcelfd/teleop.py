@@ -50,7 +50,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import lapack
 
-from .errors import ConfigError, DataError
+from .errors import ConfigError, DataError, check_number
 
 try:  # the compiled step (setup.py builds it; optional)
     from . import _ikstep
@@ -126,9 +126,7 @@ class TeleopConfig:
 
     def __post_init__(self):
         for name in ("position_scale", "rotation_scale", "dt_s"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ConfigError(f"TeleopConfig.{name} must be a finite number > 0, got {v!r}")
+            check_number(getattr(self, name), f"TeleopConfig.{name}")
         R = np.array(self.R_world_device, dtype=np.float64)
         if R.shape != (3, 3) or not np.all(np.isfinite(R)):
             raise ConfigError("TeleopConfig.R_world_device must be a finite 3 x 3 matrix")

@@ -14,14 +14,13 @@ with seeds from :func:`forcelfd.parallel.trial_seed`; the statistics are
 
 from __future__ import annotations
 
-import math
 
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, check_number
 from ..figures import (figure, plot_poured_volumes, plot_rmse_per_joint, plot_success_by_start,
                        plot_success_by_states, plot_tilt_trajectories, plot_time_by_start)
 from ..jsonio import json_default
@@ -113,9 +112,7 @@ class EvalConfig:
             raise ConfigError(f"sessions must be one of {', '.join(KEEP)}, got {self.sessions!r}")
         check_backend(self.backend, self.address)
         for name in ("max_trial_s", "eventual_s", "pouring_max_trial_s"):  # named as the user gave them
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ConfigError(f"{name} must be a finite number of seconds > 0, got {v!r}")
+            check_number(getattr(self, name), name, unit="seconds")
         ReplayConfig(max_trial_s=self.max_trial_s)
         ReplayConfig(max_trial_s=self.eventual_s)
         if self.eventual_s < self.max_trial_s:

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..control import InputNovelty, PolicyController, PolicySource
-from ..errors import ConfigError
+from ..errors import ConfigError, check_number
 from ..gmr import valid_transition_floor
 from ..registry import get_task
 from ..session import OutputFile
@@ -85,9 +85,7 @@ class ReplayConfig:
         if self.workspace_rad is None:
             object.__setattr__(self, "workspace_rad", task.workspace_rad)
         for name in ("max_trial_s", "hold_after_s", "give_up_s", "workspace_rad"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ConfigError(f"ReplayConfig.{name} must be a finite number > 0, got {v!r}")
+            check_number(getattr(self, name), f"ReplayConfig.{name}")
         if not (isinstance(self.stall_s, (int, float)) and 0 <= self.stall_s < math.inf):
             raise ConfigError(f"ReplayConfig.stall_s must be >= 0, got {self.stall_s!r}")
         if not (0 <= self.confidence_threshold < 1):

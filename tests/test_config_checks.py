@@ -1,0 +1,64 @@
+"""The finite-number check the configuration classes share (``forcelfd.errors.check_number``):
+every class refuses the same bad values with one line naming the field, and takes any real
+number in range, numpy's included."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from forcelfd.app.experiments import EvalConfig
+from forcelfd.app.replay import ReplayConfig
+from forcelfd.arbitration import ArbitrationConfig
+from forcelfd.errors import ConfigError, check_number
+from forcelfd.hdphmm import HDPConfig
+from forcelfd.learners import SOGPLearnerConfig
+from forcelfd.rendering import RenderConfig
+from forcelfd.roger import RogerConfig
+from forcelfd.safety import SafetyConfig
+from forcelfd.sogp import SOGPConfig
+from forcelfd.teleop import TeleopConfig
+
+# (class, a field that must be > 0, a field that may be 0 or None)
+CASES = [
+    (TeleopConfig, "dt_s", None),
+    (RenderConfig, "max_force_rate_n_s", "ramp_s"),
+    (SafetyConfig, "max_force_n", None),
+    (ReplayConfig, "give_up_s", None),
+    (EvalConfig, "pouring_max_trial_s", None),
+    (ArbitrationConfig, "cue_hz", "blend_s"),
+    (SOGPLearnerConfig, "noise_ratio", None),
+    (HDPConfig, "gamma", "kappa"),
+    (RogerConfig, "psi0", None),
+    (SOGPConfig, "signal_var", None),
+]
+BAD = [True, False, math.nan, math.inf, -math.inf, -1.0, "1", None]
+
+
+@pytest.mark.parametrize("cls,strict,loose", CASES, ids=[c[0].__name__ for c in CASES])
+def test_configs_refuse_the_same_bad_numbers(cls, strict, loose):
+    for v in BAD + [0, 0.0]:
+        with pytest.raises(ConfigError) as e:
+            cls(**{strict: v})
+        msg = str(e.value)
+        assert strict in msg and "\n" not in msg and "finite number" in msg
+    for v in (2, 2.5, np.float64(2.5), np.int64(2)):
+        cls(**{strict: v})
+    if loose:
+        cls(**{loose: 0.0})
+        cls(**{loose: np.float32(0.5)})
+        for v in (True, math.nan, -0.5):
+            with pytest.raises(ConfigError, match=loose):
+                cls(**{loose: v})
+
+
+def test_check_number_bounds_and_message():
+    assert check_number(3, "x") == 3.0 and type(check_number(np.int32(3), "x")) is float
+    assert check_number(0, "x", strict=False) == 0.0
+    assert check_number(5.0, "x", minimum=5.0, strict=False) == 5.0
+    with pytest.raises(ConfigError, match=r"^x must be a finite number > 5, got 5\.0$"):
+        check_number(5.0, "x", minimum=5.0)
+    with pytest.raises(ConfigError, match=r"^t must be a finite number of seconds > 0, got True$"):
+        check_number(True, "t", unit="seconds")
