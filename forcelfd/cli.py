@@ -22,7 +22,9 @@ import importlib.metadata
 import importlib.util
 import json
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from .errors import ConfigError, ForceLfdError
@@ -152,6 +154,17 @@ def parser_for(argv: list[str]) -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where Ctrl-C's KeyboardInterrupt would be, so that a command stopped by a
+    scheduler or ``kill`` takes Ctrl-C's way out: its parallel trial workers stopped, its
+    sessions closed.  (The 1 kHz loop installs its own handlers while it runs: there SIGTERM is a
+    safe stop, as Ctrl-C.)"""
+
+
+def _terminate(signum, frame):
+    raise Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = parser_for(argv)
@@ -160,16 +173,24 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     module = importlib.import_module(args._module)
+    main_thread = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:
         return int(module.run(args) or 0)
     except ForceLfdError as err:
         print(f"forcelfd {args.command}: error: {err}", file=sys.stderr)
         return err.exit_code
+    except Terminated:
+        print(f"forcelfd {args.command}: terminated", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print(f"forcelfd {args.command}: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:
         return 141
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if old is None else old)
 
 
 def print_json(obj) -> None:
