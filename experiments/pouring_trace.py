@@ -2,6 +2,7 @@
 had left the bottle by then (docs/learning.md, Pouring).
 
     python experiments/pouring_trace.py POLICY FILL_ML SEED [FILL_ML SEED ...] [--out OUT.npz] [--max-trial-s S]
+    python experiments/pouring_trace.py teacher FILL_ML SEED ...      # the scripted teacher, the same drinks
 
 Each ``FILL_ML SEED`` pair is one drink as ``forcelfd replay`` runs it (``--json`` lists each
 trial's ``seed``; the bottle is packed from that seed; a negative SEED -i-1 is the seed of
@@ -13,7 +14,11 @@ then (``left``, ml: in the glass, in the air or spilled), the flow over the 0.2 
 policy has both inputs) and the final poured volume. ``OUT.npz`` holds, per
 policy tick and drink ``i``: ``t_i`` (s), ``q6_i``, ``qt6_i`` (the servo target), ``left_i``,
 ``poured_i``, ``alpha_i`` (GMRa's forward variable) and ``x_i`` (the policy inputs). It logs
-through a tick listener (``PolicySource.add_tick_listener``).
+through a tick listener (``PolicySource.add_tick_listener``). ``--regression`` replaces the
+file's regression (``--gmr``: ``--regression gmr``). POLICY ``teacher``: the scripted teacher
+in the policy's place, logged every 20 ms of world time through the loop's cycle listener
+(``Loop.add_cycle_listener``; ``qt6`` is the commanded q6, no ``alpha`` or ``x``), so its
+return is found by the same rule.
 """
 
 import argparse
@@ -27,11 +32,41 @@ from forcelfd.app.replay import ControllerSpec, ReplayConfig, ReplaySession, ide
 from forcelfd.parallel import trial_seed
 
 
-def trace(policy_path: str, fill: float, seed: int, payload: str, gmr: bool = False,
-          max_trial_s: float = ReplayConfig.max_trial_s) -> dict:
+TEACHER = "teacher"
+TICK_NS = 20_000_000  # the teacher's log: every 20 ms of world time, the policies' tick
+
+
+def trace_teacher(fill: float, seed: int, payload: str, max_trial_s: float = ReplayConfig.max_trial_s) -> dict:
+    """One drink of the scripted teacher, as ``forcelfd replay --controller teacher`` runs it,
+    logged every 20 ms of world time from the loop's records (``q``, ``q_cmd``)."""
     cfg = ReplayConfig(task="pouring", payload=payload, max_trial_s=max_trial_s)
-    sess = ReplaySession(ControllerSpec("policy", policy=policy_path, regression="gmr" if gmr else None), cfg,
-                         seed=seed)
+    sess = ReplaySession(ControllerSpec("teacher"), cfg, seed=seed)
+    task, world = sess.task, sess.world
+    log = {k: [] for k in ("t", "q6", "qt6", "left", "poured")}
+
+    def logged(loop, rec):
+        if world.time_ns % TICK_NS == 0:
+            log["t"].append(world.time_ns * 1e-9)
+            log["q6"].append(float(rec["q"][5]))
+            log["qt6"].append(float(rec["q_cmd"][5]))
+            log["left"].append(task.view().left_ml)
+            log["poured"].append(task.levels().poured_ml)
+
+    sess.session.loop.add_cycle_listener(logged)
+    with sess:
+        res = sess.trials([fill], [seed])[0]
+    out = {k: np.array(v) for k, v in log.items()}
+    out["result"] = res
+    return out
+
+
+def trace(policy_path: str, fill: float, seed: int, payload: str, gmr: bool = False,
+          max_trial_s: float = ReplayConfig.max_trial_s, regression: str | None = None) -> dict:
+    if policy_path == TEACHER:
+        return trace_teacher(fill, seed, payload, max_trial_s)
+    cfg = ReplayConfig(task="pouring", payload=payload, max_trial_s=max_trial_s)
+    regression = regression or ("gmr" if gmr else None)
+    sess = ReplaySession(ControllerSpec("policy", policy=policy_path, regression=regression), cfg, seed=seed)
     src, task = sess.source, sess.task
     policy = src.controller.policy
     log = {k: [] for k in ("t", "q6", "qt6", "left", "poured", "alpha", "x")}
@@ -84,7 +119,9 @@ if __name__ == "__main__":
     a.add_argument("policy")
     a.add_argument("pairs", nargs="+", type=float)
     a.add_argument("--out", default=None)
-    a.add_argument("--gmr", action="store_true")
+    a.add_argument("--gmr", action="store_true", help="--regression gmr")
+    a.add_argument("--regression", choices=("gmra", "gmr", "switch", "roger"), default=None,
+                   help="replace the policy file's regression")
     a.add_argument("--payload", default=None, help="an identified payload file (default: identify once, seed 0)")
     a.add_argument("--max-trial-s", type=float, default=ReplayConfig.max_trial_s)
     args = a.parse_args()
@@ -95,7 +132,7 @@ if __name__ == "__main__":
     for i in range(0, len(args.pairs), 2):
         seed = int(args.pairs[i + 1])
         seed = trial_seed(0, "replay", -seed - 1) if seed < 0 else seed
-        d = trace(args.policy, args.pairs[i], seed, payload, args.gmr, args.max_trial_s)
+        d = trace(args.policy, args.pairs[i], seed, payload, args.gmr, args.max_trial_s, args.regression)
         print(json.dumps(summary(d)), flush=True)
         for k, v in d.items():
             if k != "result":

@@ -5,7 +5,7 @@ judge it) in the ball-in-box and pouring worlds, three recorded demonstrations t
 state counts.  And none of them, nor the loop benchmark, replaces an attribute to get what it
 measures.
 
-Budget: about 25 s on the 2-core machine."""
+Budget: about 45 s of CPU on the 2-core machine."""
 
 from __future__ import annotations
 
@@ -26,6 +26,7 @@ from forcelfd.app.replay import identify_payload_file
 from forcelfd.app.teach import TeachConfig, TeachSession
 from forcelfd.loop import STAGES
 from forcelfd.policy import Policy
+from forcelfd.stats import interval
 
 ROOT = Path(__file__).resolve().parents[1]
 EXPERIMENTS = ROOT / "experiments"
@@ -133,10 +134,18 @@ def test_trace_trial_and_summary(files):
     assert len(lines) == len(range(0, n, max(1, n // 5))) and all(line.startswith("t ") for line in lines)
 
 
-def test_pouring_trace(files):
+TOY_DRINK = (500, 7, "--max-trial-s", 1.0)  # pouring_trace.py's drink for the toy and the teacher
+
+
+@pytest.fixture(scope="module")
+def toy_drink(files):
+    """The toy pouring policy's traced drink: (the printed line, the trace file)."""
     out = files["folder"] / "pour.npz"
-    text = run("pouring_trace.py", files["pour"], 500, 7, "--payload", files["pour_payload"], "--max-trial-s", 1.0,
-               "--out", out)
+    return run("pouring_trace.py", files["pour"], *TOY_DRINK, "--payload", files["pour_payload"], "--out", out), out
+
+
+def test_pouring_trace(files, toy_drink):
+    text, out = toy_drink
     r = json.loads(text)
     assert r["fill_ml"] == 500.0 and r["outcome"] == "timeout" and 0 <= r["left_at_return_ml"] <= 500.0
     d = np.load(out)
@@ -148,6 +157,60 @@ def test_pouring_trace(files):
     assert np.all(x[:, names.index("Fz@start")] == x[0, names.index("Fz@start")])  # the drink's start, kept
     k = int(np.argmin(np.abs(d["t_0"] - r["return_s"])))
     assert r["q6_at_return"] == round(float(d["q6_0"][k]), 3)
+
+
+def replay_json(path, policy, *args):
+    """A `forcelfd replay --json` run into ``path`` (the CLI, as a user runs it)."""
+    done = subprocess.run([sys.executable, "-m", "forcelfd", "replay", str(policy), "--no-record", "--json", "--jobs", "1",
+                           *map(str, args)], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert done.returncode == 0, done.stderr[-2000:]
+    path.write_text(done.stdout)
+    return path
+
+
+def test_multimap_closed_loop(files, toy_drink):
+    """Short real runs (a toy policy's GMRa and GMR on the same trials, its drinks; the scripted
+    teacher's and the toy's traced drink): the counts are the files' own, the paired counts the
+    discordant trials, the teacher difference the traces' difference; runs of other trials are
+    refused in one line; the figures are written."""
+    f = files["folder"]
+    ball = ["--positions", "random", "--trials", 2, "--max-trial-s", 0.3, "--payload", files["ball_payload"]]
+    a = replay_json(f / "a.json", files["ball"], *ball, "--seed", 3)
+    b = replay_json(f / "b.json", files["ball"], *ball, "--seed", 3, "--regression", "gmr")
+    other = f / "o.json"  # the same run, renumbered: other trials
+    moved = json.loads(a.read_text())
+    for r in moved["trials"]:
+        r["seed"] += 1
+    other.write_text(json.dumps(moved))
+    pour = ["--task", "pouring", "--fill-ml", "450,250", "--trials", 2, "--max-trial-s", 0.4, "--seed", 3,
+            "--payload", files["pour_payload"]]
+    pa = replay_json(f / "pa.json", files["pour"], *pour)
+    (f / "rt.jsonl").write_text(run("pouring_trace.py", "teacher", *TOY_DRINK, "--payload", files["pour_payload"]))
+    (f / "rp.jsonl").write_text(toy_drink[0])
+    doc = json.loads(run("multimap_closed_loop.py", "--ball", "random", "GMRa", a, "--ball", "random", "GMR", b,
+                         "--pour", "GMRa", pa, "--pour", "again", pa, "--returns", "teacher", f / "rt.jsonl",
+                         "--returns", "toy", f / "rp.jsonl", "--figures", f / "mm", "--json"))
+    ta, tb = (json.loads(p.read_text())["trials"] for p in (a, b))
+    rows = doc["ball"]["random"]
+    assert rows["GMRa"]["eventually"]["k"] == sum(r["success"] for r in ta)
+    assert rows["GMR"]["eventually"]["n"] == 2 and rows["GMRa"]["eventually"]["ci95"] == interval(
+        rows["GMRa"]["eventually"]["k"], 2)
+    pr = rows["GMR"]["paired"]
+    assert pr["only_reference"] == sum(x["success"] and not y["success"] for x, y in zip(ta, tb))
+    assert pr["only_model"] == sum(y["success"] and not x["success"] for x, y in zip(ta, tb)) and 0 <= pr["p_two_sided"] <= 1
+    tp = json.loads(pa.read_text())["trials"]
+    assert doc["pouring"]["GMRa"]["poured_mean_ml"] == pytest.approx(np.mean([r["poured_ml"] for r in tp]))
+    assert set(doc["pouring"]["GMRa"]["per_level"]) == {"450", "250"}
+    assert doc["pouring"]["again"]["paired"] == {"only_reference": 0, "only_model": 0, "p_two_sided": 1.0}
+    rt, rp = (json.loads((f / n).read_text()) for n in ("rt.jsonl", "rp.jsonl"))
+    vs = doc["returns"]["toy"]["vs_teacher"]
+    assert vs["left_ml_mean"] == pytest.approx(rp["left_at_return_ml"] - rt["left_at_return_ml"])
+    assert vs["return_s_mean"] == pytest.approx(rp["return_s"] - rt["return_s"])
+    for name in ("mm_ball_in_box.png", "mm_pouring.png"):
+        assert (f / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    done = subprocess.run([sys.executable, str(EXPERIMENTS / "multimap_closed_loop.py"), "--ball", "random", "GMRa", str(a),
+                           "--ball", "random", "other", str(other)], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert done.returncode == 2 and done.stderr.count("\n") == 1 and "not the reference's trials" in done.stderr
 
 
 def test_pouring_states(files):
