@@ -107,3 +107,58 @@ def trajectory_rmse(a, b) -> np.ndarray | float:
         raise ConfigError("a trajectory RMSE needs two non-empty trajectories")
     err = np.sqrt(np.mean((a[:n] - b[:n]) ** 2, axis=0))
     return float(err) if err.ndim == 0 else err
+
+
+def paired_outcomes(a, b) -> tuple[np.ndarray, np.ndarray]:
+    """Two (n,) bool arrays of outcomes paired by trial (the same start and seed), checked."""
+    a, b = np.asarray(a, dtype=bool), np.asarray(b, dtype=bool)
+    if a.ndim != 1 or a.shape != b.shape or len(a) == 0:
+        raise ConfigError(f"paired outcomes need two equally long non-empty lists, got {a.shape} and {b.shape}")
+    return a, b
+
+
+def mcnemar_exact(a, b) -> dict:
+    """Exact McNemar test of paired outcomes ``a`` and ``b`` (n,) bool: the trials only ``a``
+    succeeded in (``only_a``) against those only ``b`` did (``only_b``), a binomial test of
+    ``only_a`` in ``only_a + only_b`` at 1/2 (scipy).  ``p_two_sided`` and ``p_a_greater``
+    (one-sided: ``a`` succeeds more often); both 1.0 without discordant pairs."""
+    from scipy.stats import binomtest
+
+    a, b = paired_outcomes(a, b)
+    only_a, only_b = int(np.sum(a & ~b)), int(np.sum(~a & b))
+    if only_a + only_b == 0:
+        return {"only_a": 0, "only_b": 0, "p_two_sided": 1.0, "p_a_greater": 1.0}
+    return {"only_a": only_a, "only_b": only_b,
+            "p_two_sided": float(binomtest(only_a, only_a + only_b).pvalue),
+            "p_a_greater": float(binomtest(only_a, only_a + only_b, alternative="greater").pvalue)}
+
+
+def paired_ratio(a, b, level: float = 0.95, seed: int = 0, n_resamples: int = 9999) -> dict:
+    """The ratio of success rates ``mean(a) / mean(b)`` of paired outcomes (n,) bool and its
+    ``level`` interval by the BCa bootstrap over trials, resampled in pairs (scipy's
+    ``bootstrap(paired=True)``, ``seed``; the percentile interval where BCa is undefined, a
+    degenerate sample of a few trials: ``method`` says which): ``ratio``, ``ci`` [low, high],
+    ``k_a``, ``k_b``, ``n``.
+    Raises ConfigError when ``b`` has no success (no ratio)."""
+    from scipy.stats import bootstrap
+
+    a, b = paired_outcomes(a, b)
+    if not b.any():
+        raise ConfigError("the ratio of success rates needs at least one success in the reference")
+    fa, fb = a.astype(float), b.astype(float)
+
+    def ratio(x, y, axis=-1):
+        den = np.mean(y, axis=axis)
+        return np.mean(x, axis=axis) / np.where(den > 0, den, np.nan)
+
+    import warnings
+
+    for method in ("BCa", "percentile"):  # BCa is undefined on degenerate samples (a few trials)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ci = bootstrap((fa, fb), ratio, paired=True, vectorized=True, confidence_level=level, method=method,
+                           n_resamples=n_resamples, rng=np.random.default_rng(seed)).confidence_interval
+        if np.isfinite(ci.low) and np.isfinite(ci.high):
+            break
+    return {"ratio": float(fa.mean() / fb.mean()), "ci": [float(ci.low), float(ci.high)], "method": method,
+            "level": level, "k_a": int(a.sum()), "k_b": int(b.sum()), "n": len(a)}

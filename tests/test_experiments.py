@@ -238,3 +238,25 @@ def test_learners_rmse(files):
         per = np.array(list(m["rmse_per_output"][name].values()))
         assert v == pytest.approx(np.sqrt(np.mean(per ** 2)), rel=1e-4)  # the mean over outputs
         assert f"{name:5s} RMSE {v:.5f}" in printed
+
+
+def test_paired_success(tmp_path):
+    """Two runs paired by trial index: the counts within the limit, McNemar on the discordant
+    pairs, only the trials both runs hold from index 0 without a gap, and a start that
+    differs refused."""
+    ref = [{"index": i, "success": True, "time_s": 5.0 + i, "start_xy": [0.01 * i, 0.0]} for i in range(8)]
+    cand = [dict(r, success=i % 3 != 0) for i, r in enumerate(ref)]
+    cand[1]["time_s"] = 30.0  # a success after the limit
+    (tmp_path / "ref.json").write_text(json.dumps({"trials": ref}))
+    (tmp_path / "cand.json").write_text(json.dumps({"trials": cand[:6] + cand[7:]}))  # trial 6 missing
+    doc = json.loads(run("paired_success.py", tmp_path / "ref.json", tmp_path / "cand.json", "--limit-s", 20, "--json"))
+    assert doc["n"] == 6 and doc["unpaired_left_out"] == {"reference": 2, "candidate": 1}
+    assert doc["reference"]["k"] == 6 and doc["candidate"]["k"] == 3  # 0 and 3 failed, 1 too late
+    assert doc["mcnemar"]["only_a"] == 0 and doc["mcnemar"]["only_b"] == 3
+    assert doc["mcnemar"]["p_two_sided"] == pytest.approx(0.25)
+    assert doc["ratio"]["value"] == pytest.approx(0.5) and doc["ratio"]["shown"] is False
+    cand[2]["start_xy"] = [0.5, 0.5]
+    (tmp_path / "cand.json").write_text(json.dumps({"trials": cand}))
+    done = subprocess.run([sys.executable, str(EXPERIMENTS / "paired_success.py"), str(tmp_path / "ref.json"),
+                           str(tmp_path / "cand.json")], capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode != 0 and "not paired" in done.stderr
