@@ -2,6 +2,7 @@
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -97,3 +98,18 @@ def test_explore_command_end_to_end(tmp_path, capsys):
             "original" if e["perturbation_index"] < 0 else f"perturbation-{e['perturbation_index']}")
     assert main(["explore", str(demo), "--out", str(tmp_path / "ex")]) != 0
     assert "--overwrite" in capsys.readouterr().err
+
+    # the executions are training sessions: the demonstration plus every successful one, the
+    # failed ones left out by train's default, each file named in the policy's provenance
+    code = main(["train", str(demo), str(tmp_path / "ex" / "executions"), "--out", str(tmp_path / "p.json"),
+                 "--states", "2", "--restarts", "1", "--jobs", "1", "--no-report", "--json"])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    trained = json.loads(out)
+    ok = sum(bool(e["success"]) for e in ex.values())
+    assert trained["demos"] == 1 + ok
+    assert sum("labelled success: false" in s for s in trained["skipped"]) == len(ex) - ok
+    from forcelfd.policy import Policy
+
+    used = {s["file"]: s["demos"] for s in Policy.load(tmp_path / "p.json").sessions}
+    assert used == {"demo.mcap": 1} | {Path(e["session"]).name: int(bool(e["success"])) for e in ex.values()}
