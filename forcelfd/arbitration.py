@@ -68,6 +68,29 @@ def source_name(code: int, learner_names=()) -> str:
     return learner_names[k] if k < len(learner_names) else f"learner{k}"
 
 
+CONTROL_FIELD, BLEND_FIELD = "control", "control_blend"
+
+
+def confidence_field(name: str) -> str:
+    """The cycle field of learner ``name``'s confidence."""
+    return f"confidence_{name}"
+
+
+def record_fields(learner_names) -> tuple:
+    """The teaching session's per-cycle fields (``forcelfd.session.cycle_fields``): who is in
+    control (``control``: 0 teacher, 1 default, 2 + k learner k), the incoming source's weight
+    while a hand-over ramps (``control_blend``, 1 otherwise) and each learner's latest
+    confidence (``confidence_NAME``, NaN before its first tick).
+    :meth:`ArbitratedSource.record_filler` writes them."""
+    names = tuple(learner_names)
+    codes = ", ".join(f"{2 + k} {n}" for k, n in enumerate(names))
+    out = [(CONTROL_FIELD, "int8", 1, f"who is in control: 0 teacher, 1 default, {codes}".rstrip(", ")),
+           (BLEND_FIELD, "float32", 1, "incoming source's weight during a hand-over ramp, 1 otherwise")]
+    out += [(confidence_field(n), "float32", 1, f"learner {n}'s latest confidence in [0, 1], NaN before its first tick")
+            for n in names]
+    return tuple(out)
+
+
 @dataclass(frozen=True)
 class ArbitrationConfig:
     """Arbitration settings (SI units).
@@ -256,6 +279,30 @@ class ArbitratedSource:
             self._x[k] = info.x
 
         return on_tick
+
+    def record_filler(self, views: dict):
+        """For ``Loop.add_record_filler``: ``views`` the cycle record's writable fields (the
+        layout of :func:`record_fields` for this source's names); the returned ``fill()``
+        writes, every cycle, who is in control, the ramp's weight and each learner's latest
+        confidence (NaN before its first tick): three 0-d writes and one per learner."""
+        try:
+            control, blend = views[CONTROL_FIELD], views[BLEND_FIELD]
+            conf = [views[confidence_field(n)] for n in self.names]
+        except KeyError as err:
+            raise ConfigError(f"the cycle record has no field {err.args[0]!r}: build the session with "
+                              "forcelfd.arbitration.record_fields(names)") from err
+        nan = math.nan
+        pairs = list(enumerate(conf))
+
+        def fill() -> None:
+            control[...] = self.source
+            blend[...] = self.blend
+            c = self.confidences
+            for k, view in pairs:
+                v = c[k]
+                view[...] = nan if v is None else v
+
+        return fill
 
     # -- the loop's interface ------------------------------------------------------------
     def reset(self, q) -> None:
@@ -519,5 +566,5 @@ class CueRenderer:
         return out
 
 
-__all__ = ["ArbitratedSource", "ArbitrationConfig", "Arbitrator", "CueRenderer", "DEFAULT", "TEACHER",
-           "smoothstep", "source_name"]
+__all__ = ["ArbitratedSource", "ArbitrationConfig", "Arbitrator", "BLEND_FIELD", "CONTROL_FIELD", "CueRenderer",
+           "DEFAULT", "TEACHER", "confidence_field", "record_fields", "smoothstep", "source_name"]

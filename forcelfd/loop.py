@@ -36,8 +36,10 @@ from the end of the read to the force sent.
 
 Hooks (python-can's Listener / Notifier pattern: subscribers are registered, nothing is
 replaced): :meth:`Loop.add_stage_listener` is told each stage of every cycle (:data:`STAGES`,
-with its start and end), :meth:`Loop.add_cycle_listener` gets every cycle's record.  Both run
-on the loop's thread inside the cycle: a listener keeps numbers (in preallocated arrays, as
+with its start and end), :meth:`Loop.add_cycle_listener` gets every cycle's record, and
+:meth:`Loop.add_record_filler` writes a caller's own fields (``fields``: the layout with them,
+:func:`forcelfd.session.cycle_fields`) into the record before it is queued.  All run on the
+loop's thread inside the cycle: a listener keeps numbers (in preallocated arrays, as
 :class:`StageTimes` does) and never touches a file.  With none registered the cycle pays one
 test of an empty list for each kind.  ``Loop.stage_time_ns`` chooses the time source of the
 stage times (records and listeners alike): by default the clock's ``now_ns()``; a benchmark
@@ -182,23 +184,26 @@ class Loop:
     ``pipelined``: send the next cycle's requests at the end of the write stage (module
     docstring); needs both drivers with ``request()`` / ``collect()``.  ``prefetch``: with
     ``pipelined``, take their replies in the clock's slack (drivers with ``prefetch()``, a
-    clock with ``add_slack_task()``; otherwise it does nothing).
+    clock with ``add_slack_task()``; otherwise it does nothing).  ``fields``: the cycle
+    record's layout (None: :data:`forcelfd.session.CYCLE_FIELDS`; the recorder must write
+    the same), its extra fields written by :meth:`add_record_filler`.
     """
 
     def __init__(self, clock: Clock, ft, haptic, arm, pipeline: Pipeline, recorder,
                  on_cycle: Callable | None = None, keep_timing: int = 0, pipelined: bool = False,
-                 prefetch: bool = True, stage_time_ns: Callable[[], int] | None = None):
+                 prefetch: bool = True, stage_time_ns: Callable[[], int] | None = None, fields=None):
         self.clock, self.ft, self.haptic, self.arm = clock, ft, haptic, arm
         self.stage_time_ns = stage_time_ns
         self._stage_listeners: list[Callable[[str, int, int], object]] = []
         self._cycle_listeners: list[Callable[["Loop", np.ndarray], object]] = []
+        self._record_fillers: list[Callable[[], object]] = []
         self.p = pipeline
         self.recorder = recorder
         self.on_cycle = on_cycle
         self.demo = -1
         self.stats = LoopStats(timing=np.zeros((keep_timing, TIMING_COLUMNS), np.int64) if keep_timing else None)
         self._stop_reason = ""
-        self._rec = new_record()
+        self._rec = new_record(fields=fields)
         self._v = {name: self._rec[name] for name in self._rec.dtype.names}  # writable 0-d / (n,) views
         self._q_hold: np.ndarray | None = None
         self._filtered = np.zeros(12)  # the FIR's output buffer (kept when a wrench is skipped)
@@ -247,9 +252,24 @@ class Loop:
         no I/O, no waiting."""
         self._cycle_listeners.append(fn)
 
+    def add_record_filler(self, make: Callable[[dict], Callable[[], object]]) -> Callable[[], object]:
+        """``make(views)`` -> ``fill()``: ``views`` maps each field name of the cycle record to a
+        writable view of it (0-d or (n,) arrays, kept by the filler); ``fill()`` runs every cycle
+        just before the record is queued, writing the caller's own fields (the loop's
+        ``fields``; it leaves the loop's own alone).  A field it does not write keeps its last
+        value.  Returns ``fill`` (for :meth:`remove_listener`).  On the loop's thread: no I/O."""
+        fill = make(dict(self._v))
+        self._record_fillers.append(fill)
+        return fill
+
+    @property
+    def record_fields(self) -> tuple:
+        """The cycle record's field names."""
+        return self._rec.dtype.names
+
     def remove_listener(self, fn) -> None:
-        """Unregister ``fn`` (a stage or cycle listener)."""
-        for listeners in (self._stage_listeners, self._cycle_listeners):
+        """Unregister ``fn`` (a stage or cycle listener, or a record filler)."""
+        for listeners in (self._stage_listeners, self._cycle_listeners, self._record_fillers):
             if fn in listeners:
                 listeners.remove(fn)
 
@@ -393,6 +413,9 @@ class Loop:
         v["force_cmd_device"][...] = sent
         self._fill_inputs(hs, arm, ft)
         v["demo"][...] = self.demo
+        if self._record_fillers:
+            for fn in self._record_fillers:
+                fn()
         self.recorder.put(self._rec)
         self._count(tick, t1 - t0, compute, write, t3 - t1)
         if self._stage_listeners:

@@ -170,11 +170,37 @@ EVENT_JSONSCHEMA = {
 }
 
 
-def new_record(n: int | None = None) -> np.ndarray:
-    """A zeroed cycle record (shape ``()``), or ``n`` of them, with ``demo = -1``."""
-    rec = np.zeros(() if n is None else (n,), dtype=CYCLE_DTYPE)
+def new_record(n: int | None = None, fields=None) -> np.ndarray:
+    """A zeroed cycle record (shape ``()``), or ``n`` of them, with ``demo = -1``.
+    ``fields``: the layout (default :data:`CYCLE_FIELDS`; :func:`cycle_fields` for one with
+    extra fields appended)."""
+    dtype = CYCLE_DTYPE if fields is None else _dtype_of(fields)
+    rec = np.zeros(() if n is None else (n,), dtype=dtype)
     rec["demo"] = -1
     return rec
+
+
+def cycle_fields(extra=()) -> tuple:
+    """:data:`CYCLE_FIELDS` with ``extra`` appended: (name, ROS 1 primitive type, count,
+    meaning) each, as a caller's own per-cycle fields (a teaching session's who-is-in-control,
+    :func:`forcelfd.arbitration.record_fields`).  Raises ConfigError for a name already there,
+    a name the schema cannot carry, an unknown type or a count below 1."""
+    extra = tuple(tuple(f) for f in extra)
+    names = {f[0] for f in CYCLE_FIELDS}
+    for f in extra:
+        if len(f) != 4:
+            raise ConfigError(f"a cycle field is (name, type, count, meaning), got {f!r}")
+        name, ros_type, count, _ = f
+        if not (isinstance(name, str) and re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", name)):
+            raise ConfigError(f"cycle field name {name!r} is not a schema identifier (letters, digits, _)")
+        if name in names:
+            raise ConfigError(f"cycle field {name!r} is there twice")
+        if ros_type not in _ROS_TO_NUMPY:
+            raise ConfigError(f"cycle field {name!r}: type {ros_type!r} is not one of {', '.join(_ROS_TO_NUMPY)}")
+        if not (isinstance(count, int) and count >= 1):
+            raise ConfigError(f"cycle field {name!r}: count must be an integer >= 1, got {count!r}")
+        names.add(name)
+    return CYCLE_FIELDS + extra
 
 
 def _versions() -> dict:
@@ -1314,6 +1340,7 @@ __all__ = [
     "SessionReader",
     "SessionTruncatedWarning",
     "SessionWriter",
+    "cycle_fields",
     "field_array",
     "is_locked",
     "new_record",

@@ -65,6 +65,40 @@ def test_the_teacher_answers_requests_and_gmra_refits_on_the_corrections(trained
     conf = [e for e in events if e.kind == "confidence"]
     assert len(conf) > 100 and all(0.0 <= e.data["gmra"] <= 1.0 for e in conf if e.data["gmra"] is not None)
     assert reader.metadata["teaching"]["learners"] == ["gmra"]
+    _check_control_per_cycle(reader, profile, tmp=folder)
+
+
+def _check_control_per_cycle(reader, profile, tmp):
+    """Every cycle record says who was in control; in a session whose control changes it is
+    what the change events give, cycle for cycle, and a copy of the file without the cycle
+    fields (as written before them) gives the same profile from the events."""
+    from forcelfd.session import CYCLE_FIELDS, SessionWriter
+    from forcelfd.teaching import control_from_events, source_names
+
+    names = source_names(reader.metadata["teaching"])
+    assert profile["per_cycle"] is True
+    changed = 0
+    for d in reader.demos:
+        field = d.records["control"]
+        assert np.array_equal(field, control_from_events(d, reader.events, names))
+        changed += int(np.count_nonzero(np.diff(field)))
+        c = d.records["confidence_gmra"]
+        assert np.all(np.isnan(c) | ((c >= 0) & (c <= 1))) and np.isfinite(c).any()
+        w = d.records["control_blend"]
+        assert np.all((w >= 0) & (w <= 1)) and np.all(w[np.flatnonzero(np.diff(field)) + 1] < 1)  # ramps start
+    assert changed >= 2  # the teacher took over and let go: the test is about changes
+    old = tmp / "old_format.mcap"
+    meta = {k: v for k, v in reader.metadata.items() if not k.startswith("forcelfd.")}
+    w = SessionWriter(old, meta, block=True, fields=CYCLE_FIELDS, overwrite=True)
+    keep = np.dtype([(n, reader.records.dtype.fields[n][0]) for n, *_ in CYCLE_FIELDS])
+    for rec in reader.records:
+        w.put(np.array(tuple(rec[n] for n in keep.names), dtype=keep))
+    for e in reader.events:
+        w.event(e.kind, t_ns=e.t_ns, **e.data)
+    w.close()
+    again = teaching_profile(SessionReader(old))
+    assert "control" not in SessionReader(old).records.dtype.names and again["per_cycle"] is False
+    assert {k: v for k, v in again.items() if k != "per_cycle"} == {k: v for k, v in profile.items() if k != "per_cycle"}
 
 
 def test_an_empty_sogp_learns_from_the_teacher_until_it_acts(trained):

@@ -15,7 +15,7 @@ import warnings
 import numpy as np
 import pytest
 
-from forcelfd.errors import DataError, SessionError
+from forcelfd.errors import ConfigError, DataError, SessionError
 from forcelfd.session import (
     CYCLE_DTYPE,
     CYCLE_FIELDS,
@@ -523,3 +523,24 @@ def test_the_close_estimate_ignores_one_outlier(tmp_path):
     w._close_costs.extend([400_000] * 8)
     assert w.close_cost_ns == 400_000 and len(w._close_costs) == 8  # the last 8 closes
     w.close()
+
+
+def test_extra_cycle_fields_round_trip_and_bad_ones_are_refused(tmp_path):
+    from forcelfd.session import cycle_fields
+
+    fields = cycle_fields((("control", "int8", 1, "who"), ("confidence_a", "float32", 1, "c")))
+    recs = new_record(5, fields=fields)
+    recs["t_ns"] = np.arange(5) * 1_000_000
+    recs["control"] = [1, 1, 2, 0, 0]
+    recs["confidence_a"] = [np.nan, 0.5, 0.9, 1.0, 0.25]
+    with SessionWriter(tmp_path / "x.mcap", block=True, fields=fields) as w:
+        for r in recs:
+            w.put(r)
+    r = SessionReader(tmp_path / "x.mcap")
+    assert list(r.records["control"]) == [1, 1, 2, 0, 0]
+    assert np.array_equal(r.records["confidence_a"], recs["confidence_a"], equal_nan=True)
+    assert r.records.dtype.names[: len(CYCLE_FIELDS)] == CYCLE_DTYPE.names
+    for bad in ((("demo", "int8", 1, "twice"),), (("x y", "int8", 1, ""),), (("x", "float16", 1, ""),),
+                (("x", "int8", 0, ""),)):
+        with pytest.raises(ConfigError):
+            cycle_fields(bad)

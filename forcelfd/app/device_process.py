@@ -382,7 +382,7 @@ class ProcessTeachSession:
                  device_priority: int | None = None, link: str = "forcelfd_udp", true_payload: bool = False):
         from ..payload import PayloadParams
         from ..robot import load_arm
-        from ..session import NullRecorder, SessionWriter
+        from ..session import NullRecorder, SessionWriter, cycle_fields
 
         c = self.config = config
         if not c.realtime or c.ft_bus or c.haptic_bus:
@@ -433,7 +433,8 @@ class ProcessTeachSession:
                 # without message indexes (building them was most of a chunk's closing cost); in
                 # the loop a 0.1 s chunk's close took 310-350 us at the median, a 50 ms one 200-245.
                 self.recorder = SessionWriter(out, self.metadata(), thread=False, chunk_period_ns=CHUNK_PERIOD_NS,
-                                              compression="lz4", message_index=False)
+                                              compression="lz4", message_index=False,
+                                              fields=cycle_fields(self.config.record_fields))
                 self.clock.add_stepper(self._write)
             self.pipeline, self.loop = build_loop(self)
             attach_live(self)

@@ -21,9 +21,10 @@ Learning:
   :mod:`forcelfd.refine` says why), then its confidence recalibrated on the
   same data; the next trial runs the refitted policy.  ``refit`` off: the policy stays.
 
-Recorded in the session besides the loop's records: events ``control`` (each change of who is
-in control, with the cycle: with the demonstrations' bounds that gives the source of every
-cycle), ``demo_request``, ``confidence`` (every learning tick: who is in control and each
+Recorded in the session: in every cycle record, who is in control, the hand-over ramp's
+weight and each learner's confidence (:func:`forcelfd.arbitration.record_fields`, written by
+the loop's record filler: no I/O of its own); events ``control`` (each change of who is in
+control, with the cycle), ``demo_request``, ``confidence`` (every learning tick: who is in control and each
 learner's confidence), ``refit`` (between trials), and the metadata block ``teaching``.
 :func:`forcelfd.teaching.teaching_profile` reads them back (``forcelfd inspect`` prints it).
 """
@@ -35,7 +36,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from ..arbitration import TEACHER, ArbitratedSource, ArbitrationConfig, CueRenderer, source_name
+from ..arbitration import TEACHER, ArbitratedSource, ArbitrationConfig, CueRenderer, record_fields, source_name
 from ..confidence import CalibrationConfig, LikelihoodConfidence
 from ..control import PolicySource
 from ..errors import ConfigError
@@ -196,7 +197,8 @@ class InteractiveSession:
         t0 = time.perf_counter()
         conf = LikelihoodConfidence.fit(p, self.Xs, config.calibration)
         self.session = s = TeachSession(TeachConfig(task=config.task, seed=seed, max_demo_s=config.max_trial_s,
-                                                    tail_s=0.0, payload=config.payload), out)
+                                                    tail_s=0.0, payload=config.payload,
+                                                    record_fields=record_fields(config.learners)), out)
         self.task = get_task(config.task)
         self.learners, controllers = {}, []
         for name in config.learners:
@@ -215,6 +217,7 @@ class InteractiveSession:
         self.source = ArbitratedSource(s.pipeline.teleop, sources, config.arbitration, names=config.learners,
                                        on_event=self._event)
         s.pipeline.teleop = self.source
+        s.loop.add_record_filler(self.source.record_filler)  # who is in control, every cycle
         sup = s.pipeline.supervisor
         s.pipeline.renderer = CueRenderer(s.pipeline.renderer, self.source, lambda: s.loop.t_ns,
                                           ok=lambda: sup.state == 0)

@@ -40,7 +40,7 @@ from ..registry import ARMS, FT_SENSORS, HAPTIC_DEVICES, get_task
 from ..rendering import ForceRenderer, RenderConfig
 from ..robot import load_arm
 from ..safety import SafetyConfig, Supervisor
-from ..session import NullRecorder, SessionWriter
+from ..session import CYCLE_FIELDS, NullRecorder, SessionWriter, cycle_fields
 from ..task import jsonable
 from ..teleop import TeleopConfig, TeleopMapping, compiled_available
 
@@ -124,6 +124,10 @@ class TeachConfig:
     live: int | None = None
     live_rate_hz: float = 50.0
     serviced_link: str = "linked"
+    # per-cycle fields of the caller's, appended to the cycle record ((name, type, count,
+    # meaning) each, forcelfd.session.cycle_fields): written by a Loop.add_record_filler
+    # (a teaching session's who-is-in-control, forcelfd.arbitration.record_fields)
+    record_fields: tuple = ()
 
     @property
     def pipelined_io(self) -> bool:
@@ -163,6 +167,7 @@ class TeachConfig:
             if not task.positional_starts:
                 raise ConfigError(f"given starts are an option of tasks with positional starts, not {self.task}")
         _check_payload_config(self)
+        object.__setattr__(self, "record_fields", cycle_fields(self.record_fields)[len(CYCLE_FIELDS):])
         if self.live is not None and not (isinstance(self.live, int) and 0 <= self.live <= 65535):
             raise ConfigError(f"the live view's port must be 0-65535 (0: any free one), got {self.live!r}")
 
@@ -343,7 +348,8 @@ def build_loop(session) -> tuple[Pipeline, Loop]:
         supervisor=Supervisor(model.q_lower, model.q_upper, model.dq_max, c.safety, on_event=session.recorder.event),
     )
     loop = Loop(session.clock, session.ft, session.haptic, session.arm, pipeline, session.recorder,
-                on_cycle=session._on_cycle, pipelined=c.pipelined_io, prefetch=c.prefetch)
+                on_cycle=session._on_cycle, pipelined=c.pipelined_io, prefetch=c.prefetch,
+                fields=cycle_fields(c.record_fields))
     return pipeline, loop
 
 
@@ -382,7 +388,8 @@ class TeachSession:
         self.arm_model = load_arm()
         self.payload = self._payload()
         if out is not None:
-            self.recorder = SessionWriter(out, self.metadata(), block=not c.realtime)
+            self.recorder = SessionWriter(out, self.metadata(), block=not c.realtime,
+                                          fields=cycle_fields(c.record_fields))
         self.pipeline, self.loop = build_loop(self)
         attach_live(self)
         self.clock.add_stepper(self._advance)
