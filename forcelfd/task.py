@@ -102,6 +102,18 @@ class Task(abc.ABC):
         (``forcelfd.app.interactive``)."""
         return None
 
+    def expert(self, runner, arm, teleop):
+        """DAgger's labeller (``forcelfd teach --dagger``): the scripted teacher as an expert
+        that watches a learner act and says what it would do.  An object with ``reset()`` (a
+        new trial), ``follow()`` (every period while the learner acts: the teacher's own state
+        from what it sees, so that it decides from where the learner has the task) and
+        ``label(q, dt_s) -> (nq,)``: the teacher's action from the arm at ``q`` (rad) over the
+        next ``dt_s`` s, in the task's action kind (a joint velocity, rad/s, for ``dq_cmd``), as
+        its hand would produce it through the teleop mapping.  ``runner``: this task's runner
+        (its ``teacher``); ``arm``: the ``forcelfd.robot.ArmModel``; ``teleop``: the session's
+        ``TeleopConfig``.  None (the default): the task has no expert."""
+        return None
+
     def baseline(self, kind: str, session, rate_hz: float):
         """The baseline controller ``kind`` (one of :attr:`baselines`) for a replay session."""
         raise ConfigError(f"the {kind} controller is not a baseline of {self.name}")

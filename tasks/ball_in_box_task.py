@@ -57,6 +57,12 @@ class BallInBox(Task):
 
         return BallIntervention(runner.teacher, BALL_CONFIG)
 
+    def expert(self, runner, arm, teleop):
+        from .experts import BallExpert
+        from .interventions import BALL_CONFIG, BallIntervention
+
+        return BallExpert(runner.teacher, BallIntervention(runner.teacher, BALL_CONFIG), arm, teleop)
+
     def baseline(self, kind: str, session, rate_hz: float):
         from forcelfd.control import BaselineController
 

@@ -62,7 +62,11 @@ class InteractiveConfig:
     ``seed_sogp``: the SOGP learns the training demonstrations first (False: it starts empty,
     confidence 0, and learns only from the session: seed 001's from-scratch teaching).
     ``teacher``: False: nobody takes the handle (the learners alone in closed loop; with
-    ``ArbitrationConfig.default_confidence`` 0 the most confident learner always acts)."""
+    ``ArbitrationConfig.default_confidence`` 0 the most confident learner always acts).
+    ``dagger``: DAgger's rollouts (with ``teacher`` False): the scripted teacher watches the
+    learners act and labels every learning tick with its own action there
+    (:meth:`forcelfd.task.Task.expert`); each trial becomes a labelled demonstration
+    (:attr:`InteractiveSession.labelled`) for retraining (:func:`forcelfd.dagger.retrain`)."""
 
     task: str = "ball-in-box"
     learners: tuple = LEARNERS
@@ -76,6 +80,7 @@ class InteractiveConfig:
     payload: str | None = None
     seed_sogp: bool = True
     teacher: bool = True
+    dagger: bool = False
 
     def __post_init__(self):
         get_task(self.task)
@@ -87,6 +92,8 @@ class InteractiveConfig:
             raise ConfigError(f"refit_iter must be an integer >= 1, got {self.refit_iter!r}")
         if not (0 < self.max_trial_s <= 600) or not self.steer_s > 0:
             raise ConfigError("max_trial_s must be in (0, 600] s and steer_s > 0")
+        if self.dagger and self.teacher:
+            raise ConfigError("DAgger's rollouts are the learners' alone: the teacher labels, it does not take the handle")
 
 
 class RequestAnswer:
@@ -124,6 +131,23 @@ class Absent:
         pass
 
     def wants(self, t_ns: int, requested_ns, holding: bool) -> bool:
+        return False
+
+
+class Watching:
+    """DAgger's teacher: never takes the handle; while the learners act its hand state follows
+    what it sees (``expert.follow``), so its labels are decided from where they put the task."""
+
+    reason = None
+
+    def __init__(self, expert):
+        self.expert = expert
+
+    def reset(self) -> None:
+        self.expert.reset()
+
+    def wants(self, t_ns: int, requested_ns, holding: bool) -> bool:
+        self.expert.follow()
         return False
 
 
@@ -190,7 +214,9 @@ class InteractiveSession:
             raise ConfigError("give the policy's training sessions (--demos): the confidence is calibrated on them")
         settings = dict(p.training.get("dataset") or {"task": p.task})
         self.dataset_config = DatasetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in settings.items()})
-        self.Xs, self.Ys = training_arrays(p, load_sessions(demos, self.dataset_config))
+        self.dataset = load_sessions(demos, self.dataset_config)
+        self.Xs, self.Ys = training_arrays(p, self.dataset)
+        self.labelled: list = []  # DAgger: one labelled demonstration (DemoData) per trial
         self.corrections: list = []  # (X, Y) per correction
         self._refitted_on = 0  # corrections the last refit saw
         self.refits: list[dict] = []
@@ -221,6 +247,13 @@ class InteractiveSession:
         sup = s.pipeline.supervisor
         s.pipeline.renderer = CueRenderer(s.pipeline.renderer, self.source, lambda: s.loop.t_ns,
                                           ok=lambda: sup.state == 0)
+        self.expert = None
+        if config.dagger:
+            self.expert = self.task.expert(s.runner, s.arm_model, s.teleop_config)
+            if self.expert is None:
+                raise ConfigError(f"{config.task} has no expert to label DAgger's rollouts (Task.expert)")
+            self._label_dt_s = 1.0 / controllers[0].rate_hz
+        self._label = np.full(6, np.nan)
         s.loop.add_cycle_listener(self._cycle)
         self.source.add_learning_listener(self._learn)
         sources[0].add_tick_listener(self._tick)  # after the arbitration's own listener
@@ -236,6 +269,8 @@ class InteractiveSession:
         self.session.recorder.event(kind, t_ns=self.session.loop.t_ns, **labels)
 
     def _tick(self, source, info) -> None:
+        if self.expert is not None:  # what the teacher would do from here, over the next tick
+            self._label = self.expert.label(info.q, self._label_dt_s)
         a = self.source
         self.session.recorder.event("confidence", t_ns=self.session.loop.t_ns,
                                     source=source_name(a.source, a.names),
@@ -255,12 +290,15 @@ class InteractiveSession:
         i = r["n"]
         r["t"][i] = rec["t_ns"]
         r["w"][i], r["q"][i], r["qc"][i] = rec["wrench_ext"], rec["q"], rec["q_cmd"]
+        r["lab"][i] = self._label
         a = self.source
         r["src"][i] = a.source if a.blend >= 1.0 else -1  # a ramp's cycles are no one's alone
         r["n"] = i + 1
 
     def _before_trial(self, labels: dict) -> None:
         """Between trials: keep the last trial's corrections, refit GMRa, start a new record."""
+        if self._rows is not None and self.expert is not None:
+            self._keep_labelled()
         if self._rows is not None:
             self._keep_corrections()
             new = len(self.corrections) > self._refitted_on  # nothing new: the same fit again
@@ -268,7 +306,8 @@ class InteractiveSession:
                 self._refit()
         n = int(self.config.max_trial_s * 1000) + 2000
         self._rows = {"n": 0, "t": np.zeros(n, np.int64), "w": np.zeros((n, 6)), "q": np.zeros((n, 6)),
-                      "qc": np.zeros((n, 6)), "src": np.zeros(n, np.int8)}
+                      "qc": np.zeros((n, 6)), "src": np.zeros(n, np.int8), "lab": np.zeros((n, 6))}
+        self._label = np.full(6, np.nan)
 
     def _keep_corrections(self) -> None:
         from ..refine import corrections, training_arrays
@@ -281,6 +320,19 @@ class InteractiveSession:
         if demos:
             Xs, Ys = training_arrays(self.policy, make_dataset(demos, self.dataset_config))
             self.corrections.extend(zip(Xs, Ys))
+
+    def _keep_labelled(self) -> None:
+        """DAgger: the trial as a demonstration whose actions are the teacher's labels."""
+        from ..dagger import labelled_demo
+
+        r = self._rows
+        n = r["n"]
+        if n < 2:
+            return
+        d = labelled_demo(r["t"][:n], {"wrench_ext": r["w"][:n], "q": r["q"][:n], "q_cmd": r["qc"][:n]},
+                          r["lab"][:n], self.dataset_config, len(self.labelled))
+        if d is not None:
+            self.labelled.append(d)
 
     def _refit(self) -> None:
         from ..refine import refit_policy
@@ -319,6 +371,8 @@ class InteractiveSession:
         s = self.session
         trials = task.trials(s.runner, self.source, labels, 0.0)
         rule = task.intervention(s.runner) if self.config.teacher else Absent()
+        if self.expert is not None:
+            rule = Watching(self.expert)
         if rule is None:
             rule = RequestAnswer(getattr(s.runner, "teacher", None), self.config.steer_s)
         self.runner = InteractiveRunner(trials, self.source, rule, self._before_trial)
@@ -358,5 +412,5 @@ class _NoHold:
     give_up_s: float = 1e9
 
 
-__all__ = ["InteractiveConfig", "InteractiveRunner", "InteractiveSession", "LEARNERS", "RequestAnswer",
+__all__ = ["InteractiveConfig", "InteractiveRunner", "InteractiveSession", "LEARNERS", "RequestAnswer", "Watching",
            "teaching_profile"]

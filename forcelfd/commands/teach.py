@@ -43,6 +43,10 @@ def add_arguments(p) -> None:
     p.add_argument("--no-teacher", action="store_true",
                    help="nobody takes the handle: the learners alone in closed loop (with --default-confidence 0 "
                         "the most confident always acts)")
+    p.add_argument("--dagger", action="store_true",
+                   help="DAgger's round: the policy's GMRa alone (no teacher takes the handle, no refit, the default "
+                        "never holds), the scripted teacher labels every tick it visits; --save-policy writes the "
+                        "policy retrained, by its own training settings, on --demos plus the labelled rollouts")
     p.add_argument("--refit-iter", type=int, default=10, help="EM iterations of a refit (default 10)")
     p.add_argument("--blend-s", type=float, default=None, help="hand-over ramp, s (default 0.3)")
     p.add_argument("--default-confidence", type=float, default=None,
@@ -68,10 +72,18 @@ def config_from_args(args):
         arb["blend_s"] = args.blend_s
     if args.default_confidence is not None:
         arb["default_confidence"] = args.default_confidence
-    return InteractiveConfig(task=args.task, learners=tuple(n.strip() for n in args.learners.split(",") if n.strip()),
-                             arbitration=dataclasses.replace(ArbitrationConfig(), **arb), refit=not args.no_refit,
-                             refit_iter=args.refit_iter, max_trial_s=args.max_trial_s, payload=args.payload,
-                             seed_sogp=not args.no_seed_sogp, teacher=not args.no_teacher)
+    learners = tuple(n.strip() for n in args.learners.split(",") if n.strip())
+    dagger = getattr(args, "dagger", False)
+    if dagger:  # the batch policy rolled out alone: GMRa acts throughout, the teacher only labels
+        if args.learners != "gmra,sogp" and learners != ("gmra",):
+            raise ConfigError("--dagger rolls out the policy's GMRa alone: leave out --learners")
+        learners = ("gmra",)
+        arb.setdefault("default_confidence", 0.0)
+    return InteractiveConfig(task=args.task, learners=learners,
+                             arbitration=dataclasses.replace(ArbitrationConfig(), **arb),
+                             refit=not (args.no_refit or dagger), refit_iter=args.refit_iter,
+                             max_trial_s=args.max_trial_s, payload=args.payload, seed_sogp=not args.no_seed_sogp,
+                             teacher=not (args.no_teacher or dagger), dagger=dagger)
 
 
 def run(args) -> int:
@@ -99,7 +111,10 @@ def run(args) -> int:
     with session:
         results = session.trials([starts[i % len(starts)] for i in range(args.trials)],
                                  [trial_seed(args.seed, "teach", i) for i in range(args.trials)], progress=progress)
-        if args.save_policy:
+        dagger = None
+        if args.save_policy and config.dagger:
+            dagger = _retrain(session, args.save_policy)
+        elif args.save_policy:
             session.save_policy(args.save_policy)
         refits = session.refits
     profile = teaching_profile(SessionReader(out))
@@ -112,15 +127,31 @@ def run(args) -> int:
     lo, hi = success_interval(ok, len(results))
     doc = {"trials": results, "successes": ok, "n": len(results), "success_interval_95": [lo, hi],
            "profile": profile, "refits": refits, "session": str(out), "policy_out": args.save_policy,
-           "figure": args.figure}
+           "figure": args.figure, "dagger": dagger}
     if args.json:
         print_json(doc)
         return 0
     print(f"{ok}/{len(results)} trials succeeded (95 % interval {100 * lo:.0f}-{100 * hi:.0f} %); session {out}")
     print_profile(profile)
-    if args.save_policy:
+    if dagger:
+        print(f"DAgger: {dagger['labelled_demos']} labelled rollouts ({dagger['labelled_samples']} samples) + "
+              f"{dagger['demos']} demonstrations -> {args.save_policy} (inputs {', '.join(dagger['selected'])}, "
+              f"{dagger['states']} states)")
+    elif args.save_policy:
         print(f"refitted policy: {args.save_policy} ({len(refits)} refits)")
     return 0
+
+
+def _retrain(session, path) -> dict:
+    """DAgger's aggregate: the policy's own training on its demonstrations plus the labelled
+    rollouts, saved to ``path``."""
+    from ..dagger import retrain, settings_from_policy
+
+    result = retrain(session.dataset, session.labelled, settings_from_policy(session.policy))
+    result.policy.save(path)
+    return {"labelled_demos": len(session.labelled), "labelled_samples": int(sum(len(d) for d in session.labelled)),
+            "demos": len(session.dataset.demos), "selected": list(result.mifs.selected_names),
+            "states": int(result.bic.best.n_states)}
 
 
 def _progress(done: int, total: int, r: dict) -> None:

@@ -1,0 +1,115 @@
+"""DAgger (``forcelfd teach --dagger``): the scripted teacher's label of a visited state, the
+labelled rollout as a demonstration, and one round in the real loop through the command.
+Budget: about 30 s (one training set of five demonstrations)."""
+
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from forcelfd.app.experiments import record_training_set, train_policy
+from forcelfd.dagger import labelled_demo, settings_from_policy
+from forcelfd.dataset import DatasetConfig, load_sessions, resample
+from forcelfd.errors import ConfigError
+from forcelfd.hmm import HMMConfig
+from forcelfd.learn import TrainSettings
+from forcelfd.policy import Policy
+from forcelfd.robot import load_arm
+from forcelfd.session import SessionReader
+
+
+def test_the_label_is_the_teachers_rate_through_the_mapping():
+    """The label's end-effector angular velocity (Pinocchio's Jacobian, an independent
+    reference) is the teacher's rate command through its belief of the mapping, and the
+    sensor origin stays put (the teacher tilts about it)."""
+    from forcelfd.tasks.ball_in_box import recommended_teleop
+    from forcelfd.tasks.ball_in_box_task import TASK
+    from forcelfd.tasks.teacher import BallInBoxTeacher, BallInBoxView
+    from forcelfd.tasks.world import HOME_Q
+
+    arm, teleop = load_arm(), recommended_teleop()
+    teacher = BallInBoxTeacher(teleop=teleop)
+    teacher.reset(7)
+
+    class Runner:
+        pass
+
+    runner = Runner()
+    runner.teacher = teacher
+    expert = TASK.expert(runner, arm, teleop)
+    q = np.array(HOME_Q) + np.array([0.0, 0.01, -0.02, 0.03, 0.02, 0.01])
+    assert np.allclose(expert.label(q, 0.02), 0.0)  # nothing seen yet: the hand is still
+    teacher.observe(0, BallInBoxView(np.zeros(3), np.eye(3)))
+    teacher.delay_ns = 0
+    teacher.observe(1, None)
+    teacher.rate[:] = (0.05, -0.08)
+    teacher.phase = "to_wall"
+    dq = expert.label(q, 0.02)
+    J = pin.computeFrameJacobian(arm.model, arm.model.createData(), q, arm.sensor_frame_id, pin.LOCAL_WORLD_ALIGNED)
+    want = teleop.rotation_scale / teacher.rotation_scale_belief * np.array([0.05, -0.08, 0.0])
+    omega, v = J[3:] @ dq, J[:3] @ dq
+    assert np.linalg.norm(omega - want) < 0.1 * np.linalg.norm(want)  # the IK's lag from rest over 20 steps
+    assert np.linalg.norm(v) < 0.01 * np.linalg.norm(want) * 0.1  # m/s against rad/s times 0.1 m
+    teacher.phase = "done"
+    assert np.allclose(expert.label(q, 0.02), 0.0)
+
+
+def test_a_labelled_rollout_is_the_resampled_inputs_with_the_held_labels():
+    cfg = DatasetConfig(task="ball-in-box")
+    T = 400
+    t = np.arange(T, dtype=np.int64) * 1_000_000
+    rng = np.random.default_rng(0)
+    signals = {"wrench_ext": rng.normal(size=(T, 6)), "q": rng.normal(size=(T, 6)),
+               "q_cmd": np.cumsum(rng.normal(size=(T, 6)), axis=0) * 1e-3}
+    labels = np.full((T, 6), np.nan)
+    for k in range(35, T, 20):  # a label from each learning tick on, held
+        labels[k:] = k
+    d = labelled_demo(t, signals, labels, cfg, 0)
+    ref = resample("x", 0, {}, t, signals, cfg)
+    n = len(ref) - len(d)
+    assert n == 2  # ticks at 0 and 20 ms came before the first label (35 ms)
+    assert np.array_equal(d.wrench, ref.wrench[n:]) and np.array_equal(d.t_ns, ref.t_ns[n:])
+    # each tick's action: the label held at the record it takes (the latest at or before the tick)
+    assert np.array_equal(d.outputs[:, 0], [max(k for k in range(35, T, 20) if k <= tt // 1_000_000)
+                                           for tt in d.t_ns])
+    assert labelled_demo(t[:30], {k: v[:30] for k, v in signals.items()}, labels[:30], cfg, 0) is None
+    with pytest.raises(ConfigError):
+        labelled_demo(t, signals, labels, DatasetConfig(task="pouring"), 0)
+
+
+@pytest.fixture(scope="module")
+def trained():
+    with tempfile.TemporaryDirectory(prefix="forcelfd-dagger-") as tmp:
+        folder = Path(tmp)
+        files, _ = record_training_set(folder / "sessions", 5, seed=1, n_jobs=1, positions=[4], max_demo_s=6)
+        train_policy(load_sessions(files, DatasetConfig(task="ball-in-box")),
+                     TrainSettings(states=(2, 3), hmm=HMMConfig(n_jobs=1)), folder / "policy.json")
+        yield folder
+
+
+def test_one_dagger_round_through_the_command(trained, tmp_path):
+    folder = trained
+    policy = Policy.load(folder / "policy.json")
+    assert settings_from_policy(policy).states == (2, 3)
+    out, new = tmp_path / "dagger.mcap", tmp_path / "dagger.json"
+    cmd = [sys.executable, "-m", "forcelfd", "teach", "--policy", str(folder / "policy.json"), "--demos",
+           str(folder / "sessions"), "--dagger", "--trials", "2", "--positions", "random", "--max-trial-s", "3",
+           "--seed", "2", "--out", str(out), "--save-policy", str(new), "--json"]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    assert doc["dagger"]["labelled_demos"] == 2 and doc["dagger"]["demos"] == 5
+    # the policy acted throughout: nobody took the handle, the default never held past the start
+    assert doc["profile"]["seconds"]["teacher"] == 0 and doc["profile"]["seconds"]["default"] <= 0.002
+    retrained = Policy.load(new)  # trained on the five demonstrations plus the two labelled rollouts
+    assert retrained.training["n_demos"] == 7 and retrained.training["settings"] == policy.training["settings"]
+    reader = SessionReader(out)
+    assert set(np.unique(reader.records["control"][reader.records["demo"] >= 0])) <= {1, 2}
+    p = subprocess.run(cmd[:6] + ["--dagger", "--learners", "sogp", "--out", str(tmp_path / "x.mcap")],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode != 0 and len(p.stderr.strip().splitlines()) == 1
