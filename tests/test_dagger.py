@@ -5,19 +5,14 @@ Budget: about 30 s (one training set of five demonstrations)."""
 import json
 import subprocess
 import sys
-import tempfile
-from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 import pytest
 
-from forcelfd.app.experiments import record_training_set, train_policy
 from forcelfd.dagger import labelled_demo, settings_from_policy
-from forcelfd.dataset import DatasetConfig, load_sessions, resample
+from forcelfd.dataset import DatasetConfig, resample
 from forcelfd.errors import ConfigError
-from forcelfd.hmm import HMMConfig
-from forcelfd.learn import TrainSettings
 from forcelfd.policy import Policy
 from forcelfd.robot import load_arm
 from forcelfd.session import SessionReader
@@ -83,13 +78,8 @@ def test_a_labelled_rollout_is_the_resampled_inputs_with_the_held_labels():
 
 
 @pytest.fixture(scope="module")
-def trained():
-    with tempfile.TemporaryDirectory(prefix="forcelfd-dagger-") as tmp:
-        folder = Path(tmp)
-        files, _ = record_training_set(folder / "sessions", 5, seed=1, n_jobs=1, positions=[4], max_demo_s=6)
-        train_policy(load_sessions(files, DatasetConfig(task="ball-in-box")),
-                     TrainSettings(states=(2, 3), hmm=HMMConfig(n_jobs=1)), folder / "policy.json")
-        yield folder
+def trained(teach_policy):
+    return teach_policy
 
 
 def test_one_dagger_round_through_the_command(trained, tmp_path):
@@ -113,3 +103,23 @@ def test_one_dagger_round_through_the_command(trained, tmp_path):
     p = subprocess.run(cmd[:6] + ["--dagger", "--learners", "sogp", "--out", str(tmp_path / "x.mcap")],
                        capture_output=True, text=True, timeout=120)
     assert p.returncode != 0 and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_the_success_against_teacher_time_plot_marks_every_trial(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from forcelfd.figures import figure, plot_success_vs_teacher_time
+
+    trials = [{"success": True, "teacher_s": 2.0, "teacher_before_s": 0.0},
+              {"success": False, "teacher_s": 0.0, "teacher_before_s": 2.0},
+              {"success": True, "teacher_s": 0.0, "teacher_before_s": 2.0},
+              {"success": True, "teacher_s": 0.0, "teacher_before_s": 2.0}]
+    with figure(tmp_path / "s.png", (4, 3)) as ax:
+        plot_success_vs_teacher_time(ax, {"per_trial": trials}, window=2)
+        marks = {c.get_label(): c.get_offsets() for c in ax.collections}
+        line = ax.lines[0].get_ydata()
+    assert len(marks["learners alone"]) == 2 and len(marks["with the teacher"]) == 1 and len(marks["failed"]) == 1
+    assert np.allclose(marks["with the teacher"][0], [0.0, 0.5])  # at the teacher's minutes before it
+    assert np.allclose(line, [0.0, 0.0, 0.5, 1.0])  # learners-alone successes over the last two trials
+    assert (tmp_path / "s.png").stat().st_size > 0

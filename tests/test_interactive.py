@@ -5,31 +5,20 @@ holds the teaching profile.  Budget: about 30 s (one training set of five demons
 
 import subprocess
 import sys
-import tempfile
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from forcelfd.app.experiments import record_training_set, train_policy
 from forcelfd.app.interactive import InteractiveConfig, InteractiveSession
 from forcelfd.arbitration import ArbitrationConfig
 from forcelfd.confidence import CalibrationConfig
-from forcelfd.dataset import DatasetConfig, load_sessions
-from forcelfd.hmm import HMMConfig
-from forcelfd.learn import TrainSettings
 from forcelfd.session import SessionReader
 from forcelfd.teaching import teaching_profile
 
 
 @pytest.fixture(scope="module")
-def trained():
-    with tempfile.TemporaryDirectory(prefix="forcelfd-teach-") as tmp:
-        folder = Path(tmp)
-        files, _ = record_training_set(folder / "sessions", 5, seed=1, n_jobs=1, positions=[4], max_demo_s=6)
-        train_policy(load_sessions(files, DatasetConfig(task="ball-in-box")),
-                     TrainSettings(states=(2, 3), hmm=HMMConfig(n_jobs=1)), folder / "policy.json")
-        yield folder
+def trained(teach_policy):
+    return teach_policy
 
 
 def test_the_teacher_answers_requests_and_gmra_refits_on_the_corrections(trained):

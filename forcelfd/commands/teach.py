@@ -55,7 +55,8 @@ def add_arguments(p) -> None:
     p.add_argument("--out", required=True, help="the session file to write (.mcap)")
     p.add_argument("--save-policy", default=None, metavar="PATH", help="write the refitted GMRa policy here")
     p.add_argument("--figure", default=None, metavar="PNG",
-                   help="draw the teaching profile (teaching time over session time, seed 001's Fig. 6) here")
+                   help="draw the teaching profile (teaching time over session time, seed 001's Fig. 6) and the "
+                        "learner's success against the teacher's minutes here")
     p.add_argument("--overwrite", action="store_true", help="replace --out / --save-policy / --figure if they exist")
 
 
@@ -119,10 +120,11 @@ def run(args) -> int:
         refits = session.refits
     profile = teaching_profile(SessionReader(out))
     if args.figure:
-        from ..figures import figure, plot_teaching_profile
+        from ..figures import figure, plot_success_vs_teacher_time, plot_teaching_profile
 
-        with figure(args.figure, (5.0, 3.4)) as ax:
-            plot_teaching_profile(ax, profile)
+        with figure(args.figure, (10.0, 3.6), ncols=2) as (left, right):
+            plot_teaching_profile(left, profile)
+            plot_success_vs_teacher_time(right, profile)
     ok = sum(bool(r["success"]) for r in results)
     lo, hi = success_interval(ok, len(results))
     doc = {"trials": results, "successes": ok, "n": len(results), "success_interval_95": [lo, hi],
