@@ -151,27 +151,26 @@ def plot_teaching_profile(ax, profile: dict, label: str | None = None) -> None:
         ax.legend()
 
 
-def plot_success_vs_teacher_time(ax, profile: dict, window: int = 5) -> None:
-    """The learner's success against the teacher's minutes (seed 001's success/failure
-    marks over teaching) from :func:`forcelfd.teaching.teaching_profile`'s ``per_trial``: each
-    trial at the teacher's cumulative minutes before it, marked by its outcome (the learners
-    alone, with the teacher's help, failed), and the learners-alone success rate over the last
-    ``window`` trials as a line."""
+def plot_success_vs_teacher_time(ax, profile: dict) -> None:
+    """The learner's success against the teacher's minutes (seed 001's success marks over a
+    teaching session) from :func:`forcelfd.teaching.teaching_profile`'s ``per_trial``: after
+    each trial, the trials the learners did alone so far against the teacher's cumulative
+    minutes so far.  A vertical run is learner successes that cost the teacher nothing, a
+    horizontal step teacher time; each trial is marked by its outcome (the learners alone,
+    with the teacher's help, failed)."""
     trials = profile.get("per_trial") or []
-    x = np.array([t["teacher_before_s"] / 60.0 for t in trials])
+    x = np.array([(t["teacher_before_s"] + t["teacher_s"]) / 60.0 for t in trials])
     alone = np.array([t["success"] and t["teacher_s"] == 0 for t in trials], dtype=bool)
     helped = np.array([t["success"] and t["teacher_s"] > 0 for t in trials], dtype=bool)
-    failed = ~(alone | helped)
-    for mask, y, marker, color, name in ((alone, 1.0, "o", "tab:green", "learners alone"),
-                                         (helped, 0.5, "^", "tab:orange", "with the teacher"),
-                                         (failed, 0.0, "s", "tab:red", "failed")):
+    y = np.cumsum(alone)
+    ax.plot(np.r_[0.0, x], np.r_[0, y], color="k", lw=1)
+    for mask, marker, color, name in ((alone, "o", "tab:green", "learners alone"),
+                                      (helped, "^", "tab:orange", "with the teacher"),
+                                      (~(alone | helped), "s", "tab:red", "failed")):
         if mask.any():
-            ax.scatter(x[mask], np.full(mask.sum(), y), marker=marker, color=color, label=name, zorder=3)
+            ax.scatter(x[mask], y[mask], marker=marker, color=color, label=name, zorder=3)
+    ax.set_xlabel("teacher in control, cumulative (min)")
+    ax.set_ylabel("trials the learners did alone, cumulative")
+    ax.set_title(f"The learner's success against teacher time ({len(trials)} trials)")
     if len(trials):
-        rate = [alone[max(0, i - window + 1): i + 1].mean() for i in range(len(trials))]
-        ax.plot(x, rate, color="k", lw=1, label=f"learners alone, last {window} trials")
-    ax.set_xlabel("teacher in control before the trial, cumulative (min)")
-    ax.set_ylabel("success")
-    ax.set_ylim(-0.1, 1.1)
-    ax.set_title("The learner's success against teacher time")
-    ax.legend(fontsize="small")
+        ax.legend(fontsize="small")

@@ -116,10 +116,11 @@ def test_the_success_against_teacher_time_plot_marks_every_trial(tmp_path):
               {"success": True, "teacher_s": 0.0, "teacher_before_s": 2.0},
               {"success": True, "teacher_s": 0.0, "teacher_before_s": 2.0}]
     with figure(tmp_path / "s.png", (4, 3)) as ax:
-        plot_success_vs_teacher_time(ax, {"per_trial": trials}, window=2)
+        plot_success_vs_teacher_time(ax, {"per_trial": trials})
         marks = {c.get_label(): c.get_offsets() for c in ax.collections}
-        line = ax.lines[0].get_ydata()
+        line = ax.lines[0].get_xydata()
     assert len(marks["learners alone"]) == 2 and len(marks["with the teacher"]) == 1 and len(marks["failed"]) == 1
-    assert np.allclose(marks["with the teacher"][0], [0.0, 0.5])  # at the teacher's minutes before it
-    assert np.allclose(line, [0.0, 0.0, 0.5, 1.0])  # learners-alone successes over the last two trials
+    # after each trial: the teacher's minutes so far, the learners-alone successes so far
+    assert np.allclose(line, [[0, 0], [2 / 60, 0], [2 / 60, 0], [2 / 60, 1], [2 / 60, 2]])
+    assert np.allclose(marks["with the teacher"][0], [2 / 60, 0])
     assert (tmp_path / "s.png").stat().st_size > 0
