@@ -243,3 +243,17 @@ def test_replay_lists_the_failed_starts_for_teleop_starts():
     failed = [t["start_xy"] for t in doc["trials"] if not t["success"]]
     assert len(failed) == 2 and doc["failed_starts"] == failed  # the random controller cannot empty it in 0.5 s
     assert np.allclose(parse_starts(starts_argument(failed)), failed, atol=1e-5)
+
+
+def test_a_set_run_in_parts_has_the_trials_of_the_whole():
+    """``--first-trial K``: trials K.. with the starts, seeds and names they have in a longer run."""
+    import argparse
+
+    from forcelfd.commands import replay as cmd
+
+    p = argparse.ArgumentParser()
+    cmd.add_arguments(p)
+    p.add_argument("--seed", type=int, default=3)
+    whole = cmd.specs_from_args(p.parse_args(["x.json", "--trials", "7", "--positions", "2,5,9"]))
+    part = cmd.specs_from_args(p.parse_args(["x.json", "--trials", "3", "--positions", "2,5,9", "--first-trial", "4"]))
+    assert [(s.start, s.seed, s.out, s.labels) for s in part] == [(s.start, s.seed, s.out, s.labels) for s in whole[4:]]

@@ -63,6 +63,9 @@ def add_arguments(p) -> None:
     p.add_argument("--transition-floor", type=float, default=None, metavar="EPS",
                    help="override the policy's GMRa transition floor (0: the HMM's transitions as fitted)")
     p.add_argument("--trials", type=int, default=10, help="number of trials (default 10)")
+    p.add_argument("--first-trial", type=int, default=0, metavar="K",
+                   help="index of the first trial (default 0): trials K to K + trials - 1, with the starts and seeds "
+                        "those trials have in a longer run (a set run in parts)")
     p.add_argument("--positions", default="1-10", help="initial positions the trials cycle through: 1-10, 3,4 or random")
     p.add_argument("--fill-ml", default="500,400,300,200",
                    help="pouring: fill levels (ml) the drinks cycle through (default 500,400,300,200)")
@@ -98,6 +101,9 @@ def specs_from_args(args, payload: str | None = None) -> list:
 
     if args.trials < 1:
         raise ConfigError(f"--trials must be at least 1, got {args.trials}")
+    first = getattr(args, "first_trial", 0)
+    if not (isinstance(first, int) and first >= 0):
+        raise ConfigError(f"--first-trial must be an integer >= 0, got {first!r}")
     if (args.controller == "policy") != bool(args.policy):
         raise ConfigError("give a policy file for --controller policy (and none for the others)")
     if (args.regression or args.transition_floor is not None) and args.controller != "policy":
@@ -116,7 +122,7 @@ def specs_from_args(args, payload: str | None = None) -> list:
     starts = parse_fills(args.fill_ml) if task.start_option == "fill_ml" else parse_positions(args.positions)
     out = None if args.no_record else Path(args.out)
     specs = []
-    for i in range(args.trials):
+    for i in range(first, first + args.trials):
         start = starts[i % len(starts)]
         tag = task.start_tag(start)
         name = f"{ctrl.label.replace(':', '-')}-{tag}-{i}.mcap"
