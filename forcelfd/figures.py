@@ -149,3 +149,28 @@ def plot_teaching_profile(ax, profile: dict, label: str | None = None) -> None:
     ax.set_title("Teaching profile")
     if label:
         ax.legend()
+
+
+def plot_success_vs_teacher_time(ax, profile: dict) -> None:
+    """The learner's success against the teacher's minutes (seed 001's success marks over a
+    teaching session) from :func:`forcelfd.teaching.teaching_profile`'s ``per_trial``: after
+    each trial, the trials the learners did alone so far against the teacher's cumulative
+    minutes so far.  A vertical run is learner successes that cost the teacher nothing, a
+    horizontal step teacher time; each trial is marked by its outcome (the learners alone,
+    with the teacher's help, failed)."""
+    trials = profile.get("per_trial") or []
+    x = np.array([(t["teacher_before_s"] + t["teacher_s"]) / 60.0 for t in trials])
+    alone = np.array([t["success"] and t["teacher_s"] == 0 for t in trials], dtype=bool)
+    helped = np.array([t["success"] and t["teacher_s"] > 0 for t in trials], dtype=bool)
+    y = np.cumsum(alone)
+    ax.plot(np.r_[0.0, x], np.r_[0, y], color="k", lw=1)
+    for mask, marker, color, name in ((alone, "o", "tab:green", "learners alone"),
+                                      (helped, "^", "tab:orange", "with the teacher"),
+                                      (~(alone | helped), "s", "tab:red", "failed")):
+        if mask.any():
+            ax.scatter(x[mask], y[mask], marker=marker, color=color, label=name, zorder=3)
+    ax.set_xlabel("teacher in control, cumulative (min)")
+    ax.set_ylabel("trials the learners did alone, cumulative")
+    ax.set_title(f"The learner's success against teacher time ({len(trials)} trials)")
+    if len(trials):
+        ax.legend(fontsize="small")
