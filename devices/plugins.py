@@ -9,6 +9,9 @@
   (``forcelfd.app.teach.open_haptic``).
 - ``ati-netft``: an ATI Net F/T box over RDT/UDP (:class:`.netft.NetFTDriver`); its "bus" is
   the box's ``HOST[:PORT]``; no simulated CAN node (:class:`.netft.SimNetFT` streams on UDP).
+- ``ur-rtde``: a Universal Robots arm through ur_rtde (:class:`.ur_arm.URArm`, optional extra
+  ``ur``); its "bus" is the controller's address (``--arm-bus HOST``); it ignores the
+  simulated world (:class:`.rtde.SimURController` is the simulated controller on loopback).
 """
 
 from __future__ import annotations
@@ -65,3 +68,26 @@ ATI_NETCANOEM = DevicePlugin("ati-netcanoem", "ft", open=_open_ft, simulate=SimF
 CANOPEN_HAPTIC = DevicePlugin("canopen-haptic", "haptic", open=_open_haptic, simulate=SimHapticNode,
                               describe=_describe_haptic)
 ATI_NETFT = DevicePlugin("ati-netft", "ft", open=_open_netft, simulate=None, describe=_describe_netft)
+
+
+def _open_ur(world=None, bus_obj=None, clock_ns=None, bus: str | None = None):
+    """``bus``: the controller's address (the simulated ``world`` is not moved by a real arm)."""
+    from forcelfd.errors import ConfigError
+
+    from .ur_arm import URArm, URArmConfig
+
+    if not bus:
+        raise ConfigError("the ur-rtde arm needs its controller's address: --arm-bus HOST")
+    return URArm(URArmConfig(host=bus.removeprefix("ur:")), clock_ns=clock_ns)
+
+
+def _describe_ur(arm) -> dict:
+    from forcelfd.robot import ur5_urdf_path
+
+    c = arm.config
+    return {"kind": "Universal Robots arm through ur_rtde (RTDE)", "bus": c.host, "frequency_hz": c.frequency_hz,
+            "velocity_limit_fraction": c.velocity_limit_fraction, "position_margin_rad": c.position_margin_rad,
+            "urdf": str(ur5_urdf_path())}
+
+
+UR_RTDE = DevicePlugin("ur-rtde", "arm", open=_open_ur, simulate=None, describe=_describe_ur)
