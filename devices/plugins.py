@@ -9,6 +9,9 @@
   (``forcelfd.app.teach.open_haptic``).
 - ``ati-netft``: an ATI Net F/T box over RDT/UDP (:class:`.netft.NetFTDriver`); its "bus" is
   the box's ``HOST[:PORT]``; no simulated CAN node (:class:`.netft.SimNetFT` streams on UDP).
+- ``forcedimension``: a Force Dimension device through its DHD SDK (:class:`.dhd.DHDHaptic`,
+  optional extra ``forcedimension``; the SDK's libdrd is the vendor's, not on PyPI); its "bus"
+  is ``usb`` or ``usb:INDEX``; no simulated node.
 - ``ur-rtde``: a Universal Robots arm through ur_rtde (:class:`.ur_arm.URArm`, optional extra
   ``ur``); its "bus" is the controller's address (``--arm-bus HOST``); it ignores the
   simulated world (:class:`.rtde.SimURController` is the simulated controller on loopback).
@@ -91,3 +94,25 @@ def _describe_ur(arm) -> dict:
 
 
 UR_RTDE = DevicePlugin("ur-rtde", "arm", open=_open_ur, simulate=None, describe=_describe_ur)
+
+
+def _open_dhd(bus: str, bus_obj=None, clock_ns=None, render=None):
+    """``render``: the renderer's RenderConfig, whose clamps and rates the device keeps."""
+    from forcelfd.errors import ConfigError
+
+    from .dhd import DHDConfig, DHDHaptic
+
+    if bus_obj is not None:
+        raise ConfigError("a Force Dimension device is on USB, not CAN: --haptic-bus usb (or usb:INDEX)")
+    base = DHDConfig.parse(bus)
+    config = base if render is None else DHDConfig.for_renderer(render, device_index=base.device_index)
+    return DHDHaptic(config, clock_ns=clock_ns)
+
+
+def _describe_dhd(h) -> dict:
+    c = h.config
+    return {"bus": "usb" if c.device_index is None else f"usb:{c.device_index}", "sdk": "Force Dimension DHD",
+            "system": h.system_name, "force_limit_n": c.force_limit_n, "torque_limit_nm": c.torque_limit_nm}
+
+
+FORCEDIMENSION = DevicePlugin("forcedimension", "haptic", open=_open_dhd, simulate=None, describe=_describe_dhd)
