@@ -473,18 +473,38 @@ class SimURController:
                     "q": self.q.tolist(), "runtime_state": self.runtime_state, "steps": self.steps}
 
 
-def _serve(kwargs: dict, ready, stop, results) -> None:
+def payload_wrench(ctrl: SimURController, mass_kg: float, com_sensor_m, bias=(0.0,) * 6) -> Callable:
+    """A wrist sensor's reading on ``ctrl``'s arm (the UR5 model) carrying a payload of
+    ``mass_kg`` at ``com_sensor_m`` (3,) m, plus ``bias`` (6,): ``-Y(q) pi + bias`` with
+    Pinocchio's regressor at the controller's joints now (still: gravity only)."""
+    from forcelfd.payload import PayloadParams, regressor
+    from forcelfd.robot import load_arm
+
+    arm = load_arm()
+    data, pi, b = arm.model.createData(), PayloadParams.from_inertia(mass_kg, com_sensor_m).pi, np.asarray(bias, float)
+    return lambda: -regressor(arm, ctrl.q, data=data) @ pi + b
+
+
+def _serve(kwargs: dict, netft: dict | None, ready, stop, results) -> None:
     try:
         ctrl = SimURController(**kwargs).start()
     except OSError as err:
         results.put({"error": f"{err.strerror or err}"})
         ready.set()
         return
+    box = None
+    if netft is not None:  # a Net F/T on the arm's wrist, reading the payload the arm carries
+        from .netft import SimNetFT
+
+        box = SimNetFT(payload_wrench(ctrl, **netft), host=ctrl.host).start()
+        results.put({"netft": list(box.address)})
     ready.set()
     try:
         stop.wait()
         results.put(ctrl.summary())
     finally:
+        if box is not None:
+            box.close()
         ctrl.close()
 
 
@@ -494,35 +514,42 @@ class ControllerProcess:
     ur_rtde's Python bindings keep the GIL while they wait for the controller (its
     constructors block until the handshake ends), so a controller thread in the client's
     process would never answer: tests run it in a spawned process.  ``start()`` waits until
-    it listens; ``close()`` stops it and returns :meth:`SimURController.summary`."""
+    it listens; ``close()`` stops it and returns :meth:`SimURController.summary`.
+    ``netft``: also a simulated Net F/T box on the wrist (:class:`.netft.SimNetFT`, the same
+    host, a free UDP port: :attr:`netft_address`) reading :func:`payload_wrench` of
+    ``netft = {"mass_kg": ..., "com_sensor_m": ..., "bias": ...}``: a bench for
+    ``forcelfd identify --arm ur-rtde``."""
 
-    def __init__(self, **kwargs):
+    def __init__(self, netft: dict | None = None, **kwargs):
         import multiprocessing as mp
 
         self._ctx = mp.get_context("spawn")
         self.kwargs, self.host = kwargs, kwargs.get("host", "127.0.0.1")
         self._ready, self._stop, self._results = self._ctx.Event(), self._ctx.Event(), self._ctx.Queue()
         self._proc = None
+        self.netft, self.netft_address = netft, None
         self.summary: dict | None = None
 
     def start(self, timeout_s: float = 30.0) -> "ControllerProcess":
-        self._proc = self._ctx.Process(target=_serve, args=(self.kwargs, self._ready, self._stop, self._results),
+        self._proc = self._ctx.Process(target=_serve, args=(self.kwargs, self.netft, self._ready, self._stop, self._results),
                                        name="sim-ur-controller", daemon=True)
         self._proc.start()
         if not self._ready.wait(timeout_s):
             self.close()
             raise TimeoutError(f"the simulated UR controller did not start within {timeout_s:g} s")
-        if not self._results.empty():
-            err = self._results.get()
-            self.close()
-            raise OSError(f"the simulated UR controller cannot listen on {self.host}: {err['error']}")
+        if self.netft is not None or not self._results.empty():
+            first = self._results.get(timeout=timeout_s)
+            if "error" in first:
+                self.close()
+                raise OSError(f"the simulated UR controller cannot listen on {self.host}: {first['error']}")
+            self.netft_address = tuple(first["netft"])
         return self
 
     def close(self) -> dict | None:
         if self._proc is not None:
             self._stop.set()
             try:
-                self.summary = self._results.get(timeout=10)
+                self.summary = self._results.get(timeout=10 if self._proc.is_alive() else 0.5)
             except Exception:  # noqa: BLE001 - a controller that died has nothing to report
                 self.summary = None
             self._proc.join(10)
@@ -602,5 +629,5 @@ class ControlScriptEmulator:
             self.ctrl.dq = np.zeros(6)
 
 
-__all__ = ["ControlScriptEmulator", "ControllerProcess", "DATA_PACKAGE", "INPUT_TYPES", "OUTPUT_TYPES", "RTDE_PORT", "SimURController",
+__all__ = ["ControlScriptEmulator", "ControllerProcess", "payload_wrench", "DATA_PACKAGE", "INPUT_TYPES", "OUTPUT_TYPES", "RTDE_PORT", "SimURController",
            "decode_header", "encode_package", "pack_fields", "unpack_fields"]

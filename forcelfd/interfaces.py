@@ -208,7 +208,8 @@ class DevicePlugin:
     ``gauge_source``, ``faults``; a haptic device: ``pose_source``, ``force_sink``, ``faults``).
     A haptic device's ``open`` also takes ``render=`` (the renderer's ``RenderConfig``), whose
     force clamp and rate limit the driver keeps at its output.
-    An arm has no bus here: ``open(world, None, clock_ns)`` (the simulated arm takes the world).
+    An arm has no CAN bus: ``open(world, None, clock_ns)`` (the simulated arm takes the world);
+    a hardware arm takes its address as ``bus=`` (``forcelfd identify --arm-bus``).
     ``describe(device) -> dict``: what a session records of it.
     """
 

@@ -30,7 +30,8 @@ from .teach import TeachConfig, make_runner, run_closers
 class DeviceIdentifyConfig:
     """``task``: whose container (a registered task); ``ft_device`` / ``ft_bus``: the F/T
     sensor's registered name and its bus ("INTERFACE:CHANNEL" for CAN, "HOST[:PORT]" for a
-    Net F/T); ``arm``: the arm's registered name; ``seed``: recorded, and seeds the task's
+    Net F/T); ``arm``: the arm's registered name, ``arm_bus`` its address when it is hardware
+    (``ur-rtde``: the controller's; None for the simulated UR5); ``seed``: recorded, and seeds the task's
     world; ``identify``: the procedure; ``rt_priority`` / ``cpu``: the wall clock's
     SCHED_FIFO priority and CPU (as ``forcelfd teleop``)."""
 
@@ -38,6 +39,7 @@ class DeviceIdentifyConfig:
     task: str = "ball-in-box"
     ft_device: str = "ati-netcanoem"
     arm: str = "sim-ur5"
+    arm_bus: str | None = None
     seed: int = 0
     identify: IdentifyConfig = field(default_factory=IdentifyConfig)
     rt_priority: int | None = None
@@ -72,7 +74,8 @@ class DeviceIdentify:
             self.clock.add_stepper(lambda t_ns: self.world.step())
             self.arm_model = load_arm()
             self.ft_plugin, self.arm_plugin = FT_SENSORS.load(c.ft_device), ARMS.load(c.arm)
-            self.arm = self.arm_plugin.open(self.world, None, self.clock.now_ns)
+            self.arm = self.arm_plugin.open(self.world, None, self.clock.now_ns,
+                                            **({"bus": c.arm_bus} if c.arm_bus else {}))
             self.arm.connect()
             self._closers.append(self.arm.disconnect)
             self.ft = self.ft_plugin.open(c.ft_bus, None, self.clock.now_ns)

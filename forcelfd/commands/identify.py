@@ -7,6 +7,8 @@ Examples::
     forcelfd teleop --task ball-in-box --payload payload.json --out sessions/
     forcelfd identify --ft-device ati-netft --ft-bus 192.168.1.1 --arm sim-ur5 --out box.json  # the lab's sensor
     forcelfd identify --ft-bus socketcan:can0 --out box.json            # a NETCANOEM on can0
+    forcelfd identify --ft-device ati-netft --ft-bus 192.168.1.1 --arm ur-rtde --arm-bus 192.168.1.10 \
+        --out box.json                                                 # the lab's sensor on a UR arm
 
 The simulated default takes the ball out of the box (pours the bottle empty), lifts the
 container clear of the scene and holds it still in several orientations, reading the wrench
@@ -44,6 +46,8 @@ def add_arguments(p) -> None:
                    help="the hardware F/T sensor's bus: a python-can INTERFACE:CHANNEL (ati-netcanoem, e.g. "
                         "socketcan:can0) or a Net F/T's HOST[:PORT] (ati-netft, e.g. 192.168.1.1)")
     add_device_arguments(p, kinds=("ft", "arm"))
+    p.add_argument("--arm-bus", metavar="HOST",
+                   help="with --ft-bus: the hardware arm's address (--arm ur-rtde: the UR controller's)")
     p.add_argument("--rt-priority", type=int, default=None, metavar="PRIO",
                    help="with --ft-bus: ask for SCHED_FIFO at this priority (1-99)")
     p.add_argument("--cpu", type=int, default=None, help="with --ft-bus: pin the loop to this CPU")
@@ -66,6 +70,8 @@ def run(args) -> int:
     out = Path(args.out)
     if args.sim and args.ft_bus:
         raise ConfigError("--sim and --ft-bus exclude each other: drop --sim to identify with the hardware sensor")
+    if args.ft_bus is None and args.arm_bus is not None:
+        raise ConfigError("--arm-bus moves a hardware arm: identify with the sensor it carries (add --ft-bus)")
     if args.ft_bus is None and (args.rt_priority is not None or args.cpu is not None):
         raise ConfigError("--rt-priority and --cpu are for the wall clock of a hardware sensor: add --ft-bus")
     check_outputs([out], overwrite=args.overwrite)
@@ -74,7 +80,7 @@ def run(args) -> int:
         from ..app.identify import DeviceIdentify, DeviceIdentifyConfig
 
         hw = DeviceIdentifyConfig(ft_bus=args.ft_bus, task=args.task, ft_device=args.ft_device, arm=args.arm,
-                                  seed=args.seed, identify=config, rt_priority=args.rt_priority, cpu=args.cpu)
+                                  arm_bus=args.arm_bus, seed=args.seed, identify=config, rt_priority=args.rt_priority, cpu=args.cpu)
 
         def identify():
             with DeviceIdentify(hw) as session:
