@@ -166,6 +166,19 @@ def test_ur_refused_connection_and_missing_address_are_one_line():
         URArmConfig(gain=5.0)
 
 
+def test_ur_controller_not_in_remote_control_is_one_line():
+    pytest.importorskip("rtde_receive")
+    from forcelfd.devices.rtde import ControllerProcess
+    from forcelfd.devices.ur_arm import URArm, URArmConfig
+
+    host = f"127.0.{os.getpid() % 250 + 1}.1"
+    with ControllerProcess(host=host, remote_control=False):  # the dashboard answers "false"
+        arm = URArm(URArmConfig(host=host))
+        with pytest.raises(DeviceError, match="enable remote control") as err:
+            arm.connect()
+    assert "\n" not in str(err.value) and not arm.is_connected
+
+
 HW = os.environ.get("FORCELFD_HW_UR")
 
 
