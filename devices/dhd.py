@@ -115,6 +115,7 @@ class DHDHaptic(HapticDevice):
         self._last = (np.zeros(3), np.eye(3), 0)
         self.system_name = ""
         self.errors = 0
+        self._requested = False
 
     @property
     def is_connected(self) -> bool:
@@ -135,6 +136,7 @@ class DHDHaptic(HapticDevice):
 
     def _disconnect(self) -> None:
         dhd, self._dhd = self._dhd, None
+        self._requested = False
         try:
             dhd.setForceAndTorque([0.0] * 3, [0.0] * 3, self._id)
             dhd.enableForce(False, self._id)
@@ -146,6 +148,23 @@ class DHDHaptic(HapticDevice):
         if self._dhd is None:
             raise DeviceError(f"{self.name} is not connected")
         return self._dhd
+
+    # The loop's pipelined halves (forcelfd.loop): USB has no request in flight, so request()
+    # only marks that a state is wanted and collect() reads it then.
+    def request(self) -> None:
+        self._require()
+        self._requested = True
+
+    def collect(self) -> HapticState:
+        if not self._requested:
+            raise DeviceError(f"{self.name}: collect() without request(); call read() or request() first")
+        self._requested = False
+        return self.read()
+
+    @property
+    def pending(self) -> bool:
+        """request() was called and its state is not collected yet."""
+        return self._requested
 
     def read(self) -> HapticState:
         """The handle now; stale (the last good pose) when the SDK reports an error."""

@@ -77,6 +77,17 @@ def test_config_parse_and_renderer_limits():
     assert c.force_step_n == pytest.approx(0.4) and c.torque_step_nm == pytest.approx(0.005)
 
 
+def test_pipelined_halves_need_a_connection_and_a_request():
+    from forcelfd.errors import DeviceError
+
+    h = DHDHaptic()
+    assert not h.pending
+    with pytest.raises(DeviceError, match="not connected"):
+        h.request()
+    with pytest.raises(DeviceError, match="without request"):
+        h.collect()
+
+
 _vec = st.lists(st.floats(-50, 50), min_size=6, max_size=6)
 
 
