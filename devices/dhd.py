@@ -26,6 +26,7 @@ import numpy as np
 from forcelfd.errors import ConfigError, DataError, DeviceError
 from forcelfd.interfaces import HapticDevice, HapticState
 
+from .driver_base import ReadOnRequest
 from .haptic import clamp_wrench
 
 NOT_INSTALLED = ('the Force Dimension device needs forcedimension-core and the vendor\'s SDK: pip install '
@@ -101,7 +102,7 @@ def load_sdk():
     return dhd
 
 
-class DHDHaptic(HapticDevice):
+class DHDHaptic(ReadOnRequest, HapticDevice):
     """A Force Dimension device through the DHD SDK; see the module docstring.
     ``clock_ns``: the states' times (default ``time.monotonic_ns``)."""
 
@@ -149,23 +150,7 @@ class DHDHaptic(HapticDevice):
             raise DeviceError(f"{self.name} is not connected")
         return self._dhd
 
-    # The loop's pipelined halves (forcelfd.loop): USB has no request in flight, so request()
-    # only marks that a state is wanted and collect() reads it then.
-    def request(self) -> None:
-        self._require()
-        self._requested = True
-
-    def collect(self) -> HapticState:
-        if not self._requested:
-            raise DeviceError(f"{self.name}: collect() without request(); call read() or request() first")
-        self._requested = False
-        return self.read()
-
-    @property
-    def pending(self) -> bool:
-        """request() was called and its state is not collected yet."""
-        return self._requested
-
+    # request() / collect() / pending: ReadOnRequest (the SDK answers at once).
     def read(self) -> HapticState:
         """The handle now; stale (the last good pose) when the SDK reports an error."""
         dhd = self._require()

@@ -370,6 +370,31 @@ def host_tare(read, n: int, name: str) -> np.ndarray:
     return np.mean(good, axis=0)
 
 
+class ReadOnRequest:
+    """The loop's pipelined halves (forcelfd.loop) for a device with no request in flight (a
+    Net F/T box streams by itself, a USB SDK answers at once): ``request()`` only marks that a
+    reading is wanted and ``collect()`` is ``read()`` then.  Over the driver's ``read()``,
+    ``name`` and ``is_connected``; its disconnect clears ``_requested``."""
+
+    _requested = False
+
+    def request(self) -> None:
+        if not self.is_connected:
+            raise DeviceError(f"{self.name} is not connected")
+        self._requested = True
+
+    def collect(self):
+        if not self._requested:
+            raise DeviceError(f"{self.name}: collect() without request(); call read() or request() first")
+        self._requested = False
+        return self.read()
+
+    @property
+    def pending(self) -> bool:
+        """request() was called and its reading is not collected yet."""
+        return self._requested
+
+
 class HostBias:
     """An F/T driver's host bias (tare): ``tare(n)`` and ``bias``, over the driver's
     ``read()``, ``name`` and ``_bias`` (6,) that its ``read()`` subtracts."""

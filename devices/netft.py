@@ -36,7 +36,7 @@ from forcelfd.errors import ConfigError, DeviceError, DeviceTimeoutError, Protoc
 from forcelfd.ftcal import FTCalibration
 from forcelfd.interfaces import DeviceStats, FTSample, FTSensor
 
-from .driver_base import HostBias
+from .driver_base import HostBias, ReadOnRequest
 
 RDT_PORT = 49152
 RDT_HEADER = 0x1234
@@ -112,7 +112,7 @@ class NetFTConfig:
             raise ConfigError(f"a Net F/T address is HOST or HOST:PORT, got {link!r}") from None
 
 
-class NetFTDriver(HostBias, FTSensor):
+class NetFTDriver(ReadOnRequest, HostBias, FTSensor):
     """A Net F/T box over RDT (UDP).  ``connect()`` starts real-time streaming and waits for
     the first record; ``read()`` takes the newest record that came since the last read
     (older ones are counted in ``skipped``; a gap in ``rdt_sequence`` in ``lost``), waiting up
@@ -184,24 +184,8 @@ class NetFTDriver(HostBias, FTSensor):
         self._send(CMD_SET_BIAS)
 
     # --- cyclic ---------------------------------------------------------------------
-    # The loop's pipelined halves (forcelfd.loop): the box streams by itself, so request()
-    # only marks that a sample is wanted, and collect() is read(): the newest record then.
-    def request(self) -> None:
-        if self._sock is None:
-            raise DeviceError(f"{self.name} is not connected")
-        self._requested = True
-
-    def collect(self) -> FTSample:
-        if not self._requested:
-            raise DeviceError(f"{self.name}: collect() without request(); call read() or request() first")
-        self._requested = False
-        return self.read()
-
-    @property
-    def pending(self) -> bool:
-        """request() was called and its sample is not collected yet."""
-        return self._requested
-
+    # request() / collect() / pending: ReadOnRequest (the box streams by itself; collect()
+    # takes the newest record then).
     def _newest(self) -> bytes | None:
         """The newest datagram waiting, or None; the others are counted as skipped."""
         newest = None
