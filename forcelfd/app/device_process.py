@@ -385,7 +385,7 @@ class ProcessTeachSession:
         from ..session import NullRecorder, SessionWriter
 
         c = self.config = config
-        if not c.realtime or c.ft_bus or c.haptic_bus:
+        if not c.realtime or c.ft_bus or c.haptic_bus or c.arm_bus:
             raise ConfigError("the device process is for the wall clock with simulated devices (realtime, no bus arguments)")
         _check_link(link)  # before the identification below takes its seconds
         self.teleop_config = c.teleop or get_task(c.task).default_teleop()

@@ -13,7 +13,8 @@ haptic node's ``pose_source``).  What runs where:
   python-can virtual bus, as hardware would, and the world steps in each cycle's slack;
 - with **hardware** buses (``ft_bus`` / ``haptic_bus``, e.g. ``socketcan:can0``) the drivers
   open those buses instead and no simulated node is made for them: the code path of the loop
-  is the same.  The arm stays the simulated one (there is no hardware arm driver yet), and a
+  is the same.  ``arm_bus`` opens the arm plug-in on a hardware arm (``ur-rtde``: a UR
+  controller), which the loop then reads and commands in the simulated UR5's place; a
   hardware haptic device replaces the scripted teacher.
 
 One session file per invocation (per bottle for pouring is not needed: the file marks each
@@ -93,6 +94,8 @@ class TeachConfig:
     realtime: bool = False
     ft_bus: str | None = None
     haptic_bus: str | None = None
+    # a hardware arm's address (its plug-in's open gets bus=; ur-rtde: the UR controller's); None: simulated
+    arm_bus: str | None = None
     seed: int = 0
     max_demo_s: float = 20.0
     tail_s: float = 0.2
@@ -146,7 +149,7 @@ class TeachConfig:
             raise ConfigError(f"unknown teleop step {self.ik!r}; choose one of {', '.join(IK_CHOICES)}")
         if self.serviced_link not in SERVICED_LINKS:
             raise ConfigError(f"serviced_link must be one of {', '.join(SERVICED_LINKS)}, got {self.serviced_link!r}")
-        if (self.ft_bus or self.haptic_bus) and not self.realtime:
+        if (self.ft_bus or self.haptic_bus or self.arm_bus) and not self.realtime:
             raise ConfigError("hardware buses need the wall clock: add --realtime")
         if self.threaded_nodes and not self.realtime:
             raise ConfigError("threaded simulated nodes need the wall clock (the simulated clock services them)")
@@ -393,8 +396,9 @@ class TeachSession:
         c = self.config
         self.arm_plugin = ARMS.load(c.arm)
         self.sensor = SensorModel(config=SensorModelConfig(seed=c.seed))
-        self.arm = self.arm_plugin.open(self.world, None, self.clock.now_ns)
+        self.arm = self.arm_plugin.open(self.world, None, self.clock.now_ns, **({"bus": c.arm_bus} if c.arm_bus else {}))
         self.arm.connect()
+        self._closers.append(self.arm.disconnect)
         self._t_session_ns = 0
         self._gauges = _Latest(self.sensor.gauges(self.world.sample.wrench_sensor, 0))
         self._handle = _Latest((np.zeros(3), np.eye(3), 0))
@@ -466,9 +470,9 @@ class TeachSession:
         offset, as the driver is tared now: from ``config.payload``, else identified first
         in the simulated world through the F/T node and driver (:attr:`identified`)."""
         c = self.config
-        if c.payload is None and c.ft_bus:
-            raise ConfigError("a hardware F/T sensor needs its identified payload: identify it on the arm "
-                              "(forcelfd identify) and pass --payload FILE")
+        if c.payload is None and (c.ft_bus or c.arm_bus):
+            raise ConfigError(f"a hardware {'F/T sensor' if c.ft_bus else 'arm'} needs its identified payload: identify "
+                              "it on the arm (forcelfd identify) and pass --payload FILE")
         if c.payload is None:
             self.identified, self.payload_source = self._identify(), "identified in simulation before teaching"
         else:

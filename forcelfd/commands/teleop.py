@@ -14,8 +14,8 @@ the scripted teacher on the fast simulated clock (with ``--realtime``, on the wa
 process of their own, ``forcelfd.app.device_process``; ``--in-process`` keeps them in this one), after identifying the empty container
 through the F/T node (``--payload FILE`` uses one identified before by ``forcelfd identify``;
 with ``--ft-bus`` it is required).  ``--ft-bus`` / ``--haptic-bus`` point the
-same drivers at hardware (python-can INTERFACE:CHANNEL); the arm stays the simulated UR5,
-because there is no hardware arm driver yet.  Ctrl-C or SIGTERM: force to zero, arm held,
+same drivers at hardware (python-can INTERFACE:CHANNEL); ``--arm ur-rtde --arm-bus HOST``
+drives a UR arm (the MuJoCo UR5 by default; docs/hardware.md).  Ctrl-C or SIGTERM: force to zero, arm held,
 session file closed cleanly, exit code 130 / 143.
 """
 
@@ -30,8 +30,8 @@ from . import add_device_arguments, add_task_argument
 HELP = "teach: run the 1 kHz haptic teleoperation loop and record sessions"
 
 EPILOG = ("Hardware: --ft-bus and --haptic-bus take a python-can INTERFACE:CHANNEL (e.g. socketcan:can0) "
-          "and need --realtime. The arm is always the simulated UR5 (MuJoCo): there is no hardware arm "
-          "driver yet. One .mcap file per invocation; see docs/teleop.md and docs/session.md.")
+          "and need --realtime. The arm is the simulated UR5 (MuJoCo) unless --arm names a hardware one "
+          "with --arm-bus (ur-rtde: a UR controller's address). One .mcap file per invocation; see docs/teleop.md and docs/session.md.")
 
 
 def add_arguments(p) -> None:
@@ -50,6 +50,8 @@ def add_arguments(p) -> None:
                         "HOST[:PORT], e.g. 192.168.1.1)")
     p.add_argument("--haptic-bus", metavar="IFACE:CHANNEL", help="hardware haptic device bus, e.g. socketcan:can1")
     add_device_arguments(p)
+    p.add_argument("--arm-bus", metavar="HOST",
+                   help="a hardware arm's address (--arm ur-rtde: the UR controller's); needs --realtime and --payload")
     p.add_argument("--max-demo-s", type=float, default=20.0,
                    help="end a demonstration that has not succeeded after this many seconds (default 20)")
     p.add_argument("--random-demos", type=int, default=0,
@@ -113,10 +115,11 @@ def run(args) -> int:
 
     if args.demos is not None and args.demos < 1:
         raise ConfigError(f"--demos must be at least 1, got {args.demos}")
-    if args.sim and (args.ft_bus or args.haptic_bus):
-        raise ConfigError("--sim and --ft-bus/--haptic-bus exclude each other: drop --sim to use hardware")
+    hardware = bool(args.ft_bus or args.haptic_bus or args.arm_bus)
+    if args.sim and hardware:
+        raise ConfigError("--sim and --ft-bus/--haptic-bus/--arm-bus exclude each other: drop --sim to use hardware")
     for flag, given in (("--device-process", args.device_process), ("--in-process", args.in_process)):
-        if given and (not args.realtime or args.ft_bus or args.haptic_bus):
+        if given and (not args.realtime or hardware):
             raise ConfigError(f"{flag} is for --realtime with the simulated devices: drop the bus arguments, "
                               "or add --realtime")
     n = args.demos or get_task(args.task).default_demos
@@ -132,7 +135,7 @@ def run(args) -> int:
         # a bad file or another task's fails now, before the world is built
         payload = load_payload(args.payload).check(task=args.task, source=f"payload file {args.payload}")
     cfg = TeachConfig(task=args.task, realtime=args.realtime, ft_bus=args.ft_bus, haptic_bus=args.haptic_bus,
-                      seed=args.seed, max_demo_s=args.max_demo_s, rt_priority=args.rt_priority, cpu=args.cpu,
+                      arm_bus=args.arm_bus, seed=args.seed, max_demo_s=args.max_demo_s, rt_priority=args.rt_priority, cpu=args.cpu,
                       payload=payload, random_demos=args.random_demos, starts=starts, ik=args.ik,
                       ft_device=args.ft_device, haptic_device=args.haptic_device, arm=args.arm,
                       capture=args.capture, capture_overwrite=args.overwrite, live=args.live,
@@ -150,7 +153,7 @@ def run(args) -> int:
                  "compiler)") + "; its compute stage is about 1.5x the compiled one's (docs/teleop.md)",
               file=sys.stderr)
     try:
-        if args.realtime and not (args.in_process or args.ft_bus or args.haptic_bus):
+        if args.realtime and not (args.in_process or hardware):
             from ..app.device_process import ProcessTeachSession
 
             session = ProcessTeachSession(cfg, out=reserved)
