@@ -88,3 +88,7 @@ def test_arm_bus_needs_the_hardware_sensor(tmp_path, capsys):
     code = cli.main(["identify", "--arm", "ur-rtde", "--arm-bus", "127.0.0.1", "--out", str(tmp_path / "p.json")])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "--ft-bus" in err
+    code = cli.main(["identify", "--ft-device", "ati-netft", "--ft-bus", "127.0.0.1", "--arm", "sim-ur5", "--arm-bus",
+                     "127.0.0.1", "--out", str(tmp_path / "p.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "takes no --arm-bus" in err and not (tmp_path / "p.json").exists()

@@ -23,7 +23,7 @@ from ..calibrate import IdentifiedPayload, IdentifyConfig, identify_payload
 from ..clock import WallClock
 from ..errors import ConfigError
 from ..registry import ARMS, FT_SENSORS, get_task
-from .teach import TeachConfig, make_runner, run_closers
+from .teach import TeachConfig, make_runner, open_arm, run_closers
 
 
 @dataclass(frozen=True)
@@ -74,8 +74,7 @@ class DeviceIdentify:
             self.clock.add_stepper(lambda t_ns: self.world.step())
             self.arm_model = load_arm()
             self.ft_plugin, self.arm_plugin = FT_SENSORS.load(c.ft_device), ARMS.load(c.arm)
-            self.arm = self.arm_plugin.open(self.world, None, self.clock.now_ns,
-                                            **({"bus": c.arm_bus} if c.arm_bus else {}))
+            self.arm = open_arm(self.arm_plugin, self.world, self.clock.now_ns, c.arm_bus)
             self.arm.connect()
             self._closers.append(self.arm.disconnect)
             self.ft = self.ft_plugin.open(c.ft_bus, None, self.clock.now_ns)

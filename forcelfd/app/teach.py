@@ -314,20 +314,36 @@ def make_runner(c: "TeachConfig", teleop):
     return runner
 
 
+def _takes(fn, keyword: str) -> bool:
+    """Whether ``fn`` has a parameter ``keyword`` (a plug-in's optional ``open`` keyword)."""
+    import inspect
+
+    try:
+        return keyword in inspect.signature(fn).parameters
+    except (TypeError, ValueError):  # a builtin or a callable without a signature
+        return False
+
+
 def open_haptic(plugin, bus: str, bus_obj, clock_ns, render: RenderConfig):
     """``plugin``'s haptic device on ``bus`` (or ``bus_obj``) with the renderer's limits: its
     ``open`` is given ``render=`` so the device's own clamp and rate limit are the renderer's and
     hold at its output (the frames on the bus), not only before quantisation.  A plug-in whose
     ``open`` takes no ``render`` keeps its own limits (the renderer's still apply before it)."""
-    import inspect
-
-    try:
-        takes_render = "render" in inspect.signature(plugin.open).parameters
-    except (TypeError, ValueError):  # a builtin or a callable without a signature
-        takes_render = False
-    if takes_render:
+    if _takes(plugin.open, "render"):
         return plugin.open(bus, bus_obj, clock_ns, render=render)
     return plugin.open(bus, bus_obj, clock_ns)
+
+
+def open_arm(plugin, world, clock_ns, bus: str | None = None):
+    """``plugin``'s arm: the simulated one on ``world``, or with ``bus`` (``--arm-bus``) the
+    hardware one at that address (its ``open`` takes ``bus=``); ConfigError for a bus given to an
+    arm that takes none."""
+    if bus is None:
+        return plugin.open(world, None, clock_ns)
+    if not _takes(plugin.open, "bus"):
+        raise ConfigError(f"the arm {plugin.name!r} takes no --arm-bus (it is not a hardware arm); drop it, or "
+                          "choose a hardware arm with --arm")
+    return plugin.open(world, None, clock_ns, bus=bus)
 
 
 def build_loop(session) -> tuple[Pipeline, Loop]:
@@ -396,7 +412,7 @@ class TeachSession:
         c = self.config
         self.arm_plugin = ARMS.load(c.arm)
         self.sensor = SensorModel(config=SensorModelConfig(seed=c.seed))
-        self.arm = self.arm_plugin.open(self.world, None, self.clock.now_ns, **({"bus": c.arm_bus} if c.arm_bus else {}))
+        self.arm = open_arm(self.arm_plugin, self.world, self.clock.now_ns, c.arm_bus)
         self.arm.connect()
         self._closers.append(self.arm.disconnect)
         self._t_session_ns = 0
