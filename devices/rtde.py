@@ -178,8 +178,8 @@ class SimURController:
     ``wrench_tcp``: a constant ``actual_TCP_force`` instead of ``wrench_source``.
 
     ``start()`` / ``close()`` or a context manager; ``requests`` lists every RTDE package type
-    received, ``dashboard`` every dashboard command, ``scripts`` every URScript received, ``script_commands`` every command the emulated
-    control script processed."""
+    received, ``dashboard`` every dashboard command, ``scripts`` every URScript received,
+    ``script_commands`` every command the emulated control script processed."""
 
     STEP_S = 0.002  # the e-series controller's 500 Hz
 
@@ -205,7 +205,6 @@ class SimURController:
         self.scripts: list[str] = []
         self.script_commands: list[int] = []
         self.steps = 0
-        self._t0 = time.monotonic()
         self._lock = threading.Lock()
         self._sel = selectors.DefaultSelector()
         self._listeners: list[socket.socket] = []
@@ -256,12 +255,20 @@ class SimURController:
         return False
 
     # --- state as the RTDE variables read it ------------------------------------------
-    def output(self, name: str):
-        """The value of the output variable ``name`` now (registers, joints, status)."""
+    def output(self, name: str, state: dict | None = None):
+        """The value of the output variable ``name`` now (registers, joints, status);
+        ``state``: :meth:`_state` of this step (computed when None)."""
         if name in self.registers:
             return self.registers[name]
+        state = self._state() if state is None else state
+        if name in state:
+            return state[name]
+        t = OUTPUT_TYPES[name]
+        return [0] * 6 if t.startswith("VECTOR6") else [0.0] * 3 if t == "VECTOR3D" else (0.0 if t == "DOUBLE" else 0)
+
+    def _state(self) -> dict:
         running = self.runtime_state == RUNTIME_PLAYING
-        values = {
+        return {
             "timestamp": self.steps * self.STEP_S, "actual_q": self.q.tolist(), "actual_qd": self.dq.tolist(),
             "target_q": self.q.tolist(), "target_qd": self.dq.tolist(),
             "actual_TCP_force": [float(x) for x in self.wrench_source()],
@@ -270,10 +277,6 @@ class SimURController:
             "robot_status_bits": STATUS_POWER_ON | (STATUS_PROGRAM_RUNNING if running else 0),
             "safety_status_bits": SAFETY_BIT_NORMAL, "joint_mode": [255] * 6,
         }
-        if name in values:
-            return values[name]
-        t = OUTPUT_TYPES[name]
-        return [0] * 6 if t.startswith("VECTOR6") else [0.0] * 3 if t == "VECTOR3D" else (0.0 if t == "DOUBLE" else 0)
 
     # --- the controller's thread -----------------------------------------------------
     def _run(self) -> None:
@@ -419,10 +422,12 @@ class SimURController:
         self.steps += 1
         if self.script is not None:
             self.script.step(self.STEP_S)
+        state = None
         for c in list(self._clients.values()):
             if isinstance(c, _Client) and c.started and c.outputs is not None and self.steps % c.outputs.every == 0:
                 r = c.outputs
-                body = pack_fields(r.types, [self.output(n) for n in r.names])
+                state = self._state() if state is None else state
+                body = pack_fields(r.types, [self.output(n, state) for n in r.names])
                 self._send(c.sock, encode_package(DATA_PACKAGE, bytes([r.rid]) + body))
 
     def move_towards(self, q_target, dt: float) -> None:
