@@ -13,7 +13,8 @@ haptic node's ``pose_source``).  What runs where:
   python-can virtual bus, as hardware would, and the world steps in each cycle's slack;
 - with **hardware** buses (``ft_bus`` / ``haptic_bus``, e.g. ``socketcan:can0``) the drivers
   open those buses instead and no simulated node is made for them: the code path of the loop
-  is the same.  The arm stays the simulated one (there is no hardware arm driver yet), and a
+  is the same.  ``arm_bus`` opens the arm plug-in on a hardware arm (``ur-rtde``: a UR
+  controller), which the loop then reads and commands in the simulated UR5's place; a
   hardware haptic device replaces the scripted teacher.
 
 One session file per invocation (per bottle for pouring is not needed: the file marks each
@@ -93,6 +94,8 @@ class TeachConfig:
     realtime: bool = False
     ft_bus: str | None = None
     haptic_bus: str | None = None
+    # a hardware arm's address (its plug-in's open gets bus=; ur-rtde: the UR controller's); None: simulated
+    arm_bus: str | None = None
     seed: int = 0
     max_demo_s: float = 20.0
     tail_s: float = 0.2
@@ -150,7 +153,7 @@ class TeachConfig:
             raise ConfigError(f"unknown teleop step {self.ik!r}; choose one of {', '.join(IK_CHOICES)}")
         if self.serviced_link not in SERVICED_LINKS:
             raise ConfigError(f"serviced_link must be one of {', '.join(SERVICED_LINKS)}, got {self.serviced_link!r}")
-        if (self.ft_bus or self.haptic_bus) and not self.realtime:
+        if (self.ft_bus or self.haptic_bus or self.arm_bus) and not self.realtime:
             raise ConfigError("hardware buses need the wall clock: add --realtime")
         if self.threaded_nodes and not self.realtime:
             raise ConfigError("threaded simulated nodes need the wall clock (the simulated clock services them)")
@@ -316,20 +319,36 @@ def make_runner(c: "TeachConfig", teleop):
     return runner
 
 
+def _takes(fn, keyword: str) -> bool:
+    """Whether ``fn`` has a parameter ``keyword`` (a plug-in's optional ``open`` keyword)."""
+    import inspect
+
+    try:
+        return keyword in inspect.signature(fn).parameters
+    except (TypeError, ValueError):  # a builtin or a callable without a signature
+        return False
+
+
 def open_haptic(plugin, bus: str, bus_obj, clock_ns, render: RenderConfig):
     """``plugin``'s haptic device on ``bus`` (or ``bus_obj``) with the renderer's limits: its
     ``open`` is given ``render=`` so the device's own clamp and rate limit are the renderer's and
     hold at its output (the frames on the bus), not only before quantisation.  A plug-in whose
     ``open`` takes no ``render`` keeps its own limits (the renderer's still apply before it)."""
-    import inspect
-
-    try:
-        takes_render = "render" in inspect.signature(plugin.open).parameters
-    except (TypeError, ValueError):  # a builtin or a callable without a signature
-        takes_render = False
-    if takes_render:
+    if _takes(plugin.open, "render"):
         return plugin.open(bus, bus_obj, clock_ns, render=render)
     return plugin.open(bus, bus_obj, clock_ns)
+
+
+def open_arm(plugin, world, clock_ns, bus: str | None = None):
+    """``plugin``'s arm: the simulated one on ``world``, or with ``bus`` (``--arm-bus``) the
+    hardware one at that address (its ``open`` takes ``bus=``); ConfigError for a bus given to an
+    arm that takes none."""
+    if bus is None:
+        return plugin.open(world, None, clock_ns)
+    if not _takes(plugin.open, "bus"):
+        raise ConfigError(f"the arm {plugin.name!r} takes no --arm-bus (it is not a hardware arm); drop it, or "
+                          "choose a hardware arm with --arm")
+    return plugin.open(world, None, clock_ns, bus=bus)
 
 
 def build_loop(session) -> tuple[Pipeline, Loop]:
@@ -400,8 +419,9 @@ class TeachSession:
         c = self.config
         self.arm_plugin = ARMS.load(c.arm)
         self.sensor = SensorModel(config=SensorModelConfig(seed=c.seed))
-        self.arm = self.arm_plugin.open(self.world, None, self.clock.now_ns)
+        self.arm = open_arm(self.arm_plugin, self.world, self.clock.now_ns, c.arm_bus)
         self.arm.connect()
+        self._closers.append(self.arm.disconnect)
         self._t_session_ns = 0
         self._gauges = _Latest(self.sensor.gauges(self.world.sample.wrench_sensor, 0))
         self._handle = _Latest((np.zeros(3), np.eye(3), 0))
@@ -473,9 +493,9 @@ class TeachSession:
         offset, as the driver is tared now: from ``config.payload``, else identified first
         in the simulated world through the F/T node and driver (:attr:`identified`)."""
         c = self.config
-        if c.payload is None and c.ft_bus:
-            raise ConfigError("a hardware F/T sensor needs its identified payload: identify it on the arm "
-                              "(forcelfd identify) and pass --payload FILE")
+        if c.payload is None and (c.ft_bus or c.arm_bus):
+            raise ConfigError(f"a hardware {'F/T sensor' if c.ft_bus else 'arm'} needs its identified payload: identify "
+                              "it on the arm (forcelfd identify) and pass --payload FILE")
         if c.payload is None:
             self.identified, self.payload_source = self._identify(), "identified in simulation before teaching"
         else:
