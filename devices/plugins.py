@@ -88,7 +88,8 @@ def _describe_ur(arm) -> dict:
     from forcelfd.robot import ur5_urdf_path
 
     c = arm.config
-    return {"kind": "Universal Robots arm through ur_rtde (RTDE)", "bus": c.host, "frequency_hz": c.frequency_hz,
+    return {"kind": "Universal Robots arm through ur_rtde (RTDE)", "bus": c.host, "robot_model": arm.robot_model,
+            "polyscope_major": arm.polyscope_major, "frequency_hz": c.frequency_hz, "servo_time_s": arm.servo_time_s,
             "velocity_limit_fraction": c.velocity_limit_fraction, "position_margin_rad": c.position_margin_rad,
             "urdf": str(ur5_urdf_path())}
 

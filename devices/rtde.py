@@ -19,7 +19,8 @@ handshake (command in input integer register 0 + offset, arguments in the double
 ready / done in output integer register 0), for the commands forcelfd uses (servoJ, speedJ,
 servoStop, speedStop, stopJ, stopScript); any other command is acknowledged and ignored.
 The joints are a kinematic model: they follow a servoJ target (or a speedJ velocity) within the
-joint speed limits, one controller step (2 ms) at a time.
+joint speed limits, one controller step at a time (8 ms on a CB3, the default; 2 ms with an
+e-series ``version``).
 """
 
 from __future__ import annotations
@@ -173,20 +174,22 @@ class SimURController:
     """A simulated UR controller on ``host`` (a loopback address; ur_rtde has fixed ports, so
     tests run controllers side by side on 127.0.0.x).  Its joints start at ``q0`` (6,) rad and
     move within ``dq_max`` (6,) rad/s; ``wrench_source()`` -> (6,) N, N m is its
-    ``actual_TCP_force``.  ``version``: the controller's (major, minor, bugfix, build).
-    ``remote_control``: what the dashboard's ``is in remote control`` answers.
+    ``actual_TCP_force``.  ``version``: the controller's (major, minor, bugfix, build; the default
+    a CB3's, 125 Hz; 5 and above an e-series, 500 Hz); ``robot_model``: what the dashboard's
+    ``get robot model`` answers.  ``remote_control``: what the dashboard's ``is in remote control`` answers.
     ``wrench_tcp``: a constant ``actual_TCP_force`` instead of ``wrench_source``.
 
     ``start()`` / ``close()`` or a context manager; ``requests`` lists every RTDE package type
     received, ``dashboard`` every dashboard command, ``scripts`` every URScript received,
     ``script_commands`` every command the emulated control script processed."""
 
-    STEP_S = 0.002  # the e-series controller's 500 Hz
-
     def __init__(self, host: str = "127.0.0.1", q0=None, dq_max=None, wrench_source: Callable | None = None,
-                 version=(5, 11, 1, 108318), remote_control: bool = True, wrench_tcp=None, rtde_port: int = RTDE_PORT,
-                 dashboard_port: int = DASHBOARD_PORT, script_ports=(PRIMARY_PORT, SECONDARY_PORT, REALTIME_PORT)):
+                 version=(3, 15, 7, 106331), robot_model: str = "UR5", remote_control: bool = True, wrench_tcp=None,
+                 rtde_port: int = RTDE_PORT, dashboard_port: int = DASHBOARD_PORT,
+                 script_ports=(PRIMARY_PORT, SECONDARY_PORT, REALTIME_PORT)):
         self.host, self.version, self.remote_control = host, tuple(version), remote_control
+        self.robot_model = robot_model
+        self.step_s = 0.002 if self.version[0] >= 5 else 0.008  # an e-series' 500 Hz, a CB3's 125 Hz
         self.q = np.array(q0 if q0 is not None else [0.0, -1.57, 1.57, -1.57, -1.57, 0.0], dtype=float)
         self.dq = np.zeros(6)
         self.dq_max = np.array(dq_max if dq_max is not None else [3.14] * 6, dtype=float)
@@ -269,7 +272,7 @@ class SimURController:
     def _state(self) -> dict:
         running = self.runtime_state == RUNTIME_PLAYING
         return {
-            "timestamp": self.steps * self.STEP_S, "actual_q": self.q.tolist(), "actual_qd": self.dq.tolist(),
+            "timestamp": self.steps * self.step_s, "actual_q": self.q.tolist(), "actual_qd": self.dq.tolist(),
             "target_q": self.q.tolist(), "target_qd": self.dq.tolist(),
             "actual_TCP_force": [float(x) for x in self.wrench_source()],
             "robot_mode": ROBOT_MODE_RUNNING, "safety_mode": SAFETY_MODE_NORMAL, "safety_status": SAFETY_MODE_NORMAL,
@@ -288,8 +291,8 @@ class SimURController:
             if now >= next_t:
                 with self._lock:
                     self._step()
-                next_t += self.STEP_S
-                if next_t < now - 10 * self.STEP_S:  # fell behind (a busy host): no burst
+                next_t += self.step_s
+                if next_t < now - 10 * self.step_s:  # fell behind (a busy host): no burst
                     next_t = now
 
     def _ready(self, key) -> None:
@@ -379,9 +382,9 @@ class SimURController:
                 (freq,), payload = struct.unpack(">d", payload[:8]), payload[8:]
             names = [n for n in payload.decode(errors="replace").split(",") if n]
             types = [OUTPUT_TYPES.get(n, "NOT_FOUND") for n in names]
-            ok = bool(names) and "NOT_FOUND" not in types and 0 < freq <= 500
+            ok = bool(names) and "NOT_FOUND" not in types and 0 < freq <= 1 / self.step_s
             if ok and not c.started:
-                c.outputs = _Recipe(1, names, types, max(1, round(1 / (freq * self.STEP_S))))
+                c.outputs = _Recipe(1, names, types, max(1, round(1 / (freq * self.step_s))))
             return encode_package(ptype, bytes([1 if ok else 0]) + ",".join(types).encode())
         if ptype == SETUP_INPUTS:
             names = [n for n in payload.decode(errors="replace").split(",") if n]
@@ -421,7 +424,7 @@ class SimURController:
     def _step(self) -> None:
         self.steps += 1
         if self.script is not None:
-            self.script.step(self.STEP_S)
+            self.script.step(self.step_s)
         state = None
         for c in list(self._clients.values()):
             if isinstance(c, _Client) and c.started and c.outputs is not None and self.steps % c.outputs.every == 0:
@@ -448,7 +451,7 @@ class SimURController:
             "is in remote control": "true" if self.remote_control else "false",
             "PolyscopeVersion": f"URSoftware {major}.{minor}.{bugfix}.{build} (simulated)",
             "version": f"{major}.{minor}.{bugfix}.{build}", "get serial number": "20185500001",
-            "get robot model": "UR5",
+            "get robot model": self.robot_model,
             "robotmode": "Robotmode: RUNNING", "safetystatus": "Safetystatus: NORMAL",
             "safetymode": "Safetymode: NORMAL", "programState": "STOPPED ",
             "running": f"Program running: {str(self.runtime_state == RUNTIME_PLAYING).lower()}",

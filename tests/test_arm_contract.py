@@ -32,6 +32,7 @@ class _SimUR5:
         self.world.reset(Q0)
         self.arm = ARMS.load("sim-ur5").open(self.world, None, None)
         self.dq_max = self.arm.dq_max
+        self.first_dt = self.world.timestep_ns * 1e-9  # the first command may move one step's worth
         return self
 
     def advance(self, seconds: float) -> None:
@@ -56,6 +57,7 @@ class _URSim:
         self.ctrl = ControllerProcess(host=host, q0=Q0.tolist(), wrench_tcp=[1.0, -2.0, 3.0, 0.1, -0.2, 0.3]).start()
         self.arm = ARMS.load("ur-rtde").open(None, None, None, bus=host)
         self.dq_max = self.arm.dq_max
+        self.first_dt = 0.008  # one servoJ period of the (CB3) controller
         return self
 
     def advance(self, seconds: float) -> None:
@@ -104,10 +106,13 @@ def test_contract_connect_read_command_disconnect(sim):
     for _ in range(150):
         t = time.monotonic_ns()
         sent = arm.command(target)
-        dt = 2e-3 if t_prev is None else max(2e-3, (t - t_prev) * 1e-9)
-        if sim.name == "sim-ur5":
-            dt = sim.world.timestep_ns * 1e-9 * 2
-        assert np.all(np.abs(sent - sent_prev) <= sim.dq_max * (dt + 1e-3) + 1e-12)  # (+1 ms: our clock, not the arm's)
+        if t_prev is None:
+            dt = sim.first_dt
+        elif sim.name == "sim-ur5":
+            dt = sim.world.timestep_ns * 1e-9 * 2  # two world steps per iteration
+        else:
+            dt = (t - t_prev) * 1e-9 + 1e-3  # (+1 ms: our clock read around the arm's)
+        assert np.all(np.abs(sent - sent_prev) <= sim.dq_max * dt + 1e-12)
         sent_prev, t_prev = sent, t
         sim.advance(2e-3)
     sim.advance(0.2)
@@ -125,7 +130,7 @@ def test_contract_limits_and_bad_targets(sim):
     far = Q0.copy()
     far[5] = 100.0  # beyond the joint range: clamped to it, and rate-limited on the way
     sent = arm.command(far)
-    assert sent[5] <= model.q_upper[5] and 0 < sent[5] - Q0[5] <= sim.dq_max[5] * 0.01
+    assert sent[5] <= model.q_upper[5] and 0 < sent[5] - Q0[5] <= sim.dq_max[5] * sim.first_dt * (1 + 1e-9)
     np.testing.assert_allclose(sent[:5], Q0[:5], atol=1e-12)
     with pytest.raises(DataError):
         arm.command(np.full(6, np.nan))
@@ -143,10 +148,10 @@ def test_ur_tcp_wrench_and_the_controller_saw_the_handshake():
             time.sleep(0.002)
     summary = s.summary
     # ur_rtde's control interface: protocol 2, version, outputs, its input recipes, start;
-    # dashboard checks; the control script uploaded; servoJ (11) streamed, then servoStop (16)
-    # and the script stopped (255)
+    # the adapter's model check on the dashboard; the control script uploaded; servoJ (11)
+    # streamed, then servoStop (16) and the script stopped (255)
     assert summary["requests"][:4] == [86, 118, 79, 83]
-    assert "is in remote control" in summary["dashboard"] and summary["scripts"] == 1
+    assert summary["dashboard"][:2] == ["get robot model", "PolyscopeVersion"] and summary["scripts"] == 1
     cmds = summary["script_commands"]
     assert cmds.count(11) >= 20 and cmds[-2:] == [16, 255], cmds[-5:]
     assert summary["runtime_state"] == 1  # the script ended at disconnect
@@ -172,11 +177,35 @@ def test_ur_controller_not_in_remote_control_is_one_line():
     from forcelfd.devices.ur_arm import URArm, URArmConfig
 
     host = f"127.0.{os.getpid() % 250 + 1}.1"
-    with ControllerProcess(host=host, remote_control=False):  # the dashboard answers "false"
-        arm = URArm(URArmConfig(host=host))
+    # an e-series (a CB3 has no remote control) whose dashboard answers "false"
+    with ControllerProcess(host=host, version=(5, 11, 1, 108318), remote_control=False):
+        arm = URArm(URArmConfig(host=host, allow_other_model=True))
         with pytest.raises(DeviceError, match="enable remote control") as err:
             arm.connect()
     assert "\n" not in str(err.value) and not arm.is_connected
+
+
+def test_ur_other_than_a_cb3_ur5_is_refused_unless_allowed():
+    """The arm model is the CB3 UR5's URDF: a UR5e (PolyScope 5) is refused in one line, and read
+    (at its 500 Hz) only with allow_other_model."""
+    pytest.importorskip("rtde_receive")
+    from forcelfd.devices.rtde import ControllerProcess
+    from forcelfd.devices.ur_arm import URArm, URArmConfig
+
+    host = f"127.0.{os.getpid() % 250 + 1}.240"
+    with ControllerProcess(host=host, version=(5, 11, 1, 108318), q0=Q0.tolist()):
+        arm = URArm(URArmConfig(host=host))
+        with pytest.raises(ConfigError, match="UR5e .*kinematics would be wrong") as err:
+            arm.connect()
+        assert "\n" not in str(err.value) and not arm.is_connected
+        arm = URArm(URArmConfig(host=host, control=False, allow_other_model=True))
+        with arm:
+            assert arm.servo_time_s == 0.002 and arm.polyscope_major == 5
+            s0 = arm.read()
+            time.sleep(0.02)
+            s1 = arm.read()
+        np.testing.assert_allclose(s1.q, Q0, atol=1e-12)
+        assert not s1.stale and s1.t_ns > s0.t_ns
 
 
 HW = os.environ.get("FORCELFD_HW_UR")

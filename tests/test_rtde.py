@@ -64,7 +64,8 @@ def _client(host):
 
 def test_simulated_controller_answers_as_the_guide_says():
     host = "127.0.3.7"
-    with rtde.SimURController(host, q0=[0.1, 0.2, 0.3, 0.4, 0.5, 0.6], wrench_tcp=[1, 2, 3, 4, 5, 6]):
+    with rtde.SimURController(host, q0=[0.1, 0.2, 0.3, 0.4, 0.5, 0.6], wrench_tcp=[1, 2, 3, 4, 5, 6],
+                              version=(5, 11, 1, 108318)):  # an e-series: 500 Hz
         a, ask = _client(host)
         b, ask_b = _client(host)
         try:
@@ -72,6 +73,8 @@ def test_simulated_controller_answers_as_the_guide_says():
             assert ask(rtde.REQUEST_PROTOCOL_VERSION, struct.pack(">H", 9)) == (86, b"\x00")  # refused
             assert ask(rtde.GET_URCONTROL_VERSION) == (118, struct.pack(">IIII", 5, 11, 1, 108318))
             freq = struct.pack(">d", 125.0)
+            too_fast = struct.pack(">d", 1000.0)
+            assert ask(rtde.SETUP_OUTPUTS, too_fast + b"actual_q") == (79, b"\x00VECTOR6D")  # above 500 Hz
             assert ask(rtde.SETUP_OUTPUTS, freq + b"actual_q,no_such_thing") == (79, b"\x00VECTOR6D,NOT_FOUND")
             assert ask(rtde.SETUP_OUTPUTS, freq + b"timestamp,actual_q,actual_TCP_force,runtime_state") == (
                 79, b"\x01DOUBLE,VECTOR6D,VECTOR6D,UINT32")
@@ -91,3 +94,16 @@ def test_simulated_controller_answers_as_the_guide_says():
         finally:
             a.close()
             b.close()
+
+
+def test_a_cb3_controller_streams_at_125_hz_at_most():
+    host = "127.0.3.8"
+    with rtde.SimURController(host):  # the default: a CB3 UR5
+        s, ask = _client(host)
+        try:
+            assert ask(rtde.REQUEST_PROTOCOL_VERSION, struct.pack(">H", 2)) == (86, b"\x01")
+            assert ask(rtde.GET_URCONTROL_VERSION)[1][:4] == struct.pack(">I", 3)
+            assert ask(rtde.SETUP_OUTPUTS, struct.pack(">d", 500.0) + b"actual_q") == (79, b"\x00VECTOR6D")
+            assert ask(rtde.SETUP_OUTPUTS, struct.pack(">d", 125.0) + b"actual_q") == (79, b"\x01VECTOR6D")
+        finally:
+            s.close()
