@@ -218,12 +218,15 @@ def test_sigkill_of_teleop_realtime_keeps_completed_demos_and_stops_the_device_p
 
     out = tmp_path / "killed.mcap"
     proc = subprocess.Popen([sys.executable, "-m", "forcelfd", "teleop", "--realtime", "--demos", "3", "--max-demo-s",
-                             "2", "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                             "4", "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         for line in proc.stderr:
             if line.startswith("demo 2/3"):
                 break
-        time.sleep(1.2)  # into the third demonstration
+        # into the third demonstration by more than the second the kill may lose: the reset between
+        # demonstrations takes 0.4 s at load 6 and more on a busier machine (at 1.2 s the kill fell
+        # within the third's first second at load 8-10, which may legitimately leave nothing of it)
+        time.sleep(2.5)
         children = _children(proc.pid)
         kill_ns = time.monotonic_ns()
         proc.send_signal(signal.SIGKILL)
