@@ -6,6 +6,8 @@ Examples::
     forcelfd teach --policy pour.json --demos pour_sessions/ --task pouring --fill-ml 500,300 --trials 4 \\
         --out pour_teach.mcap --save-policy pour_refined.json
     forcelfd teach --policy bib.json --demos sessions/ --learners sogp --no-refit --trials 5 --out sogp.mcap
+    forcelfd teach --policy bib.json --demos sessions/ --dagger --trials 20 --positions random --out dagger.mcap \\
+        --save-policy bib_dagger.json
 
 On the simulated default (simulated CAN nodes, MuJoCo arm): the policy's GMRa and an online
 SOGP act by confidence, a default holds the arm and requests a demonstration when neither is
@@ -13,7 +15,9 @@ confident enough, and the scripted teacher intervenes by the task's rules (ball-
 when the ball stalls; pouring: returns the bottle when it sees the drink poured) with its
 reaction delay.  SOGP learns online from what is executed; GMRa is refitted between trials on
 the demonstrations plus the corrections (``--no-refit``: not).  One session file; ``forcelfd
-inspect`` prints its teaching profile.  See docs/teaching.md.
+inspect`` prints its teaching profile.  ``--dagger``: one DAgger round instead (the policy alone,
+the scripted teacher labelling every state it visits; ``--save-policy`` the policy retrained on
+the demonstrations plus the labelled rollouts).  See docs/teaching.md.
 """
 
 from __future__ import annotations
