@@ -290,7 +290,8 @@ class InteractiveSession:
         i = r["n"]
         r["t"][i] = rec["t_ns"]
         r["w"][i], r["q"][i], r["qc"][i] = rec["wrench_ext"], rec["q"], rec["q_cmd"]
-        r["lab"][i] = self._label
+        if self.expert is not None:
+            r["lab"][i] = self._label
         a = self.source
         r["src"][i] = a.source if a.blend >= 1.0 else -1  # a ramp's cycles are no one's alone
         r["n"] = i + 1
@@ -306,7 +307,8 @@ class InteractiveSession:
                 self._refit()
         n = int(self.config.max_trial_s * 1000) + 2000
         self._rows = {"n": 0, "t": np.zeros(n, np.int64), "w": np.zeros((n, 6)), "q": np.zeros((n, 6)),
-                      "qc": np.zeros((n, 6)), "src": np.zeros(n, np.int8), "lab": np.zeros((n, 6))}
+                      "qc": np.zeros((n, 6)), "src": np.zeros(n, np.int8),
+                      "lab": np.zeros((n if self.expert is not None else 0, 6))}
         self._label = np.full(6, np.nan)
 
     def _keep_corrections(self) -> None:
