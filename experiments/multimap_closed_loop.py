@@ -116,24 +116,35 @@ def pour_case(runs: dict, reference: str) -> dict:
     return out
 
 
+RETURNED = ("success", "missed")  # a drink that ended with the bottle back upright
+
+
 def returns_case(runs: dict, teacher: str = "teacher") -> dict:
-    """Each controller's return decisions (pouring_trace.py's lines), and, beside the
-    teacher's on the same drinks (same fill, in the same order), the paired differences."""
+    """Each controller's return decisions (pouring_trace.py's lines), over the drinks that
+    ended with the bottle back (outcome success or missed: a held or timed-out drink has no
+    return), and, beside the teacher's on the same drinks (same fill, in the same order; both
+    back), the paired differences."""
     ref = runs.get(teacher)
     out = {}
     for label, rows in runs.items():
-        left = np.array([r["left_at_return_ml"] for r in rows], dtype=float)
-        ts = np.array([r["return_s"] for r in rows], dtype=float)
-        row = {"n": len(rows), "return_s": float(ts.mean()), "left_at_return_ml": float(left.mean()),
-               "left_sd_ml": float(left.std(ddof=1)) if len(left) > 1 else 0.0,
-               "after_ml": float(np.mean([r["after_ml"] for r in rows])),
+        back = [r for r in rows if r["outcome"] in RETURNED]
+        left = np.array([r["left_at_return_ml"] for r in back], dtype=float)
+        ts = np.array([r["return_s"] for r in back], dtype=float)
+        row = {"n": len(rows), "returned": len(back),
+               "return_s": float(ts.mean()) if len(back) else None,
+               "left_at_return_ml": float(left.mean()) if len(back) else None,
+               "left_sd_ml": float(left.std(ddof=1)) if len(back) > 1 else 0.0,
+               "after_ml": float(np.mean([r["after_ml"] for r in back])) if back else None,
                "poured_ml": float(np.mean([r["poured_ml"] for r in rows]))}
         if ref is not None and label != teacher:
             check_paired(label, ref, rows, ("fill_ml",))
-            dl = left - np.array([r["left_at_return_ml"] for r in ref], dtype=float)
-            dt = ts - np.array([r["return_s"] for r in ref], dtype=float)
-            row["vs_teacher"] = {"left_ml_mean": float(dl.mean()), "left_ml_sd": float(dl.std(ddof=1)) if len(dl) > 1 else 0.0,
-                                 "return_s_mean": float(dt.mean()), "return_s_sd": float(dt.std(ddof=1)) if len(dt) > 1 else 0.0}
+            both = [(m, t) for m, t in zip(rows, ref) if m["outcome"] in RETURNED and t["outcome"] in RETURNED]
+            dl = np.array([m["left_at_return_ml"] - t["left_at_return_ml"] for m, t in both], dtype=float)
+            dt = np.array([m["return_s"] - t["return_s"] for m, t in both], dtype=float)
+            row["vs_teacher"] = {"n": len(both), "left_ml_mean": float(dl.mean()) if len(both) else None,
+                                 "left_ml_sd": float(dl.std(ddof=1)) if len(dl) > 1 else 0.0,
+                                 "return_s_mean": float(dt.mean()) if len(both) else None,
+                                 "return_s_sd": float(dt.std(ddof=1)) if len(dt) > 1 else 0.0}
         out[label] = row
     return out
 
@@ -168,15 +179,19 @@ def tables(doc: dict, reference: str) -> str:
                          f"| {r['poured_mean_ml']:.1f} +/- {r['poured_sd_ml']:.1f} | {per} | {_p(r.get('paired'))} |")
         lines.append("")
     if doc.get("returns"):
-        lines += ["pouring's return decision", "", "| controller | drinks | return at (s) | left the bottle by then (ml) "
-                  "| left after (ml) | poured (ml) | minus the teacher's, same drinks: left (ml), return (s) |",
-                  "|---|---|---|---|---|---|---|"]
+        lines += ["pouring's return decision (the drinks that came back)", "",
+                  "| controller | drinks | back | return at (s) | left the bottle by then (ml) | left after (ml) "
+                  "| poured, all drinks (ml) | minus the teacher's, same drinks: left (ml), return (s) |",
+                  "|---|---|---|---|---|---|---|---|"]
         for label, r in doc["returns"].items():
             v = r.get("vs_teacher")
-            d = "-" if v is None else (f"{v['left_ml_mean']:+.1f} +/- {v['left_ml_sd']:.1f}, "
-                                       f"{v['return_s_mean']:+.2f} +/- {v['return_s_sd']:.2f}")
-            lines.append(f"| {label} | {r['n']} | {r['return_s']:.2f} | {r['left_at_return_ml']:.1f} +/- {r['left_sd_ml']:.1f} "
-                         f"| {r['after_ml']:.1f} | {r['poured_ml']:.1f} | {d} |")
+            d = "-" if v is None or not v["n"] else (f"{v['left_ml_mean']:+.1f} +/- {v['left_ml_sd']:.1f}, "
+                                                     f"{v['return_s_mean']:+.2f} +/- {v['return_s_sd']:.2f} (n = {v['n']})")
+            if r["returned"]:
+                at = f"{r['return_s']:.2f} | {r['left_at_return_ml']:.1f} +/- {r['left_sd_ml']:.1f} | {r['after_ml']:.1f}"
+            else:
+                at = "- | - | -"
+            lines.append(f"| {label} | {r['n']} | {r['returned']} | {at} | {r['poured_ml']:.1f} | {d} |")
         lines.append("")
     return "\n".join(lines)
 
@@ -197,7 +212,7 @@ def plot_ball(axes, ball: dict) -> None:
         ax.set_xlim(0, 100)
         ax.set_xlabel("success (%), exact 95 % interval")
         ax.set_title(f"ball-in-box, {case} starts")
-        ax.legend(fontsize=8, loc="lower left")
+        ax.legend(fontsize=8, loc="lower right")
 
 
 def plot_pouring(axes, pouring: dict, returns: dict) -> None:
@@ -225,12 +240,14 @@ def plot_pouring(axes, pouring: dict, returns: dict) -> None:
     for m, rows in returns.items():
         if m == "teacher":
             continue
-        ax.plot(tl, [r["left_at_return_ml"] for r in rows], "o", ms=4, label=m)
-    lim = [min(0.0, float(tl.min())), max(150.0, float(tl.max()))]
+        both = [(t["left_at_return_ml"], r["left_at_return_ml"]) for t, r in zip(ref, rows)
+                if t["outcome"] in RETURNED and r["outcome"] in RETURNED]
+        ax.plot([b[0] for b in both], [b[1] for b in both], "o", ms=4, label=f"{m} ({len(both)} of {len(rows)} back)")
+    lim = [min(60.0, float(tl.min())), max(140.0, float(tl.max()))]
     ax.plot(lim, lim, "k:", lw=1, label="as the teacher")
     ax.set_xlabel("left the bottle when the teacher turns back (ml)")
     ax.set_ylabel("left when the model turns back (ml)")
-    ax.set_title("pouring's return decision, same drinks")
+    ax.set_title("pouring's return decision, same drinks (both back)")
     ax.legend(fontsize=7)
 
 

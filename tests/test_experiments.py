@@ -203,8 +203,17 @@ def test_multimap_closed_loop(files, toy_drink):
     assert set(doc["pouring"]["GMRa"]["per_level"]) == {"450", "250"}
     assert doc["pouring"]["again"]["paired"] == {"only_reference": 0, "only_model": 0, "p_two_sided": 1.0}
     rt, rp = (json.loads((f / n).read_text()) for n in ("rt.jsonl", "rp.jsonl"))
-    vs = doc["returns"]["toy"]["vs_teacher"]
-    assert vs["left_ml_mean"] == pytest.approx(rp["left_at_return_ml"] - rt["left_at_return_ml"])
+    back = [r["outcome"] in ("success", "missed") for r in (rt, rp)]  # the 1 s drinks time out: no return
+    assert [doc["returns"][m]["returned"] for m in ("teacher", "toy")] == back
+    assert doc["returns"]["toy"]["vs_teacher"]["n"] == int(all(back))
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("mcl", EXPERIMENTS / "multimap_closed_loop.py")
+    mcl = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mcl)
+    came = [r | {"outcome": "missed"} for r in (rt, rp)]  # the same lines, as if both had come back
+    vs = mcl.returns_case({"teacher": [came[0]], "toy": [came[1]]})["toy"]["vs_teacher"]
+    assert vs["n"] == 1 and vs["left_ml_mean"] == pytest.approx(rp["left_at_return_ml"] - rt["left_at_return_ml"])
     assert vs["return_s_mean"] == pytest.approx(rp["return_s"] - rt["return_s"])
     for name in ("mm_ball_in_box.png", "mm_pouring.png"):
         assert (f / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
