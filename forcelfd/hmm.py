@@ -233,6 +233,7 @@ class BICResult:
     tau_columns: np.ndarray
     n_samples: int
     criterion: str
+    skipped: tuple = ()  # state counts asked for that the data cannot support (skip_unsupported)
 
     @property
     def n_eff(self) -> float:
@@ -279,16 +280,31 @@ def fit_hmm(X: np.ndarray, lengths, n_states: int, config: HMMConfig = HMMConfig
     return _sweep(X, lengths, [n_states], config, seed, None)[0]
 
 
+def supported_states(n_samples: int, n_features: int, states) -> list[int]:
+    """The counts of ``states`` that ``n_samples`` samples of ``n_features`` columns support:
+    at least two samples per free parameter, the check every fit makes."""
+    return [int(n) for n in states if n_samples >= 2 * n_free_parameters(int(n), n_features)]
+
+
 def select_by_bic(X: np.ndarray, lengths, states=range(2, 11), config: HMMConfig = HMMConfig(),
-                  seed: int = 0, progress=None) -> BICResult:
+                  seed: int = 0, progress=None, skip_unsupported: bool = False) -> BICResult:
     """Fit every state count in ``states`` and keep the one of lowest ``config.criterion``
     (paper Fig. 14); both criteria are reported (:class:`BICResult`).
 
     ``progress(done, total, n_states)`` is called after each EM run finishes.
+    ``skip_unsupported``: sweep only the counts the data supports (:func:`supported_states`),
+    the others listed in ``BICResult.skipped``; without it, or when it supports none, a count
+    too large is a DataError.
     """
     states = sorted({int(n) for n in states})
     if not states or states[0] < 1:
         raise ConfigError(f"state counts must be positive integers, got {states}")
+    skipped = ()
+    if skip_unsupported:
+        T, D = np.shape(X)
+        kept = supported_states(T, D, states)
+        if kept:
+            skipped, states = tuple(n for n in states if n not in kept), kept
     tau_columns = integrated_time(X, lengths)
     tau = sample_tau(tau_columns)
     fits = _sweep(X, lengths, states, config, seed, progress)
@@ -297,7 +313,7 @@ def select_by_bic(X: np.ndarray, lengths, states=range(2, 11), config: HMMConfig
     bic_ess = np.array([information_criterion(f.log_likelihood, f.n_params, T, tau) for f in fits])
     best = fits[int(np.argmin(bic_ess if config.criterion == "bic-ess" else bic))]
     return BICResult(states, bic, np.array([f.log_likelihood for f in fits]),
-                     [f.n_params for f in fits], fits, best, bic_ess, tau, tau_columns, T, config.criterion)
+                     [f.n_params for f in fits], fits, best, bic_ess, tau, tau_columns, T, config.criterion, skipped)
 
 
 def warm_fit(X: np.ndarray, lengths, params: dict, config: HMMConfig = HMMConfig(), n_iter: int = 10,

@@ -137,7 +137,7 @@ def train(dataset, settings: TrainSettings = TrainSettings(), progress=None) -> 
         hmm = dataclasses.replace(hmm, parameters=tuple(range(n_sel, n_sel + len(dataset.start_inputs))))
     if settings.model == "hmm":
         bic = select_by_bic(Z, dataset.lengths, settings.states, hmm, settings.seed,
-                            progress=lambda done, total, n: say("hmm", done, total))
+                            progress=lambda done, total, n: say("hmm", done, total), skip_unsupported=True)
     else:  # the multimap learners: the HDP-HMM's states or ROGER's experts
         from .multimap_learn import fit_state_model
 

@@ -334,3 +334,20 @@ def test_parametric_hmm_arguments_are_checked():
     X, lengths, _, _ = _parametric_data()
     with pytest.raises(ConfigError, match="columns"):
         fit_hmm(X, lengths, 2, HMMConfig(parameters=(3,)), seed=0)
+
+
+def test_sweep_skips_the_counts_the_data_cannot_support():
+    """With ``skip_unsupported`` the sweep tries only the counts with two samples per free
+    parameter, lists the others, and refuses as before when it supports none."""
+    from forcelfd.hmm import n_free_parameters, select_by_bic, supported_states
+
+    rng = np.random.default_rng(0)
+    X = np.r_[rng.normal(-3, 1, (60, 3)), rng.normal(3, 1, (60, 3))]
+    fits = [n for n in range(2, 11) if len(X) >= 2 * n_free_parameters(n, 3)]
+    assert supported_states(len(X), 3, range(2, 11)) == fits and 2 <= max(fits) < 10
+    r = select_by_bic(X, None, range(2, 11), HMMConfig(n_restarts=1), skip_unsupported=True)
+    assert r.states == fits and r.skipped == tuple(range(max(fits) + 1, 11)) and len(r.fits) == len(fits)
+    with pytest.raises(DataError, match="too few"):
+        select_by_bic(X, None, range(2, 11), HMMConfig(n_restarts=1))
+    with pytest.raises(DataError, match="too few"):
+        select_by_bic(X, None, [40, 50], HMMConfig(n_restarts=1), skip_unsupported=True)

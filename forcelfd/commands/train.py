@@ -184,6 +184,7 @@ def _summary(result, out, report) -> dict:
         "tau": round(float(bic.tau), 2), "n_samples": int(bic.n_samples), "n_eff": round(float(bic.n_eff), 1),
         "choices": bic.choices,
         "bic_at_edge": len(bic.states) > 1 and bic.best.n_states == max(bic.states),
+        "states_skipped": list(getattr(bic, "skipped", ())),
         "not_converged": bic.not_converged, "fit_rmse": result.fit_rmse,
         "timings_s": {k: round(v, 3) for k, v in result.timings_s.items()},
     }
@@ -208,7 +209,11 @@ def _print_summary(s: dict) -> None:
     print(f"  {name} chose {s['best_states']} states from {s['states'][0]}-{s['states'][-1]}   "
           f"(tau {s['tau']:.1f} ticks, T {s['n_samples']}, T/tau {s['n_eff']:.0f}; {other}: "
           f"{s['choices']['bic' if s['criterion'] == 'bic-ess' else 'bic-ess']})")
-    if s["bic_at_edge"]:
+    if s["states_skipped"]:
+        print(f"  note: {s['n_samples']} samples support at most {max(s['states'])} states here (two samples per "
+              f"free parameter), so {', '.join(map(str, s['states_skipped']))} were not tried; record more "
+              "demonstrations for more")
+    elif s["bic_at_edge"]:
         print(f"  note: that is the largest size tried; {name} may prefer more (widen --states, "
               f"e.g. {s['states'][0]}-{2 * max(s['states'])})")
     if s["not_converged"]:
