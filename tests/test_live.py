@@ -4,6 +4,7 @@ connects, sees the advertised channels and receives the loop's values, decimated
 import json
 import struct
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -53,6 +54,18 @@ class _Client:
     def close(self):
         self._stop.set()
         self.thread.join(5)
+
+
+def _drain(client, topic, quiet_s=0.3, limit_s=5.0):
+    """Wait until ``client`` has received nothing new on ``topic`` for ``quiet_s`` (messages still
+    in flight when the publisher stopped), at most ``limit_s``."""
+    deadline, n, last = time.monotonic() + limit_s, -1, time.monotonic()
+    while time.monotonic() < deadline:
+        if len(client.got[topic]) != n:
+            n, last = len(client.got[topic]), time.monotonic()
+        elif time.monotonic() - last >= quiet_s:
+            return
+        time.sleep(0.05)
 
 
 def _connect(port):
@@ -106,12 +119,15 @@ def test_on_the_wall_clock_the_view_publishes_in_the_loops_slack(tmp_path):
     from forcelfd.app.device_process import ProcessTeachSession
 
     out = tmp_path / "s.mcap"
-    session = ProcessTeachSession(TeachConfig(task="ball-in-box", realtime=True, max_demo_s=0.5, live=0), out=out)
+    # 2 s, not 0.5: on a busy machine the server may take the subscription a while after it is sent
+    # (the protocol has no acknowledgement), and a 0.5 s demonstration could end before it did
+    session = ProcessTeachSession(TeachConfig(task="ball-in-box", realtime=True, max_demo_s=2.0, live=0), out=out)
     try:
         assert session.live._thread is None  # no thread of its own: the clock's slack task publishes
         with _connect(session.live.port) as ws:
             client = _Client(ws, ["/wrench/external"])
             session.record(1)
+            _drain(client, "/wrench/external")
             client.close()
     finally:
         session.close()
