@@ -4,35 +4,13 @@
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
 import time
 
 import pytest
-
-
-def _children(pid: int) -> set[int]:
-    out = set()
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                with open(f"/proc/{d}/stat") as f:
-                    fields = f.read().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[1]) == pid:
-                out.add(int(d))
-    return out
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
+from procs import children, running
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
@@ -47,7 +25,7 @@ def test_a_signal_stops_replay_and_its_workers(sig, code, word):
         deadline = time.monotonic() + 180  # a busy machine: wait for the workers, not for a time
         while time.monotonic() < deadline and len(workers) < 2 and p.poll() is None:
             time.sleep(0.5)
-            workers = {c for c in _children(p.pid) if b"loky" in open(f"/proc/{c}/cmdline", "rb").read()}
+            workers = set(children(p.pid, b"loky"))
         assert p.poll() is None and len(workers) >= 2, "the replay's trial workers did not start"
         time.sleep(2.0)  # let them take trials
         p.send_signal(sig)
@@ -61,6 +39,6 @@ def test_a_signal_stops_replay_and_its_workers(sig, code, word):
     assert lines[-1] == f"forcelfd replay: {word}", lines[-3:]
     assert out == b""  # no partial results printed as if complete
     deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and any(_alive(w) for w in workers):
+    while time.monotonic() < deadline and any(running(w) for w in workers):
         time.sleep(0.2)
-    assert not any(_alive(w) for w in workers)
+    assert not any(running(w) for w in workers)

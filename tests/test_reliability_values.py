@@ -34,6 +34,7 @@ from forcelfd.payload import PayloadParams
 from forcelfd.policy import Policy
 from forcelfd.rendering import ForceRenderer, RenderConfig
 from forcelfd.safety import Flag, State
+from procs import children, running
 from test_policy import _policy, _pouring_policy, _rewrite, one_policy_error
 
 _channels = itertools.count()
@@ -400,31 +401,6 @@ sys.stdin.read()
 """
 
 
-def _children(pid: int) -> list[int]:
-    out = []
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                with open(f"/proc/{entry}/stat") as f:
-                    fields = f.read().rsplit(")", 1)[1].split()
-                with open(f"/proc/{entry}/cmdline", "rb") as f:
-                    cmd = f.read()
-            except OSError:
-                continue
-            if int(fields[1]) == pid and b"spawn_main" in cmd:
-                out.append(int(entry))
-    return out
-
-
-def _running(pid: int) -> bool:
-    """Exists and is not a zombie (an exited child waits for its new parent to reap it)."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 @pytest.mark.parametrize("when", ["starting", "serving"])
 def test_the_device_process_exits_within_a_second_of_its_parent_killed(when):
     """SIGKILL leaves no ``stop``: the device process watches its parent from its first line
@@ -435,7 +411,7 @@ def test_the_device_process_exits_within_a_second_of_its_parent_killed(when):
     try:
         deadline = time.monotonic() + 60
         while child is None and time.monotonic() < deadline:
-            kids = _children(parent.pid)  # the resource tracker is no spawn_main
+            kids = children(parent.pid, b"spawn_main")  # the resource tracker is no spawn_main
             child = kids[0] if kids else None
             time.sleep(0.01)
         assert child is not None
@@ -443,18 +419,18 @@ def test_the_device_process_exits_within_a_second_of_its_parent_killed(when):
             assert parent.stdout.readline().strip() == "ready"
         else:
             time.sleep(0.3)  # importing and building
-        assert _running(child)
+        assert running(child)
         parent.kill()
         parent.wait()
         t0 = time.monotonic()
-        while _running(child) and time.monotonic() - t0 < 10:
+        while running(child) and time.monotonic() - t0 < 10:
             time.sleep(0.01)
         lived = time.monotonic() - t0
         assert lived < 1.0, f"the device process lived {lived:.2f} s after its parent"
     finally:
         if parent.poll() is None:
             parent.kill()
-        if child is not None and _running(child):
+        if child is not None and running(child):
             os.kill(child, signal.SIGKILL)
 
 

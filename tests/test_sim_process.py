@@ -11,6 +11,7 @@ import pytest
 from forcelfd.session import SessionReader
 from forcelfd.app.teach import TeachConfig
 from forcelfd.app.device_process import ProcessTeachSession
+from procs import children, running
 
 MS = 1_000_000
 G = 9.81
@@ -192,19 +193,6 @@ def test_the_device_process_schedules_random_starts_last():
     assert starts == training_schedule(4, list(range(1, 11)), 2) and starts[2:] == ["random", "random"]
 
 
-def _children(pid: int) -> list[int]:
-    out = []
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                stat = open(f"/proc/{d}/stat").read()
-            except OSError:
-                continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-                out.append(int(d))
-    return out
-
-
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs /proc (Linux)")
 def test_sigkill_of_teleop_realtime_keeps_completed_demos_and_stops_the_device_process(tmp_path):
     """The wall clock's default wiring writes in the loop's slack (no writer thread): killed
@@ -227,13 +215,13 @@ def test_sigkill_of_teleop_realtime_keeps_completed_demos_and_stops_the_device_p
         # demonstrations takes 0.4 s at load 6 and more on a busier machine (at 1.2 s the kill fell
         # within the third's first second at load 8-10, which may legitimately leave nothing of it)
         time.sleep(2.5)
-        children = _children(proc.pid)
+        kids = children(proc.pid)
         kill_ns = time.monotonic_ns()
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
     finally:
         proc.kill()
-    assert proc.returncode == -signal.SIGKILL and children
+    assert proc.returncode == -signal.SIGKILL and kids
     with pytest.warns(Warning):
         r = SessionReader(out)
     assert r.truncated
@@ -241,7 +229,6 @@ def test_sigkill_of_teleop_realtime_keeps_completed_demos_and_stops_the_device_p
     assert d0.complete and d1.complete and not d2.complete and len(d2) > 0
     assert int(r.records["t_ns"][-1]) >= kill_ns - 1_000_000_000  # at most the last second lost
     deadline = time.monotonic() + 15
-    while any(os.path.exists(f"/proc/{c}") for c in children) and time.monotonic() < deadline:
+    while any(os.path.exists(f"/proc/{c}") for c in kids) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert not any(os.path.exists(f"/proc/{c}") and "Z" not in open(f"/proc/{c}/stat").read().rsplit(")", 1)[1][:3]
-                   for c in children), "the device process outlived the killed loop"
+    assert not any(running(c) for c in kids), "the device process outlived the killed loop"
