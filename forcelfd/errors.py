@@ -12,6 +12,9 @@ Foreign errors (python-can, mcap, hmmlearn, json, ...) are wrapped with
 
 from __future__ import annotations
 
+import math
+import numbers
+
 
 class ForceLfdError(Exception):
     """Base of every forcelfd error.  ``exit_code`` is what the CLI returns."""
@@ -95,9 +98,6 @@ def check_number(value, what: str, minimum: float = 0.0, strict: bool = True, un
     ``True`` given for a duration or a gain is a mistake, not the number 1.  The one check
     the configuration classes share (``TeleopConfig``, ``RenderConfig``, ``SafetyConfig``,
     ``ReplayConfig``, ...)."""
-    import math
-    import numbers
-
     ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
     if ok:
         ok = value > minimum if strict else value >= minimum
