@@ -836,13 +836,15 @@ class SuccessModel:
             raise ConfigError(f"the model reads {len(L['coef'])} values a segment, these have {flat.shape[1]}")
         return ((flat - np.array(L["mean"])) / np.array(L["scale"])) @ np.array(L["coef"]) + L["intercept"]
 
-    def apply(self, segs: Segments, by: str = "gaussian") -> list[dict]:
+    def apply(self, segs: Segments, by: str = "gaussian", volumes: list | None = None) -> list[dict]:
         """One score per segment: ``success`` (the model's, ``source`` "model", decided by
         ``by``: "gaussian" or "logistic"), both models' scores and, when the trial carries
-        the label, the simulation's truth (``truth``, source "simulation")."""
+        the label, the simulation's truth (``truth``, source "simulation").  ``volumes``: the
+        trials' :func:`trial_volumes` at the spill model's density when the caller has already
+        weighed them (None: weighed here)."""
         if by not in ("gaussian", "logistic"):
             raise ConfigError(f"decide by gaussian or logistic, got {by!r}")
-        glass = self._glass(segs)
+        glass = self._glass(segs, volumes)
         p = self.gaussian.class_probabilities(segs.X)
         lo = self.logistic_scores(segs.X)
         rows = []
@@ -860,12 +862,15 @@ class SuccessModel:
             rows.append(row)
         return rows
 
-    def _glass(self, segs: Segments) -> list | None:
+    def _glass(self, segs: Segments, volumes: list | None = None) -> list | None:
         """With a spill model, each trial's volumes (source "model"): what left the container
         by weight and what of it reached the glass; None for a trial too short to weigh."""
         if self.spill is None:
             return None
-        volumes = trial_volumes(segs.trials, self.spill.density_kg_m3, strict=False)
+        if volumes is None:
+            volumes = trial_volumes(segs.trials, self.spill.density_kg_m3, strict=False)
+        elif len(volumes) != len(segs.trials):
+            raise DataError(f"{len(volumes)} weighed volumes for {len(segs.trials)} trials")
         weighed = [v for v in volumes if v is not None]
         glass = iter(self.spill.glass(weighed) if weighed else [])  # one prediction for all the trials
         return [None if v is None else {**v, **next(glass), "source": "model"} for v in volumes]

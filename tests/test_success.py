@@ -429,6 +429,15 @@ def test_the_command_learns_the_spill_and_applies_the_glass_estimate(tmp_path, c
     doc = json.loads(out)
     assert all(t["volume"]["source"] == "model" for t in doc["trials"])
     assert doc["volume"]["estimate"] == "glass_ml" and doc["volume"]["within"] == doc["volume"]["n"] == 10
+    # with the model's own density the trials are weighed once: the weight alone and, beside
+    # it, the same glass estimates; another density is refused before anything is read
+    code, out, err = cli("apply", "m.json", "b.mcap", "--density-kg-m3", "1500", "--json")
+    assert code == 0, err
+    both = json.loads(out)
+    assert [t["volume"] for t in both["trials"]] == [t["volume"] for t in doc["trials"]]
+    assert both["volume"]["within"] < 10 and both["volume"]["applied"]["within"] == 10
+    code, _, err = cli("apply", "m.json", "b.mcap", "--density-kg-m3", "1400")
+    assert code != 0 and "1500" in err and len(err.strip().splitlines()) == 1
     results = [{"success": True} for _ in range(10)]  # as replay and teach score their trials
     score_trials(SuccessModel.load(tmp_path / "m.json"), results, lambda i, r: (str(tmp_path / "b.mcap"), i))
     assert [r["model_score"]["volume"]["glass_ml"] for r in results] == [t["volume"]["glass_ml"] for t in doc["trials"]]

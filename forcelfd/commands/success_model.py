@@ -120,6 +120,10 @@ def run(args) -> int:
         model = SuccessModel.load(paths[0])
         paths = paths[1:]
         features, rule = model.features, model.rule
+        spill = model.spill
+        if spill is not None and args.density_kg_m3 not in (None, spill.density_kg_m3):
+            raise ConfigError(f"{args.paths[0]} weighs its spill model's trials at {spill.density_kg_m3:g} kg/m^3, "
+                              f"not {args.density_kg_m3:g}: give --density-kg-m3 {spill.density_kg_m3:g} or leave it out")
     outputs = ([args.out] if args.action == "train" else []) + ([args.report] if args.report else [])
     check_outputs(outputs, inputs=[*args.paths, *([args.labels] if args.labels else [])], overwrite=args.overwrite)
     from ..success import read_label_table
@@ -138,7 +142,7 @@ def run(args) -> int:
     if args.action == "apply":
         if model.task and task and model.task != task:
             raise ConfigError(f"{args.paths[0]} is a {model.task} success model; these are {task} trials")
-        doc["trials"] = model.apply(segs, args.by)
+        doc["trials"] = model.apply(segs, args.by, volumes=weighed)  # weighed once, at the model's density
         held = [r for r in doc["trials"] if "truth" in r]
         if held and 0 < sum(r["truth"]["success"] for r in held) < len(held):
             doc["held_out"] = _held_out(held)
@@ -166,11 +170,14 @@ def run(args) -> int:
                 trials = [t for t, v in zip(segs.trials, segs.y) if v is not None]
                 groups = None if args.groups is None else [str(t["labels"].get(args.groups)) for t in trials]
                 doc["label_curves"] = label_curves(S, y, groups, args.label_curves, 4, args.seed, args.label_model)
+    applied = args.action == "apply" and model.spill is not None
     if args.density_kg_m3 is not None:
         doc["volume"] = _volumes(segs, args, weighed)
         if args.spill_label is not None and args.action == "evaluate":
             doc["volume"]["glass"] = _glass_cv(segs, args, weighed)
-    elif args.action == "apply" and model.spill is not None:
+        elif applied:  # the weight alone, and beside it the model's glass
+            doc["volume"]["applied"] = _applied_volumes(doc["trials"], segs, args)
+    elif applied:
         doc["volume"] = _applied_volumes(doc["trials"], segs, args)
     if args.report:
         _report(args.report, doc, model, features, segs)
@@ -329,6 +336,9 @@ def _print(doc: dict) -> None:
     if v and "n" in v:
         what = "glass (weight less the learned spill)" if v.get("estimate") == "glass_ml" else "volume by weight"
         print(f"  {what} vs {v['truth']}: {_within_text(v)}")
+    a = (v or {}).get("applied")
+    if a and "n" in a:
+        print(f"  glass (weight less the learned spill) vs {a['truth']}: {_within_text(a)}")
     for split in ("kfold", "leave_one_group_out"):
         g = (v or {}).get("glass", {}).get(split)
         if g:
