@@ -1,6 +1,6 @@
 """One ball-in-box replay trial, logged at every policy tick: what the policy saw and did.
 
-    python experiments/trace_trial.py POLICY SEED OUT.npz [X Y] [--gmr] [--payload FILE | --replay-seed S] [--max-trial-s S]
+    python experiments/trace_trial.py POLICY SEED OUT.npz [X Y] [--gmr] [--payload FILE | --replay-seed S] [--max-trial-s S] [--stall-s S]
     python experiments/trace_trial.py teacher SEED OUT.npz [X Y] [--payload FILE | --replay-seed S]
 
 ``SEED``: the trial's seed (``forcelfd replay --json`` lists each trial's ``seed`` and
@@ -91,6 +91,8 @@ if __name__ == "__main__":
     a.add_argument("--payload", default=None)
     a.add_argument("--replay-seed", type=int, default=None)
     a.add_argument("--max-trial-s", type=float, default=15.0)
+    a.add_argument("--stall-s", type=float, default=ReplayConfig.stall_s,
+                   help="the stall rule's window (ReplayConfig.stall_s; 0: never ends a trial as stalled)")
     args = a.parse_args()
     if len(args.xy) not in (0, 2):
         raise SystemExit("trace_trial.py: give the start as two numbers X Y (m, box frame), or none")
@@ -99,7 +101,7 @@ if __name__ == "__main__":
     if payload is None and args.replay_seed is not None:
         payload = str(identify_payload_file(Path(tempfile.mkdtemp(prefix="trace-payload-")) / "payload.json",
                                             "ball-in-box", args.replay_seed))
-    cfg = ReplayConfig(max_trial_s=args.max_trial_s, payload=payload)
+    cfg = ReplayConfig(max_trial_s=args.max_trial_s, payload=payload, stall_s=args.stall_s)
     if args.policy == "teacher":
         sess, log, keep = teacher_trace(cfg, args.seed)
     else:

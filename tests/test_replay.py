@@ -257,3 +257,53 @@ def test_a_set_run_in_parts_has_the_trials_of_the_whole():
     whole = cmd.specs_from_args(p.parse_args(["x.json", "--trials", "7", "--positions", "2,5,9"]))
     part = cmd.specs_from_args(p.parse_args(["x.json", "--trials", "3", "--positions", "2,5,9", "--first-trial", "4"]))
     assert [(s.start, s.seed, s.out, s.labels) for s in part] == [(s.start, s.seed, s.out, s.labels) for s in whole[4:]]
+
+
+def _still_policy(path):
+    """A ball-in-box GMRa policy whose output is zero whatever it reads: block-diagonal
+    covariances (no input-output coupling) and zero output means."""
+    from forcelfd.policy import Policy
+
+    rng = np.random.default_rng(0)
+    n, dx, dy = 2, 2, 6
+    covars = np.tile(np.eye(dx + dy), (n, 1, 1))
+    means = np.c_[rng.normal(size=(n, dx)), np.zeros((n, dy))]
+    Policy("ball-in-box", "gmra", 50.0, ["Tx", "Ty"], [["wrench_base", 3], ["wrench_base", 4]],
+           [f"dq{j + 1}" for j in range(dy)], "dq_cmd", np.zeros(dx), np.full(dx, 0.05), np.zeros(dy),
+           np.full(dy, 0.05), np.full(n, 1.0 / n), np.full((n, n), 1.0 / n), means, covars,
+           np.full(n, 1.0 / n)).save(path)
+    return str(path)
+
+
+def test_the_stall_rule_ends_a_still_trial_and_stall_s_0_never_does(tmp_path, capsys):
+    """``forcelfd replay --stall-s``: a policy that never moves the arm ends as stalled once
+    the window has passed with nothing moving; with 0 the same trial runs to its time limit;
+    a negative window is refused in one line."""
+    import json
+
+    from forcelfd.cli import main
+
+    policy = _still_policy(tmp_path / "still.json")
+    runs = {}
+    for stall in ("1", "0"):
+        code = main(["replay", policy, "--trials", "1", "--positions", "4", "--max-trial-s", "2.5",
+                     "--stall-s", stall, "--no-record", "--seed", "3", "--json"])
+        out, err = capsys.readouterr()
+        assert code == 0, err
+        (runs[stall],) = json.loads(out)["trials"]
+    assert runs["1"]["outcome"] == "stalled" and 1.0 <= runs["1"]["duration_s"] < 2.5
+    assert runs["0"]["outcome"] == "timeout" and runs["0"]["duration_s"] == 2.5
+    assert main(["replay", policy, "--stall-s", "-1", "--no-record"]) != 0
+    err = capsys.readouterr().err
+    assert "--stall-s" in err and len(err.strip().splitlines()) == 1
+
+
+def test_evaluate_passes_its_stall_window_to_every_trial():
+    """``forcelfd evaluate --stall-s`` reaches the ball-in-box and pouring trials' configs."""
+    from forcelfd.app.experiments import EvalConfig, trial_specs
+
+    cfg = EvalConfig(stall_s=0.0)
+    (spec,) = trial_specs(ControllerSpec("hand-coded"), [4], 1, cfg, None, "positions")
+    assert spec.config.stall_s == 0.0 and spec.config.max_trial_s == cfg.eventual_s
+    with pytest.raises(ConfigError, match="stall_s"):
+        EvalConfig(stall_s=-1.0)

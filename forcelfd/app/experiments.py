@@ -65,7 +65,9 @@ class EvalConfig:
     then).  ``eventual_s`` defaults to 60 s: time for a dozen attempts of the slowest
     demonstration (the scripted teacher takes the ball out in 1.5 to 5 s), while a trial
     that has stopped trying ends earlier anyway (the stall and give-up rules of
-    :class:`forcelfd.app.replay.ReplayConfig`).  ``n_jobs`` / ``backend`` / ``address``: the trial
+    :class:`forcelfd.app.replay.ReplayConfig`; ``stall_s`` is the stall rule's window, 0:
+    never; docs/notes/2026-12-24-eventually-at-300-s.md: every stall of the default policy's
+    200 random starts was a slow creep that took the ball out within 24 s without the rule).  ``n_jobs`` / ``backend`` / ``address``: the trial
     runner's (:func:`forcelfd.parallel.run_parallel`; a Ray or Dask cluster's address, docs/cluster.md).
     ``sessions``: which trial sessions to keep ("all", "failures", "none").  ``train``: the
     training settings (the paper's defaults).
@@ -82,6 +84,7 @@ class EvalConfig:
     state_trials_per_position: int = 1
     max_trial_s: float = 20.0
     eventual_s: float = 60.0
+    stall_s: float = 5.0
     pouring_trials: int = 2
     pouring_conditions: tuple = POUR_CONDITIONS
     pouring_max_trial_s: float = 25.0
@@ -119,7 +122,7 @@ class EvalConfig:
         for name in ("max_trial_s", "eventual_s", "pouring_max_trial_s"):  # named as the user gave them
             check_number(getattr(self, name), name, unit="seconds")
         ReplayConfig(max_trial_s=self.max_trial_s)
-        ReplayConfig(max_trial_s=self.eventual_s)
+        ReplayConfig(max_trial_s=self.eventual_s, stall_s=self.stall_s)
         if self.eventual_s < self.max_trial_s:
             raise ConfigError(f"the eventual limit ({self.eventual_s} s) must be at least the strict one "
                               f"({self.max_trial_s} s): the strict score is taken from the same trials")
@@ -259,7 +262,7 @@ def start_seed(seed: int, start, j: int) -> int:
 def trial_specs(ctrl: ControllerSpec, starts, n: int, config: EvalConfig, folder: Path | None,
                 experiment: str) -> list[TrialSpec]:
     """``n`` trials of ``ctrl`` from each start (1..10 or "random"), each to the eventual limit."""
-    replay = ReplayConfig(max_trial_s=config.eventual_s, payload=config.payload)
+    replay = ReplayConfig(max_trial_s=config.eventual_s, payload=config.payload, stall_s=config.stall_s)
     specs = []
     for start in starts:
         for j in range(n):
@@ -656,7 +659,8 @@ def pouring_specs(policy_path, starts: dict, trials: int, config: EvalConfig, fo
     ctrls = (ControllerSpec("policy", policy=path, regression="gmra", name="GMRa"),
              *((ControllerSpec("policy", policy=path, regression=own, name=OWN_LABELS[own]),) if own in OWN_LABELS else ()),
              ControllerSpec("teacher", name="teacher"))
-    replay = ReplayConfig(task="pouring", max_trial_s=config.pouring_max_trial_s, payload=config.pouring_payload)
+    replay = ReplayConfig(task="pouring", max_trial_s=config.pouring_max_trial_s, payload=config.pouring_payload,
+                          stall_s=config.stall_s)
     specs = []
     for ctrl in ctrls:
         for kind, fills in starts.items():

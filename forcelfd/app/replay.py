@@ -45,9 +45,11 @@ class ReplayConfig:
     ``push_world_n`` (3,) N and ``push_s`` (start, end): an external force on the container
     in world axes during that window (someone pushes the box: an input no demonstration had).
     ``stall_s``: a trial in which the ball moved less than 2 mm and no commanded joint more
-    than 0.02 rad (about a degree) for this long ends as ``stalled``: the demonstrations take
-    the ball out in 1.5 to 5 s, and a policy creeping this slowly while the ball rests is
-    not going to (0: never).  ``payload``: the container's payload file (``forcelfd
+    than 0.02 rad (about a degree) for this long ends as ``stalled`` (0: never): the
+    demonstrations take the ball out in 1.5 to 5 s.  It saves the time of trials that have
+    stopped, and it can cost a success: the default ball-in-box policy's 4 stalls of 200 random
+    starts were slow creeps (0.001-0.003 rad/s on q6) that took the ball out 11-24 s in with
+    the rule off (docs/notes/2026-12-24-eventually-at-300-s.md).  ``payload``: the container's payload file (``forcelfd
     identify``, or :func:`identify_payload_file`); None: every session identifies it first
     in the simulated world (about 5 s of simulation).  ``ik``: the teleop step of the
     scripted teacher's trials: "compiled" (``forcelfd._ikstep``; ConfigError when it is not

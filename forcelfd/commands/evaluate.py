@@ -23,6 +23,7 @@ numbers.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 HELP = "reproduce the paper's experiments as tables and figures"
@@ -58,6 +59,9 @@ def add_arguments(p) -> None:
                    help="the strict limit: a ball-in-box success within it counts also as strict (20 s)")
     p.add_argument("--eventual-s", type=float, default=60.0,
                    help="a ball-in-box trial's time limit: the robot keeps trying until then (60 s)")
+    p.add_argument("--stall-s", type=float, default=5.0,
+                   help="end a trial as stalled when neither the scene nor any commanded joint (0.02 rad) "
+                        "moved for this long (5 s; 0: never, as the paper's robot kept trying)")
     p.add_argument("--pouring-conditions", default=",".join(POUR_CONDITIONS),
                    help=f"pouring fill levels, a comma list of {', '.join(POUR_CONDITIONS)} (all)")
     p.add_argument("--quick", action="store_true",
@@ -113,9 +117,12 @@ def config_from_args(args):
               state_random_trials=args.state_random_trials,
               state_trials_per_position=args.state_trials_per_position, pouring_trials=args.pouring_trials,
               pouring_conditions=tuple(c.strip() for c in args.pouring_conditions.split(",") if c.strip()))
+    if not 0 <= args.stall_s < math.inf:
+        raise ConfigError(f"--stall-s must be a number of seconds >= 0 (0: never stall), got {args.stall_s}")
     if args.quick:
         kw |= QUICK
-    return EvalConfig(**kw, max_trial_s=args.max_trial_s, eventual_s=args.eventual_s, n_jobs=args.jobs,
+    return EvalConfig(**kw, max_trial_s=args.max_trial_s, eventual_s=args.eventual_s, stall_s=args.stall_s,
+                      n_jobs=args.jobs,
                       backend=args.backend, address=args.address, seed=args.seed, sessions=args.keep_sessions,
                       joint_inputs=parse_joint_inputs(args.joint_inputs),
                       train=TrainSettings(mifs=MIFSConfig(k=args.k, phi=0.3 if args.k is None and args.phi is None
