@@ -549,3 +549,12 @@ def test_a_trial_two_cells_share_runs_once_and_gives_what_running_it_gives(tmp_p
             r.pop("wall_s"), r.pop("same_trial_as", None)
         assert a == b
     assert once[1]["controller"] == "3 states" and once[1]["cell"] == "b"
+
+
+def test_the_results_say_how_a_trial_ends():
+    """results.md's Fig. 16 text names the eventual limit and the stall rule, or its absence."""
+    from forcelfd.app.experiments import trial_rule
+
+    assert "60 s have passed" in trial_rule({"eventual_s": 60.0, "stall_s": 5.0})
+    assert "nothing moved for 5 s" in trial_rule({"eventual_s": 60.0})  # a file from before the option
+    assert "with no stall rule" in trial_rule({"eventual_s": 300.0, "stall_s": 0.0})

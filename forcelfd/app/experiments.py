@@ -506,6 +506,15 @@ def shared_trials(trials: list[dict]) -> int:
     return sum("same_trial_as" in t for t in trials)
 
 
+def trial_rule(cfg: dict) -> str:
+    """How an evaluation's ball-in-box trial ends, from its results' ``config``: the eventual
+    limit and the stall rule (a results file from before ``stall_s`` had the rule's 5 s)."""
+    stall = cfg.get("stall_s", 5.0)
+    end = f"or ends as stalled when nothing moved for {stall:g} s" if stall else "with no stall rule"
+    return (f"A trial runs until the ball is out or {cfg['eventual_s']:g} s have passed (the paper's scoring: "
+            f"the robot keeps trying, retries allowed), {end}")
+
+
 def markdown(res: dict) -> str:
     tr = res["training"]
     names = list(controllers("policy.json", res["config"]["train"]["regression"]))
@@ -525,8 +534,7 @@ def markdown(res: dict) -> str:
         cfg = res["config"]
         strict = f"within {cfg['max_trial_s']:g} s"
         lines += ["## Fig. 16: success and time to take the ball out", "",
-                  f"A trial runs until the ball is out or {cfg['eventual_s']:g} s have passed (the paper's scoring: "
-                  "the robot keeps trying, retries allowed); the strict score counts the successes of the same "
+                  trial_rule(cfg) + "; the strict score counts the successes of the same "
                   f"trials {strict}. Time: from the trial's start to the ball leaving the box, of the eventual "
                   "successes.", "", scores_table(res["summary"]["sets"], names), "",
                   f"Per start; each cell: success eventually / {strict}, mean ± std time of the eventual "
