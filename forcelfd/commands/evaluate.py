@@ -23,7 +23,6 @@ numbers.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 HELP = "reproduce the paper's experiments as tables and figures"
@@ -36,6 +35,7 @@ def add_arguments(p) -> None:
     from ..app.experiments import EXPERIMENTS, KEEP, POUR_CONDITIONS
     from ..parallel import BACKENDS
     from ..learn import DEFAULT_CRITERION
+    from . import add_stall_argument
     from .train import add_expert_arguments, add_joint_inputs_argument, add_joint_scale_argument
 
     p.add_argument("sessions", nargs="*", help="ball-in-box training sessions (.mcap files or folders); none: record")
@@ -59,9 +59,7 @@ def add_arguments(p) -> None:
                    help="the strict limit: a ball-in-box success within it counts also as strict (20 s)")
     p.add_argument("--eventual-s", type=float, default=60.0,
                    help="a ball-in-box trial's time limit: the robot keeps trying until then (60 s)")
-    p.add_argument("--stall-s", type=float, default=5.0,
-                   help="end a trial as stalled when neither the scene nor any commanded joint (0.02 rad) "
-                        "moved for this long (5 s; 0: never, as the paper's robot kept trying)")
+    add_stall_argument(p)
     p.add_argument("--pouring-conditions", default=",".join(POUR_CONDITIONS),
                    help=f"pouring fill levels, a comma list of {', '.join(POUR_CONDITIONS)} (all)")
     p.add_argument("--quick", action="store_true",
@@ -109,6 +107,7 @@ def config_from_args(args):
     from ..learn import TrainSettings
     from ..hmm import HMMConfig
     from ..mifs import MIFSConfig
+    from . import stall_window
     from .train import parse_joint_inputs, parse_states
 
     kw = dict(experiments=tuple(e.strip() for e in args.experiments.split(",") if e.strip()),
@@ -117,11 +116,9 @@ def config_from_args(args):
               state_random_trials=args.state_random_trials,
               state_trials_per_position=args.state_trials_per_position, pouring_trials=args.pouring_trials,
               pouring_conditions=tuple(c.strip() for c in args.pouring_conditions.split(",") if c.strip()))
-    if not 0 <= args.stall_s < math.inf:
-        raise ConfigError(f"--stall-s must be a number of seconds >= 0 (0: never stall), got {args.stall_s}")
     if args.quick:
         kw |= QUICK
-    return EvalConfig(**kw, max_trial_s=args.max_trial_s, eventual_s=args.eventual_s, stall_s=args.stall_s,
+    return EvalConfig(**kw, max_trial_s=args.max_trial_s, eventual_s=args.eventual_s, stall_s=stall_window(args),
                       n_jobs=args.jobs,
                       backend=args.backend, address=args.address, seed=args.seed, sessions=args.keep_sessions,
                       joint_inputs=parse_joint_inputs(args.joint_inputs),

@@ -16,11 +16,10 @@ from ``--seed`` and its index, so any ``--jobs`` gives the same results.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 from ..errors import ConfigError
-from . import add_task_argument
+from . import add_stall_argument, add_task_argument, stall_window
 
 HELP = "reproduce: run a policy in closed loop on the simulated arm"
 
@@ -71,9 +70,7 @@ def add_arguments(p) -> None:
     p.add_argument("--fill-ml", default="500,400,300,200",
                    help="pouring: fill levels (ml) the drinks cycle through (default 500,400,300,200)")
     p.add_argument("--max-trial-s", type=float, default=20.0, help="time limit of a trial (default 20 s)")
-    p.add_argument("--stall-s", type=float, default=5.0,
-                   help="end a trial as stalled when neither the scene nor any commanded joint (0.02 rad) moved "
-                        "for this long (default 5 s; 0: never, as the paper's robot kept trying)")
+    add_stall_argument(p)
     p.add_argument("--tail-s", type=float, default=0.0,
                    help="keep recording this long after the ball is out (default 0; a success model "
                         "wants about 1 s to see it, docs/success-models.md)")
@@ -114,12 +111,11 @@ def specs_from_args(args, payload: str | None = None) -> list:
         raise ConfigError("--regression and --transition-floor apply to a policy only")
     ctrl = ControllerSpec(args.controller, policy=args.policy, regression=args.regression,
                           transition_floor=args.transition_floor)
-    if not 0 <= args.stall_s < math.inf:
-        raise ConfigError(f"--stall-s must be a number of seconds >= 0 (0: never stall), got {args.stall_s}")
+    stall_s = stall_window(args)
     if not 0 <= args.tail_s <= 10:
         raise ConfigError(f"--tail-s must be in [0, 10] s, got {args.tail_s}")
     cfg = ReplayConfig(task=args.task, max_trial_s=args.max_trial_s, confidence_threshold=args.confidence_threshold,
-                       payload=payload, tail_s=args.tail_s, stall_s=args.stall_s)
+                       payload=payload, tail_s=args.tail_s, stall_s=stall_s)
     if args.live is not None and args.jobs != 1:
         raise ConfigError("--live serves one trial at a time: use it with --jobs 1")
     if args.capture and args.no_record:
