@@ -300,10 +300,13 @@ def test_the_stall_rule_ends_a_still_trial_and_stall_s_0_never_does(tmp_path, ca
 
 def test_evaluate_passes_its_stall_window_to_every_trial():
     """``forcelfd evaluate --stall-s`` reaches the ball-in-box and pouring trials' configs."""
-    from forcelfd.app.experiments import EvalConfig, trial_specs
+    from forcelfd.app.experiments import EvalConfig, pouring_specs, trial_specs
 
     cfg = EvalConfig(stall_s=0.0)
     (spec,) = trial_specs(ControllerSpec("hand-coded"), [4], 1, cfg, None, "positions")
     assert spec.config.stall_s == 0.0 and spec.config.max_trial_s == cfg.eventual_s
+    drinks = pouring_specs("p.json", {"interpolated": [300.0]}, 1, cfg, None)
+    assert len(drinks) == 2 and all(s.config.stall_s == 0.0 and s.config.task == "pouring" for s in drinks)
+    assert EvalConfig().stall_s == ReplayConfig().stall_s  # the evaluate's default is the replay's
     with pytest.raises(ConfigError, match="stall_s"):
         EvalConfig(stall_s=-1.0)

@@ -67,8 +67,9 @@ class EvalConfig:
     that has stopped trying ends earlier anyway (the stall and give-up rules of
     :class:`forcelfd.app.replay.ReplayConfig`; ``stall_s`` is the stall rule's window, 0:
     never; docs/notes/2026-12-24-eventually-at-300-s.md: every stall of the default policy's
-    200 random starts was a slow creep that took the ball out within 24 s without the rule).  ``n_jobs`` / ``backend`` / ``address``: the trial
-    runner's (:func:`forcelfd.parallel.run_parallel`; a Ray or Dask cluster's address, docs/cluster.md).
+    200 random starts was a slow creep that took the ball out within 24 s without the rule).
+    ``n_jobs`` / ``backend`` / ``address``: the trial runner's
+    (:func:`forcelfd.parallel.run_parallel`; a Ray or Dask cluster's address, docs/cluster.md).
     ``sessions``: which trial sessions to keep ("all", "failures", "none").  ``train``: the
     training settings (the paper's defaults).
     ``joint_inputs``: ball-in-box joint positions also taken as inputs (``(4, 6)``: the box's
@@ -84,7 +85,7 @@ class EvalConfig:
     state_trials_per_position: int = 1
     max_trial_s: float = 20.0
     eventual_s: float = 60.0
-    stall_s: float = 5.0
+    stall_s: float = ReplayConfig.stall_s
     pouring_trials: int = 2
     pouring_conditions: tuple = POUR_CONDITIONS
     pouring_max_trial_s: float = 25.0

@@ -49,8 +49,8 @@ class ReplayConfig:
     demonstrations take the ball out in 1.5 to 5 s.  It saves the time of trials that have
     stopped, and it can cost a success: the default ball-in-box policy's 4 stalls of 200 random
     starts were slow creeps (0.001-0.003 rad/s on q6) that took the ball out 11-24 s in with
-    the rule off (docs/notes/2026-12-24-eventually-at-300-s.md).  ``payload``: the container's payload file (``forcelfd
-    identify``, or :func:`identify_payload_file`); None: every session identifies it first
+    the rule off (docs/notes/2026-12-24-eventually-at-300-s.md).  ``payload``: the
+    container's payload file (``forcelfd identify``, or :func:`identify_payload_file`); None: every session identifies it first
     in the simulated world (about 5 s of simulation).  ``ik``: the teleop step of the
     scripted teacher's trials: "compiled" (``forcelfd._ikstep``; ConfigError when it is not
     built), "python" (the reference) or "auto" (the default: compiled when built).  The two
