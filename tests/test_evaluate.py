@@ -321,6 +321,32 @@ def test_model_size_trials_per_position():
         assert seeds[0] == seeds[1]
 
 
+def test_evaluate_scores_as_the_paper_by_default():
+    """``forcelfd evaluate`` with no scoring options: a ball-in-box trial runs to 300 s with no
+    stall rule (the paper's robot kept trying; docs/notes/2026-12-24-eventually-at-300-s.md),
+    the strict 20 s score taken from the same trials, drinks keep the replay's stall rule;
+    ``--quick`` runs 60 s trials unless ``--eventual-s`` says otherwise; the earlier scoring is
+    two options away, and a bad window is refused in one line."""
+    import argparse
+
+    from forcelfd.app.experiments import trial_rule
+    from forcelfd.commands import evaluate as cmd
+
+    p = argparse.ArgumentParser()
+    p.add_argument("--seed", type=int, default=0)
+    cmd.add_arguments(p)
+    cfg = cmd.config_from_args(p.parse_args([]))
+    assert (cfg.eventual_s, cfg.stall_s, cfg.max_trial_s) == (300.0, 0.0, 20.0)
+    assert cfg.pouring_stall_s == ReplayConfig().stall_s == 5.0
+    assert cmd.config_from_args(p.parse_args(["--quick"])).eventual_s == 60.0
+    assert cmd.config_from_args(p.parse_args(["--quick", "--eventual-s", "90"])).eventual_s == 90.0
+    old = cmd.config_from_args(p.parse_args(["--eventual-s", "60", "--stall-s", "5"]))
+    assert (old.eventual_s, old.stall_s, old.pouring_stall_s) == (60.0, 5.0, 5.0)
+    assert "with no stall rule" in trial_rule({"eventual_s": cfg.eventual_s, "stall_s": cfg.stall_s})
+    with pytest.raises(ConfigError, match="--pouring-stall-s"):
+        cmd.config_from_args(p.parse_args(["--pouring-stall-s", "-2"]))
+
+
 def test_evaluate_joint_inputs_reach_the_trained_policy(tmp_path):
     """``forcelfd evaluate --joint-inputs 5,6 --joint-scale 0.01``: the run's config carries them and
     ``learn`` trains a ball-in-box policy that reads q5 and q6 (sessions from the synthetic teacher)."""

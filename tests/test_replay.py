@@ -298,15 +298,23 @@ def test_the_stall_rule_ends_a_still_trial_and_stall_s_0_never_does(tmp_path, ca
     assert "--stall-s" in err and len(err.strip().splitlines()) == 1
 
 
-def test_evaluate_passes_its_stall_window_to_every_trial():
-    """``forcelfd evaluate --stall-s`` reaches the ball-in-box and pouring trials' configs."""
+def test_evaluate_passes_its_stall_windows_to_every_trial():
+    """``forcelfd evaluate --stall-s`` reaches the ball-in-box trials' configs and
+    ``--pouring-stall-s`` the drinks'; by default the ball-in-box trials have no stall rule (the
+    paper's scoring) and the drinks the replay's."""
     from forcelfd.app.experiments import EvalConfig, pouring_specs, trial_specs
 
-    cfg = EvalConfig(stall_s=0.0)
+    cfg = EvalConfig(stall_s=2.0, pouring_stall_s=0.0)
     (spec,) = trial_specs(ControllerSpec("hand-coded"), [4], 1, cfg, None, "positions")
-    assert spec.config.stall_s == 0.0 and spec.config.max_trial_s == cfg.eventual_s
+    assert spec.config.stall_s == 2.0 and spec.config.max_trial_s == cfg.eventual_s
     drinks = pouring_specs("p.json", {"interpolated": [300.0]}, 1, cfg, None)
     assert len(drinks) == 2 and all(s.config.stall_s == 0.0 and s.config.task == "pouring" for s in drinks)
-    assert EvalConfig().stall_s == ReplayConfig().stall_s  # the evaluate's default is the replay's
+    default = EvalConfig()
+    assert default.stall_s == 0.0 and default.pouring_stall_s == ReplayConfig().stall_s > 0
+    (spec,) = trial_specs(ControllerSpec("hand-coded"), [4], 1, default, None, "positions")
+    assert spec.config.stall_s == 0.0
+    assert {s.config.stall_s for s in pouring_specs("p.json", {"trained": [400.0]}, 1, default, None)} == {5.0}
+    with pytest.raises(ConfigError, match="stall_s"):
+        EvalConfig(pouring_stall_s=-1.0)
     with pytest.raises(ConfigError, match="stall_s"):
         EvalConfig(stall_s=-1.0)

@@ -93,7 +93,7 @@ def run_demo(out: Path, n_demos: int, positions: list, random_trials: int, max_t
     ``mifs``: the :class:`forcelfd.mifs.MIFSConfig` (default: the paper's zeta >= 0.3); ``dataset``:
     the :class:`forcelfd.dataset.DatasetConfig` (default: the wrench alone)."""
     from .experiments import EvalConfig, controllers, record_training_set, train_policy, trial_specs
-    from .replay import run_trial
+    from .replay import ReplayConfig, run_trial
     from ..dataset import DatasetConfig, load_sessions
     from ..hmm import HMMConfig
     from ..learn import DEFAULT_CRITERION, TrainSettings
@@ -120,7 +120,8 @@ def run_demo(out: Path, n_demos: int, positions: list, random_trials: int, max_t
     t["learn"] = time.perf_counter()
     from .replay import identify_payload_file
 
-    cfg = EvalConfig(max_trial_s=max_trial_s, eventual_s=max_trial_s, n_jobs=jobs, seed=seed,  # one limit
+    cfg = EvalConfig(max_trial_s=max_trial_s, eventual_s=max_trial_s, n_jobs=jobs, seed=seed,  # one limit,
+                     stall_s=ReplayConfig.stall_s,  # and the replay's stall rule: the demo scores as `forcelfd replay`
                      payload=str(identify_payload_file(out / "payload.json", "ball-in-box", seed)))
     ctrl = controllers(out / "policy.json")
     specs = [s for name in ORDER[1:] for s in trial_specs(ctrl[name], positions, 1, cfg, out / "trials", "positions")]

@@ -59,15 +59,17 @@ class EvalConfig:
     ``state_counts``: HMM sizes of the model-size experiment, each replayed
     ``state_trials_per_position`` times from each of the ten positions and from
     ``state_random_trials`` random starts.  A ball-in-box trial runs until the
-    ball is out or ``eventual_s`` has passed (the paper's scoring, Fig. 16: the robot keeps
-    trying, a ball that passed the hole comes back, and the time of the eventual success is
-    reported); ``max_trial_s``: the strict limit, scored from the same trials (a success by
-    then).  ``eventual_s`` defaults to 60 s: time for a dozen attempts of the slowest
-    demonstration (the scripted teacher takes the ball out in 1.5 to 5 s), while a trial
-    that has stopped trying ends earlier anyway (the stall and give-up rules of
-    :class:`forcelfd.app.replay.ReplayConfig`; ``stall_s`` is the stall rule's window, 0:
-    never; docs/notes/2026-12-24-eventually-at-300-s.md: every stall of the default policy's
-    200 random starts was a slow creep that took the ball out within 24 s without the rule).
+    ball is out or ``eventual_s`` has passed, with no stall rule (``stall_s`` 0): the paper's
+    scoring, Fig. 16 (the robot keeps trying, a ball that passed the hole comes back, and the
+    time of the eventual success is reported; the paper gives no limit and its robot "was
+    able to accomplish the desired goal in every test").  ``max_trial_s``: the strict limit,
+    scored from the same trials (a success by then).  ``eventual_s`` defaults to 300 s and
+    ``stall_s`` to never, as measured (docs/notes/2026-12-24-eventually-at-300-s.md): of the
+    default policy's 200 random starts, 17 of the 20 that a 60 s limit timed out took the
+    ball out at 61-243 s, and each of its 4 stalls under a 5 s rule was a slow creep that
+    took the ball out within 24 s without the rule.  ``stall_s`` is the stall rule's window
+    for ball-in-box (:class:`forcelfd.app.replay.ReplayConfig`; 0: never);
+    ``pouring_stall_s`` pouring's (the replay's 5 s: a bottle upright with nothing poured).
     ``n_jobs`` / ``backend`` / ``address``: the trial runner's
     (:func:`forcelfd.parallel.run_parallel`; a Ray or Dask cluster's address, docs/cluster.md).
     ``sessions``: which trial sessions to keep ("all", "failures", "none").  ``train``: the
@@ -84,8 +86,9 @@ class EvalConfig:
     state_random_trials: int = 10
     state_trials_per_position: int = 1
     max_trial_s: float = 20.0
-    eventual_s: float = 60.0
-    stall_s: float = ReplayConfig.stall_s
+    eventual_s: float = 300.0
+    stall_s: float = 0.0
+    pouring_stall_s: float = ReplayConfig.stall_s
     pouring_trials: int = 2
     pouring_conditions: tuple = POUR_CONDITIONS
     pouring_max_trial_s: float = 25.0
@@ -127,7 +130,7 @@ class EvalConfig:
         if self.eventual_s < self.max_trial_s:
             raise ConfigError(f"the eventual limit ({self.eventual_s} s) must be at least the strict one "
                               f"({self.max_trial_s} s): the strict score is taken from the same trials")
-        ReplayConfig(task="pouring", max_trial_s=self.pouring_max_trial_s)
+        ReplayConfig(task="pouring", max_trial_s=self.pouring_max_trial_s, stall_s=self.pouring_stall_s)
 
 
 # --------------------------------------------------------------------------- training
@@ -669,7 +672,7 @@ def pouring_specs(policy_path, starts: dict, trials: int, config: EvalConfig, fo
              *((ControllerSpec("policy", policy=path, regression=own, name=OWN_LABELS[own]),) if own in OWN_LABELS else ()),
              ControllerSpec("teacher", name="teacher"))
     replay = ReplayConfig(task="pouring", max_trial_s=config.pouring_max_trial_s, payload=config.pouring_payload,
-                          stall_s=config.stall_s)
+                          stall_s=config.pouring_stall_s)
     specs = []
     for ctrl in ctrls:
         for kind, fills in starts.items():

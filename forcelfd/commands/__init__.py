@@ -13,22 +13,24 @@ def add_task_argument(p, what: str = "task") -> None:
     p.add_argument("--task", default=DEFAULT_TASK, choices=task_names(), help=f"{what} (default {DEFAULT_TASK})")
 
 
-def add_stall_argument(p) -> None:
+def add_stall_argument(p, default: float = 5.0, flag: str = "--stall-s", what: str = "a trial") -> None:
     """``--stall-s S``: the stall rule's window (``forcelfd.app.replay.ReplayConfig.stall_s``)."""
-    p.add_argument("--stall-s", type=float, default=5.0,
-                   help="end a trial as stalled when neither the scene nor any commanded joint (0.02 rad) moved "
-                        "for this long (default 5 s; 0: never, as the paper's robot kept trying)")
+    p.add_argument(flag, type=float, default=default,
+                   help=f"end {what} as stalled when neither the scene nor any commanded joint (0.02 rad) moved "
+                        f"for this long (default {f'{default:g} s' if default else 'never'}; 0: never, as the "
+                        f"paper's robot kept trying)")
 
 
-def stall_window(args) -> float:
-    """``--stall-s``, checked: a number of seconds >= 0."""
+def stall_window(args, flag: str = "--stall-s") -> float:
+    """``--stall-s`` (or ``flag``), checked: a number of seconds >= 0."""
     import math
 
     from ..errors import ConfigError
 
-    if not 0 <= args.stall_s < math.inf:
-        raise ConfigError(f"--stall-s must be a number of seconds >= 0 (0: never stall), got {args.stall_s}")
-    return float(args.stall_s)
+    value = getattr(args, flag.lstrip("-").replace("-", "_"))
+    if not 0 <= value < math.inf:
+        raise ConfigError(f"{flag} must be a number of seconds >= 0 (0: never stall), got {value}")
+    return float(value)
 
 
 def add_device_arguments(p, kinds=("ft", "haptic", "arm")) -> None:

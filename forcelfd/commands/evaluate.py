@@ -9,9 +9,10 @@ Examples::
     forcelfd evaluate sessions/ --experiments pouring --pouring-conditions interpolated --pouring-trials 22
     forcelfd evaluate sessions/ --out /shared/results --backend ray --address head:6379   # on a cluster
 
-A ball-in-box trial runs until the ball is out or ``--eventual-s`` (60 s) has passed, as the
-paper scores (the robot keeps trying); the success within ``--max-trial-s`` (20 s) is taken
-from the same trials.  Each pouring drink is poured by the policy and by the scripted teacher
+A ball-in-box trial runs until the ball is out or ``--eventual-s`` (300 s) has passed, with no
+stall rule (``--stall-s 0``), as the paper scores (the robot keeps trying); the success within
+``--max-trial-s`` (20 s) is taken from the same trials.  ``--eventual-s 60 --stall-s 5`` is the
+scoring of the runs before 2026-12-25 (docs/results.md).  Each pouring drink is poured by the policy and by the scripted teacher
 from the same fill level and bottle, and the tilt trajectories are compared.
 
 Writes ``results.md`` (tables), ``results_*.png`` (figures), ``results.json`` (every trial),
@@ -29,6 +30,7 @@ HELP = "reproduce the paper's experiments as tables and figures"
 
 QUICK = {"trials_per_position": 1, "random_trials": 10, "baseline_random_trials": 2, "state_counts": (2, 5),
          "state_random_trials": 2, "pouring_trials": 1}
+QUICK_EVENTUAL_S = 60.0  # a small run's trials: minutes, not the paper's score
 
 
 def add_arguments(p) -> None:
@@ -57,13 +59,15 @@ def add_arguments(p) -> None:
                    help="trials per model size and position (1)")
     p.add_argument("--max-trial-s", type=float, default=20.0,
                    help="the strict limit: a ball-in-box success within it counts also as strict (20 s)")
-    p.add_argument("--eventual-s", type=float, default=60.0,
-                   help="a ball-in-box trial's time limit: the robot keeps trying until then (60 s)")
-    add_stall_argument(p)
+    p.add_argument("--eventual-s", type=float, default=None,
+                   help="a ball-in-box trial's time limit: the robot keeps trying until then (300 s; --quick: 60 s)")
+    add_stall_argument(p, default=0.0, what="a ball-in-box trial")
+    add_stall_argument(p, flag="--pouring-stall-s", what="a drink")
     p.add_argument("--pouring-conditions", default=",".join(POUR_CONDITIONS),
                    help=f"pouring fill levels, a comma list of {', '.join(POUR_CONDITIONS)} (all)")
     p.add_argument("--quick", action="store_true",
-                   help="a small run: 1 trial per position, 10 random, 2 and 5 states, 1 drink per fill level")
+                   help="a small run: 1 trial per position, 10 random, 2 and 5 states, 1 drink per fill level, "
+                        "60 s trials")
     p.add_argument("--jobs", type=int, default=2, help="parallel trials (default 2)")
     p.add_argument("--backend", default="loky", choices=BACKENDS,
                    help="trial runner: loky (local processes), ray or dask (the forcelfd[ray] / [dask] extras)")
@@ -118,7 +122,10 @@ def config_from_args(args):
               pouring_conditions=tuple(c.strip() for c in args.pouring_conditions.split(",") if c.strip()))
     if args.quick:
         kw |= QUICK
-    return EvalConfig(**kw, max_trial_s=args.max_trial_s, eventual_s=args.eventual_s, stall_s=stall_window(args),
+    eventual_s = args.eventual_s if args.eventual_s is not None else QUICK_EVENTUAL_S if args.quick \
+        else EvalConfig.eventual_s
+    return EvalConfig(**kw, max_trial_s=args.max_trial_s, eventual_s=eventual_s, stall_s=stall_window(args),
+                      pouring_stall_s=stall_window(args, "--pouring-stall-s"),
                       n_jobs=args.jobs,
                       backend=args.backend, address=args.address, seed=args.seed, sessions=args.keep_sessions,
                       joint_inputs=parse_joint_inputs(args.joint_inputs),
