@@ -82,7 +82,15 @@ def test_bic_sweep_chooses_the_same_model_with_either_e_step():
     assert a.best.n_states == b.best.n_states == 4 and a.choices == b.choices
     assert [f.n_iter for f in a.fits] == [f.n_iter for f in b.fits]
     np.testing.assert_allclose(b.log_likelihood, a.log_likelihood, rtol=1e-10)
-    np.testing.assert_allclose(b.best.model.means_, a.best.model.means_, atol=1e-7)
+    # the same model up to the order of its states: two restarts can reach the same optimum with
+    # the states permuted, at likelihoods equal to rounding, so which one is kept may differ
+    from scipy.optimize import linear_sum_assignment
+
+    ma, mb = a.best.model, b.best.model
+    _, order = linear_sum_assignment(np.linalg.norm(ma.means_[:, None] - mb.means_[None], axis=2))
+    np.testing.assert_allclose(mb.means_[order], ma.means_, atol=1e-7)
+    np.testing.assert_allclose(mb.transmat_[np.ix_(order, order)], ma.transmat_, atol=1e-7)
+    np.testing.assert_allclose(mb.startprob_[order], ma.startprob_, atol=1e-7)
 
 
 def _absorbing(model):
