@@ -17,8 +17,8 @@ def add_stall_argument(p, default: float = 5.0, flag: str = "--stall-s", what: s
     """``--stall-s S``: the stall rule's window (``forcelfd.app.replay.ReplayConfig.stall_s``)."""
     p.add_argument(flag, type=float, default=default,
                    help=f"end {what} as stalled when neither the scene nor any commanded joint (0.02 rad) moved "
-                        f"for this long (default {f'{default:g} s' if default else 'never'}; 0: never, as the "
-                        f"paper's robot kept trying)")
+                        f"for this long ({f'default {default:g} s; 0: never' if default else 'default 0: never'}, "
+                        f"as the paper's robot kept trying)")
 
 
 def stall_window(args, flag: str = "--stall-s") -> float:
