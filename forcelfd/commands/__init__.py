@@ -15,10 +15,10 @@ def add_task_argument(p, what: str = "task") -> None:
 
 def add_stall_argument(p, default: float = 5.0, flag: str = "--stall-s", what: str = "a trial") -> None:
     """``--stall-s S``: the stall rule's window (``forcelfd.app.replay.ReplayConfig.stall_s``)."""
+    told = f"default {default:g} s; 0: never" if default else "default 0: never"
     p.add_argument(flag, type=float, default=default,
                    help=f"end {what} as stalled when neither the scene nor any commanded joint (0.02 rad) moved "
-                        f"for this long ({f'default {default:g} s; 0: never' if default else 'default 0: never'}, "
-                        f"as the paper's robot kept trying)")
+                        f"for this long ({told}, as the paper's robot kept trying)")
 
 
 def stall_window(args, flag: str = "--stall-s") -> float:

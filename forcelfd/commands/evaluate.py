@@ -34,7 +34,7 @@ QUICK_EVENTUAL_S = 60.0  # a small run's trials: minutes, not the paper's score
 
 
 def add_arguments(p) -> None:
-    from ..app.experiments import EXPERIMENTS, KEEP, POUR_CONDITIONS
+    from ..app.experiments import EXPERIMENTS, KEEP, POUR_CONDITIONS, EvalConfig
     from ..parallel import BACKENDS
     from ..learn import DEFAULT_CRITERION
     from . import add_stall_argument
@@ -61,8 +61,8 @@ def add_arguments(p) -> None:
                    help="the strict limit: a ball-in-box success within it counts also as strict (20 s)")
     p.add_argument("--eventual-s", type=float, default=None,
                    help="a ball-in-box trial's time limit: the robot keeps trying until then (300 s; --quick: 60 s)")
-    add_stall_argument(p, default=0.0, what="a ball-in-box trial")
-    add_stall_argument(p, flag="--pouring-stall-s", what="a drink")
+    add_stall_argument(p, default=EvalConfig.stall_s, what="a ball-in-box trial")
+    add_stall_argument(p, default=EvalConfig.pouring_stall_s, flag="--pouring-stall-s", what="a drink")
     p.add_argument("--pouring-conditions", default=",".join(POUR_CONDITIONS),
                    help=f"pouring fill levels, a comma list of {', '.join(POUR_CONDITIONS)} (all)")
     p.add_argument("--quick", action="store_true",
