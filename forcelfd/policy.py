@@ -421,16 +421,9 @@ class Policy:
 
 def library_versions() -> dict:
     """Versions of the libraries a policy depends on (read from metadata, nothing imported)."""
-    import importlib.metadata as md
-    import platform
+    from .provenance import LEARNING, installed_versions
 
-    out = {"python": platform.python_version()}
-    for dist in ("forcelfd", "numpy", "scipy", "hmmlearn", "scikit-learn"):
-        try:
-            out[dist] = md.version(dist)
-        except md.PackageNotFoundError:
-            pass
-    return out
+    return installed_versions(LEARNING)
 
 
 READER_FIELDS = ("features", "training", "sessions", "versions", "checksum")  # the record, not the behaviour

@@ -204,15 +204,10 @@ def cycle_fields(extra=()) -> tuple:
 
 
 def _versions() -> dict:
-    import importlib.metadata as md
+    from .provenance import installed_versions
 
-    out = {"format": FORMAT_VERSION}
-    for dist in ("forcelfd", "mcap", "numpy", "pin", "mujoco", "python-can"):
-        try:
-            out[dist] = md.version(dist)
-        except md.PackageNotFoundError:
-            pass
-    return out
+    return {"format": FORMAT_VERSION, **installed_versions(("forcelfd", "mcap", "numpy", "pin", "mujoco", "python-can"),
+                                                          python=False)}
 
 
 def _encode_metadata(name: str, values: dict) -> dict[str, str]:

@@ -32,6 +32,8 @@ def test_demo_teaches_learns_and_reproduces(demo_run, capsys):
     sessions = sorted((out / "sessions").glob("*.mcap"))
     demos = [d for s in sessions for d in SessionReader(s).demos]
     assert len(demos) == 5 and all(d.labels["initial_position"] == 4 and d.labels["success"] for d in demos)
+    import importlib.metadata as md
+    assert res["versions"]["mujoco"] == md.version("mujoco") and res["versions"]["pin"] == md.version("pin")
     tr = res["training"]
     assert tr["demos"] == 5 and tr["states"] in (2, 3) and 1 <= len(tr["selected"]) <= 6
     rows = {(r["controller"], r["experiment"]): r for r in res["summary"]}

@@ -584,3 +584,21 @@ def test_the_results_say_how_a_trial_ends():
     assert "60 s have passed" in trial_rule({"eventual_s": 60.0, "stall_s": 5.0})
     assert "nothing moved for 5 s" in trial_rule({"eventual_s": 60.0})  # a file from before the option
     assert "with no stall rule" in trial_rule({"eventual_s": 300.0, "stall_s": 0.0})
+
+
+def test_results_record_the_libraries_they_ran_on():
+    """An evaluation's results name the versions of the learning stack and of the simulated
+    world (MuJoCo, Pinocchio, python-can, mcap): the same command and seed give the same trials
+    only on the same versions, so a run that differs from an earlier one can be told apart by
+    what it ran on.  Results written before this field read as they did."""
+    import importlib.metadata as md
+
+    from forcelfd.app.experiments import run_versions, versions_line
+    from forcelfd.provenance import LEARNING, WORLD
+
+    v = run_versions()
+    assert set(LEARNING + WORLD) <= set(v) | {"forcelfd"} and "python" in v
+    assert all(v[d] == md.version(d) for d in ("mujoco", "pin", "numpy", "hmmlearn"))
+    line = versions_line({"versions": v})
+    assert line.startswith("Libraries: python ") and f"mujoco {v['mujoco']}" in line
+    assert versions_line({}) == ""

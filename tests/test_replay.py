@@ -298,6 +298,19 @@ def test_the_stall_rule_ends_a_still_trial_and_stall_s_0_never_does(tmp_path, ca
     assert "--stall-s" in err and len(err.strip().splitlines()) == 1
 
 
+def test_replays_stall_window_defaults_to_the_replay_config():
+    """``forcelfd replay --stall-s`` defaults to :attr:`ReplayConfig.stall_s` (no second copy of
+    the number in the command)."""
+    import argparse
+
+    from forcelfd.app.replay import ReplayConfig
+    from forcelfd.commands import replay as cmd
+
+    p = argparse.ArgumentParser()
+    cmd.add_arguments(p)
+    assert p.parse_args([]).stall_s == ReplayConfig.stall_s == ReplayConfig().stall_s
+
+
 def test_evaluate_passes_its_stall_windows_to_every_trial():
     """``forcelfd evaluate --stall-s`` reaches the ball-in-box trials' configs and
     ``--pouring-stall-s`` the drinks'; by default the ball-in-box trials have no stall rule (the

@@ -53,6 +53,9 @@ def _write(out: Path, res: dict, title: str, link: str) -> dict:
     """``results.json`` and ``report.md`` (the summary text and a link) into ``out``."""
     import json
 
+    from .experiments import run_versions
+
+    res["versions"] = run_versions()
     (out / "results.json").write_text(json.dumps(res, indent=1, default=str) + "\n")
     (out / "report.md").write_text(f"# {title}\n\n```\n" + res["text"] + "\n```\n\n" + link + "\n")
     return res

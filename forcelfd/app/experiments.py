@@ -363,7 +363,8 @@ def evaluate(sessions, out, config: EvalConfig = EvalConfig(), say=print) -> dic
     if config.payload is None and set(config.experiments) & {"ball-in-box", "states"}:
         say("identifying the empty container once for all trials ...")
         config = replace(config, payload=str(identify_payload_file(out / "payload.json", "ball-in-box", config.seed)))
-    res = {"config": _config_dict(config), "sessions": dataset.sessions, "training": _training_summary(main)}
+    res = {"config": _config_dict(config), "versions": run_versions(), "sessions": dataset.sessions,
+           "training": _training_summary(main)}
     specs = []
     if "mifs" in config.experiments:
         say("MIFS-U assessment (three HMMs on held-out demonstrations) ...")
@@ -396,6 +397,21 @@ def _json_or_str(o):
         return json_default(o)
     except TypeError:
         return str(o)
+
+
+def run_versions() -> dict:
+    """The libraries a run's figures rest on: the learning stack and the simulated world's.  Two
+    runs of the same command and seed give the same trials only on the same versions (MuJoCo's
+    contact solver and numpy's reductions are not bit-stable across releases)."""
+    from ..provenance import LEARNING, WORLD, installed_versions
+
+    return installed_versions(LEARNING + WORLD)
+
+
+def versions_line(res: dict) -> str:
+    """``Libraries: python 3.11.7, forcelfd 0.1.0, ...`` for a report (empty for older results)."""
+    v = res.get("versions") or {}
+    return f"Libraries: {', '.join(f'{k} {x}' for k, x in v.items())}." if v else ""
 
 
 def _config_dict(config: EvalConfig) -> dict:
@@ -529,6 +545,7 @@ def markdown(res: dict) -> str:
              f"Training set: {tr['demos']} demonstrations ({tr['samples']} samples at 50 Hz). "
              f"MIFS-U selected **{', '.join(tr['selected'])}**; BIC chose **{tr['best_states']} states** "
              f"from {tr['states'][0]}-{tr['states'][-1]}. Run time {res['wall_s']:.0f} s{ran}.", ""]
+    lines += [versions_line(res), ""] if res.get("versions") else []
     if "mifs" in res:
         lines += ["## Fig. 12: joint-trajectory RMSE (degrees) on held-out demonstrations", "",
                   f"Held out: one demonstration per initial position ({len(res['mifs']['held_out'])}); "
@@ -845,8 +862,8 @@ def evaluate_pouring(sessions, out, config: EvalConfig = EvalConfig(), say=print
         say("pouring: identifying the empty bottle once for all drinks ...")
         config = replace(config, pouring_payload=str(identify_payload_file(out / "payload_pouring.json", "pouring",
                                                                           config.seed)))
-    res = {"config": _config_dict(config), "sessions": dataset.sessions, "training": _training_summary(main),
-           "levels": pouring_levels(dataset)}
+    res = {"config": _config_dict(config), "versions": run_versions(), "sessions": dataset.sessions,
+           "training": _training_summary(main), "levels": pouring_levels(dataset)}
     if "mifs" in config.experiments:
         say("pouring: MIFS-U assessment ...")
         res["mifs"] = mifs_experiment(dataset, config.train, out / "policies", prefix="pouring-")
@@ -922,6 +939,7 @@ def pouring_markdown(res: dict) -> str:
              + ", ".join(f"{v:.0f} ml" for v in res["levels"].values())
              + f". MIFS-U selected **{', '.join(tr['selected'])}** (plus the joint positions q); "
              f"BIC chose **{tr['best_states']} states**. Run time {res['wall_s']:.0f} s.", ""]
+    lines += [versions_line(res), ""] if res.get("versions") else []
     if "mifs" in res:
         lines += ["## Fig. 12 b: joint-trajectory RMSE (degrees) on held-out drinks", "", mifs_table(res["mifs"]),
                   "", "![RMSE](results_pouring_mifs.png)", ""]

@@ -13,8 +13,9 @@ def add_task_argument(p, what: str = "task") -> None:
     p.add_argument("--task", default=DEFAULT_TASK, choices=task_names(), help=f"{what} (default {DEFAULT_TASK})")
 
 
-def add_stall_argument(p, default: float = 5.0, flag: str = "--stall-s", what: str = "a trial") -> None:
-    """``--stall-s S``: the stall rule's window (``forcelfd.app.replay.ReplayConfig.stall_s``)."""
+def add_stall_argument(p, default: float, flag: str = "--stall-s", what: str = "a trial") -> None:
+    """``--stall-s S``: the stall rule's window, its default given by the command from its config
+    (``forcelfd.app.replay.ReplayConfig.stall_s``, ``forcelfd.app.experiments.EvalConfig``)."""
     told = f"default {default:g} s; 0: never" if default else "default 0: never"
     p.add_argument(flag, type=float, default=default,
                    help=f"end {what} as stalled when neither the scene nor any commanded joint (0.02 rad) moved "
