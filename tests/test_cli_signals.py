@@ -13,6 +13,21 @@ import pytest
 from procs import children, running
 
 
+def _ours(lines: list[str]) -> list[str]:
+    """stderr less what joblib's loky resource tracker writes: a separate process that shares
+    the command's stderr and, on a busy machine, may warn about a semaphore already unlinked
+    after the command's own last line (joblib/joblib#1091; the tracker reports when its parent
+    has exited, so the order cannot be the command's)."""
+    out, in_tracker = [], False
+    for ln in lines:
+        if "loky/backend/resource_tracker.py" in ln:
+            in_tracker = True
+        elif not (in_tracker and ln.startswith(" ")):
+            in_tracker = False
+            out.append(ln)
+    return out
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 @pytest.mark.parametrize("sig,code,word", [(signal.SIGTERM, 143, "terminated"), (signal.SIGINT, 130, "interrupted")])
 def test_a_signal_stops_replay_and_its_workers(sig, code, word):
@@ -36,7 +51,7 @@ def test_a_signal_stops_replay_and_its_workers(sig, code, word):
             p.communicate()
     assert p.returncode == code
     lines = err.decode().strip().splitlines()
-    assert lines[-1] == f"forcelfd replay: {word}", lines[-3:]
+    assert _ours(lines)[-1] == f"forcelfd replay: {word}", lines[-3:]
     assert out == b""  # no partial results printed as if complete
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and any(running(w) for w in workers):
