@@ -25,4 +25,11 @@ def installed_versions(dists, python: bool = True) -> dict:
     return out
 
 
-__all__ = ["LEARNING", "WORLD", "installed_versions"]
+def run_versions() -> dict:
+    """The libraries a run's figures rest on: the learning stack and the simulated world's.  Two
+    runs of the same command and seed give the same trials only on the same versions (a MuJoCo
+    release moves the simulation's rounding; docs/notes/2026-12-25-mujoco-version-moves-trials.md)."""
+    return installed_versions(LEARNING + WORLD)
+
+
+__all__ = ["LEARNING", "WORLD", "installed_versions", "run_versions"]

@@ -593,8 +593,9 @@ def test_results_record_the_libraries_they_ran_on():
     what it ran on.  Results written before this field read as they did."""
     import importlib.metadata as md
 
-    from forcelfd.app.experiments import run_versions, versions_line
-    from forcelfd.provenance import LEARNING, WORLD
+    from forcelfd.app.experiments import versions_line
+    from forcelfd.bench import machine_info
+    from forcelfd.provenance import LEARNING, WORLD, run_versions
 
     v = run_versions()
     assert set(LEARNING + WORLD) <= set(v) | {"forcelfd"} and "python" in v
@@ -602,3 +603,4 @@ def test_results_record_the_libraries_they_ran_on():
     line = versions_line({"versions": v})
     assert line.startswith("Libraries: python ") and f"mujoco {v['mujoco']}" in line
     assert versions_line({}) == ""
+    assert machine_info()["versions"]["mujoco"] == v["mujoco"]  # forcelfd bench --json names them too

@@ -290,7 +290,9 @@ def test_the_stall_rule_ends_a_still_trial_and_stall_s_0_never_does(tmp_path, ca
                      "--stall-s", stall, "--no-record", "--seed", "3", "--json"])
         out, err = capsys.readouterr()
         assert code == 0, err
-        (runs[stall],) = json.loads(out)["trials"]
+        doc = json.loads(out)
+        (runs[stall],) = doc["trials"]
+        assert doc["versions"]["mujoco"] and doc["versions"]["pin"]  # what the trial ran on
     assert runs["1"]["outcome"] == "stalled" and 1.0 <= runs["1"]["duration_s"] < 2.5
     assert runs["0"]["outcome"] == "timeout" and runs["0"]["duration_s"] == 2.5
     assert main(["replay", policy, "--stall-s", "-1", "--no-record"]) != 0

@@ -53,7 +53,7 @@ def _write(out: Path, res: dict, title: str, link: str) -> dict:
     """``results.json`` and ``report.md`` (the summary text and a link) into ``out``."""
     import json
 
-    from .experiments import run_versions
+    from ..provenance import run_versions
 
     res["versions"] = run_versions()
     (out / "results.json").write_text(json.dumps(res, indent=1, default=str) + "\n")

@@ -28,6 +28,7 @@ from ..figures import (figure, plot_poured_volumes, plot_rmse_per_joint, plot_su
 from ..jsonio import json_default
 from ..learn import TrainSettings, train
 from ..parallel import check_backend, run_parallel, trial_seed
+from ..provenance import run_versions
 from ..stats import (greater_p_value, interval, mcnemar_exact, median_ratio, rate, successes, summarize,
                      trajectory_rmse, trials_of)
 from ..tables import (markdown_table, mean_sd, mifs_table, pct, positions_table, rate_cell, scores_table,
@@ -397,15 +398,6 @@ def _json_or_str(o):
         return json_default(o)
     except TypeError:
         return str(o)
-
-
-def run_versions() -> dict:
-    """The libraries a run's figures rest on: the learning stack and the simulated world's.  Two
-    runs of the same command and seed give the same trials only on the same versions (MuJoCo's
-    contact solver and numpy's reductions are not bit-stable across releases)."""
-    from ..provenance import LEARNING, WORLD, installed_versions
-
-    return installed_versions(LEARNING + WORLD)
 
 
 def versions_line(res: dict) -> str:

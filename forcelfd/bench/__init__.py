@@ -46,11 +46,14 @@ def run(sections: list[str], seed: int = 0, quick: bool = False) -> dict:
 def machine_info() -> dict:
     import os
 
+    from ..provenance import LEARNING, WORLD, installed_versions
+
     return {
         "python": platform.python_version(),
         "cpus": os.cpu_count(),
         "platform": platform.platform(terse=True),
         "numpy": np.__version__,
+        "versions": installed_versions(LEARNING + WORLD, python=False),
     }
 
 

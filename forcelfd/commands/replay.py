@@ -166,7 +166,9 @@ def run(args) -> int:
             r["time_s"] = r["duration_s"]  # a drink's time: the whole drink
     summary = summarize(results, keys=("start",))
     if args.json:
-        doc = {"trials": results, "summary": summary}
+        from ..provenance import run_versions
+
+        doc = {"trials": results, "summary": summary, "versions": run_versions()}
         if positional:
             doc["failed_starts"] = failed_starts(results)
         print_json(doc)
