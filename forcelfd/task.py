@@ -40,6 +40,7 @@ from .interfaces import HandleCommand
 ACTIONS = ("dq_cmd", "q_cmd")  # joint velocity (integrated at 1 kHz) or next joint target
 WRENCH_FRAMES = ("base", "sensor")
 STALL_Q_RAD = 0.02
+STALL_S = 5.0  # the replay's stall window (s): ReplayConfig.stall_s and `forcelfd replay --stall-s`
 
 
 class Task(abc.ABC):

@@ -24,7 +24,7 @@ from ..errors import ConfigError, check_number
 from ..gmr import valid_transition_floor
 from ..registry import get_task
 from ..session import OutputFile
-from ..task import jsonable
+from ..task import STALL_S, jsonable
 from ..teleop import compiled_available
 from .teach import IK_CHOICES, TeachConfig, TeachSession
 
@@ -70,7 +70,7 @@ class ReplayConfig:
     workspace_rad: float | None = None
     push_world_n: tuple = (0.0, 0.0, 0.0)
     push_s: tuple = (0.0, 0.0)
-    stall_s: float = 5.0
+    stall_s: float = STALL_S
     payload: str | None = None
     ik: str = "auto"
     serviced_link: str = "direct"

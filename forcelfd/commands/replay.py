@@ -53,7 +53,7 @@ def parse_fills(text: str) -> list[float]:
 
 
 def add_arguments(p) -> None:
-    from ..app.replay import ReplayConfig
+    from ..task import STALL_S  # ReplayConfig.stall_s, without importing the replay for --help
 
     p.add_argument("policy", nargs="?", help="policy file (from forcelfd train)")
     add_task_argument(p)
@@ -72,7 +72,7 @@ def add_arguments(p) -> None:
     p.add_argument("--fill-ml", default="500,400,300,200",
                    help="pouring: fill levels (ml) the drinks cycle through (default 500,400,300,200)")
     p.add_argument("--max-trial-s", type=float, default=20.0, help="time limit of a trial (default 20 s)")
-    add_stall_argument(p, default=ReplayConfig.stall_s)
+    add_stall_argument(p, default=STALL_S)
     p.add_argument("--tail-s", type=float, default=0.0,
                    help="keep recording this long after the ball is out (default 0; a success model "
                         "wants about 1 s to see it, docs/success-models.md)")
