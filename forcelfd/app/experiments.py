@@ -537,7 +537,7 @@ def markdown(res: dict) -> str:
              f"Training set: {tr['demos']} demonstrations ({tr['samples']} samples at 50 Hz). "
              f"MIFS-U selected **{', '.join(tr['selected'])}**; BIC chose **{tr['best_states']} states** "
              f"from {tr['states'][0]}-{tr['states'][-1]}. Run time {res['wall_s']:.0f} s{ran}.", ""]
-    lines += [versions_line(res), ""] if res.get("versions") else []
+    lines += [line, ""] if (line := versions_line(res)) else []
     if "mifs" in res:
         lines += ["## Fig. 12: joint-trajectory RMSE (degrees) on held-out demonstrations", "",
                   f"Held out: one demonstration per initial position ({len(res['mifs']['held_out'])}); "
@@ -931,7 +931,7 @@ def pouring_markdown(res: dict) -> str:
              + ", ".join(f"{v:.0f} ml" for v in res["levels"].values())
              + f". MIFS-U selected **{', '.join(tr['selected'])}** (plus the joint positions q); "
              f"BIC chose **{tr['best_states']} states**. Run time {res['wall_s']:.0f} s.", ""]
-    lines += [versions_line(res), ""] if res.get("versions") else []
+    lines += [line, ""] if (line := versions_line(res)) else []
     if "mifs" in res:
         lines += ["## Fig. 12 b: joint-trajectory RMSE (degrees) on held-out drinks", "", mifs_table(res["mifs"]),
                   "", "![RMSE](results_pouring_mifs.png)", ""]

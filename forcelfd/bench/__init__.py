@@ -52,7 +52,6 @@ def machine_info() -> dict:
         "python": platform.python_version(),
         "cpus": os.cpu_count(),
         "platform": platform.platform(terse=True),
-        "numpy": np.__version__,
         "versions": installed_versions(LEARNING + WORLD, python=False),
     }
 

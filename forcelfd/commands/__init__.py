@@ -16,9 +16,11 @@ def add_task_argument(p, what: str = "task") -> None:
 def add_stall_argument(p, default: float, flag: str = "--stall-s", what: str = "a trial") -> None:
     """``--stall-s S``: the stall rule's window, its default given by the command from its config
     (``forcelfd.app.replay.ReplayConfig.stall_s``, ``forcelfd.app.experiments.EvalConfig``)."""
+    from ..task import STALL_Q_RAD
+
     told = f"default {default:g} s; 0: never" if default else "default 0: never"
     p.add_argument(flag, type=float, default=default,
-                   help=f"end {what} as stalled when neither the scene nor any commanded joint (0.02 rad) moved "
+                   help=f"end {what} as stalled when neither the scene nor any commanded joint ({STALL_Q_RAD:g} rad) moved "
                         f"for this long ({told}, as the paper's robot kept trying)")
 
 
