@@ -62,8 +62,9 @@ EVENT_SCHEMA_NAME = "forcelfd.Event"
 META_SESSION = "forcelfd.session"
 META_SUMMARY = "forcelfd.summary"
 # Without a writer thread a due chunk waits for a slack long enough to close it, but no longer
-# than this many chunk periods (0.25 s at the wall clock's 50 ms chunks): a kill then loses at
-# most about 0.3 s of records
+# than this many chunk periods (0.25 s at the wall clock's 50 ms chunks): a kill then loses that
+# chunk and the records still queued (a few while the loop finds slack; a loop late for seconds
+# writes a batch a cycle once half the queue is full, so up to that half)
 FORCE_CLOSE_PERIODS = 5
 
 # (name, ROS 1 primitive type, count, unit/meaning).  Append new fields at the end; a
