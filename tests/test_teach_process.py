@@ -111,14 +111,17 @@ def test_the_teacher_feels_the_request_and_takes_over_through_the_bus(taught):
             assert t["reaction_delay_s"] <= t["after_request_s"] <= t["reaction_delay_s"] + 0.002
     cfg = ArbitrationConfig()
     w = 2 * math.pi * cfg.cue_hz
-    whole = 0
+    whole = grabbed = 0
     for r, demo in zip(results, reader.demos):
         rec = demo.records
         # device -> loop: the teacher's cycles begin with the handle's button, read off the bus
         teacher = rec["control"] == TEACHER
         clutch = (rec["buttons"] & (1 << cfg.takeover_bit)) != 0
         starts = np.flatnonzero(np.diff(teacher.astype(int)) == 1) + 1
-        assert len(starts) >= 1 and clutch[starts].all()
+        assert clutch[starts].all()
+        # (a trial that faults every 0.1 s on a busy machine makes no request and may see no
+        # grab at all: one CI run beside a replay on the 2 cores had none in one of the two)
+        grabbed += len(starts)
         # loop -> device: a request's pulse that went out whole carries the cue, a sine of
         # cue_force_n at cue_hz along the device's z (least squares over the pulse's cycles)
         requests = [e.t_ns for e in reader.events if e.kind == "demo_request" and demo.t_ns[0] <= e.t_ns <= demo.t_ns[-1]]
@@ -138,6 +141,7 @@ def test_the_teacher_feels_the_request_and_takes_over_through_the_bus(taught):
         if grabs and requests:
             first = np.flatnonzero(rec["t_ns"][starts] >= requests[0])
             assert first.size and rec["t_ns"][starts[first[0]]] - requests[0] >= grabs[0]["reaction_delay_s"] * 1e9
+    assert grabbed >= 1  # the takeovers above reached the loop
     if whole and lag_steps == 0:
         assert any(t["reason"] == "request" for t in takeovers)
 
