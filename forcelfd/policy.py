@@ -48,6 +48,7 @@ from .multimap import (STATE_SOGP_KIND, RogerPredictor, SOGPSwitch, StateSwitch,
 # A policy with SOGP experts keeps each expert's basis vectors and its C matrix: seed 002's
 # HDP-HMM on the pouring drinks (20 states, up to 333 basis vectors each) writes 19.5 MB.
 MAX_POLICY_BYTES = 64 << 20
+_MCAP_MAGIC = b"\x89MCAP"  # a session file given where a policy belongs
 
 FORMAT = "forcelfd.policy"
 FORMAT_VERSION = 5  # 2: outputs.offset (learned increments over inputs); 3: hmm.transition_floor;
@@ -232,16 +233,29 @@ class Policy:
         return path
 
     @classmethod
-    def load(cls, path) -> "Policy":
-        """Read and check a policy file; PolicyError (one line) when it is unusable."""
+    def load(cls, path, task: str | None = None) -> "Policy":
+        """Read and check a policy file; PolicyError (one line) when it is unusable, or when
+        ``task`` is given and the policy is another task's."""
         path = Path(path)
         try:
-            text = read_file(path, MAX_POLICY_BYTES).decode("utf-8")
+            raw = read_file(path, MAX_POLICY_BYTES)
         except DataError as err:
             raise PolicyError(f"{path} {err}; give a policy file written by forcelfd train") from None
-        except (OSError, UnicodeDecodeError) as err:
-            raise PolicyError(f"cannot read policy file {path}: {getattr(err, 'strerror', None) or err}") from err
-        return cls.from_text(text, str(path))
+        except OSError as err:
+            raise PolicyError(f"cannot read policy file {path}: {err.strerror or err}") from err
+        if raw.startswith(_MCAP_MAGIC):
+            raise PolicyError(f"{path} is a session file (MCAP), not a policy; train one from it with "
+                              f"forcelfd train {path} --out POLICY.json")
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            raise PolicyError(f"{path} is not a policy file (not text); give a policy file written by "
+                              "forcelfd train") from None
+        policy = cls.from_text(text, str(path))
+        if task is not None and policy.task != task:
+            raise PolicyError(f"{path} is a {policy.task} policy, not {task}; pass --task {policy.task} "
+                              f"or a {task} policy")
+        return policy
 
     @classmethod
     def from_text(cls, text: str, source: str = "policy") -> "Policy":

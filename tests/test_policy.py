@@ -105,7 +105,7 @@ def _rewrite(path, edit):
     (lambda p: p.write_text(p.read_text()[: len(p.read_text()) // 2]), "not valid JSON"),
     (lambda p: p.write_text(p.read_text().replace('"rate_hz": 50.0', '"rate_hz": 51.0')), "checksum mismatch"),
     (lambda p: p.write_text("[1, 2, 3]"), "not a forcelfd policy"),
-    (lambda p: p.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00"), "cannot read|not valid JSON"),
+    (lambda p: p.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00"), "not a policy file \\(not text\\)"),
     (lambda p: _rewrite(p, lambda d: d.update(format_version=FORMAT_VERSION + 1)), "newer .* upgrade forcelfd"),
     (lambda p: _rewrite(p, lambda d: d["hmm"]["means"].pop()), r"hmm.means' has shape \(3, 9\), expected \(4, 9\)"),
     (lambda p: _rewrite(p, lambda d: d["hmm"].pop("transmat")), "hmm.transmat' is missing"),
@@ -264,6 +264,24 @@ def test_bad_offset_is_one_policy_error(tmp_path, rng, edit, message):
 def test_missing_file(tmp_path):
     with pytest.raises(PolicyError, match="cannot read policy file"):
         Policy.load(tmp_path / "nope.json")
+
+
+def test_a_session_file_or_binary_is_named_for_what_it_is(tmp_path, rng):
+    mcap = tmp_path / "demos.mcap"
+    mcap.write_bytes(b"\x89MCAP0\r\n" + bytes(32))
+    with pytest.raises(PolicyError, match=r"is a session file \(MCAP\), not a policy; train one"):
+        Policy.load(mcap)
+    blob = tmp_path / "p.json"
+    blob.write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(PolicyError, match=r"is not a policy file \(not text\)"):
+        Policy.load(blob)
+
+
+def test_load_for_a_task_refuses_another_tasks_policy(tmp_path, rng):
+    path = _policy(rng).save(tmp_path / "p.json")
+    assert Policy.load(path, task="ball-in-box").task == "ball-in-box"
+    with pytest.raises(PolicyError, match="is a ball-in-box policy, not pouring; pass --task ball-in-box"):
+        Policy.load(path, task="pouring")
 
 
 def test_loading_imports_no_learning_stack(tmp_path, rng):

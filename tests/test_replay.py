@@ -212,6 +212,47 @@ def test_corrupt_policy_file_is_one_clear_line(tmp_path):
     assert len(lines) == 1 and str(bad) in lines[0] and "checksum" in lines[0]
 
 
+def test_another_tasks_policy_is_one_line_before_anything_runs(tmp_path, trained):
+    """A ball-in-box policy with ``--task pouring``: one line naming both tasks, before the
+    container is identified (no payload.json, no trial folder) and with no device left open
+    (python-can warns on stderr of a bus not shut down)."""
+    out = tmp_path / "trials"
+    policy = trained[0] / "policy.json"
+    p = subprocess.run([sys.executable, "-m", "forcelfd", "replay", str(policy), "--task", "pouring", "--trials", "1",
+                        "--out", str(out)], capture_output=True, text=True, timeout=120)
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode != 0 and len(lines) == 1, p.stderr
+    assert "is a ball-in-box policy, not pouring" in lines[0] and "--task ball-in-box" in lines[0]
+    assert not out.exists()
+
+
+def test_a_session_file_given_as_the_policy_says_so(tmp_path):
+    session = tmp_path / "demos.mcap"
+    session.write_bytes(b"\x89MCAP0\r\n" + bytes(64))
+    p = subprocess.run([sys.executable, "-m", "forcelfd", "replay", str(session), "--trials", "1", "--no-record"],
+                       capture_output=True, text=True, timeout=120)
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode != 0 and len(lines) == 1, p.stderr
+    assert "is a session file (MCAP), not a policy" in lines[0] and "forcelfd train" in lines[0]
+
+
+def test_a_replay_session_that_cannot_build_its_controller_closes_its_devices(trained, caplog):
+    """ReplaySession closes the session it built when the controller fails (another task's
+    policy given to the library directly): no bus is left for the garbage collector, which
+    python-can reports as "not properly shut down"."""
+    import gc
+    import logging
+
+    from forcelfd.app.replay import ReplaySession
+    from forcelfd.errors import PolicyError
+
+    with caplog.at_level(logging.WARNING):
+        with pytest.raises(PolicyError, match="not pouring"):
+            ReplaySession(ControllerSpec("policy", policy=str(trained[0] / "policy.json")), ReplayConfig(task="pouring"))
+        gc.collect()
+    assert not [r for r in caplog.records if "not properly shut down" in r.getMessage()]
+
+
 def test_bad_replay_arguments_are_config_errors():
     with pytest.raises(ConfigError, match="needs a policy file"):
         ControllerSpec("policy")

@@ -412,9 +412,7 @@ class InteractiveSession:
         from ..refine import training_arrays
 
         self.config, self.seed = config, seed
-        self.policy = p = Policy.load(policy)
-        if p.task != config.task:
-            raise ConfigError(f"{policy} is a {p.task} policy, not {config.task}")
+        self.policy = p = Policy.load(policy, task=config.task)
         if not demos:
             raise ConfigError("give the policy's training sessions (--demos): the confidence is calibrated on them")
         settings = dict(p.training.get("dataset") or {"task": p.task})

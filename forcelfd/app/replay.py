@@ -145,9 +145,7 @@ class ControllerSpec:
         if self.kind == "policy":
             from ..policy import Policy
 
-            policy = Policy.load(self.policy)
-            if policy.task != session.replay.task:
-                raise ConfigError(f"{self.policy} is a {policy.task} policy, not {session.replay.task}")
+            policy = Policy.load(self.policy, task=session.replay.task)
             if self.regression and self.regression != policy.regression:
                 policy = replace(policy, regression=self.regression)
             if self.transition_floor is not None and self.transition_floor != policy.transition_floor:
@@ -186,7 +184,11 @@ class ReplaySession:
                                                     capture_overwrite=overwrite, live=live, ik=config.ik_step,
                                                     serviced_link=config.serviced_link), out)
         self.world, self.task = s.world, s.runner.task
-        controller = spec.build(self)
+        try:
+            controller = spec.build(self)
+        except BaseException:
+            s.close()  # no connected device or node thread left behind, as TeachSession's own build
+            raise
         self.source = None
         if controller is not None:
             self.source = PolicySource(controller, s.arm_model, s.teleop_config, config, s.pipeline.R_world_sensor)

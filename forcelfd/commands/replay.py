@@ -152,7 +152,7 @@ def run(args) -> int:
                   + [Path(s.capture) / f"{n}.blf" for s in specs if s.capture for n in ("ft", "haptic")],
                   inputs=[args.policy, args.payload], overwrite=args.overwrite)
     if args.policy:
-        Policy.load(args.policy)  # a corrupt file: one clear line before any trial starts
+        Policy.load(args.policy, task=args.task)  # a corrupt file, another task's: one line before anything runs
     model = _success_model(args)
     payload = args.payload or _identify_once(args)
     specs = specs_from_args(args, payload)
