@@ -25,6 +25,7 @@ import os
 import signal
 import sys
 import threading
+import warnings
 from pathlib import Path
 
 from .errors import ConfigError, ForceLfdError
@@ -175,6 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     module = importlib.import_module(args._module)
     main_thread = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
+    shown = warnings.showwarning
+    warnings.showwarning = _one_line_warning(args.command, shown)
     try:
         return int(module.run(args) or 0)
     except ForceLfdError as err:
@@ -189,8 +192,22 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:
         return 141
     finally:
+        warnings.showwarning = shown
         if main_thread:
             signal.signal(signal.SIGTERM, signal.SIG_DFL if old is None else old)
+
+
+def _one_line_warning(command: str, shown):
+    """``warnings.showwarning`` for a command: forcelfd's own warnings (a truncated session
+    read as far as it goes) as one line, ``forcelfd CMD: warning: ...``, as its errors are;
+    other libraries' keep their source line for whoever reports them."""
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if not category.__module__.startswith("forcelfd"):
+            return shown(message, category, filename, lineno, file, line)
+        print(f"forcelfd {command}: warning: {one_line(str(message))}", file=sys.stderr if file is None else file)
+
+    return show
 
 
 def print_json(obj) -> None:

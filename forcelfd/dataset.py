@@ -274,6 +274,9 @@ def load_sessions(paths, config: DatasetConfig) -> Dataset:
             skipped.append(f"{path.name}: {err}")
             continue
         skipped.extend(f"{path.name}: {what}" for what in reader.skipped)
+        if not reader.demos:
+            skipped.append(f"{path.name}: no demonstration" + (" (truncated before its first chunk closed)"
+                                                               if reader.truncated and not len(reader.records) else ""))
         used = 0
         for demo in reader.demos:
             why = _skip_reason(demo, config)

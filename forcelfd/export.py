@@ -103,10 +103,15 @@ def flat_table(records: np.ndarray):
     for col, name, i in columns(records.dtype):
         a = records[name]
         if i is not None:
-            a = a.reshape(len(records), -1)[:, i]
+            a = _rows(a)[:, i]
         arrays.append(pa.array(np.ascontiguousarray(a)))
         names.append(col)
     return pa.table(arrays, names=names)
+
+
+def _rows(a: np.ndarray) -> np.ndarray:
+    """A field's (N, ...) values as (N, numbers per record): a view, also for N = 0."""
+    return a.reshape(a.shape[0], int(np.prod(a.shape[1:], dtype=np.int64)))
 
 
 def records_from_table(table, dtype: np.dtype) -> np.ndarray:
@@ -118,7 +123,7 @@ def records_from_table(table, dtype: np.dtype) -> np.ndarray:
         if i is None:
             out[name] = values
         else:
-            out[name].reshape(len(out), -1)[:, i] = values
+            _rows(out[name])[:, i] = values
     return out
 
 

@@ -315,6 +315,9 @@ class OutputFile:
         if not self.overwrite and os.path.lexists(self.path):
             raise ConfigError(f"{self.path} exists; choose another name or pass --overwrite")
         self._made = [d for d in (self.path.parent, *self.path.parent.parents) if not d.exists()]
+        above = self._made[-1].parent if self._made else self.path.parent  # the nearest that exists
+        if not above.is_dir():
+            raise ConfigError(f"{above} is a file, not a folder; choose another place for {self.path.name}")
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self.file = self._reserve()

@@ -186,3 +186,25 @@ def test_a_truncated_session_exports_what_it_holds_and_says_so(tmp_path, session
     back = records_from_table(pq.read_table(tmp_path / "o" / "cut.parquet"), CYCLE_DTYPE)
     assert 0 < len(back) < len(sessions[src])
     np.testing.assert_array_equal(back, held)
+
+
+@pytest.mark.parametrize("fmt", ["parquet", "csv"])
+def test_a_session_cut_before_its_first_chunk_exports_an_empty_table(tmp_path, sessions, capsys, fmt):
+    """Killed before any chunk closed: no record to read, so the table has every column and
+    no row (it crashed on reshaping zero records), with the warning."""
+    from cuts import cut_before_first_record
+
+    cut = cut_before_first_record(next(iter(sessions)), tmp_path / "cut.mcap")
+    src = next(iter(sessions))
+    assert main(["export", str(cut), "--format", fmt, "--out", str(tmp_path / "o")]) == 0
+    assert "truncated" in capsys.readouterr().err
+    path = tmp_path / "o" / f"cut.{fmt}"
+    table = pq.read_table(path) if fmt == "parquet" else pcsv.read_csv(path)
+    back = records_from_table(table, CYCLE_DTYPE) if fmt == "parquet" else None
+    assert table.num_rows == 0 and table.num_columns == pq.read_table(_full(tmp_path, src)).num_columns
+    assert back is None or len(back) == 0
+
+
+def _full(tmp_path, src):
+    export([src], tmp_path / "full", ExportConfig("parquet"))
+    return tmp_path / "full" / f"{src.stem}.parquet"

@@ -177,6 +177,18 @@ def test_teleop_never_records_over_its_payload_file(tmp_path):
     assert given.read_bytes() == before
 
 
+def test_an_output_under_a_file_names_the_file(tmp_path):
+    """``--out notes.json`` where a folder is meant (teleop's sessions go inside it): the file
+    in the way is named, nothing is written, and the file is kept (it said a killed writer's
+    ``.part`` was there)."""
+    given = tmp_path / "notes.json"
+    given.write_text("mine\n")
+    one_line_error(cli("teleop", "--demos", "1", "--out", given), 2, "notes.json is a file, not a folder")
+    with pytest.raises(ConfigError, match="is a file, not a folder"):
+        OutputFile(given / "deeper" / "x.mcap")
+    assert given.read_text() == "mine\n" and [p.name for p in tmp_path.iterdir()] == ["notes.json"]
+
+
 def test_identify_fails_at_once_while_another_writes_its_file(tmp_path):
     """The name is reserved when a command starts (NAME.part, locked), not when it writes."""
     out = tmp_path / "payload.json"

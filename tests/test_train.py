@@ -222,6 +222,20 @@ def test_bad_arguments_end_in_one_line(sessions, tmp_path, capsys, args, message
     assert re.search(message, lines[0]), lines[0]
 
 
+def test_a_session_cut_before_any_demonstration_is_one_warning_and_one_error(sessions, tmp_path, capsys):
+    """A recording killed before its first chunk closed: the reader's warning as one line of the
+    command's (not Python's two, with the source line), then the error saying why."""
+    from cuts import cut_before_first_record
+
+    cut = cut_before_first_record(sessions[0], tmp_path / "cut.mcap")
+    code, out, err = _train(capsys, cut, "--out", tmp_path / "x.json")
+    lines = err.strip().splitlines()
+    assert code != 0 and out == "" and len(lines) == 2, err
+    assert lines[0].startswith("forcelfd train: warning: ") and "truncated" in lines[0]
+    assert lines[1].startswith("forcelfd train: error: no usable") and "cut.mcap: no demonstration" in lines[1]
+    assert not (tmp_path / "x.json").exists()
+
+
 def test_parse_states():
     assert parse_states("2-10") == tuple(range(2, 11))
     assert parse_states("5,3,3") == (3, 5)
