@@ -40,6 +40,7 @@ Twenty times fewer samples make the BIC sweep twenty times cheaper (``docs/bench
 from __future__ import annotations
 
 import hashlib
+import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -266,7 +267,7 @@ def load_sessions(paths, config: DatasetConfig) -> Dataset:
     from .session import SessionReader
 
     files, skipped = session_files(paths)
-    demos, sessions = [], []
+    demos, sessions, digests = [], [], {}
     for path in files:
         try:
             reader = SessionReader(path)
@@ -274,6 +275,11 @@ def load_sessions(paths, config: DatasetConfig) -> Dataset:
             skipped.append(f"{path.name}: {err}")
             continue
         skipped.extend(f"{path.name}: {what}" for what in reader.skipped)
+        digest = file_sha256(path)
+        if digest in digests:  # a copy of a recording already read would count its demonstrations twice
+            skipped.append(f"{path.name}: the same recording as {digests[digest]}, left out")
+            continue
+        digests[digest] = path.name
         if not reader.demos:
             skipped.append(f"{path.name}: no demonstration" + (" (truncated before its first chunk closed)"
                                                                if reader.truncated and not len(reader.records) else ""))
@@ -293,7 +299,7 @@ def load_sessions(paths, config: DatasetConfig) -> Dataset:
                         used += 1
             if why is not None:
                 skipped.append(f"{path.name} demo {demo.index}: {why}")
-        sessions.append({"path": str(path), "sha256": file_sha256(path), "demos": used})
+        sessions.append({"path": str(path), "sha256": digest, "demos": used})
     if not demos:
         detail = f" ({'; '.join(skipped[:3])})" if skipped else ""
         raise DataError(f"no usable {config.task} demonstrations in {len(files)} session file(s){detail}")
@@ -343,7 +349,15 @@ def session_files(paths) -> tuple[list[Path], list[str]]:
             raise SessionError(f"session file {p} does not exist")
     if not files:
         raise ConfigError("give at least one session file or folder")
-    return files, notes
+    seen, once = set(), []
+    for f in files:  # a file named twice (or by its folder too) is read once
+        key = os.path.realpath(f)
+        if key in seen:
+            notes.append(f"{f.name}: named twice, read once")
+        else:
+            seen.add(key)
+            once.append(f)
+    return once, notes
 
 
 def _skip_reason(demo, config: DatasetConfig) -> str | None:

@@ -231,6 +231,20 @@ def test_folders_are_expanded(tmp_path, session):
     assert len(ds.demos) == 3
 
 
+def test_a_recording_given_twice_is_read_once(tmp_path, session):
+    """The same file named twice, by its folder too, or a copy under another name: its
+    demonstrations count once (twice would double their weight in MIFS-U, the HMM and BIC),
+    each left-out name noted."""
+    import shutil
+
+    once = load_sessions([session], DatasetConfig(task="ball-in-box", rate_hz=50.0))
+    copy = shutil.copy(session, tmp_path / "copy.mcap")
+    ds = load_sessions([session, tmp_path, session, copy], DatasetConfig(task="ball-in-box", rate_hz=50.0))
+    assert len(ds.demos) == len(once.demos) and [s["path"] for s in ds.sessions] == [str(session)]
+    assert "a.mcap: named twice, read once" in ds.skipped
+    assert "copy.mcap: the same recording as a.mcap, left out" in ds.skipped
+
+
 BIB = DatasetConfig(task="ball-in-box")
 
 

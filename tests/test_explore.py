@@ -98,6 +98,9 @@ def test_explore_command_end_to_end(tmp_path, capsys):
             "original" if e["perturbation_index"] < 0 else f"perturbation-{e['perturbation_index']}")
     assert main(["explore", str(demo), "--out", str(tmp_path / "ex")]) != 0
     assert "--overwrite" in capsys.readouterr().err
+    assert main(["explore", str(demo), "--demo", "7", "--out", str(tmp_path / "ex7")]) != 0
+    assert "no complete demonstration 7" in capsys.readouterr().err
+    assert not (tmp_path / "ex7").exists()  # a demonstration that is not there leaves no folder behind
 
     # the executions are training sessions: the demonstration plus every successful one, the
     # failed ones left out by train's default, each file named in the policy's provenance

@@ -236,6 +236,17 @@ def test_a_session_cut_before_any_demonstration_is_one_warning_and_one_error(ses
     assert not (tmp_path / "x.json").exists()
 
 
+@pytest.mark.parametrize("command", ["train", "replay", "evaluate", "explore", "demo"])
+def test_jobs_is_parsed_as_a_positive_integer(command, capsys):
+    """``--jobs 0`` is argparse's one line naming the option (it was a ConfigError naming n_jobs,
+    and only once the command ran)."""
+    argv = [command] + (["x.mcap"] if command in ("train", "replay", "explore") else []) + ["--jobs", "0"]
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exit_.value.code == 2 and len(err) == 1 and "argument --jobs: must be a positive integer, got '0'" in err[0]
+
+
 def test_parse_states():
     assert parse_states("2-10") == tuple(range(2, 11))
     assert parse_states("5,3,3") == (3, 5)

@@ -201,6 +201,7 @@ def explore(session, demo: int, out, config: ExploreConfig = ExploreConfig(), se
 
     out = Path(out)
     kf = demo_keyframes(session, demo, config.keyframes, config.task)
+    out.mkdir(parents=True, exist_ok=True)  # after the demonstration is read: a bad one leaves nothing
     arm = load_arm()
     rot, trans = task_ranges(arm, kf.Q)
     rot = rot if config.rot_rad is None else config.rot_rad

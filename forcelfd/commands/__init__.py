@@ -13,6 +13,23 @@ def add_task_argument(p, what: str = "task") -> None:
     p.add_argument("--task", default=DEFAULT_TASK, choices=task_names(), help=f"{what} (default {DEFAULT_TASK})")
 
 
+def add_jobs_argument(p, default: int, what: str = "parallel trials") -> None:
+    """``--jobs N``: a positive integer (parsed, so 0 or text is argparse's one line naming
+    ``--jobs``)."""
+    import argparse
+
+    def jobs(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = 0
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+        return value
+
+    p.add_argument("--jobs", type=jobs, default=default, help=f"{what} (default {default})")
+
+
 def add_stall_argument(p, default: float, flag: str = "--stall-s", what: str = "a trial") -> None:
     """``--stall-s S``: the stall rule's window, its default given by the command from its config
     (``forcelfd.app.replay.ReplayConfig.stall_s``, ``forcelfd.app.experiments.EvalConfig``)."""

@@ -32,6 +32,7 @@ import sys
 from pathlib import Path
 
 from ..errors import ConfigError
+from . import add_jobs_argument
 
 HELP = "run the whole pipeline (teach, learn, reproduce) on the simulated default"
 
@@ -61,7 +62,7 @@ def add_arguments(p) -> None:
     p.add_argument("--random-trials", type=int, default=10, help="random starts for GMRa, GMR and the teacher (10)")
     p.add_argument("--max-trial-s", type=float, default=20.0, help="time limit of a trial (default 20 s)")
     p.add_argument("--states", default="2-10", help="HMM sizes for the BIC sweep (default 2-10)")
-    p.add_argument("--jobs", type=int, default=2, help="parallel processes (default 2)")
+    add_jobs_argument(p, 2, "parallel processes")
     p.add_argument("--bottles", type=int, default=3, help="pouring: full bottles the teacher pours (default 3)")
     p.add_argument("--pour-trials", type=int, default=1,
                    help="pouring: drinks the policy pours per fill level (default 1)")

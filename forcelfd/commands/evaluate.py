@@ -37,7 +37,7 @@ def add_arguments(p) -> None:
     from ..app.experiments import EXPERIMENTS, KEEP, POUR_CONDITIONS, EvalConfig
     from ..parallel import BACKENDS
     from ..learn import DEFAULT_CRITERION
-    from . import add_stall_argument
+    from . import add_jobs_argument, add_stall_argument
     from .train import add_expert_arguments, add_joint_inputs_argument, add_joint_scale_argument
 
     p.add_argument("sessions", nargs="*", help="ball-in-box training sessions (.mcap files or folders); none: record")
@@ -68,7 +68,7 @@ def add_arguments(p) -> None:
     p.add_argument("--quick", action="store_true",
                    help="a small run: 1 trial per position, 10 random, 2 and 5 states, 1 drink per fill level, "
                         "60 s trials")
-    p.add_argument("--jobs", type=int, default=2, help="parallel trials (default 2)")
+    add_jobs_argument(p, 2, "parallel trials")
     p.add_argument("--backend", default="loky", choices=BACKENDS,
                    help="trial runner: loky (local processes), ray or dask (the forcelfd[ray] / [dask] extras)")
     p.add_argument("--address", default=None,

@@ -18,7 +18,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import ConfigError, DataError
-from . import add_task_argument
+from . import add_jobs_argument, add_task_argument
 
 HELP = "SAIL: perturb a demonstration's keyframes, simulate, keep the top quarter, execute and label"
 
@@ -42,7 +42,7 @@ def add_arguments(p) -> None:
     p.add_argument("--payload", help="payload file of the container (default: identified once into OUT)")
     p.add_argument("--out", default="explore", help="output folder (default explore/; new or empty)")
     p.add_argument("--overwrite", action="store_true", help="write into an --out folder that holds files")
-    p.add_argument("--jobs", type=int, default=1, help="parallel simulations and executions (default 1)")
+    add_jobs_argument(p, 1, "parallel simulations and executions")
 
 
 def run(args) -> int:
@@ -56,8 +56,7 @@ def run(args) -> int:
                            alpha=args.alpha, keep=args.keep, rot_rad=args.rot_rad, trans_m=args.trans_m,
                            hold_s=args.hold_s, execute=args.execute)
     check_outputs([args.out], inputs=[args.session, args.payload], overwrite=args.overwrite)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = Path(args.out)  # made by explore() once the demonstration reads
     doc = explore(args.session, args.demo, out, config, seed=args.seed, jobs=args.jobs, progress=not args.json,
                   payload=args.payload, overwrite=args.overwrite)
     doc["success_model"] = _success_model(out, doc, args)

@@ -19,7 +19,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import ConfigError
-from . import add_stall_argument, add_task_argument, stall_window
+from . import add_jobs_argument, add_stall_argument, add_task_argument, stall_window
 
 HELP = "reproduce: run a policy in closed loop on the simulated arm"
 
@@ -91,7 +91,7 @@ def add_arguments(p) -> None:
                    help="also log each trial's CAN frames, OUT/NAME.can/ft.blf and haptic.blf, on the session's clock")
     p.add_argument("--live", nargs="?", type=int, const=8765, default=None, metavar="PORT",
                    help="serve a Foxglove live view of each trial on ws://127.0.0.1:PORT (default 8765; --jobs 1)")
-    p.add_argument("--jobs", type=int, default=1, help="parallel trials (default 1)")
+    add_jobs_argument(p, 1, "parallel trials")
     p.add_argument("--backend", default="loky", choices=["loky", "ray", "dask"],
                    help="trial runner: loky (local processes), ray or dask (docs/cluster.md)")
     p.add_argument("--address", default=None, help="a Ray cluster's or Dask scheduler's address (docs/cluster.md)")

@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 
 from ..errors import ConfigError, PolicyError
-from . import add_task_argument
+from . import add_jobs_argument, add_task_argument
 from ..learn import DEFAULT_CRITERION, TRANSITION_FLOOR, TrainSettings, train
 
 HELP = "learn: select inputs (MIFS-U), fit an HMM (BIC), write a GMRa policy"
@@ -61,7 +61,7 @@ def add_arguments(p) -> None:
     p.add_argument("--velocity-target", default=None, choices=["tick-mean", "instant"],
                    help="ball-in-box velocity targets (default: the dataset's, see docs/learning.md)")
     p.add_argument("--restarts", type=int, default=2, help="EM restarts per state count (default 2)")
-    p.add_argument("--jobs", type=int, default=2, help="parallel EM runs (default 2)")
+    add_jobs_argument(p, 2, "parallel EM runs")
     p.add_argument("--covar-floor", type=float, default=1e-3, help="smallest state variance, standardised units")
     p.add_argument("--floor-mode", default="clip", choices=["clip", "prior"],
                    help="how the floor acts: eigenvalues clipped after each M-step (default) or an inverse-Wishart prior")
