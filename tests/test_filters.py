@@ -327,3 +327,52 @@ def test_cutoff_command_reads_npy_and_csv(capsys, tmp_path, rng):
     assert err.startswith("forcelfd cutoff: error: cannot read") and "\n" not in err
     assert cli.main(["cutoff", str(tmp_path / "missing.csv")]) != 0
     assert "no such file" in capsys.readouterr().err
+
+
+def _tap_session(path, w, period_ns, demo_from):
+    """A session whose ``wrench_raw`` is ``w`` (T, 6), one record per cycle of ``period_ns``,
+    demonstration 0 from record ``demo_from`` on."""
+    from forcelfd.session import SessionWriter, new_record
+
+    recs = new_record(len(w))
+    recs["t_ns"] = np.arange(len(w)) * period_ns
+    recs["wrench_raw"] = w
+    recs["wrench_ext"] = 0.0
+    recs["demo"] = -1
+    recs["demo"][demo_from:] = 0
+    with SessionWriter(path, {"task": {"name": "toy"}, "clock": {"period_ns": period_ns}}, block=True) as s:
+        for i, r in enumerate(recs):
+            if i == demo_from:
+                s.event("demo_start", t_ns=int(r["t_ns"]), demo=0, task="toy")
+            s.put(r)
+        s.event("demo_end", t_ns=int(recs["t_ns"][-1]), demo=0, success=True)
+    return path
+
+
+def test_cutoff_command_reads_a_session_at_its_own_rate(capsys, tmp_path, rng):
+    """A session's wrench_raw at its recorded period: the same estimate as the same samples in
+    a .npy at that rate; a 2 ms session found at 500 Hz (the rate read from the session); one
+    demonstration alone; a contradicting --fs-hz refused."""
+    w = tap_test(rng, 6.2, seconds=8.0)
+    np.save(tmp_path / "tap.npy", w)
+    _tap_session(tmp_path / "tap.mcap", w, 1_000_000, demo_from=2000)
+    assert cli.main(["cutoff", str(tmp_path / "tap.npy"), "--json"]) == 0
+    from_npy = json.loads(capsys.readouterr().out)
+    assert cli.main(["cutoff", str(tmp_path / "tap.mcap"), "--json"]) == 0
+    from_session = json.loads(capsys.readouterr().out)
+    assert from_session["frequency_hz"] == from_npy["frequency_hz"] and from_session["samples"] == len(w)
+    assert from_session["fs_hz"] == 1000.0 and from_session["signal"] == "wrench_raw"
+    assert cli.main(["cutoff", str(tmp_path / "tap.mcap"), "--demo", "0", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["samples"] == len(w) - 2000
+    _tap_session(tmp_path / "tap500.mcap", tap_test(rng, 6.2, fs=500.0, seconds=8.0), 2_000_000, demo_from=0)
+    assert cli.main(["cutoff", str(tmp_path / "tap500.mcap"), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["fs_hz"] == 500.0 and abs(out["frequency_hz"] - 6.2) < 0.25
+    assert cli.main(["cutoff", str(tmp_path / "tap.mcap"), "--fs-hz", "500"]) == 2
+    assert "recorded at 1000 Hz, not 500" in capsys.readouterr().err
+    assert cli.main(["cutoff", str(tmp_path / "tap.npy"), "--demo", "0"]) == 2
+    assert "--demo picks a session's demonstration" in capsys.readouterr().err
+    (tmp_path / "tap.txt").write_text("1,2,3\n")
+    assert cli.main(["cutoff", str(tmp_path / "tap.txt")]) != 0
+    err = capsys.readouterr().err.strip()
+    assert err.count("cannot read") == 1 and "\n" not in err
