@@ -247,6 +247,26 @@ def test_jobs_is_parsed_as_a_positive_integer(command, capsys):
     assert exit_.value.code == 2 and len(err) == 1 and "argument --jobs: must be a positive integer, got '0'" in err[0]
 
 
+def test_inspect_tells_what_a_policy_holds(trained, sessions, capsys):
+    """``forcelfd inspect POLICY.json``: the model as train chose it and the sessions it came
+    from by their SHA-256, read back from the file (not from train's own output)."""
+    from forcelfd.dataset import file_sha256
+
+    code, summary, out = trained
+    capsys.readouterr()
+    assert cli.main(["inspect", str(out), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    p = Policy.load(out)
+    assert info["task"] == "ball-in-box" and [i["name"] for i in info["inputs"]] == summary["selected"]
+    assert info["states"] == p.means.shape[0] == summary["best_states"] == info["state_choice"]["chose"]
+    assert info["state_choice"]["swept"] == [2, 3, 4] and info["mifs"]["selected"] == summary["selected"]
+    assert {s["file"]: s["sha256"] for s in info["sessions"]} == {f.name: file_sha256(f) for f in sessions}
+    assert info["demos"] == summary["demos"] and info["samples"] == summary["samples"]
+    assert cli.main(["inspect", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "a ball-in-box policy, gmra at 50 Hz" in text and f"{info['states']} states" in text
+
+
 def test_parse_states():
     assert parse_states("2-10") == tuple(range(2, 11))
     assert parse_states("5,3,3") == (3, 5)

@@ -1,8 +1,13 @@
-"""``forcelfd inspect SESSION``: what a session file holds.
+"""``forcelfd inspect FILE``: what a session file or a policy file holds.
 
-Demonstrations (labels, durations, records), rates, dropped and skipped cycles, stale
-device counts, supervisor events and a metadata summary.  A truncated file (a recording
-that was killed) is read up to its last complete chunk with a warning on stderr.
+A session (``.mcap``): demonstrations (labels, durations, records), rates, dropped and skipped
+cycles, stale device counts, supervisor events and a metadata summary.  A truncated file (a
+recording that was killed) is read up to its last complete chunk with a warning on stderr.
+
+A policy (``forcelfd train``'s ``.json``): task, regression and rate, the inputs and outputs,
+the model's size and how it was chosen (BIC-ESS against plain BIC, tau), MIFS-U's steps, the
+sessions it was trained on (names and SHA-256) and the library versions, so two policies can
+be told apart without reading their JSON.
 """
 
 from __future__ import annotations
@@ -18,7 +23,8 @@ HELP = "print what a session file holds"
 
 
 def add_arguments(p) -> None:
-    p.add_argument("session", metavar="SESSION", help="an .mcap session file written by forcelfd teleop")
+    p.add_argument("session", metavar="FILE",
+                   help="an .mcap session file written by forcelfd teleop, or a policy .json written by forcelfd train")
 
 
 def run(args) -> int:
@@ -26,6 +32,15 @@ def run(args) -> int:
     from ..session import SessionReader, SessionTruncatedWarning
 
     check_regular_file(args.session)
+    if args.session.lower().endswith(".json"):
+        from ..policy import Policy
+
+        info = policy_summary(Policy.load(args.session), args.session)
+        if args.json:
+            print_json(info)
+        else:
+            _print_policy(info)
+        return 0
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", SessionTruncatedWarning)
         reader = SessionReader(args.session)
@@ -156,3 +171,52 @@ def _print(info: dict) -> None:
 
         print_profile(info["teaching"])
     print("metadata  " + "; ".join(f"{k}: {', '.join(v)}" for k, v in info["metadata"].items()))
+
+
+def policy_summary(policy, path) -> dict:
+    """The inspect figures of a loaded :class:`forcelfd.policy.Policy` as a dict."""
+    t = policy.training or {}
+    bic = t.get("bic") or {}
+    feats = policy.features or {}
+    return {
+        "path": str(path), "task": policy.task, "regression": policy.regression, "rate_hz": policy.rate_hz,
+        "inputs": [{"name": n, "source": src} for n, src in zip(policy.input_names, policy.input_sources)],
+        "outputs": list(policy.output_names), "output_signal": policy.output_signal,
+        "states": int(policy.means.shape[0]), "transition_floor": policy.transition_floor,
+        "experts": None if policy.experts is None else (policy.experts.get("kind") or policy.regression),
+        "state_choice": {"criterion": bic.get("criterion"), "swept": bic.get("states"), "chose": bic.get("best"),
+                         "choices": bic.get("choices"), "tau_ticks": bic.get("tau"), "n_eff": bic.get("n_eff")},
+        "mifs": {"selected": feats.get("selected_names"), "zeta": feats.get("zeta"),
+                 "stop_reason": feats.get("stop_reason"), "config": feats.get("config")},
+        "demos": t.get("n_demos"), "samples": t.get("n_samples"), "skipped": t.get("skipped", []),
+        "fit_rmse": t.get("fit_rmse"), "sessions": policy.sessions, "versions": policy.versions,
+    }
+
+
+def _print_policy(info: dict) -> None:
+    print(f"{info['path']}: a {info['task']} policy, {info['regression']} at {info['rate_hz']:g} Hz")
+    ins = ", ".join(f"{i['name']} ({i['source'][0]}[{i['source'][1]}])" for i in info["inputs"])
+    print(f"  inputs: {ins}")
+    print(f"  outputs: {', '.join(info['outputs'])} ({info['output_signal']})")
+    c = info["state_choice"]
+    how = ""
+    if c["chose"] is not None:
+        swept = c["swept"] or []
+        span = f"{min(swept)}-{max(swept)}" if swept else "?"
+        how = f", {c['criterion']} chose {c['chose']} from {span}"
+        if c.get("choices"):
+            how += " (" + ", ".join(f"{k}: {v}" for k, v in c["choices"].items()) + ")"
+        if c.get("tau_ticks"):
+            how += f"; tau {c['tau_ticks']:.1f} ticks, T/tau {c['n_eff']:.0f}"
+    print(f"  model: {info['states']} states{how}" + (f"; experts {info['experts']}" if info["experts"] else "")
+          + (f"; transition floor {info['transition_floor']:g}" if info["transition_floor"] else ""))
+    m = info["mifs"]
+    if m["selected"]:
+        zeta = ", ".join(f"{z:.4f}" for z in (m["zeta"] or []))
+        print(f"  MIFS-U: {', '.join(m['selected'])} (zeta per step: {zeta}; {m['stop_reason'] or 'k reached'})")
+    print(f"  trained on {info['demos']} demonstrations, {info['samples']} samples"
+          + (f" ({len(info['skipped'])} left out)" if info["skipped"] else ""))
+    for sess in info["sessions"]:
+        print(f"    {sess.get('file')}: {sess.get('demos')} demonstrations, sha256 {str(sess.get('sha256'))[:16]}...")
+    if info["versions"]:
+        print("  versions: " + ", ".join(f"{k} {v}" for k, v in info["versions"].items()))
