@@ -75,7 +75,12 @@ class DataError(ForceLfdError, ValueError):
     """Input data is unusable: NaN or inf, wrong shape, too few samples."""
 
 
+class ForceLfdWarning(UserWarning):
+    """Something runs, but probably not as meant (the command prints it as one line)."""
+
+
 __all__ = [
+    "ForceLfdWarning",
     "ForceLfdError",
     "ConfigError",
     "DesignError",

@@ -217,3 +217,23 @@ def test_on_the_wall_clock_the_learners_run_with_the_live_view_and_learn_in_the_
 def test_wall_clock_settings_need_the_wall_clock():
     with pytest.raises(Exception, match="--realtime"):
         InteractiveConfig(cpu=1)
+
+
+def test_demonstrations_other_than_the_policys_sessions_are_warned(trained):
+    """The confidence is calibrated and the refits trained on the demonstrations given: when they
+    are not the policy's own training sessions (by SHA-256) the session says so, once."""
+    import warnings
+
+    from forcelfd.app.interactive import _warn_unless_trained_on
+    from forcelfd.dataset import file_sha256
+    from forcelfd.errors import ForceLfdWarning
+    from forcelfd.policy import Policy
+
+    folder = trained
+    policy = Policy.load(folder / "policy.json")
+    own = [{"sha256": file_sha256(f)} for f in sorted((folder / "sessions").glob("*.mcap"))]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _warn_unless_trained_on(policy, "policy.json", own)  # its own sessions: nothing
+    with pytest.warns(ForceLfdWarning, match=r"not all the sessions policy.json was trained on \(not given: "):
+        _warn_unless_trained_on(policy, "policy.json", [{"sha256": "0" * 64}])

@@ -45,7 +45,7 @@ import numpy as np
 from ..arbitration import TEACHER, ArbitratedSource, ArbitrationConfig, CueRenderer, record_fields, source_name
 from ..confidence import CalibrationConfig, LikelihoodConfidence
 from ..control import PolicySource
-from ..errors import ConfigError
+from ..errors import ConfigError, ForceLfdWarning
 from ..interfaces import HandleCommand
 from ..learners import GMRaLearner, SOGPLearner, SOGPLearnerConfig
 from ..registry import get_task
@@ -418,6 +418,7 @@ class InteractiveSession:
         settings = dict(p.training.get("dataset") or {"task": p.task})
         self.dataset_config = DatasetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in settings.items()})
         self.dataset = load_sessions(demos, self.dataset_config)
+        _warn_unless_trained_on(p, policy, self.dataset.sessions)
         self.Xs, self.Ys = training_arrays(p, self.dataset)
         self.labelled: list = []  # DAgger: one labelled demonstration (DemoData) per trial
         self.corrections: list = []  # (X, Y) per correction
@@ -681,3 +682,17 @@ class _NoHold:
 
 __all__ = ["CueFeel", "InteractiveConfig", "InteractiveRunner", "InteractiveSession", "LEARNERS", "RequestAnswer",
            "SourceRequest", "Watching", "device_runner", "teaching_profile"]
+
+
+def _warn_unless_trained_on(policy, name, sessions) -> None:
+    """A warning when the demonstrations given are not all the sessions ``policy`` was trained
+    on (by SHA-256, as the policy records them): the confidence is then calibrated, and the
+    refits trained, on other data than the policy's."""
+    import warnings
+
+    given = {s["sha256"] for s in sessions}
+    missing = [s.get("file", "?") for s in policy.sessions if s.get("sha256") and s["sha256"] not in given]
+    if missing:
+        warnings.warn(f"the demonstrations given are not all the sessions {name} was trained on (not given: "
+                      f"{', '.join(missing[:3])}{' ...' if len(missing) > 3 else ''}); the confidence is calibrated, "
+                      "and the refits trained, on the ones given", ForceLfdWarning, stacklevel=3)
