@@ -510,6 +510,15 @@ def test_evaluate_names_the_time_limit_the_user_gave(tmp_path, value):
     one_line_error(p, 2, "eventual_s")
 
 
+@pytest.mark.parametrize("flag", ["--demos", "--bottles"])
+def test_evaluate_refuses_an_empty_training_set_before_the_first_experiment(tmp_path, flag):
+    """Zero demonstrations or bottles to record: refused at once, not after the ball-in-box
+    experiments (pouring's bottles were recorded half an hour in)."""
+    out = tmp_path / "ev"
+    one_line_error(cli("evaluate", "--out", str(out), flag, "0"), 2, f"{flag} must be at least 1, got 0")
+    assert not out.exists()
+
+
 def test_cutoff_on_a_fifo_says_it_is_not_a_regular_file(tmp_path):
     fifo = tmp_path / "f.npy"
     os.mkfifo(fifo)

@@ -138,11 +138,18 @@ def config_from_args(args):
 def run(args) -> int:
     import sys
 
+    from ..errors import ConfigError
     from ..app.experiments import BALL_EXPERIMENTS, evaluate, evaluate_pouring, record_pouring_set, record_training_set
     from ..cli import check_outputs, print_json
     from ..tables import targets_table
 
     config = config_from_args(args)
+    # what is recorded when no sessions are given, checked before the first experiment runs
+    # (pouring comes after ball-in-box's half hour)
+    if args.demos < 1 and not args.sessions:
+        raise ConfigError(f"--demos must be at least 1, got {args.demos}")
+    if args.bottles < 1 and "pouring" in config.experiments and not args.pouring_sessions:
+        raise ConfigError(f"--bottles must be at least 1, got {args.bottles}")
     check_outputs([args.out], overwrite=args.overwrite)  # before anything is recorded or trained
     say = (lambda *a: None) if args.json else (lambda msg: print(msg, file=sys.stderr, flush=True))
     out, results = Path(args.out), {}
