@@ -519,6 +519,12 @@ def test_evaluate_refuses_an_empty_training_set_before_the_first_experiment(tmp_
     assert not out.exists()
 
 
+@pytest.mark.parametrize("value", ["nan", "0", "-2"])
+def test_replay_names_the_time_limit_the_user_gave(tmp_path, value):
+    p = cli("replay", "--controller", "hand-coded", "--trials", "1", "--no-record", "--max-trial-s", value)
+    one_line_error(p, 2, "--max-trial-s must be a finite number of seconds > 0")
+
+
 def test_cutoff_on_a_fifo_says_it_is_not_a_regular_file(tmp_path):
     fifo = tmp_path / "f.npy"
     os.mkfifo(fifo)

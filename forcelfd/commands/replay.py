@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..errors import ConfigError
+from ..errors import ConfigError, check_number
 from . import add_jobs_argument, add_stall_argument, add_task_argument, stall_window
 
 HELP = "reproduce: run a policy in closed loop on the simulated arm"
@@ -116,6 +116,7 @@ def specs_from_args(args, payload: str | None = None) -> list:
     stall_s = stall_window(args)
     if not 0 <= args.tail_s <= 10:
         raise ConfigError(f"--tail-s must be in [0, 10] s, got {args.tail_s}")
+    check_number(args.max_trial_s, "--max-trial-s", unit="seconds")  # named as the user gave it
     cfg = ReplayConfig(task=args.task, max_trial_s=args.max_trial_s, confidence_threshold=args.confidence_threshold,
                        payload=payload, tail_s=args.tail_s, stall_s=stall_s)
     if args.live is not None and args.jobs != 1:
