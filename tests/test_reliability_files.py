@@ -525,6 +525,15 @@ def test_replay_names_the_time_limit_the_user_gave(tmp_path, value):
     one_line_error(p, 2, "--max-trial-s must be a finite number of seconds > 0")
 
 
+@pytest.mark.parametrize("task, flag, value, own", [("pouring", "--positions", "3", "--fill-ml"),
+                                                     ("ball-in-box", "--fill-ml", "300", "--positions")])
+def test_a_start_option_of_the_other_task_is_refused_not_ignored(tmp_path, task, flag, value, own):
+    """``--positions`` for pouring, ``--fill-ml`` for ball-in-box: the trials used to start from
+    the task's defaults without a word."""
+    p = cli("replay", "--controller", "teacher", "--task", task, flag, value, "--trials", "1", "--no-record")
+    one_line_error(p, 2, f"{flag} does not apply to {task}: its trials start from {own}")
+
+
 def test_cutoff_on_a_fifo_says_it_is_not_a_regular_file(tmp_path):
     fifo = tmp_path / "f.npy"
     os.mkfifo(fifo)

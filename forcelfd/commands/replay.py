@@ -52,6 +52,20 @@ def parse_fills(text: str) -> list[float]:
     return out
 
 
+POSITIONS, FILLS = "1-10", "500,400,300,200"  # the defaults of --positions and --fill-ml
+
+
+def task_starts(args, task) -> list:
+    """The trials' starts from ``--positions`` or ``--fill-ml``, whichever ``task`` takes (its
+    ``start_option``); the other one given is a ConfigError (it used to be ignored)."""
+    own, other = ("fill_ml", "positions") if task.start_option == "fill_ml" else ("positions", "fill_ml")
+    if getattr(args, other, None) is not None:
+        flag = lambda name: "--" + name.replace("_", "-")  # noqa: E731
+        raise ConfigError(f"{flag(other)} does not apply to {task.name}: its trials start from {flag(own)}")
+    text = getattr(args, own, None)
+    return parse_fills(text or FILLS) if own == "fill_ml" else parse_positions(text or POSITIONS)
+
+
 def add_arguments(p) -> None:
     from ..task import STALL_S  # ReplayConfig.stall_s, without importing the replay for --help
 
@@ -68,9 +82,10 @@ def add_arguments(p) -> None:
     p.add_argument("--first-trial", type=int, default=0, metavar="K",
                    help="index of the first trial (default 0): trials K to K + trials - 1, with the starts and seeds "
                         "those trials have in a longer run (a set run in parts)")
-    p.add_argument("--positions", default="1-10", help="initial positions the trials cycle through: 1-10, 3,4 or random")
-    p.add_argument("--fill-ml", default="500,400,300,200",
-                   help="pouring: fill levels (ml) the drinks cycle through (default 500,400,300,200)")
+    p.add_argument("--positions", default=None,
+                   help=f"ball-in-box: initial positions the trials cycle through: 1-10, 3,4 or random (default {POSITIONS})")
+    p.add_argument("--fill-ml", default=None,
+                   help=f"pouring: fill levels (ml) the drinks cycle through (default {FILLS})")
     p.add_argument("--max-trial-s", type=float, default=20.0, help="time limit of a trial (default 20 s)")
     add_stall_argument(p, default=STALL_S)
     p.add_argument("--tail-s", type=float, default=0.0,
@@ -124,7 +139,7 @@ def specs_from_args(args, payload: str | None = None) -> list:
     if args.capture and args.no_record:
         raise ConfigError("--capture writes beside the trial sessions: drop --no-record")
     task = get_task(args.task)
-    starts = parse_fills(args.fill_ml) if task.start_option == "fill_ml" else parse_positions(args.positions)
+    starts = task_starts(args, task)
     out = None if args.no_record else Path(args.out)
     specs = []
     for i in range(first, first + args.trials):

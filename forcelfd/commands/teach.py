@@ -31,6 +31,7 @@ from pathlib import Path
 
 from ..errors import ConfigError
 from . import add_bus_arguments, add_task_argument, add_wiring_arguments, check_wiring, hardware_given
+from .replay import FILLS, POSITIONS
 
 HELP = "teach interactively: a learner in the loop, the teacher takes over, the learner learns"
 
@@ -43,8 +44,9 @@ def add_arguments(p) -> None:
     add_task_argument(p)
     p.add_argument("--learners", default="gmra,sogp", help="which learners act: gmra, sogp or gmra,sogp (default)")
     p.add_argument("--trials", type=int, default=10, help="number of trials (default 10)")
-    p.add_argument("--positions", default="1-10", help="ball-in-box: starts the trials cycle through: 1-10, 3,4 or random")
-    p.add_argument("--fill-ml", default="500,400,300,200", help="pouring: fill levels (ml) the trials cycle through")
+    p.add_argument("--positions", default=None,
+                   help=f"ball-in-box: starts the trials cycle through: 1-10, 3,4 or random (default {POSITIONS})")
+    p.add_argument("--fill-ml", default=None, help=f"pouring: fill levels (ml) the trials cycle through (default {FILLS})")
     p.add_argument("--max-trial-s", type=float, default=20.0, help="time limit of a trial (default 20 s)")
     p.add_argument("--no-refit", action="store_true", help="keep the GMRa policy as it is (no refit between trials)")
     p.add_argument("--no-seed-sogp", action="store_true",
@@ -126,11 +128,11 @@ def run(args) -> int:
     from ..registry import get_task
     from ..session import OutputFile, SessionReader
     from ..stats import success_interval
-    from .replay import parse_fills, parse_positions
+    from .replay import task_starts
 
     config = config_from_args(args)
     task = get_task(args.task)
-    starts = parse_fills(args.fill_ml) if task.start_option == "fill_ml" else parse_positions(args.positions)
+    starts = task_starts(args, task)
     out = Path(args.out)
     outputs = [out] + [Path(p) for p in (args.save_policy, args.figure) if p]
     check_outputs(outputs, inputs=[args.policy, args.payload, args.success_model, *args.demos], overwrite=args.overwrite)
