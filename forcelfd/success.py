@@ -316,6 +316,10 @@ def read_segments(paths, features: Features = Features(), rule: LabelRule | None
     if not X:
         raise DataError("no readable trial in " + ", ".join(map(str, paths))
                         + (f" ({skipped[0]})" if skipped else ""))
+    if rule is not None and all(v is None for v in y):
+        keys = sorted({k for t in trials for k, v in t["labels"].items() if isinstance(v, (bool, int, float))})
+        raise DataError(f"no trial has a {rule.key!r} label; theirs: {', '.join(keys) or 'none'} (--label KEY, or "
+                        "--labels CSV for labels measured after the trials)")
     return Segments(np.array(X), y, trials, skipped)
 
 

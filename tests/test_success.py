@@ -453,6 +453,16 @@ def test_the_command_learns_the_spill_and_applies_the_glass_estimate(tmp_path, c
     assert code != 0 and "--density-kg-m3" in err and len(err.strip().splitlines()) == 1
 
 
+def test_a_label_no_trial_has_is_named_with_the_labels_they_have(tmp_path, capsys):
+    """--label KEY that no trial carries: one line naming it and the trials' labels (it was
+    "cross-validation needs at least 2 successes and 2 failures; got 0 and 0")."""
+    _write_session(tmp_path / "a.mcap", np.random.default_rng(4), 8, 0.5)
+    code, _, err = _success_model(capsys, "evaluate", str(tmp_path / "a.mcap"), "--label", "outcome")
+    lines = err.strip().splitlines()
+    assert code != 0 and len(lines) == 1 and "no trial has a 'outcome' label; theirs: " in lines[0]
+    assert "success" in lines[0].split("theirs: ")[1]
+
+
 def test_a_label_table_adds_what_was_measured_after_the_trials(tmp_path, capsys, monkeypatch):
     """--labels CSV: trials recorded without labels (as on hardware) get them from a table by
     session name and demo; the model trains on them exactly as on recorded labels, the table
