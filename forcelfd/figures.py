@@ -29,10 +29,18 @@ def figure(path, size: tuple[float, float], nrows: int = 1, ncols: int = 1, dpi:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
+    from pathlib import Path
+
+    from .errors import ConfigError
+
     fig = Figure(figsize=size, layout="constrained")
     FigureCanvasAgg(fig)
     yield fig.subplots(nrows, ncols, **subplots)
-    fig.savefig(path, dpi=dpi)
+    try:  # its folder made as a policy's or a session's is; a failure is one line, not a traceback
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=dpi)
+    except OSError as err:
+        raise ConfigError(f"cannot write the figure {path}: {err.strerror or err}") from err
 
 
 def plot_rmse_per_joint(ax, mifs: dict) -> None:

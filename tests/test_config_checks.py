@@ -80,3 +80,20 @@ def test_ur_arm_config_refuses_the_same_bad_numbers():
                 URArmConfig(**{name: v})
             assert name in str(e.value) and "\n" not in str(e.value)
     URArmConfig(position_margin_rad=0.0, frequency_hz=np.float64(125.0), gain=np.int64(300))
+
+
+def test_a_figure_goes_into_a_new_folder_and_a_bad_path_is_one_line(tmp_path):
+    """``forcelfd.figures.figure`` (teach --figure, explore's and the reports' figures): a missing
+    folder is made, as for a policy or a session; a folder that is a file is a ConfigError of one
+    line (it was a traceback after the whole teaching session had run)."""
+    from forcelfd.errors import ConfigError
+    from forcelfd.figures import figure
+
+    with figure(tmp_path / "new" / "f.png", (2.0, 2.0)) as ax:
+        ax.plot([0, 1], [0, 1])
+    assert (tmp_path / "new" / "f.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ConfigError, match="cannot write the figure") as err:
+        with figure(tmp_path / "file" / "f.png", (2.0, 2.0)) as ax:
+            ax.plot([0, 1], [0, 1])
+    assert "\n" not in str(err.value)

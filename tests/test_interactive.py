@@ -237,3 +237,20 @@ def test_demonstrations_other_than_the_policys_sessions_are_warned(trained):
         _warn_unless_trained_on(policy, "policy.json", own)  # its own sessions: nothing
     with pytest.warns(ForceLfdWarning, match=r"not all the sessions policy.json was trained on \(not given: "):
         _warn_unless_trained_on(policy, "policy.json", [{"sha256": "0" * 64}])
+
+
+@pytest.mark.parametrize("flag, value, message", [
+    ("--default-confidence", "2", "--default-confidence must be in [0, 1) (below the teacher's), got 2.0"),
+    ("--default-confidence", "nan", "--default-confidence must be in [0, 1)"),
+    ("--blend-s", "-1", "--blend-s must be a finite number of seconds >= 0, got -1.0"),
+])
+def test_teach_names_the_option_it_refuses(trained, tmp_path, capsys, flag, value, message):
+    """Its arbitration settings checked as the options the user gave (they were named
+    ArbitrationConfig.default_confidence), before anything is built or written."""
+    from forcelfd.cli import main
+
+    folder = trained
+    code = main(["teach", "--policy", str(folder / "policy.json"), "--demos", str(folder / "sessions"),
+                 "--out", str(tmp_path / "t.mcap"), flag, value])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and message in err[0] and not (tmp_path / "t.mcap").exists()

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..errors import ConfigError
+from ..errors import ConfigError, check_number
 from . import add_bus_arguments, add_task_argument, add_wiring_arguments, check_wiring, hardware_given
 from .replay import FILLS, POSITIONS
 
@@ -99,9 +99,13 @@ def config_from_args(args):
     check_wiring(args, hardware_given(args))
     arb = {}
     if args.blend_s is not None:
-        arb["blend_s"] = args.blend_s
+        arb["blend_s"] = check_number(args.blend_s, "--blend-s", strict=False, unit="seconds")
     if args.default_confidence is not None:
-        arb["default_confidence"] = args.default_confidence
+        c = args.default_confidence
+        if not 0.0 <= c < ArbitrationConfig.teacher_confidence:  # named as given; NaN fails too
+            raise ConfigError(f"--default-confidence must be in [0, {ArbitrationConfig.teacher_confidence:g}) "
+                              f"(below the teacher's), got {c}")
+        arb["default_confidence"] = c
     learners = tuple(n.strip() for n in args.learners.split(",") if n.strip())
     dagger = getattr(args, "dagger", False)
     if dagger:  # the batch policy rolled out alone: GMRa acts throughout, the teacher only labels
