@@ -125,6 +125,16 @@ def test_pouring_demo_argument_errors_are_one_line(capsys):
         assert len(err) == 1, err
 
 
+@pytest.mark.parametrize("task, args, flag", [("pouring", ["--positions", "3"], "--positions"),
+                                             ("pouring", ["--k", "3"], "--k"),
+                                             ("ball-in-box", ["--bottles", "2"], "--bottles")])
+def test_the_other_tasks_demo_options_are_refused_not_ignored(capsys, tmp_path, task, args, flag):
+    out = tmp_path / "demo"
+    assert main(["demo", "--task", task, *args, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{flag} does not apply to the {task} demo" in err[0] and not out.exists()
+
+
 def test_demo_defaults_are_the_papers_configuration():
     import argparse
 

@@ -48,9 +48,9 @@ def add_arguments(p) -> None:
                                                 "or empty folder, unless --overwrite)")
     p.add_argument("--overwrite", action="store_true", help="write into a folder that holds files, replacing the "
                                                           "previous run's")
-    p.add_argument("--demos", type=int, default=40, help="demonstrations to record (default 40: 4 per position, the paper's)")
-    p.add_argument("--positions", default="1-10", help="trained initial positions (default 1-10)")
-    p.add_argument("--random-demos", type=int, default=0,
+    p.add_argument("--demos", type=int, default=BALL_OPTIONS["demos"], help="demonstrations to record (default 40: 4 per position, the paper's)")
+    p.add_argument("--positions", default=BALL_OPTIONS["positions"], help="trained initial positions (default 1-10)")
+    p.add_argument("--random-demos", type=int, default=BALL_OPTIONS["random_demos"],
                    help="of --demos, how many start from random positions (default 0: the paper's set; the rest "
                         "are split over --positions)")
     sel = p.add_mutually_exclusive_group()
@@ -58,17 +58,32 @@ def add_arguments(p) -> None:
                      help="keep exactly K of the six wrench inputs, in MIFS-U's order")
     sel.add_argument("--phi", type=float, default=None,
                      help="keep inputs while MIFS-U's zeta >= PHI (default 0.3, the paper's rule)")
-    add_joint_inputs_argument(p)
-    p.add_argument("--random-trials", type=int, default=10, help="random starts for GMRa, GMR and the teacher (10)")
-    p.add_argument("--max-trial-s", type=float, default=20.0, help="time limit of a trial (default 20 s)")
+    add_joint_inputs_argument(p, BALL_OPTIONS["joint_inputs"])
+    p.add_argument("--random-trials", type=int, default=BALL_OPTIONS["random_trials"], help="random starts for GMRa, GMR and the teacher (10)")
+    p.add_argument("--max-trial-s", type=float, default=BALL_OPTIONS["max_trial_s"], help="time limit of a trial (default 20 s)")
     p.add_argument("--states", default="2-10", help="HMM sizes for the BIC sweep (default 2-10)")
     add_jobs_argument(p, 2, "parallel processes")
-    p.add_argument("--bottles", type=int, default=3, help="pouring: full bottles the teacher pours (default 3)")
-    p.add_argument("--pour-trials", type=int, default=1,
+    p.add_argument("--bottles", type=int, default=POUR_OPTIONS["bottles"], help="pouring: full bottles the teacher pours (default 3)")
+    p.add_argument("--pour-trials", type=int, default=POUR_OPTIONS["pour_trials"],
                    help="pouring: drinks the policy pours per fill level (default 1)")
-    p.add_argument("--conditions", default="trained,interpolated,extrapolated",
+    p.add_argument("--conditions", default=POUR_OPTIONS["conditions"],
                    help="pouring: fill levels to pour from: trained, interpolated (between trained levels), "
                         "extrapolated (below the lowest); default all three")
+
+
+# each task's own options and their defaults (add_arguments'): one given to the other task is
+# refused, not ignored
+BALL_OPTIONS = {"demos": 40, "positions": "1-10", "random_demos": 0, "k": None, "phi": None, "joint_inputs": "none",
+                "random_trials": 10, "max_trial_s": 20.0}
+POUR_OPTIONS = {"bottles": 3, "pour_trials": 1, "conditions": "trained,interpolated,extrapolated"}
+
+
+def refuse_other_task_options(args) -> None:
+    """ConfigError naming the first option of the other task that differs from its default."""
+    other = BALL_OPTIONS if args.task == "pouring" else POUR_OPTIONS
+    for name, default in other.items():
+        if getattr(args, name) != default:
+            raise ConfigError(f"--{name.replace('_', '-')} does not apply to the {args.task} demo; leave it out")
 
 
 def run(args) -> int:
@@ -76,6 +91,7 @@ def run(args) -> int:
     from .train import parse_states
 
     say = (lambda *a: None) if args.json else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    refuse_other_task_options(args)
     states = parse_states(args.states)
     check_outputs([args.out], overwrite=args.overwrite)
     res = _run_pouring(args, say, states) if args.task == "pouring" else _run_ball_in_box(args, say, states)
