@@ -534,6 +534,13 @@ def test_a_start_option_of_the_other_task_is_refused_not_ignored(tmp_path, task,
     one_line_error(p, 2, f"{flag} does not apply to {task}: its trials start from {own}")
 
 
+@pytest.mark.parametrize("value", ["-1", "nan", "601"])
+def test_teleop_names_the_demonstration_limit_the_user_gave(tmp_path, value):
+    p = cli("teleop", "--demos", "1", "--out", str(tmp_path / "t.mcap"), "--max-demo-s", value)
+    one_line_error(p, 2, "--max-demo-s must be in (0, 600] s")
+    assert not (tmp_path / "t.mcap").exists()
+
+
 def test_cutoff_on_a_fifo_says_it_is_not_a_regular_file(tmp_path):
     fifo = tmp_path / "f.npy"
     os.mkfifo(fifo)

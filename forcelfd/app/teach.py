@@ -168,8 +168,10 @@ class TeachConfig:
             raise ConfigError("threaded simulated nodes need the wall clock (the simulated clock services them)")
         if self.rt_priority is not None and not 1 <= self.rt_priority <= 99:
             raise ConfigError(f"SCHED_FIFO priority must be 1-99, got {self.rt_priority}")
-        if not (0 < self.max_demo_s <= 600) or not (0 <= self.tail_s <= 10):
-            raise ConfigError(f"max_demo_s must be in (0, 600] and tail_s in [0, 10], got {self.max_demo_s}, {self.tail_s}")
+        if not 0 < self.max_demo_s <= 600:
+            raise ConfigError(f"max_demo_s must be in (0, 600] s, got {self.max_demo_s}")
+        if not 0 <= self.tail_s <= 10:
+            raise ConfigError(f"tail_s must be in [0, 10] s, got {self.tail_s}")
         if not (isinstance(self.random_demos, int) and self.random_demos >= 0):
             raise ConfigError(f"random_demos must be an integer >= 0, got {self.random_demos!r}")
         if self.random_demos and not task.positional_starts:
