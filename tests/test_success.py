@@ -463,6 +463,16 @@ def test_a_label_no_trial_has_is_named_with_the_labels_they_have(tmp_path, capsy
     assert "success" in lines[0].split("theirs: ")[1]
 
 
+@pytest.mark.parametrize("args, message", [(["--samples", "0"], "--samples must be from 2 to 10000"),
+                                           (["--window-s", "-1"], "--window-s must be a number of seconds > 0"),
+                                           (["--window-s", "nan"], "--window-s must be a number of seconds > 0")])
+def test_feature_options_are_named_as_given(tmp_path, capsys, args, message):
+    """They were refused as the Features fields (n_samples, "the success model's window")."""
+    _write_session(tmp_path / "a.mcap", np.random.default_rng(4), 8, 0.5)
+    code, _, err = _success_model(capsys, "evaluate", str(tmp_path / "a.mcap"), *args)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and message in err
+
+
 def test_a_label_table_adds_what_was_measured_after_the_trials(tmp_path, capsys, monkeypatch):
     """--labels CSV: trials recorded without labels (as on hardware) get them from a table by
     session name and demo; the model trains on them exactly as on recorded labels, the table

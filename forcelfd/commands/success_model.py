@@ -19,6 +19,7 @@ trials (a CSV by session and demo), for hardware sessions that recorded none.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from ..errors import ConfigError, DataError
@@ -79,6 +80,10 @@ def add_arguments(p) -> None:
 def _features(args):
     from ..success import TARE_S, Features
 
+    if not 2 <= args.samples <= 10_000:  # named as given
+        raise ConfigError(f"--samples must be from 2 to 10000 points per feature, got {args.samples}")
+    if args.window_s is not None and not 0 < args.window_s < math.inf:
+        raise ConfigError(f"--window-s must be a number of seconds > 0, got {args.window_s}")
     return Features(tuple(s.strip() for s in args.signals.split(",") if s.strip()), args.samples, args.window_s,
                     TARE_S if args.tare else None)
 
