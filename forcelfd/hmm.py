@@ -245,6 +245,12 @@ class BICResult:
         return {"bic": self.states[int(np.argmin(self.bic))], "bic-ess": self.states[int(np.argmin(self.bic_ess))]}
 
     @property
+    def runner_up(self) -> dict | None:
+        """The criterion's second choice and how far behind it is: ``{"states": N, "margin": d}``
+        (d >= 0, in the criterion's units), None with one size tried."""
+        return runner_up(self.states, self.bic_ess if self.criterion == "bic-ess" else self.bic)
+
+    @property
     def not_converged(self) -> list[int]:
         return [f.n_states for f in self.fits if not f.converged]
 
@@ -254,7 +260,18 @@ class BICResult:
                 "converged": [f.converged for f in self.fits], "n_iter": [f.n_iter for f in self.fits],
                 "criterion": self.criterion, "bic_ess": self.bic_ess.tolist(), "tau": self.tau,
                 "tau_columns": [None if np.isnan(t) else float(t) for t in self.tau_columns],
-                "n_samples": self.n_samples, "n_eff": self.n_eff, "choices": self.choices}
+                "n_samples": self.n_samples, "n_eff": self.n_eff, "choices": self.choices,
+                "runner_up": self.runner_up}
+
+
+def runner_up(states, values) -> dict | None:
+    """The size with the second lowest of ``values`` and its margin over the lowest (a close one
+    says the choice sits on a boundary; docs/learning.md), None with fewer than two."""
+    if len(states) < 2:
+        return None
+    order = np.argsort(np.asarray(values, dtype=float), kind="stable")
+    v = np.asarray(values, dtype=float)
+    return {"states": int(states[order[1]]), "margin": round(float(v[order[1]] - v[order[0]]), 2)}
 
 
 def n_free_parameters(n_states: int, n_features: int) -> int:

@@ -262,6 +262,12 @@ def test_inspect_tells_what_a_policy_holds(trained, sessions, capsys):
     assert info["state_choice"]["swept"] == [2, 3, 4] and info["mifs"]["selected"] == summary["selected"]
     assert {s["file"]: s["sha256"] for s in info["sessions"]} == {f.name: file_sha256(f) for f in sessions}
     assert info["demos"] == summary["demos"] and info["samples"] == summary["samples"]
+    # the runner-up: the sweep's second lowest BIC-ESS and its margin, as train printed it
+    ess = dict(zip(summary["states"], summary["bic_ess"]))
+    ranked = sorted(ess, key=ess.get)
+    assert ranked[0] == summary["best_states"] and info["state_choice"]["runner_up"] == summary["runner_up"]
+    assert summary["runner_up"]["states"] == ranked[1]
+    assert summary["runner_up"]["margin"] == pytest.approx(ess[ranked[1]] - ess[ranked[0]], abs=0.02)
     assert cli.main(["inspect", str(out)]) == 0
     text = capsys.readouterr().out
     assert "a ball-in-box policy, gmra at 50 Hz" in text and f"{info['states']} states" in text

@@ -185,12 +185,25 @@ def policy_summary(policy, path) -> dict:
         "states": int(policy.means.shape[0]), "transition_floor": policy.transition_floor,
         "experts": None if policy.experts is None else (policy.experts.get("kind") or policy.regression),
         "state_choice": {"criterion": bic.get("criterion"), "swept": bic.get("states"), "chose": bic.get("best"),
-                         "choices": bic.get("choices"), "tau_ticks": bic.get("tau"), "n_eff": bic.get("n_eff")},
+                         "choices": bic.get("choices"), "tau_ticks": bic.get("tau"), "n_eff": bic.get("n_eff"),
+                         "runner_up": _runner_up(bic)},
         "mifs": {"selected": feats.get("selected_names"), "zeta": feats.get("zeta"),
                  "stop_reason": feats.get("stop_reason"), "config": feats.get("config")},
         "demos": t.get("n_demos"), "samples": t.get("n_samples"), "skipped": t.get("skipped", []),
         "fit_rmse": t.get("fit_rmse"), "sessions": policy.sessions, "versions": policy.versions,
     }
+
+
+def _runner_up(bic: dict) -> dict | None:
+    """The criterion's second choice and its margin (policies before the field: from the sweep)."""
+    if "runner_up" in bic:
+        return bic["runner_up"]
+    values = bic.get("bic_ess" if bic.get("criterion") == "bic-ess" else "bic")
+    if not bic.get("states") or not values:
+        return None
+    from ..hmm import runner_up
+
+    return runner_up(bic["states"], values)
 
 
 def _print_policy(info: dict) -> None:
@@ -204,6 +217,8 @@ def _print_policy(info: dict) -> None:
         swept = c["swept"] or []
         span = f"{min(swept)}-{max(swept)}" if swept else "?"
         how = f", {c['criterion']} chose {c['chose']} from {span}"
+        if c.get("runner_up"):
+            how += f" (next {c['runner_up']['states']} by {c['runner_up']['margin']:g})"
         if c.get("choices"):
             how += " (" + ", ".join(f"{k}: {v}" for k, v in c["choices"].items()) + ")"
         if c.get("tau_ticks"):

@@ -207,7 +207,7 @@ def _summary(result, out, report) -> dict:
         "states": bic.states, "bic": [round(b, 2) for b in bic.bic.tolist()], "best_states": bic.best.n_states,
         "criterion": bic.criterion, "bic_ess": [round(b, 2) for b in bic.bic_ess.tolist()],
         "tau": round(float(bic.tau), 2), "n_samples": int(bic.n_samples), "n_eff": round(float(bic.n_eff), 1),
-        "choices": bic.choices,
+        "choices": bic.choices, "runner_up": bic.runner_up,
         "bic_at_edge": len(bic.states) > 1 and bic.best.n_states == max(bic.states),
         "states_skipped": list(getattr(bic, "skipped", ())),
         "not_converged": bic.not_converged, "fit_rmse": result.fit_rmse,
@@ -231,8 +231,10 @@ def _print_summary(s: dict) -> None:
         return
     name = "BIC-ESS" if s["criterion"] == "bic-ess" else "BIC"
     other = "plain BIC" if s["criterion"] == "bic-ess" else "BIC-ESS"
-    print(f"  {name} chose {s['best_states']} states from {s['states'][0]}-{s['states'][-1]}   "
-          f"(tau {s['tau']:.1f} ticks, T {s['n_samples']}, T/tau {s['n_eff']:.0f}; {other}: "
+    nxt = s["runner_up"]
+    print(f"  {name} chose {s['best_states']} states from {s['states'][0]}-{s['states'][-1]}"
+          + (f", next {nxt['states']} by {nxt['margin']:g}" if nxt else "")
+          + f"   (tau {s['tau']:.1f} ticks, T {s['n_samples']}, T/tau {s['n_eff']:.0f}; {other}: "
           f"{s['choices']['bic' if s['criterion'] == 'bic-ess' else 'bic-ess']})")
     if s["states_skipped"]:
         print(f"  note: {s['n_samples']} samples support at most {max(s['states'])} states here (two samples per "
