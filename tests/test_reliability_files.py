@@ -541,6 +541,14 @@ def test_teleop_names_the_demonstration_limit_the_user_gave(tmp_path, value):
     assert not (tmp_path / "t.mcap").exists()
 
 
+@pytest.mark.parametrize("flag, value", [("--rt-priority", "50"), ("--cpu", "1")])
+def test_teleop_refuses_wall_clock_settings_on_the_simulated_clock(tmp_path, flag, value):
+    """They were ignored: the session ran on the simulated clock (teach refused them already)."""
+    p = cli("teleop", "--demos", "1", "--out", str(tmp_path / "t.mcap"), flag, value)
+    one_line_error(p, 2, "are for the wall clock: add --realtime")
+    assert not (tmp_path / "t.mcap").exists()
+
+
 def test_cutoff_on_a_fifo_says_it_is_not_a_regular_file(tmp_path):
     fifo = tmp_path / "f.npy"
     os.mkfifo(fifo)

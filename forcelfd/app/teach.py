@@ -166,6 +166,8 @@ class TeachConfig:
             raise ConfigError("hardware buses need the wall clock: add --realtime")
         if self.threaded_nodes and not self.realtime:
             raise ConfigError("threaded simulated nodes need the wall clock (the simulated clock services them)")
+        if not self.realtime and (self.rt_priority is not None or self.cpu is not None):
+            raise ConfigError("rt_priority and cpu are for the wall clock: add --realtime")  # as teach's
         if self.rt_priority is not None and not 1 <= self.rt_priority <= 99:
             raise ConfigError(f"SCHED_FIFO priority must be 1-99, got {self.rt_priority}")
         if not 0 < self.max_demo_s <= 600:
