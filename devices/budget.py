@@ -86,9 +86,12 @@ def budget(rate_hz: float = 1000.0, bitrate: int = 1_000_000, ceiling: float = 0
            ft_base_id: int = ati.DBC_BASE_ID, haptic_node_id: int = haptic.DBC_NODE_ID) -> dict:
     """Both configurations (separate buses, one shared bus) and whether each bus keeps under
     ``ceiling`` in the worst case."""
-    if not (0 < rate_hz < math.inf and 0 < bitrate < math.inf and 0 < ceiling <= 1 and 0 < heartbeat_s < math.inf):
-        # (also NaN, which every comparison refuses)
-        raise ConfigError("bus budget needs a finite positive rate, bitrate and heartbeat period, and a ceiling in (0, 1]")
+    # each named with its value (NaN too: every comparison refuses it)
+    for what, v in (("the rate (Hz)", rate_hz), ("the bitrate (bit/s)", bitrate), ("the heartbeat period (s)", heartbeat_s)):
+        if not 0 < v < math.inf:
+            raise ConfigError(f"{what} must be a finite number > 0, got {v}")
+    if not 0 < ceiling <= 1:
+        raise ConfigError(f"the ceiling must be in (0, 1], got {ceiling}")
     ft, hp = ft_frames(), haptic_frames(rate_hz, heartbeat_s)
     separate = {"ft": bus_load(ft, rate_hz, bitrate), "haptic": bus_load(hp, rate_hz, bitrate)}
     shared = {"shared": bus_load(ft + hp, rate_hz, bitrate)}

@@ -116,3 +116,14 @@ def test_explore_command_end_to_end(tmp_path, capsys):
 
     used = {s["file"]: s["demos"] for s in Policy.load(tmp_path / "p.json").sessions}
     assert used == {"demo.mcap": 1} | {Path(e["session"]).name: int(bool(e["success"])) for e in ex.values()}
+
+
+@pytest.mark.parametrize("kw, named", [({"keyframes": 1}, r"keyframes must be in \[2, 50\], got 1"),
+                                       ({"perturbations": 0}, r"perturbations must be in \[1, 10000\], got 0")])
+def test_explore_settings_name_the_one_out_of_range(kw, named):
+    """It said 'keyframes must be in [2, 50] and perturbations in [1, 10000]' for either."""
+    from forcelfd.app.explore import ExploreConfig
+    from forcelfd.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=named):
+        ExploreConfig(**kw)

@@ -434,13 +434,17 @@ def test_the_device_process_exits_within_a_second_of_its_parent_killed(when):
             os.kill(child, signal.SIGKILL)
 
 
-@pytest.mark.parametrize("kw", [{"rate_hz": float("inf")}, {"rate_hz": float("nan")}, {"bitrate": float("inf")},
-                                {"heartbeat_s": float("nan")}, {"ceiling": float("nan")}])
-def test_the_bus_budget_refuses_non_finite_figures_in_one_line(kw):
-    """``forcelfd bus-budget --rate-hz inf`` printed an 'inf%' load as if it were a figure."""
+@pytest.mark.parametrize("kw, named", [({"rate_hz": float("inf")}, r"the rate \(Hz\) must be a finite number > 0, got inf"),
+                                       ({"rate_hz": float("nan")}, r"the rate \(Hz\) .* got nan"),
+                                       ({"bitrate": float("inf")}, r"the bitrate \(bit/s\) .* got inf"),
+                                       ({"heartbeat_s": float("nan")}, r"the heartbeat period \(s\) .* got nan"),
+                                       ({"ceiling": float("nan")}, r"the ceiling must be in \(0, 1\], got nan")])
+def test_the_bus_budget_refuses_non_finite_figures_in_one_line(kw, named):
+    """``forcelfd bus-budget --rate-hz inf`` printed an 'inf%' load as if it were a figure; the
+    refusal names the figure and its value."""
     from forcelfd.devices.budget import budget
 
-    with pytest.raises(ConfigError, match="finite positive rate") as info:
+    with pytest.raises(ConfigError, match=named) as info:
         budget(**kw)
     assert "\n" not in str(info.value)
     assert budget()["configurations"]  # the defaults still give their figures

@@ -48,8 +48,10 @@ class ExploreConfig:
 
     def __post_init__(self):
         get_task(self.task)
-        if not (2 <= self.keyframes <= 50) or not (1 <= self.perturbations <= 10_000):
-            raise ConfigError("keyframes must be in [2, 50] and perturbations in [1, 10000]")
+        if not 2 <= self.keyframes <= 50:
+            raise ConfigError(f"keyframes must be in [2, 50], got {self.keyframes}")
+        if not 1 <= self.perturbations <= 10_000:
+            raise ConfigError(f"perturbations must be in [1, 10000], got {self.perturbations}")
         if not (0 <= self.alpha <= 1) or not (0 < self.keep <= 1):
             raise ConfigError(f"alpha must be in [0, 1] and keep in (0, 1], got {self.alpha}, {self.keep}")
         for name in ("rot_rad", "trans_m"):
