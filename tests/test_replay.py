@@ -374,3 +374,27 @@ def test_evaluate_passes_its_stall_windows_to_every_trial():
         EvalConfig(pouring_stall_s=-1.0)
     with pytest.raises(ConfigError, match="stall_s"):
         EvalConfig(stall_s=-1.0)
+
+
+def test_a_replay_not_recorded_leaves_no_payload_folder_behind(tmp_path):
+    """``--no-record`` identifies the container into a folder of its own; it was left in the
+    temporary directory by every run (257 of them on the project's machine)."""
+    import os
+
+    env = dict(os.environ, TMPDIR=str(tmp_path))
+    p = subprocess.run([sys.executable, "-m", "forcelfd", "replay", "--controller", "hand-coded", "--trials", "1",
+                        "--max-trial-s", "0.5", "--no-record", "--json"], capture_output=True, text=True, timeout=180,
+                       env=env)
+    assert p.returncode == 0, p.stderr
+    assert not list(tmp_path.glob("forcelfd-payload-*"))
+
+
+def test_a_baseline_the_task_lacks_is_refused_before_the_container_is_identified(tmp_path):
+    import os
+
+    env = dict(os.environ, TMPDIR=str(tmp_path))
+    p = subprocess.run([sys.executable, "-m", "forcelfd", "replay", "--controller", "hand-coded", "--task", "pouring",
+                        "--trials", "1", "--no-record"], capture_output=True, text=True, timeout=120, env=env)
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(lines) == 1 and "not a baseline of pouring" in lines[0]
+    assert not list(tmp_path.glob("forcelfd-payload-*"))  # nothing identified

@@ -151,11 +151,17 @@ class ControllerSpec:
             if self.transition_floor is not None and self.transition_floor != policy.transition_floor:
                 policy = replace(policy, transition_floor=float(self.transition_floor))
             return PolicyController(policy)
-        task = get_task(session.replay.task)
-        if self.kind not in task.baselines:
+        task = self.check_task(session.replay.task)
+        return task.baseline(self.kind, session, self.rate_hz)
+
+    def check_task(self, task_name: str):
+        """The registered task ``task_name``; ConfigError when this controller is a baseline it
+        does not have (a command checks it before anything runs, the trial again)."""
+        task = get_task(task_name)
+        if self.kind not in ("policy", "teacher") and self.kind not in task.baselines:
             raise ConfigError(f"the {self.kind} controller is not a baseline of {task.name} "
                               f"({', '.join(task.baselines) or 'it has none'})")
-        return task.baseline(self.kind, session, self.rate_hz)
+        return task
 
     def describe(self) -> dict:
         return {k: v for k, v in asdict(self).items() if v not in (None, "")}

@@ -128,6 +128,7 @@ def specs_from_args(args, payload: str | None = None) -> list:
         raise ConfigError("--regression and --transition-floor apply to a policy only")
     ctrl = ControllerSpec(args.controller, policy=args.policy, regression=args.regression,
                           transition_floor=args.transition_floor)
+    ctrl.check_task(args.task)  # a baseline the task lacks: before the container is identified
     stall_s = stall_window(args)
     if not 0 <= args.tail_s <= 10:
         raise ConfigError(f"--tail-s must be in [0, 10] s, got {args.tail_s}")
@@ -171,9 +172,15 @@ def run(args) -> int:
         Policy.load(args.policy, task=args.task)  # a corrupt file, another task's: one line before anything runs
     model = _success_model(args)
     payload = args.payload or _identify_once(args)
-    specs = specs_from_args(args, payload)
-    results = run_parallel(run_trial, specs, args.jobs, args.backend, progress=not args.json, label="replay trials",
-                           address=args.address)
+    try:
+        specs = specs_from_args(args, payload)
+        results = run_parallel(run_trial, specs, args.jobs, args.backend, progress=not args.json,
+                               label="replay trials", address=args.address)
+    finally:
+        if args.no_record and not args.payload:  # the identification's own folder: nothing to keep
+            import shutil
+
+            shutil.rmtree(Path(payload).parent, ignore_errors=True)
     if model is not None:
         _model_scores(model, results)
     positional = get_task(args.task).positional_starts
