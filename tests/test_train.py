@@ -210,6 +210,11 @@ def test_pouring_absolute_targets_are_still_available(tmp_path, capsys):
     (["{s}", "--joint-inputs", "7"], "joint_inputs must be distinct joint numbers 1-6"),
     (["{s}", "--joint-inputs", "5,5"], "joint_inputs must be distinct joint numbers 1-6"),
     (["{s}", "--task", "pouring", "--joint-inputs", "5"], "joint_inputs is for joint-velocity tasks"),
+    (["{s}", "--target", "absolute"], "--target is for tasks that learn joint targets; ball-in-box does not"),
+    (["{s}", "--no-clamp"], "--no-clamp is for tasks that learn joint targets"),
+    (["{s}", "--start-inputs", "none"], "--start-inputs is for tasks that learn joint targets"),
+    (["{s}", "--task", "pouring", "--velocity-target", "instant"],
+     "--velocity-target is for tasks that learn joint velocities; pouring does not"),
 ])
 def test_bad_arguments_end_in_one_line(sessions, tmp_path, capsys, args, message):
     args = [a.replace("{s}", str(sessions[0])) for a in args]

@@ -67,14 +67,14 @@ def add_arguments(p) -> None:
                    help="how the floor acts: eigenvalues clipped after each M-step (default) or an inverse-Wishart prior")
     add_joint_scale_argument(p)
     add_joint_inputs_argument(p)
-    p.add_argument("--start-inputs", default="Fz",
+    p.add_argument("--start-inputs", default=TARGET_OPTIONS["start_inputs"],
                    help="pouring: wrench components also taken as they were at the start of the drink, "
                         "comma-separated (default Fz: how full the bottle was; 'none')")
     p.add_argument("--parametric", action="store_true",
                    help="pouring: a parametric HMM, whose states move with the @start inputs instead of emitting them")
     p.add_argument("--no-clamp", action="store_true",
                    help="pouring: do not clip the policy's joint targets to the range the teacher commanded")
-    p.add_argument("--target", default="increment", choices=["increment", "absolute"],
+    p.add_argument("--target", default=TARGET_OPTIONS["target"], choices=["increment", "absolute"],
                    help="pouring: learn q_cmd(t+1) - q(t) (default) or q_cmd(t+1) itself")
     p.add_argument("--action-lag", type=float, default=0.0, metavar="S",
                    help="pair the inputs at t with the action at t + S seconds (default 0)")
@@ -109,6 +109,7 @@ def run(args) -> int:
         parametric=args.parametric)
     if args.parametric and (get_task(args.task).action != "q_cmd" or not _start_inputs(args.start_inputs)):
         raise ConfigError("a parametric HMM needs @start inputs as its parameters: --task pouring with --start-inputs")
+    _refuse_the_other_actions_options(args, get_task(args.task).action)
     chosen = {k: v for k, v in (("wrench_frame", args.wrench_frame), ("velocity_target", args.velocity_target))
               if v is not None}
     config = DatasetConfig(task=args.task, rate_hz=args.rate_hz, skip_failed=not args.include_failed,
@@ -191,6 +192,20 @@ def parse_joint_inputs(text: str) -> tuple:
         return tuple(int(j) for j in text.split(","))
     except ValueError:
         raise ConfigError(f"--joint-inputs takes joint numbers 1-6 separated by commas (e.g. 4,6), got {text!r}") from None
+
+
+# the options of one kind of action, with their defaults: given to a task of the other kind they
+# used to be ignored (docs/learning.md, "Data")
+TARGET_OPTIONS = {"target": "increment", "start_inputs": "Fz", "no_clamp": False}  # joint targets (pouring)
+VELOCITY_OPTIONS = {"velocity_target": None}  # joint velocities (ball-in-box)
+
+
+def _refuse_the_other_actions_options(args, action: str) -> None:
+    other, kind = (TARGET_OPTIONS, "joint targets") if action == "dq_cmd" else (VELOCITY_OPTIONS, "joint velocities")
+    for name, default in other.items():
+        if getattr(args, name) != default:
+            raise ConfigError(f"--{name.replace('_', '-')} is for tasks that learn {kind}; {args.task} does not: "
+                              "leave it out")
 
 
 def _start_inputs(text: str) -> tuple:
