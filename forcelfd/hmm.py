@@ -269,8 +269,8 @@ def runner_up(states, values) -> dict | None:
     says the choice sits on a boundary; docs/learning.md), None with fewer than two."""
     if len(states) < 2:
         return None
-    order = np.argsort(np.asarray(values, dtype=float), kind="stable")
     v = np.asarray(values, dtype=float)
+    order = np.argsort(v, kind="stable")
     return {"states": int(states[order[1]]), "margin": round(float(v[order[1]] - v[order[0]]), 2)}
 
 

@@ -70,6 +70,9 @@ def time_normalise(X: np.ndarray, n_samples: int = N_SAMPLES) -> np.ndarray:
     return sums / np.diff(edges)[:, None]
 
 
+N_SAMPLES_RANGE = (2, 10_000)  # points per feature of a time-normalised trial: what Features takes
+
+
 @dataclass(frozen=True)
 class Features:
     """What a segment is made of: ``signals`` (cycle fields, 6 columns each; ``wrench_base``:
@@ -93,8 +96,9 @@ class Features:
         bad = [s for s in self.signals if s not in SIGNALS]
         if not self.signals or bad:
             raise ConfigError(f"features are {', '.join(SIGNALS)}; got {', '.join(self.signals) or 'none'}")
-        if not (isinstance(self.n_samples, int) and 2 <= self.n_samples <= 10_000):
-            raise ConfigError(f"n_samples must be an integer in [2, 10000], got {self.n_samples!r}")
+        lo, hi = N_SAMPLES_RANGE
+        if not (isinstance(self.n_samples, int) and lo <= self.n_samples <= hi):
+            raise ConfigError(f"n_samples must be an integer in [{lo}, {hi}], got {self.n_samples!r}")
         if self.window_s is not None:
             object.__setattr__(self, "window_s", check_number(self.window_s, "the success model's window (s)"))
         if self.tare_s is not None:

@@ -368,6 +368,10 @@ def test_cutoff_command_reads_a_session_at_its_own_rate(capsys, tmp_path, rng):
     assert cli.main(["cutoff", str(tmp_path / "tap500.mcap"), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["fs_hz"] == 500.0 and abs(out["frequency_hz"] - 6.2) < 0.25
+    assert cli.main(["cutoff", str(tmp_path / "tap500.mcap")]) == 0  # the printed summary, its rate the session's
+    assert "channels at 500 Hz" in capsys.readouterr().out
+    assert cli.main(["cutoff", str(tmp_path / "tap.npy")]) == 0
+    assert "channels at 1000 Hz" in capsys.readouterr().out
     assert cli.main(["cutoff", str(tmp_path / "tap.mcap"), "--fs-hz", "500"]) == 2
     assert "recorded at 1000 Hz, not 500" in capsys.readouterr().err
     assert cli.main(["cutoff", str(tmp_path / "tap.npy"), "--demo", "0"]) == 2

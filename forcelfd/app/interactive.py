@@ -51,7 +51,7 @@ from ..learners import GMRaLearner, SOGPLearner, SOGPLearnerConfig
 from ..registry import get_task
 from ..task import jsonable
 from ..teaching import teaching_profile  # noqa: F401 - re-exported: the session's reader
-from .teach import TeachConfig, TeachSession, names_hardware
+from .teach import TeachConfig, TeachSession, check_wall_clock_settings, names_hardware
 
 LEARNERS = ("gmra", "sogp")
 
@@ -127,8 +127,7 @@ class InteractiveConfig:
 
     def __post_init__(self):
         get_task(self.task)
-        if not self.realtime and (self.rt_priority is not None or self.cpu is not None):
-            raise ConfigError("rt_priority and cpu are for the wall clock: add --realtime")
+        check_wall_clock_settings(self.realtime, self.rt_priority, self.cpu)
         if self.hardware and not self.realtime:
             raise ConfigError("hardware buses need the wall clock: add --realtime")
         if self.hardware and self.in_process:

@@ -55,6 +55,16 @@ def names_hardware(c) -> bool:
     return bool(c.ft_bus or c.haptic_bus or c.arm_bus)
 
 
+MAX_DEMO_S = 600.0  # the longest demonstration (or trial) a session records, s
+
+
+def check_wall_clock_settings(realtime: bool, rt_priority, cpu) -> None:
+    """ConfigError when a real-time priority or a CPU is asked for on the simulated clock (they
+    would be ignored): TeachConfig and InteractiveConfig."""
+    if not realtime and (rt_priority is not None or cpu is not None):
+        raise ConfigError("rt_priority and cpu are for the wall clock: add --realtime")
+
+
 @dataclass(frozen=True)
 class TeachConfig:
     """One teaching session.
@@ -166,12 +176,11 @@ class TeachConfig:
             raise ConfigError("hardware buses need the wall clock: add --realtime")
         if self.threaded_nodes and not self.realtime:
             raise ConfigError("threaded simulated nodes need the wall clock (the simulated clock services them)")
-        if not self.realtime and (self.rt_priority is not None or self.cpu is not None):
-            raise ConfigError("rt_priority and cpu are for the wall clock: add --realtime")  # as teach's
+        check_wall_clock_settings(self.realtime, self.rt_priority, self.cpu)
         if self.rt_priority is not None and not 1 <= self.rt_priority <= 99:
             raise ConfigError(f"SCHED_FIFO priority must be 1-99, got {self.rt_priority}")
-        if not 0 < self.max_demo_s <= 600:
-            raise ConfigError(f"max_demo_s must be in (0, 600] s, got {self.max_demo_s}")
+        if not 0 < self.max_demo_s <= MAX_DEMO_S:
+            raise ConfigError(f"max_demo_s must be in (0, {MAX_DEMO_S:g}] s, got {self.max_demo_s}")
         if not 0 <= self.tail_s <= 10:
             raise ConfigError(f"tail_s must be in [0, 10] s, got {self.tail_s}")
         if not (isinstance(self.random_demos, int) and self.random_demos >= 0):

@@ -30,6 +30,17 @@ def add_jobs_argument(p, default: int, what: str = "parallel trials") -> None:
     p.add_argument("--jobs", type=jobs, default=default, help=f"{what} (default {default})")
 
 
+def refuse_given(args, defaults: dict, why: str) -> None:
+    """ConfigError for the first of ``defaults`` (argument name -> its default) that ``args``
+    holds otherwise: ``--NAME {why}``.  For options that belong to another task, which would
+    otherwise be ignored (demo, train)."""
+    from ..errors import ConfigError
+
+    for name, default in defaults.items():
+        if getattr(args, name) != default:
+            raise ConfigError(f"--{name.replace('_', '-')} {why}")
+
+
 def add_stall_argument(p, default: float, flag: str = "--stall-s", what: str = "a trial") -> None:
     """``--stall-s S``: the stall rule's window, its default given by the command from its config
     (``forcelfd.app.replay.ReplayConfig.stall_s``, ``forcelfd.app.experiments.EvalConfig``)."""

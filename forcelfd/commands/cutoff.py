@@ -21,7 +21,7 @@ import os
 import numpy as np
 
 from .. import filters
-from ..errors import DataError
+from ..errors import ConfigError, DataError
 
 HELP = "estimate a payload's vibration frequency from a recorded wrench"
 SESSION_SIGNALS = ("wrench_raw", "wrench_filtered", "wrench_ext")
@@ -97,8 +97,6 @@ def _load_csv(path: str) -> np.ndarray:
 def run(args) -> int:
     from ..cli import print_json
 
-    from ..errors import ConfigError
-
     session = os.path.splitext(args.file)[1].lower() == ".mcap"
     if not session and args.demo is not None:
         raise ConfigError("--demo picks a session's demonstration: give a .mcap file")
@@ -108,10 +106,9 @@ def run(args) -> int:
             raise ConfigError(f"{args.file} was recorded at {fs:g} Hz, not {args.fs_hz:g}: drop --fs-hz")
     else:
         x, fs = load_signal(args.file), filters.DEFAULT_FS_HZ if args.fs_hz is None else args.fs_hz
-    args.fs_hz = fs
-    est = filters.estimate_fundamental(x, args.fs_hz, args.fmin, args.fmax, segment_s=args.segment_s)
+    est = filters.estimate_fundamental(x, fs, args.fmin, args.fmax, segment_s=args.segment_s)
     out = {k: v for k, v in est.items() if k not in ("psd_freq_hz", "psd")}
-    out |= {"file": args.file, "samples": int(x.shape[0]), "fs_hz": args.fs_hz}
+    out |= {"file": args.file, "samples": int(x.shape[0]), "fs_hz": fs}
     if session:
         out |= {"signal": args.signal, "demo": args.demo}
     if args.json:
@@ -119,7 +116,7 @@ def run(args) -> int:
             out |= {"psd_freq_hz": est["psd_freq_hz"], "psd": est["psd"]}
         print_json(out)
         return 0
-    print(f"{args.file}: {x.shape[0]} samples x {x.shape[1]} channels at {args.fs_hz:g} Hz")
+    print(f"{args.file}: {x.shape[0]} samples x {x.shape[1]} channels at {fs:g} Hz")
     print(f"fundamental vibration frequency: {est['frequency_hz']:.3f} Hz")
     for c in est["channels"]:
         print(f"  channel {c['channel']}: peak at {c['frequency_hz']:8.3f} Hz, {c['prominence']:10.1f} x the band median")

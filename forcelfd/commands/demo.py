@@ -32,7 +32,7 @@ import sys
 from pathlib import Path
 
 from ..errors import ConfigError
-from . import add_jobs_argument
+from . import add_jobs_argument, refuse_given
 
 HELP = "run the whole pipeline (teach, learn, reproduce) on the simulated default"
 
@@ -80,10 +80,8 @@ POUR_OPTIONS = {"bottles": 3, "pour_trials": 1, "conditions": "trained,interpola
 
 def refuse_other_task_options(args) -> None:
     """ConfigError naming the first option of the other task that differs from its default."""
-    other = BALL_OPTIONS if args.task == "pouring" else POUR_OPTIONS
-    for name, default in other.items():
-        if getattr(args, name) != default:
-            raise ConfigError(f"--{name.replace('_', '-')} does not apply to the {args.task} demo; leave it out")
+    refuse_given(args, BALL_OPTIONS if args.task == "pouring" else POUR_OPTIONS,
+                 f"does not apply to the {args.task} demo; leave it out")
 
 
 def run(args) -> int:

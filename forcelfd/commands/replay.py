@@ -115,7 +115,6 @@ def add_arguments(p) -> None:
 def specs_from_args(args, payload: str | None = None) -> list:
     from ..app.replay import ControllerSpec, ReplayConfig, TrialSpec
     from ..parallel import trial_seed
-    from ..registry import get_task
 
     if args.trials < 1:
         raise ConfigError(f"--trials must be at least 1, got {args.trials}")
@@ -128,7 +127,7 @@ def specs_from_args(args, payload: str | None = None) -> list:
         raise ConfigError("--regression and --transition-floor apply to a policy only")
     ctrl = ControllerSpec(args.controller, policy=args.policy, regression=args.regression,
                           transition_floor=args.transition_floor)
-    ctrl.check_task(args.task)  # a baseline the task lacks: before the container is identified
+    task = ctrl.check_task(args.task)  # a baseline the task lacks: before the container is identified
     stall_s = stall_window(args)
     if not 0 <= args.tail_s <= 10:
         raise ConfigError(f"--tail-s must be in [0, 10] s, got {args.tail_s}")
@@ -139,7 +138,6 @@ def specs_from_args(args, payload: str | None = None) -> list:
         raise ConfigError("--live serves one trial at a time: use it with --jobs 1")
     if args.capture and args.no_record:
         raise ConfigError("--capture writes beside the trial sessions: drop --no-record")
-    task = get_task(args.task)
     starts = task_starts(args, task)
     out = None if args.no_record else Path(args.out)
     specs = []

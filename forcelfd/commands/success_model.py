@@ -78,10 +78,11 @@ def add_arguments(p) -> None:
 
 
 def _features(args):
-    from ..success import TARE_S, Features
+    from ..success import N_SAMPLES_RANGE, TARE_S, Features
 
-    if not 2 <= args.samples <= 10_000:  # named as given
-        raise ConfigError(f"--samples must be from 2 to 10000 points per feature, got {args.samples}")
+    lo, hi = N_SAMPLES_RANGE
+    if not lo <= args.samples <= hi:  # named as given
+        raise ConfigError(f"--samples must be from {lo} to {hi} points per feature, got {args.samples}")
     if args.window_s is not None and not 0 < args.window_s < math.inf:
         raise ConfigError(f"--window-s must be a number of seconds > 0, got {args.window_s}")
     return Features(tuple(s.strip() for s in args.signals.split(",") if s.strip()), args.samples, args.window_s,

@@ -95,7 +95,7 @@ def session_path(out: str, task: str, seed: int) -> Path:
 
 
 def run(args) -> int:
-    from ..app.teach import TeachConfig, TeachSession
+    from ..app.teach import MAX_DEMO_S, TeachConfig, TeachSession
     from ..task import training_schedule
     from ..cli import check_outputs, print_json
     from ..registry import get_task
@@ -107,8 +107,8 @@ def run(args) -> int:
     if args.sim and hardware:
         raise ConfigError("--sim and --ft-bus/--haptic-bus/--arm-bus exclude each other: drop --sim to use hardware")
     check_wiring(args, hardware)
-    if not 0 < args.max_demo_s <= 600:  # named as given (NaN fails too)
-        raise ConfigError(f"--max-demo-s must be in (0, 600] s, got {args.max_demo_s}")
+    if not 0 < args.max_demo_s <= MAX_DEMO_S:  # named as given (NaN fails too)
+        raise ConfigError(f"--max-demo-s must be in (0, {MAX_DEMO_S:g}] s, got {args.max_demo_s}")
     n = args.demos or get_task(args.task).default_demos
     if not 0 <= args.random_demos <= n:
         raise ConfigError(f"--random-demos must be between 0 and the number of demos ({n}), got {args.random_demos}")

@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 
 from ..errors import ConfigError, PolicyError
-from . import add_jobs_argument, add_task_argument
+from . import add_jobs_argument, add_task_argument, refuse_given
 from ..learn import DEFAULT_CRITERION, TRANSITION_FLOOR, TrainSettings, train
 
 HELP = "learn: select inputs (MIFS-U), fit an HMM (BIC), write a GMRa policy"
@@ -202,10 +202,7 @@ VELOCITY_OPTIONS = {"velocity_target": None}  # joint velocities (ball-in-box)
 
 def _refuse_the_other_actions_options(args, action: str) -> None:
     other, kind = (TARGET_OPTIONS, "joint targets") if action == "dq_cmd" else (VELOCITY_OPTIONS, "joint velocities")
-    for name, default in other.items():
-        if getattr(args, name) != default:
-            raise ConfigError(f"--{name.replace('_', '-')} is for tasks that learn {kind}; {args.task} does not: "
-                              "leave it out")
+    refuse_given(args, other, f"is for tasks that learn {kind}; {args.task} does not: leave it out")
 
 
 def _start_inputs(text: str) -> tuple:
