@@ -263,12 +263,19 @@ def test_pouring_states(files):
         assert f"logdet {np.linalg.slogdet(p.covars[s][:dx, :dx])[1]:.1f}" in line
 
 
-def test_bic_ess(files):
-    """Three ball-in-box demonstrations, two state counts: each criterion is its formula of the
-    printed likelihood, parameters, T and tau, and picks its smallest."""
+@pytest.fixture(scope="module")
+def bib3(files):
+    """Three recorded ball-in-box demonstrations."""
     session = files["folder"] / "bib.mcap"
     with TeachSession(TeachConfig(seed=0), out=session) as s:
         s.record(3)
+    return session
+
+
+def test_bic_ess(files, bib3):
+    """Three ball-in-box demonstrations, two state counts: each criterion is its formula of the
+    printed likelihood, parameters, T and tau, and picks its smallest."""
+    session = bib3
     out = files["folder"] / "bic.json"
     run("bic_ess.py", session, "--states", "2-3", "--frames", "base", "--jobs", 1, "--json", out)
     (m,) = json.loads(out.read_text())
@@ -279,6 +286,57 @@ def test_bic_ess(files):
     np.testing.assert_allclose(m["bic_ess"], -2 * logl / tau + p * np.log(T / tau), atol=0.5)
     assert m["choices"] == {"bic": m["states"][int(np.argmin(m["bic"]))],
                             "bic-ess": m["states"][int(np.argmin(m["bic_ess"]))]}
+
+
+def _ar1(rng, n, a=0.95):
+    """A unit-variance AR(1) series (integrated autocorrelation time (1 + a) / (1 - a))."""
+    e = rng.normal(size=n) * np.sqrt(1 - a * a)
+    x = np.empty(n)
+    x[0] = rng.normal()
+    for t in range(1, n):
+        x[t] = a * x[t - 1] + e[t]
+    return x
+
+
+def test_zeta_resolution_floor_on_a_known_case():
+    """Two relevant inputs and one independent of the output, all slowly varying: the plug-in
+    MI of the independent one is the estimator's floor (it grows with the bins), the
+    circular-shift floor takes it back to about zero, and its plug-in zeta rises with the bins
+    while the corrected one stays near zero."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("zeta_resolution", EXPERIMENTS / "zeta_resolution.py")
+    zr = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(zr)
+    rng = np.random.default_rng(3)
+    n = 6000
+    a, b, c = _ar1(rng, n), _ar1(rng, n), _ar1(rng, n)
+    X = np.column_stack([a, b, c])
+    Y = np.column_stack([np.tanh(2 * a) + 0.5 * b + 0.3 * _ar1(rng, n)])
+    shifts = zr.shifts_for(n, 10, 0)
+    coarse, fine = (zr.readings(X, Y, bins, shifts, ["a", "b", "c"]) for bins in (8, 40))
+    for row in (coarse, fine):
+        assert row["plug-in"]["selected"] == ["a", "b", "c"]
+        plug, corrected = row["plug-in"]["relevance"]["c"], row["null-subtracted"]["relevance"]["c"]
+        assert plug > 0.004 and abs(corrected) < 0.25 * plug
+        assert row["floor_relevance"]["a"] < row["plug-in"]["relevance"]["a"] / 3
+    assert fine["floor_relevance"]["c"] > 2 * coarse["floor_relevance"]["c"]
+    assert fine["plug-in"]["zeta"][1] > coarse["plug-in"]["zeta"][1] + 0.02
+    assert abs(fine["null-subtracted"]["zeta"][1]) < 0.5 * fine["plug-in"]["zeta"][1]
+
+
+def test_zeta_resolution_on_a_session(bib3):
+    """The command on a recorded session: its own check against forcelfd.mifs passes and the
+    plug-in reading is the selection MIFS-U makes with k = 3 on the same bins."""
+    from forcelfd.dataset import DatasetConfig, load_sessions
+    from forcelfd.mifs import MIFSConfig, select_inputs
+
+    (m,) = json.loads(run("zeta_resolution.py", bib3, "--bins", "8,14", "--shuffles", 2, "--json"))
+    ds = load_sessions([bib3], DatasetConfig(task="ball-in-box", wrench_frame="base"))
+    ref = select_inputs(ds.candidates(), ds.targets(), MIFSConfig(k=3, bins=14), ds.candidate_names, ds.target_names)
+    assert m["demos"] == 3 and [r["bins"] for r in m["rows"]] == [8, 14]
+    assert m["rows"][1]["plug-in"]["selected"] == ref.selected_names
+    assert m["rows"][1]["plug-in"]["zeta"] == pytest.approx(ref.zeta, abs=1e-4)
 
 
 def test_tremor_band(files):
