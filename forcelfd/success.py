@@ -40,6 +40,7 @@ from scipy.stats import norm
 from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.exceptions import ConvergenceWarning
 
+from .dataset import WRENCH_NAMES as AXES  # the six axes of a wrench signal
 from .errors import ConfigError, DataError, NotFittedError, check_number
 
 N_SAMPLES = 50  # SAIL: "resampled to contain 50 samples per feature in each segment"
@@ -84,12 +85,15 @@ class Features:
     (SAIL) reads the signals as recorded; a window ``(start, end)`` in seconds from the trial's
     start subtracts each signal's mean over it, as a sensor tared at rest before the trial
     (:data:`TARE_S`, the weight-change estimate's start window): what changed during the trial,
-    whatever the container held at its start (a departure from SAIL, named)."""
+    whatever the container held at its start (a departure from SAIL, named).  ``axes``: None
+    (SAIL's, every axis of each signal) or the wrench axes kept, in :data:`AXES` order
+    (``("Fz",)``: a pour's weight alone; a departure, named)."""
 
     signals: tuple = ("wrench_ext",)
     n_samples: int = N_SAMPLES
     window_s: float | None = None
     tare_s: tuple | None = None
+    axes: tuple | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "signals", tuple(self.signals))
@@ -109,10 +113,21 @@ class Features:
             if not (math.isfinite(a) and math.isfinite(b) and 0 <= a < b):
                 raise ConfigError(f"the tare window needs 0 <= start < end seconds, got ({a}, {b})")
             object.__setattr__(self, "tare_s", (a, b))
+        if self.axes is not None:
+            axes = tuple(self.axes)
+            bad = [a for a in axes if a not in AXES]
+            if not axes or bad or len(set(axes)) != len(axes):
+                raise ConfigError(f"the axes are some of {', '.join(AXES)}, each once; got {', '.join(map(str, axes)) or 'none'}")
+            object.__setattr__(self, "axes", tuple(a for a in AXES if a in axes))
+
+    @property
+    def columns(self) -> list[int]:
+        """The kept columns of each signal's six."""
+        return list(range(6)) if self.axes is None else [AXES.index(a) for a in self.axes]
 
     @property
     def names(self) -> list[str]:
-        axes = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
+        axes = AXES if self.axes is None else self.axes
         return [f"{a}" if len(self.signals) == 1 else f"{s}.{a}" for s in self.signals for a in axes]
 
     def signal(self, demo, name: str) -> np.ndarray:
@@ -125,7 +140,7 @@ class Features:
 
     def segment(self, demo) -> np.ndarray:
         """(n_samples, D) of one demonstration."""
-        X = np.hstack([self.signal(demo, s) for s in self.signals])
+        X = np.hstack([self.signal(demo, s)[:, self.columns] for s in self.signals])
         t = demo.array("t_ns").reshape(-1)
         if self.tare_s is not None:
             rest = (t >= t[0] + int(round(self.tare_s[0] * 1e9))) & (t < t[0] + int(round(self.tare_s[1] * 1e9)))
@@ -888,7 +903,8 @@ class SuccessModel:
         body = {"format": FORMAT, "version": VERSION, "task": self.task,
                 "features": {"signals": list(self.features.signals), "n_samples": self.features.n_samples,
                              **({} if self.features.window_s is None else {"window_s": self.features.window_s}),
-                             **({} if self.features.tare_s is None else {"tare_s": list(self.features.tare_s)})},
+                             **({} if self.features.tare_s is None else {"tare_s": list(self.features.tare_s)}),
+                             **({} if self.features.axes is None else {"axes": list(self.features.axes)})},
                 "label": {"key": self.rule.key, "within": None if self.rule.within is None else list(self.rule.within)},
                 "gaussian": self.gaussian.to_dict(), "logistic": self.logistic, "evaluation": self.evaluation,
                 "trained_on": self.trained_on}
@@ -924,9 +940,10 @@ class SuccessModel:
         if d.get("checksum") != _checksum(body):
             raise DataError(f"{source}: checksum mismatch (the file was changed or damaged)")
         try:
-            window, tare = d["features"].get("window_s"), d["features"].get("tare_s")
+            window, tare, axes = (d["features"].get(k) for k in ("window_s", "tare_s", "axes"))
             feats = Features(tuple(d["features"]["signals"]), int(d["features"]["n_samples"]),
-                             None if window is None else float(window), None if tare is None else tuple(tare))
+                             None if window is None else float(window), None if tare is None else tuple(tare),
+                             None if axes is None else tuple(axes))
             lab = d["label"]
             rule = LabelRule(str(lab["key"]), None if lab["within"] is None else tuple(map(float, lab["within"])))
             g = TimeGaussianModel.from_dict(d["gaussian"])

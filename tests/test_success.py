@@ -319,6 +319,42 @@ def test_a_tare_removes_what_the_trial_started_with_and_the_model_keeps_it(tmp_p
         read_segments([tmp_path / "a.mcap"], Features(tare_s=(5.0, 6.0)))  # past every trial's end
 
 
+def test_axes_keep_those_columns_and_the_model_keeps_them(tmp_path, capsys):
+    """``Features(axes=("Fz",))``: each segment is the full segment's Fz column, so the per-time
+    model sees only the axis that tells success here (the five noise axes no longer dilute its
+    score: cross-validated AUC 1.0 against the six axes' lower one on the same trials); the model
+    file keeps the axes, the command takes ``--axes`` and refuses bad ones, and ``apply``
+    refuses it (the model file has its own)."""
+    import json
+
+    from forcelfd.success import cross_validate
+
+    _write_session(tmp_path / "a.mcap", np.random.default_rng(9), 40, 0.08)
+    every = read_segments([tmp_path / "a.mcap"])
+    feats = Features(axes=("Fz",))
+    fz = read_segments([tmp_path / "a.mcap"], feats)
+    assert fz.X.shape == (40, 50, 1) and np.array_equal(fz.X[:, :, 0], every.X[:, :, 2])
+    assert feats.names == ["Fz"] and Features(("wrench_ext", "wrench_base"), axes=("Tx", "Fz")).names == \
+        ["wrench_ext.Fz", "wrench_ext.Tx", "wrench_base.Fz", "wrench_base.Tx"]  # AXES order
+    y = every.labels()
+    auc_fz, auc_all = (cross_validate(S.X, y, seed=0)["gaussian"]["auc"] for S in (fz, every))
+    assert auc_fz == 1.0 and auc_all < auc_fz, (auc_fz, auc_all)
+    model = SuccessModel.train(fz, feats, LabelRule())
+    model.save(tmp_path / "m.json")
+    assert SuccessModel.load(tmp_path / "m.json").features.axes == ("Fz",)
+    assert json.loads((tmp_path / "m.json").read_text())["features"]["axes"] == ["Fz"]
+    for bad in ((), ("Fw",), ("Fz", "Fz")):
+        with pytest.raises(Exception, match="axes"):
+            Features(axes=bad)
+    code, out, _ = _success_model(capsys, "evaluate", str(tmp_path / "a.mcap"), "--axes", "Fz", "--json")
+    assert code == 0 and json.loads(out)["features"]["axes"] == ["Fz"]
+    for args, message in ((["evaluate", str(tmp_path / "a.mcap"), "--axes", "Fz,Q"], "--axes takes some of"),
+                          (["apply", str(tmp_path / "m.json"), str(tmp_path / "a.mcap"), "--axes", "Fz"],
+                           "--axes is the model's")):
+        code, _, err = _success_model(capsys, *args)
+        assert code == 2 and len(err.strip().splitlines()) == 1 and message in err, err
+
+
 def _spill_truth(start_ml):
     """A known spill law: none from a full container, a bump of 12 ml around 220 ml."""
     return 12.0 * np.exp(-0.5 * ((np.asarray(start_ml) - 220.0) / 60.0) ** 2)

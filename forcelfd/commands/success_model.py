@@ -41,6 +41,9 @@ def add_arguments(p) -> None:
     p.add_argument("--tare", action="store_true",
                    help="train/evaluate: subtract each signal's mean at rest before the trial (0.05-0.3 s), as a "
                         "sensor tared then: what changed, whatever the container held (default: as recorded, SAIL)")
+    p.add_argument("--axes", default=None, metavar="AXES",
+                   help="train/evaluate: only these wrench axes of each signal, comma separated (e.g. Fz: a "
+                        "pour's weight alone; default: all six, SAIL)")
     p.add_argument("--label", default="success",
                    help="the trial label that says success: KEY (boolean, default success) or KEY=LO:HI")
     p.add_argument("--score", default="two-sided", choices=["two-sided", "cdf"],
@@ -78,15 +81,18 @@ def add_arguments(p) -> None:
 
 
 def _features(args):
-    from ..success import N_SAMPLES_RANGE, TARE_S, Features
+    from ..success import AXES, N_SAMPLES_RANGE, TARE_S, Features
 
     lo, hi = N_SAMPLES_RANGE
     if not lo <= args.samples <= hi:  # named as given
         raise ConfigError(f"--samples must be from {lo} to {hi} points per feature, got {args.samples}")
     if args.window_s is not None and not 0 < args.window_s < math.inf:
         raise ConfigError(f"--window-s must be a number of seconds > 0, got {args.window_s}")
+    axes = None if args.axes is None else tuple(a.strip() for a in args.axes.split(",") if a.strip())
+    if axes is not None and (not axes or any(a not in AXES for a in axes) or len(set(axes)) != len(axes)):
+        raise ConfigError(f"--axes takes some of {','.join(AXES)}, each once, comma separated; got {args.axes!r}")
     return Features(tuple(s.strip() for s in args.signals.split(",") if s.strip()), args.samples, args.window_s,
-                    TARE_S if args.tare else None)
+                    TARE_S if args.tare else None, axes)
 
 
 def _select(segs, where: str | None):
@@ -121,6 +127,10 @@ def run(args) -> int:
     paths = args.paths
     model = None
     if args.action == "apply":
+        from . import refuse_given
+
+        refuse_given(args, {"axes": None, "tare": False, "window_s": None},
+                     "is the model's: apply reads its features from the model file")
         if len(paths) < 2:
             raise ConfigError("apply takes the model file and then the sessions to score")
         model = SuccessModel.load(paths[0])
@@ -143,7 +153,8 @@ def run(args) -> int:
 
         weighed = trial_volumes(segs.trials, args.density_kg_m3)
     doc = {"action": args.action, "task": task, "n": len(segs.trials), "label": str(rule),
-           "features": {"signals": list(features.signals), "n_samples": features.n_samples},
+           "features": {"signals": list(features.signals), "n_samples": features.n_samples,
+                        **({} if features.axes is None else {"axes": list(features.axes)})},
            "score": model.gaussian.score if model is not None else args.score, "skipped": segs.skipped}
     if args.action == "apply":
         if model.task and task and model.task != task:
