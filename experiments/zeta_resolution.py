@@ -27,6 +27,7 @@ import json
 import numpy as np
 
 from forcelfd.dataset import DatasetConfig, load_sessions
+from forcelfd.errors import ForceLfdError
 from forcelfd.mi import bin_edges, entropy, mutual_information
 from forcelfd.mifs import MIFSConfig, select_inputs
 
@@ -119,8 +120,17 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
-    bins_list = [int(b) for b in a.bins.split(",")]
-    out = [measure(p, bins_list, a.shuffles, a.seed) for p in a.sessions]
+    try:
+        bins_list = [int(b) for b in a.bins.split(",")]
+        if min(bins_list) < 2 or a.shuffles < 1:
+            raise ValueError
+    except ValueError:
+        raise SystemExit(f"zeta_resolution: --bins takes counts of at least 2, comma separated, and --shuffles "
+                         f"at least 1; got {a.bins!r} and {a.shuffles}") from None
+    try:
+        out = [measure(p, bins_list, a.shuffles, a.seed) for p in a.sessions]
+    except ForceLfdError as err:
+        raise SystemExit(f"zeta_resolution: {err}") from None
     if a.json:
         print(json.dumps(out, indent=1))
         return out
