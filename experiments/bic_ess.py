@@ -21,6 +21,7 @@ import sys
 import time
 
 import numpy as np
+from forcelfd.cli import script_errors
 
 
 def measure(path: str, frame: str, states, jobs: int, seed: int) -> dict:
@@ -89,4 +90,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    with script_errors("bic_ess"):
+        raise SystemExit(main())

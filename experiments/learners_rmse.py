@@ -28,6 +28,7 @@ from forcelfd.hmm import HMMConfig
 from forcelfd.learn import TrainSettings, train
 from forcelfd.learners import SOGPLearner
 from forcelfd.refine import training_arrays
+from forcelfd.cli import script_errors
 
 
 def _targets(policy, X: np.ndarray) -> np.ndarray:
@@ -85,4 +86,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    with script_errors("learners_rmse"):
+        sys.exit(main())

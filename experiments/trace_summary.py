@@ -18,6 +18,7 @@ import argparse
 import json
 
 import numpy as np
+from forcelfd.cli import script_errors
 
 
 def hole_passes(d) -> list[dict]:
@@ -50,25 +51,26 @@ def hole_passes(d) -> list[dict]:
     return out
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser()
-    ap.add_argument("trace")
-    ap.add_argument("--rows", type=int, default=24)
-    ap.add_argument("--passes", action="store_true")
-    ap.add_argument("--json", action="store_true")
-    a = ap.parse_args()
-    d = np.load(a.trace, allow_pickle=True)
-    if a.passes:
-        p = hole_passes(d)
-        if a.json:
-            print(json.dumps({"passes": p, "outcome": json.loads(str(d["result"]))["outcome"]}))
-        else:
-            for e in p:
-                print(" ".join(f"{k} {v}" for k, v in e.items()))
-        raise SystemExit(0)
-    t, b, Rb, dq, al = d["t"], d["ball"], d["Rb"], d["dq"], d["alpha"]
-    g = np.einsum("nji,j->ni", Rb, np.array([0.0, 0.0, -1.0]))  # gravity in the box frame
-    slope = np.degrees(np.arctan2(g[:, :2], -g[:, 2:3]))
-    for k in range(0, len(t), max(1, len(t) // a.rows)):
-        print(f"t {t[k] - t[0]:5.2f} s  ball x, y {b[k, 0] * 1e3:6.1f} {b[k, 1] * 1e3:6.1f} mm  "
-              f"slope x, y {slope[k, 0]:5.1f} {slope[k, 1]:5.1f} deg  dq5, dq6 {dq[k, 4]:6.3f} {dq[k, 5]:6.3f}  "
-              f"state {al[k].argmax()} ({al[k].max():.2f})")
+    with script_errors("trace_summary"):
+        ap = argparse.ArgumentParser()
+        ap.add_argument("trace")
+        ap.add_argument("--rows", type=int, default=24)
+        ap.add_argument("--passes", action="store_true")
+        ap.add_argument("--json", action="store_true")
+        a = ap.parse_args()
+        d = np.load(a.trace, allow_pickle=True)
+        if a.passes:
+            p = hole_passes(d)
+            if a.json:
+                print(json.dumps({"passes": p, "outcome": json.loads(str(d["result"]))["outcome"]}))
+            else:
+                for e in p:
+                    print(" ".join(f"{k} {v}" for k, v in e.items()))
+            raise SystemExit(0)
+        t, b, Rb, dq, al = d["t"], d["ball"], d["Rb"], d["dq"], d["alpha"]
+        g = np.einsum("nji,j->ni", Rb, np.array([0.0, 0.0, -1.0]))  # gravity in the box frame
+        slope = np.degrees(np.arctan2(g[:, :2], -g[:, 2:3]))
+        for k in range(0, len(t), max(1, len(t) // a.rows)):
+            print(f"t {t[k] - t[0]:5.2f} s  ball x, y {b[k, 0] * 1e3:6.1f} {b[k, 1] * 1e3:6.1f} mm  "
+                  f"slope x, y {slope[k, 0]:5.1f} {slope[k, 1]:5.1f} deg  dq5, dq6 {dq[k, 4]:6.3f} {dq[k, 5]:6.3f}  "
+                  f"state {al[k].argmax()} ({al[k].max():.2f})")

@@ -21,6 +21,7 @@ import numpy as np
 from scipy import signal
 
 from forcelfd.session import SessionReader
+from forcelfd.cli import script_errors
 
 WRENCH = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
 
@@ -64,4 +65,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    with script_errors("tremor_band"):
+        sys.exit(main())

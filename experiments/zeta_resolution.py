@@ -27,7 +27,7 @@ import json
 import numpy as np
 
 from forcelfd.dataset import DatasetConfig, load_sessions
-from forcelfd.errors import ForceLfdError
+from forcelfd.cli import script_errors
 from forcelfd.mi import bin_edges, entropy, mutual_information
 from forcelfd.mifs import MIFSConfig, select_inputs
 
@@ -125,12 +125,10 @@ def main(argv=None):
         if min(bins_list) < 2 or a.shuffles < 1:
             raise ValueError
     except ValueError:
-        raise SystemExit(f"zeta_resolution: --bins takes counts of at least 2, comma separated, and --shuffles "
+        raise SystemExit(f"zeta_resolution: error: --bins takes counts of at least 2, comma separated, and --shuffles "
                          f"at least 1; got {a.bins!r} and {a.shuffles}") from None
-    try:
+    with script_errors("zeta_resolution"):
         out = [measure(p, bins_list, a.shuffles, a.seed) for p in a.sessions]
-    except ForceLfdError as err:
-        raise SystemExit(f"zeta_resolution: {err}") from None
     if a.json:
         print(json.dumps(out, indent=1))
         return out

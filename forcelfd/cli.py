@@ -17,6 +17,7 @@ anything else is an internal error and keeps its traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import importlib.metadata
 import importlib.util
@@ -74,6 +75,20 @@ def one_line(text: str) -> str:
     """``text`` with what is not printable (a newline, a terminal's control or direction
     characters a value may carry) escaped as Python writes it: an error stays one line."""
     return text if text.isprintable() else "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
+@contextlib.contextmanager
+def script_errors(name: str):
+    """For the diagnostics in ``experiments/``: forcelfd's errors, a file that cannot be read
+    and a value that cannot be parsed end as one line, ``NAME: error: ...``, and exit 1, as the
+    commands' errors do (``with script_errors("bic_ess"): main()``)."""
+    import pickle
+    import zipfile
+
+    try:
+        yield
+    except (ForceLfdError, OSError, ValueError, pickle.UnpicklingError, zipfile.BadZipFile) as err:
+        raise SystemExit(f"{name}: error: {one_line(str(err))}") from None
 
 
 def build_parser() -> argparse.ArgumentParser:

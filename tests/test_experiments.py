@@ -58,6 +58,19 @@ def test_every_experiment_is_in_the_readme_and_has_a_test():
         assert f'"{script.name}"' in tests, f"{script.name} has no smoke test here"
 
 
+@pytest.mark.parametrize("script", ["bic_ess.py", "learners_rmse.py", "tremor_band.py", "pouring_states.py",
+                                    "stage_windows.py", "trace_summary.py", "zeta_resolution.py"])
+def test_a_file_that_is_not_there_is_one_line(tmp_path, script):
+    """Each diagnostic that reads a file says so in one line and exits non-zero when the file
+    is missing or is not what it reads (a text file), as the commands do (they gave tracebacks)."""
+    text = tmp_path / "notes.txt"
+    text.write_text("# not a session, a trace or a policy\n")
+    for path in (tmp_path / "missing.mcap", text):
+        done = subprocess.run([sys.executable, str(EXPERIMENTS / script), str(path)], capture_output=True,
+                              text=True, timeout=60, cwd=ROOT)
+        assert done.returncode != 0 and len(done.stderr.strip().splitlines()) == 1, (path.name, done.stderr[-600:])
+
+
 def test_no_experiment_replaces_an_attribute():
     """What the diagnostics measure comes through the public hooks: no assignment to a private
     attribute, to an attribute of an imported module or class, and no setattr."""
