@@ -278,6 +278,32 @@ def test_inspect_tells_what_a_policy_holds(trained, sessions, capsys):
     assert "a ball-in-box policy, gmra at 50 Hz" in text and f"{info['states']} states" in text
 
 
+def test_inspect_states_are_the_models_own_in_their_units(trained, sessions, capsys):
+    """``forcelfd inspect POLICY.json --states``: each state's means undo the policy's
+    standardisation (the GMRa means it regresses with), its stay and exits are the transition
+    matrix's row; a session with ``--states`` is refused in one line."""
+    _, _, out = trained
+    capsys.readouterr()
+    assert cli.main(["inspect", str(out), "--json"]) == 0
+    states = json.loads(capsys.readouterr().out)["hmm_states"]
+    p = Policy.load(out)
+    dx = len(p.input_names)
+    unscaled = p.means * np.r_[p.input_scale, p.output_scale] + np.r_[p.input_mean, p.output_mean]
+    assert len(states) == p.means.shape[0]
+    for k, st in enumerate(states):
+        np.testing.assert_allclose(list(st["inputs"].values()), unscaled[k, :dx], rtol=1e-12)
+        np.testing.assert_allclose(list(st["outputs"].values()), unscaled[k, dx:], rtol=1e-12)
+        assert st["stay"] == pytest.approx(p.transmat[k, k])
+        row = {str(j): v for j, v in enumerate(p.transmat[k]) if j != k and v >= 1e-3}
+        assert st["exits"] == pytest.approx(row)
+    assert cli.main(["inspect", str(out), "--states"]) == 0
+    text = capsys.readouterr().out
+    assert sum(line.startswith(f"    {k}: stay ") for line in text.splitlines() for k in range(len(states))) == len(states)
+    assert cli.main(["inspect", str(sessions[0]), "--states"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--states is for a policy file" in err[0]
+
+
 def test_parse_states():
     assert parse_states("2-10") == tuple(range(2, 11))
     assert parse_states("5,3,3") == (3, 5)

@@ -25,6 +25,9 @@ HELP = "print what a session file holds"
 def add_arguments(p) -> None:
     p.add_argument("session", metavar="FILE",
                    help="an .mcap session file written by forcelfd teleop, or a policy .json written by forcelfd train")
+    p.add_argument("--states", action="store_true",
+                   help="a policy: also each HMM state, its inputs' and outputs' means in their units, "
+                        "how likely it stays and where it goes (with --json: always given)")
 
 
 def run(args) -> int:
@@ -39,8 +42,12 @@ def run(args) -> int:
         if args.json:
             print_json(info)
         else:
-            _print_policy(info)
+            _print_policy(info, states=args.states)
         return 0
+    if args.states:
+        from ..errors import ConfigError
+
+        raise ConfigError("--states is for a policy file (.json); a session has no model")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", SessionTruncatedWarning)
         reader = SessionReader(args.session)
@@ -191,7 +198,28 @@ def policy_summary(policy, path) -> dict:
                  "stop_reason": feats.get("stop_reason"), "config": feats.get("config")},
         "demos": t.get("n_demos"), "samples": t.get("n_samples"), "skipped": t.get("skipped", []),
         "fit_rmse": t.get("fit_rmse"), "sessions": policy.sessions, "versions": policy.versions,
+        "hmm_states": state_table(policy),
     }
+
+
+#: a transition below this per tick is left out of a state's exits
+EXIT_MIN = 1e-3
+
+
+def state_table(policy) -> list[dict]:
+    """Each HMM state of ``policy``: its inputs' and outputs' means in their own units (the
+    policy's standardisation undone), the probability it stays a tick and the states it moves to
+    with at least :data:`EXIT_MIN` a tick."""
+    dx = len(policy.input_names)
+    scale = np.concatenate([policy.input_scale, policy.output_scale])
+    mean = np.concatenate([policy.input_mean, policy.output_mean])
+    means = policy.means * scale + mean
+    A = policy.transmat
+    return [{"state": k, "stay": float(A[k, k]),
+             "exits": {str(j): float(A[k, j]) for j in range(len(A)) if j != k and A[k, j] >= EXIT_MIN},
+             "inputs": dict(zip(policy.input_names, map(float, means[k, :dx]))),
+             "outputs": dict(zip(policy.output_names, map(float, means[k, dx:])))}
+            for k in range(len(A))]
 
 
 def _runner_up(bic: dict) -> dict | None:
@@ -206,7 +234,7 @@ def _runner_up(bic: dict) -> dict | None:
     return runner_up(bic["states"], values)
 
 
-def _print_policy(info: dict) -> None:
+def _print_policy(info: dict, states: bool = False) -> None:
     print(f"{info['path']}: a {info['task']} policy, {info['regression']} at {info['rate_hz']:g} Hz")
     ins = ", ".join(f"{i['name']} ({i['source'][0]}[{i['source'][1]}])" for i in info["inputs"])
     print(f"  inputs: {ins}")
@@ -235,3 +263,10 @@ def _print_policy(info: dict) -> None:
         print(f"    {sess.get('file')}: {sess.get('demos')} demonstrations, sha256 {str(sess.get('sha256'))[:16]}...")
     if info["versions"]:
         print("  versions: " + ", ".join(f"{k} {v}" for k, v in info["versions"].items()))
+    if states:
+        print(f"  states (means in their units; exits of at least {EXIT_MIN:g} a tick):")
+        for st in info["hmm_states"]:
+            ins = " ".join(f"{n} {v:+.4g}" for n, v in st["inputs"].items())
+            outs = " ".join(f"{n} {v:+.4g}" for n, v in st["outputs"].items())
+            exits = ", ".join(f"{j}: {v:.4f}" for j, v in st["exits"].items()) or "none"
+            print(f"    {st['state']}: stay {st['stay']:.4f}, exits {exits}; in {ins}; out {outs}")
