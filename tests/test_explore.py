@@ -118,6 +118,19 @@ def test_explore_command_end_to_end(tmp_path, capsys):
     assert used == {"demo.mcap": 1} | {Path(e["session"]).name: int(bool(e["success"])) for e in ex.values()}
 
 
+@pytest.mark.parametrize("args, named", [(["--signals", "bogus"], "features are wrench_ext, wrench_base; got bogus"),
+                                         (["--axes", "Fq"], "--axes takes some of Fx,Fy,Fz,Tx,Ty,Tz")])
+def test_explore_refuses_bad_success_model_features_before_it_explores(tmp_path, capsys, args, named):
+    """The success model's features were read after the whole exploration (minutes of
+    simulation and executions): now a bad one is refused first, in one line, with no folder."""
+    from forcelfd.cli import main
+
+    code = main(["explore", str(tmp_path / "demo.mcap"), "--out", str(tmp_path / "ex"), *args])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and named in err[0], err
+    assert not (tmp_path / "ex").exists()
+
+
 @pytest.mark.parametrize("kw, named", [({"keyframes": 1}, r"keyframes must be in \[2, 50\], got 1"),
                                        ({"perturbations": 0}, r"perturbations must be in \[1, 10000\], got 0")])
 def test_explore_settings_name_the_one_out_of_range(kw, named):

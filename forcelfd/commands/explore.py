@@ -38,6 +38,10 @@ def add_arguments(p) -> None:
     p.add_argument("--execute", default="top", choices=["top", "all", "none"],
                    help="execute in closed loop the top fraction (default), all, or none")
     p.add_argument("--signals", default="wrench_ext", help="success model features (default wrench_ext)")
+    p.add_argument("--tare", action="store_true",
+                   help="the success model's signals tared at rest before each execution (as forcelfd success-model)")
+    p.add_argument("--axes", default=None, metavar="AXES",
+                   help="the success model's wrench axes, comma separated (e.g. Fz: a drink's weight; default all six)")
     p.add_argument("--repeats", type=int, default=20, help="random starts of the label-choice curves (default 20)")
     p.add_argument("--payload", help="payload file of the container (default: identified once into OUT)")
     p.add_argument("--out", default="explore", help="output folder (default explore/; new or empty)")
@@ -55,11 +59,14 @@ def run(args) -> int:
     config = ExploreConfig(task=args.task, keyframes=args.keyframes, perturbations=args.perturbations,
                            alpha=args.alpha, keep=args.keep, rot_rad=args.rot_rad, trans_m=args.trans_m,
                            hold_s=args.hold_s, execute=args.execute)
+    from .success_model import features_from
+
+    feats = features_from(args)  # a bad --signals or --axes before the exploration, not after it
     check_outputs([args.out], inputs=[args.session, args.payload], overwrite=args.overwrite)
     out = Path(args.out)  # made by explore() once the demonstration reads
     doc = explore(args.session, args.demo, out, config, seed=args.seed, jobs=args.jobs, progress=not args.json,
                   payload=args.payload, overwrite=args.overwrite)
-    doc["success_model"] = _success_model(out, doc, args)
+    doc["success_model"] = _success_model(out, doc, args, feats)
     import json
 
     (out / "results.json").write_text(json.dumps(doc, default=json_default) + "\n")
@@ -73,16 +80,15 @@ def run(args) -> int:
     return 0
 
 
-def _success_model(out: Path, doc: dict, args) -> dict | None:
+def _success_model(out: Path, doc: dict, args, feats) -> dict | None:
     """Cross-validated success model and label-choice curves over the executions."""
-    from ..success import Features, LabelRule, cross_validate, label_curves, read_segments
+    from ..success import LabelRule, cross_validate, label_curves, read_segments
 
     ex = doc.get("executions") or []
     k = sum(bool(r["success"]) for r in ex)
     if min(k, len(ex) - k) < 2:
         return {"note": f"{k} successes and {len(ex) - k} failures among {len(ex)} executions: "
                         "a success model needs two of each"}
-    feats = Features(tuple(s.strip() for s in args.signals.split(",")))
     segs = read_segments([out / "executions"], feats, LabelRule())
     S, y = segs.X[segs.labelled], segs.labels()
     cv = cross_validate(S, y, 5, args.seed)

@@ -80,19 +80,24 @@ def add_arguments(p) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace an existing model file or report folder")
 
 
-def _features(args):
-    from ..success import AXES, N_SAMPLES_RANGE, TARE_S, Features
+def features_from(args):
+    """The :class:`forcelfd.success.Features` of a command's ``--signals``, ``--samples``,
+    ``--window-s``, ``--tare`` and ``--axes`` (those it lacks at their defaults), each bad one
+    named as given (also ``forcelfd explore``, before it explores)."""
+    from ..success import AXES, N_SAMPLES, N_SAMPLES_RANGE, TARE_S, Features
 
+    samples, window_s = getattr(args, "samples", N_SAMPLES), getattr(args, "window_s", None)
+    axes_text = getattr(args, "axes", None)
     lo, hi = N_SAMPLES_RANGE
-    if not lo <= args.samples <= hi:  # named as given
-        raise ConfigError(f"--samples must be from {lo} to {hi} points per feature, got {args.samples}")
-    if args.window_s is not None and not 0 < args.window_s < math.inf:
-        raise ConfigError(f"--window-s must be a number of seconds > 0, got {args.window_s}")
-    axes = None if args.axes is None else tuple(a.strip() for a in args.axes.split(",") if a.strip())
+    if not lo <= samples <= hi:  # named as given
+        raise ConfigError(f"--samples must be from {lo} to {hi} points per feature, got {samples}")
+    if window_s is not None and not 0 < window_s < math.inf:
+        raise ConfigError(f"--window-s must be a number of seconds > 0, got {window_s}")
+    axes = None if axes_text is None else tuple(a.strip() for a in axes_text.split(",") if a.strip())
     if axes is not None and (not axes or any(a not in AXES for a in axes) or len(set(axes)) != len(axes)):
-        raise ConfigError(f"--axes takes some of {','.join(AXES)}, each once, comma separated; got {args.axes!r}")
-    return Features(tuple(s.strip() for s in args.signals.split(",") if s.strip()), args.samples, args.window_s,
-                    TARE_S if args.tare else None, axes)
+        raise ConfigError(f"--axes takes some of {','.join(AXES)}, each once, comma separated; got {axes_text!r}")
+    return Features(tuple(s.strip() for s in args.signals.split(",") if s.strip()), samples, window_s,
+                    TARE_S if getattr(args, "tare", False) else None, axes)
 
 
 def _select(segs, where: str | None):
@@ -123,7 +128,7 @@ def run(args) -> int:
     if args.spill_label is not None and (args.density_kg_m3 is None or args.action == "apply"):
         raise ConfigError("--spill-label goes with --density-kg-m3, to train or evaluate "
                           "(apply uses the model file's own spill model)")
-    features, rule = _features(args), LabelRule.parse(args.label)
+    features, rule = features_from(args), LabelRule.parse(args.label)
     paths = args.paths
     model = None
     if args.action == "apply":
