@@ -8,7 +8,8 @@ For each session and bin count (quantile bins, the default placement) it runs MI
 k = 3 three ways and prints the inputs chosen and zeta at steps 2 and 3:
 
 - ``plug-in``: the MI as ``forcelfd train`` computes it (:func:`forcelfd.mifs.select_inputs`;
-  the script checks that its own recomputation gives the same zeta to 1e-12);
+  the script checks that its own MI matrices give the same zeta to 1e-12); every reading runs
+  the toolkit's own selection on its matrices (:func:`forcelfd.mifs.select_from_mi`);
 - ``miller-madow``: every MI with the Miller-Madow correction, ``- (m_xy - m_x - m_y + 1) / 2N``
   over occupied bins (the correction for independent samples);
 - ``null-subtracted``: every MI less its floor measured on these recordings: the MI of the
@@ -29,7 +30,7 @@ import numpy as np
 from forcelfd.dataset import DatasetConfig, load_sessions
 from forcelfd.cli import script_errors
 from forcelfd.mi import bin_edges, entropy, mutual_information
-from forcelfd.mifs import MIFSConfig, select_inputs
+from forcelfd.mifs import MIFSConfig, select_from_mi, select_inputs
 
 
 def _mi_and_occupancy(x, y, ex, ey):
@@ -46,19 +47,8 @@ def _null(a, b, ea, eb, shifts):
 
 
 def _zetas(mi, red, h, k=3):
-    """MIFS-U with k steps (conditioning on all selected, beta = 1), as forcelfd.mifs."""
-    rel = mi.mean(axis=1)
-    ratio = np.divide(mi, h[:, None], out=np.zeros_like(mi), where=h[:, None] > 0)
-    selected = [int(np.argmax(rel))]
-    acc, zetas = rel[selected[0]], []
-    while len(selected) < k:
-        penalty = sum(red[s][:, None] * ratio[s][None, :] for s in selected)
-        cond = (mi - penalty).mean(axis=1)
-        cond[selected] = np.nan
-        c = int(np.nanargmax(cond))
-        zetas.append(float(cond[c] / acc))
-        selected.append(c)
-        acc += cond[c]
+    """MIFS-U with k steps on these matrices (forcelfd.mifs's own selection, phi off)."""
+    selected, _, _, zetas = select_from_mi(mi, red, h, MIFSConfig(k=k, phi=None))
     return selected, zetas
 
 

@@ -138,8 +138,17 @@ def select_inputs(X: np.ndarray, Y: np.ndarray, config: MIFSConfig,
         for j in range(i + 1, n_in):
             red[i, j] = red[j, i] = mutual_information(X[:, i], X[:, j], edges_x=ex[i], edges_y=ex[j])
     h = np.array([entropy(c, edges=ex[i]) for i, c in enumerate(X.T)])
-    rel = mi.mean(axis=1)
+    selected, steps, stop, zetas = select_from_mi(mi, red, h, config)
+    return MIFSResult(in_names, out_names, mi, mi.mean(axis=1), red, h, selected, steps, stop, config, zetas)
 
+
+def select_from_mi(mi: np.ndarray, red: np.ndarray, h: np.ndarray, config: MIFSConfig):
+    """Algorithm 1 on given information: ``mi`` (n_in, n_out) I(x_i, y_j), ``red`` (n_in, n_in)
+    I(x_i, x_j), ``h`` (n_in,) H(x_i), all in nats (:func:`select_inputs` computes them from
+    the histograms; a diagnostic may hand in corrected ones).  Returns (selected indices in
+    order, the :class:`MIFSStep` of every phase, the stop reason, zeta per step)."""
+    n_in = mi.shape[0]
+    rel = mi.mean(axis=1)
     # A constant input has H = 0 and I = 0: its penalty ratio is 0, not 0/0.
     ratio = np.divide(mi, h[:, None], out=np.zeros_like(mi), where=h[:, None] > 0)
     k_max = n_in if config.k is None else min(config.k, n_in)
@@ -168,7 +177,7 @@ def select_inputs(X: np.ndarray, Y: np.ndarray, config: MIFSConfig,
             break
         selected.append(cand)
         accumulated += cond[cand]
-    return MIFSResult(in_names, out_names, mi, rel, red, h, selected, steps, stop, config, zetas)
+    return selected, steps, stop, zetas
 
 
 def _conditional_mi(mi, ratio, red, selected, config) -> np.ndarray:
