@@ -74,6 +74,11 @@ def time_normalise(X: np.ndarray, n_samples: int = N_SAMPLES) -> np.ndarray:
 N_SAMPLES_RANGE = (2, 10_000)  # points per feature of a time-normalised trial: what Features takes
 
 
+def valid_axes(axes) -> bool:
+    """``axes`` are some of :data:`AXES`, at least one, each once (:class:`Features`, ``--axes``)."""
+    return bool(axes) and all(a in AXES for a in axes) and len(set(axes)) == len(axes)
+
+
 @dataclass(frozen=True)
 class Features:
     """What a segment is made of: ``signals`` (cycle fields, 6 columns each; ``wrench_base``:
@@ -115,8 +120,7 @@ class Features:
             object.__setattr__(self, "tare_s", (a, b))
         if self.axes is not None:
             axes = tuple(self.axes)
-            bad = [a for a in axes if a not in AXES]
-            if not axes or bad or len(set(axes)) != len(axes):
+            if not valid_axes(axes):
                 raise ConfigError(f"the axes are some of {', '.join(AXES)}, each once; got {', '.join(map(str, axes)) or 'none'}")
             object.__setattr__(self, "axes", tuple(a for a in AXES if a in axes))
 

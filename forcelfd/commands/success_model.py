@@ -84,7 +84,7 @@ def features_from(args):
     """The :class:`forcelfd.success.Features` of a command's ``--signals``, ``--samples``,
     ``--window-s``, ``--tare`` and ``--axes`` (those it lacks at their defaults), each bad one
     named as given (also ``forcelfd explore``, before it explores)."""
-    from ..success import AXES, N_SAMPLES, N_SAMPLES_RANGE, TARE_S, Features
+    from ..success import AXES, N_SAMPLES, N_SAMPLES_RANGE, TARE_S, Features, valid_axes
 
     samples, window_s = getattr(args, "samples", N_SAMPLES), getattr(args, "window_s", None)
     axes_text = getattr(args, "axes", None)
@@ -94,7 +94,7 @@ def features_from(args):
     if window_s is not None and not 0 < window_s < math.inf:
         raise ConfigError(f"--window-s must be a number of seconds > 0, got {window_s}")
     axes = None if axes_text is None else tuple(a.strip() for a in axes_text.split(",") if a.strip())
-    if axes is not None and (not axes or any(a not in AXES for a in axes) or len(set(axes)) != len(axes)):
+    if axes is not None and not valid_axes(axes):
         raise ConfigError(f"--axes takes some of {','.join(AXES)}, each once, comma separated; got {axes_text!r}")
     return Features(tuple(s.strip() for s in args.signals.split(",") if s.strip()), samples, window_s,
                     TARE_S if getattr(args, "tare", False) else None, axes)
