@@ -50,6 +50,12 @@ from .errors import ConfigError, DataError, SessionError
 from .registry import get_task
 
 WRENCH_NAMES = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
+
+
+def step_names(output_names) -> list[str]:
+    """The names of next targets learned as increments over the state (``q1_next`` ->
+    ``q1_step``): :attr:`Dataset.target_names`, a policy's HMM output columns with an offset."""
+    return [n.replace("_next", "_step") for n in output_names]
 JOINTS = 6
 WRENCH_SIGNALS = {"base": "wrench_base", "sensor": "wrench_ext"}
 VELOCITY_TARGETS = ("tick-mean", "instant")
@@ -227,7 +233,7 @@ class Dataset:
     @property
     def target_names(self) -> list[str]:
         """Names of the :meth:`targets` columns (``q1_step`` .. for increments)."""
-        return [n.replace("_next", "_step") for n in self.output_names] if self.relative else list(self.output_names)
+        return step_names(self.output_names) if self.relative else list(self.output_names)
 
     def inputs(self, selected) -> tuple[np.ndarray, list[str]]:
         """(T, Dx) inputs: the selected candidates (in the given order), the

@@ -304,6 +304,20 @@ def test_inspect_states_are_the_models_own_in_their_units(trained, sessions, cap
     assert len(err) == 1 and "--states is for a policy file" in err[0]
 
 
+def test_inspect_states_name_a_pouring_policys_increments():
+    """A policy with an output offset learns increments over its inputs: its states' outputs
+    are named ``q1_step`` .., not the ``q1_next`` targets the policy returns."""
+    from test_hooks import toy_policy
+
+    from forcelfd.commands.inspect import state_table
+
+    p = toy_policy("pouring")
+    states = state_table(p)
+    assert list(states[0]["outputs"]) == [f"q{j}_step" for j in range(1, 7)]
+    np.testing.assert_allclose(list(states[1]["outputs"].values()),
+                               p.means[1, len(p.input_names):] * p.output_scale + p.output_mean, rtol=1e-12)
+
+
 def test_parse_states():
     assert parse_states("2-10") == tuple(range(2, 11))
     assert parse_states("5,3,3") == (3, 5)

@@ -208,9 +208,13 @@ EXIT_MIN = 1e-3
 
 def state_table(policy) -> list[dict]:
     """Each HMM state of ``policy``: its inputs' and outputs' means in their own units (the
-    policy's standardisation undone), the probability it stays a tick and the states it moves to
-    with at least :data:`EXIT_MIN` a tick."""
+    policy's standardisation undone; a policy with an output offset learns increments over its
+    inputs, named ``q1_step``), the probability it stays a tick and the states it moves to with
+    at least :data:`EXIT_MIN` a tick."""
+    from ..dataset import step_names
+
     dx = len(policy.input_names)
+    outputs = step_names(policy.output_names) if policy.output_offset is not None else list(policy.output_names)
     scale = np.concatenate([policy.input_scale, policy.output_scale])
     mean = np.concatenate([policy.input_mean, policy.output_mean])
     means = policy.means * scale + mean
@@ -218,7 +222,7 @@ def state_table(policy) -> list[dict]:
     return [{"state": k, "stay": float(A[k, k]),
              "exits": {str(j): float(A[k, j]) for j in range(len(A)) if j != k and A[k, j] >= EXIT_MIN},
              "inputs": dict(zip(policy.input_names, map(float, means[k, :dx]))),
-             "outputs": dict(zip(policy.output_names, map(float, means[k, dx:])))}
+             "outputs": dict(zip(outputs, map(float, means[k, dx:])))}
             for k in range(len(A))]
 
 
