@@ -350,10 +350,10 @@ def test_zeta_resolution_on_a_session(bib3):
     assert m["demos"] == 3 and [r["bins"] for r in m["rows"]] == [8, 14]
     assert m["rows"][1]["plug-in"]["selected"] == ref.selected_names
     assert m["rows"][1]["plug-in"]["zeta"] == pytest.approx(ref.zeta, abs=1e-4)
-    for bad in ([bib3.parent / "missing.mcap"], [bib3, "--bins", "1,8"]):
-        done = subprocess.run([sys.executable, str(EXPERIMENTS / "zeta_resolution.py"), *map(str, bad)],
-                              capture_output=True, text=True, timeout=60, cwd=ROOT)
-        assert done.returncode != 0 and len(done.stderr.strip().splitlines()) == 1, done.stderr
+    # a missing file: test_a_file_that_is_not_there_is_one_line; a bin count below 2 here
+    done = subprocess.run([sys.executable, str(EXPERIMENTS / "zeta_resolution.py"), str(bib3), "--bins", "1,8"],
+                          capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert done.returncode != 0 and len(done.stderr.strip().splitlines()) == 1, done.stderr
 
 
 def test_tremor_band(files):
