@@ -40,8 +40,10 @@ clutch re-index would.
 ``demo_request``; :meth:`ArbitratedSource.add_learning_listener` is told, at every learning
 tick, the previous tick's input, what was executed over that tick and who executed it: what an
 online learner learns from.  Per cycle the arbitration costs a button test, a 3-vector norm
-and the learners' interpolation; the teleop mapping runs only while the teacher is present or
-being blended.  numpy only.
+and the learners' interpolation: between the learners' ticks the confidences do not change, so
+a decision that kept the source in control is not evaluated again (``Arbitrator.decide``'s
+``changed``), and a ramp's weights are computed once; the teleop mapping runs only while the
+teacher is present or being blended.  numpy only.
 """
 
 from __future__ import annotations
@@ -163,11 +165,20 @@ class Arbitrator:
     def reset(self, source: int = DEFAULT) -> None:
         self.source = source
         self._held = self._dwell  # a start may hand over at once
+        self._settled = False
 
-    def decide(self, teacher_present: bool, confidences) -> int:
-        """``confidences``: each learner's latest (None: none yet, taken as 0)."""
-        c = self.config
+    def decide(self, teacher_present: bool, confidences, changed: bool = True) -> int:
+        """``confidences``: each learner's latest (None: none yet, taken as 0).  ``changed``:
+        False when ``confidences`` are the same as at the last call (the learners tick at their
+        rate, the decision runs every cycle): when the last call, with the teacher absent,
+        wanted the source that is in control and the teacher is still absent, the decision is
+        that source again (it depends only on the confidences and the source), so only the
+        dwell counts; the same decisions as with ``changed`` always True (tested)."""
         self._held += 1
+        if not changed and self._settled and not teacher_present:
+            return self.source
+        c = self.config
+        self._settled = False
         if teacher_present:
             want = TEACHER
         else:
@@ -181,6 +192,7 @@ class Arbitrator:
             if k_best >= 0 and k_best + 2 == self.source:
                 best -= c.learner_margin
             want = 2 + k_best if k_best >= 0 and best >= c.default_confidence else DEFAULT
+            self._settled = want == self.source
             if want != self.source and self.source != TEACHER and self._held < self._dwell:
                 want = self.source  # a learner or the default keeps control for min_dwell_s
         if want != self.source:
@@ -241,6 +253,8 @@ class ArbitratedSource:
         self._inv_dt = 1.0 / self._dt
         self.arbitrator = Arbitrator(config, self._dt)
         self._blend_cycles = max(1, int(round(config.blend_s / self._dt))) if config.blend_s > 0 else 0
+        n = max(self._blend_cycles, 1)
+        self._ramp = [smoothstep(k / n) for k in range(n + 1)]  # the ramp's weight at its k-th cycle
         self._on_event = on_event or (lambda kind, **labels: None)
         self._clutch = 1 << teleop.config.clutch_bit
         self._takeover = 1 << config.takeover_bit
@@ -270,6 +284,7 @@ class ArbitratedSource:
     def _tick_listener(self, k: int):
         def on_tick(source, info) -> None:
             self.confidences[k] = info.confidence
+            self._fresh = True  # the next decision reads them
             if k == 0:
                 self._learning_tick(info)
             self._x[k] = info.x
@@ -353,6 +368,7 @@ class ArbitratedSource:
         self._hand_overs = self._requests = self._takeovers = 0
         self._resume_to, self._resume_cycle = None, 0
         self.confidences = [None] * len(self.learners)
+        self._fresh = True
         self._x = [None] * len(self.learners)
 
     def observe(self, wrench_ext, q) -> None:
@@ -384,7 +400,8 @@ class ArbitratedSource:
         for k, src in enumerate(self.learners):
             cmds[k] = src.step(handle, q)
         prev = self.source
-        new = self.arbitrator.decide(present, self.confidences)
+        new = self.arbitrator.decide(present, self.confidences, self._fresh)
+        self._fresh = False
         if new != prev:
             self._hand_over(prev, new)
         src = self.source
@@ -405,32 +422,31 @@ class ArbitratedSource:
         else:
             out = self._hold_cmd
         self._q = out.q_target
-        self._keep_targets(cmds, tc)
-        self._request(handle.t_ns)
+        targets = self._prev  # each source's target of this cycle: the next ramp's steps are differences
+        for k, c in enumerate(cmds):
+            targets[2 + k] = c.q_target
+        if tc is not None:
+            targets[TEACHER] = tc.q_target
+        if src == DEFAULT or self._default_cycles or self.requesting or self._cue_start is not None:
+            self._request(handle.t_ns)  # else it would change nothing
         self._counts[src] += 1
         return out
 
-    def _keep_targets(self, cmds, tc) -> None:
-        """Each source's target of this cycle (the next blend's steps are differences)."""
-        prev = self._prev
-        for k, c in enumerate(cmds):
-            prev[2 + k] = c.q_target
-        if tc is not None:
-            prev[TEACHER] = tc.q_target
-
     def _blended(self, cmds, tc) -> SourceCommand:
         """One cycle of the ramp: the two sources' steps blended."""
-        self._k_blend += 1
-        w = self.blend = smoothstep(self._k_blend / self._blend_cycles)
+        k = self._k_blend = self._k_blend + 1
+        w = self.blend = self._ramp[k]
         # each source's step is within its velocity bound, so is their convex combination
         if self._from == DEFAULT:  # the default's step is zero: one product (the common ramps)
-            step = w * self._source_step(self.source, cmds, tc)
+            step = self._source_step(self.source, cmds, tc)
+            step *= w
         elif self.source == DEFAULT:
-            step = (1.0 - w) * self._source_step(self._from, cmds, tc)
+            step = self._source_step(self._from, cmds, tc)
+            step *= 1.0 - w
         else:
             step = (1.0 - w) * self._source_step(self._from, cmds, tc) + w * self._source_step(self.source, cmds, tc)
         q = self._q + step
-        if self._k_blend == self._blend_cycles:  # the ramp ends: the incoming source from here on
+        if k == self._blend_cycles:  # the ramp ends: the incoming source from here on
             self.blend = 1.0
             if self.source >= 2:
                 self.learners[self.source - 2].sync(q)  # a target learner's targets are absolute
@@ -438,11 +454,13 @@ class ArbitratedSource:
                 self._offset = q - tc.q_target  # kept while the teacher holds, as a re-index would
             else:
                 self._hold_cmd = SourceCommand(q.copy(), self._zero, False)
-        return SourceCommand(q, step * self._inv_dt, self.source == TEACHER)
+        step *= self._inv_dt
+        return SourceCommand(q, step, self.source == TEACHER)
 
     def _source_step(self, code: int, cmds, tc) -> np.ndarray:
+        """A new array: the source's step of this cycle (the default's: zeros)."""
         if code == DEFAULT:
-            return self._zero
+            return np.zeros_like(self._zero)
         now = tc.q_target if code == TEACHER else cmds[code - 2].q_target
         return now - self._prev[code]
 

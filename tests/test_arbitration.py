@@ -91,6 +91,28 @@ def test_dwell_keeps_a_learner_from_chattering_but_not_the_teacher_out():
     assert a.decide(True, [0.5]) == TEACHER
 
 
+def test_unchanged_confidences_give_the_decisions_of_a_full_evaluation():
+    """``decide(..., changed=False)`` (the cycles between the learners' ticks) against the
+    same sequence decided in full every cycle: confidences that change only at random ticks,
+    a teacher who comes and goes, dwell and margin in play, two learners and the default."""
+    rng = np.random.default_rng(27)
+    cfg = ArbitrationConfig(min_dwell_s=0.004, learner_margin=0.05)
+    for _ in range(40):
+        full, lean = Arbitrator(cfg, 0.001), Arbitrator(cfg, 0.001)
+        conf, present, fresh = [None, None], False, True
+        for k in range(300):
+            if rng.random() < 0.15:  # a tick: new confidences, about the default's and the margin
+                conf = [None if rng.random() < 0.05 else float(rng.choice([0.05, 0.1, 0.12, 0.5, 0.53, 0.6]))
+                        for _ in conf]
+                fresh = True
+            if rng.random() < 0.03:
+                present = not present
+            if rng.random() < 0.01:  # a fault's reset
+                full.reset(), lean.reset()
+            assert lean.decide(present, conf, fresh) == full.decide(present, conf), k
+            fresh = False
+
+
 def test_low_confidence_hands_to_the_default_which_requests_a_demonstration(arm):
     events = []
     ctrl = ConstantController(np.full(6, 0.05), 0.8)

@@ -24,7 +24,7 @@ def test_compare_trees_against_head():
     assert r["base"] == "HEAD" and r["rounds"] == 1 and r["cycles"] == 300
     clean = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
                            capture_output=True, text=True).stdout.strip() == ""
-    for path in ("hand-coded", "teacher", "teleop"):
+    for path in ("hand-coded", "teacher", "teleop", "teach"):
         row = r[path]
         for tree in ("base", "this"):
             assert row[tree]["cycle_us"] > 0 and row[tree]["cpu_us_per_cycle"] > 0
