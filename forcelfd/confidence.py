@@ -29,6 +29,7 @@ numpy only (the teaching loop's tick evaluates it).  The calibration's quantiles
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -69,15 +70,23 @@ class LikelihoodCalibration:
         self.quantiles = np.quantile(ll, np.linspace(0.0, 1.0, N_QUANTILES))
         self._ref = float(self.config.reference_quantile)
         self._levels = np.linspace(0.0, 1.0, N_QUANTILES)
+        self._q_list, self._levels_list = self.quantiles.tolist(), self._levels.tolist()
 
     def cdf(self, ll: float) -> float:
-        """F(ll): the (interpolated) fraction of training ticks with a log density at most ll."""
-        q = self.quantiles
+        """F(ll): the (interpolated) fraction of training ticks with a log density at most ll.
+        ``numpy.interp``'s arithmetic on Python floats (the knot at or below ll by bisection,
+        ll on a knot its level, else slope times offset plus level): the same numbers, without
+        numpy's per-call cost on one value at every learner tick (tested against it)."""
+        q = self._q_list
         if not ll > q[0]:  # also NaN
             return 0.0
         if ll >= q[-1]:
             return 1.0
-        return float(np.interp(ll, q, self._levels))
+        j = bisect.bisect_right(q, ll) - 1
+        x0, lv = q[j], self._levels_list
+        if x0 == ll:
+            return lv[j]
+        return (lv[j + 1] - lv[j]) / (q[j + 1] - x0) * (ll - x0) + lv[j]
 
     def __call__(self, ll: float) -> float:
         return min(1.0, self.cdf(float(ll)) / self._ref)

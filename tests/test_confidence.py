@@ -90,6 +90,20 @@ def test_cdf_agrees_with_scipy_percentile_of_score():
     assert half(np.quantile(ll, 0.25)) == pytest.approx(0.5, abs=5e-3)
 
 
+def test_cdf_is_numpy_interp_to_the_bit():
+    """The cdf's Python arithmetic against ``numpy.interp`` on the same knots: random log
+    densities inside the range, every knot, and knots repeated (ties in the training data)."""
+    rng = np.random.default_rng(27)
+    for ll in (rng.normal(-7.0, 3.0, size=5000), np.round(rng.normal(-7.0, 3.0, size=3000), 1)):
+        cal = LikelihoodCalibration(ll)
+        q, levels = cal.quantiles, np.linspace(0.0, 1.0, len(cal.quantiles))
+        xs = np.concatenate([rng.uniform(q[0], q[-1], 20000), q, np.nextafter(q, np.inf)])
+        xs = xs[(xs > q[0]) & (xs < q[-1])]
+        ours = np.array([cal.cdf(float(x)) for x in xs])
+        assert np.array_equal(ours, np.interp(xs, q, levels))
+    assert len(np.unique(q)) < len(q)  # the second set has ties
+
+
 def test_bad_calibration_inputs():
     with pytest.raises(DataError):
         LikelihoodCalibration([1.0, np.nan])

@@ -501,14 +501,14 @@ class InteractiveSession:
             self._label = self.expert.label(info.q, self._label_dt_s)
         a = self.source
         self._confidences.append((self.session.loop.t_ns, a.source, tuple(a.confidences)))
-        if not self._slack_events:
-            self.write_confidences()
 
     def write_confidences(self, until_ns: int | None = None) -> int:
         """The ticks' ``confidence`` events, queued by the tick (who was in control and each
         learner's confidence then, at the tick's time): all (``until_ns`` None: on the
-        simulated clock right at the tick), else while ``time.monotonic_ns()`` is before
-        ``until_ns`` (a slack task on the wall clock, so the tick's cycle only appends)."""
+        simulated clock after the tick's cycle, a cycle listener), else while
+        ``time.monotonic_ns()`` is before ``until_ns`` (a slack task on the wall clock); either
+        way the tick's cycle only appends to the queue, so its compute stage does not encode
+        events."""
         q, a, n = self._confidences, self.source, 0
         while q and (until_ns is None or time.monotonic_ns() < until_ns):
             t_ns, src, confs = q.popleft()
@@ -524,6 +524,8 @@ class InteractiveSession:
                 self._sogp.learn_pending()
 
     def _cycle(self, loop, rec) -> None:
+        if self._confidences and not self._slack_events:  # the simulated clock: after the cycle's stages
+            self.write_confidences()
         self.source.observe(rec["wrench_ext"], rec["q"])
         r = self._rows
         if r is None or r["n"] >= len(r["t"]) or loop.demo < 0:  # between trials (device process): no one's
