@@ -503,6 +503,32 @@ def test_switch_stalls(files, tmp_path):
     assert row["tail_var_over_noise"] >= 1.0 and row["tail_speed"] >= 0 and row["other_tail_speed"] >= 0
 
 
+def test_demo_phases(files, tmp_path):
+    """Two demonstrations recorded again with the teacher's phase: the same records as
+    ``forcelfd teleop``'s session of that seed, phases in the teacher's order, and a policy's
+    forward variable read at every tick of them."""
+    check = tmp_path / "two.mcap"
+    session = TeachSession(TeachConfig(seed=3), out=check)
+    try:
+        session.record(2)
+    finally:
+        session.close()
+    r = json.loads(run("demo_phases.py", 3, "--demos", 2, "--check", check, "--policy", files["ball"], "--json"))
+    assert r["same_records_as_check"] is True and r["summary"]["demonstrations"] == 2
+    order = ["wait", "to_wall", "along_wall", "done"]
+    for d in r["per_demo"]:
+        phases = [c["phase"] for c in d["changes"]]
+        assert phases[0] == "wait" and all(p in order for p in phases)
+        assert [c["t_s"] for c in d["changes"]] == sorted(c["t_s"] for c in d["changes"])
+    fv = r["forward_variable"]
+    assert str(fv["start_state"]) in fv["states"]
+    ticks = sum(v["ticks"] for v in fv["states"].values())
+    seconds = sum(d["duration_s"] for d in r["per_demo"])
+    assert seconds * 50 <= ticks <= (seconds + 2 * 0.2) * 50 + 4  # a tick every 20 ms, the 0.2 s tails too
+    with_return = r["summary"]["demonstrations_with_a_return"]
+    assert 0 <= with_return <= 2 and r["summary"]["returns"] >= with_return
+
+
 def test_compare_trees_refuses_an_unknown_revision():
     """Its bad input in one line (the run itself: tests/test_compare_trees.py)."""
     done = subprocess.run([sys.executable, str(EXPERIMENTS / "compare_trees.py"), "--base", "no-such-rev-27"],
