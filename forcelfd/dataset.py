@@ -40,6 +40,7 @@ Twenty times fewer samples make the BIC sweep twenty times cheaper (``docs/bench
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -80,7 +81,11 @@ class DatasetConfig:
     the wrench (``q_cmd`` tasks always have all six). ``action_lag_s``: the input at tick t is paired with
     the action the teacher took ``action_lag_s`` later (rounded to ticks; each demonstration
     loses its last ticks): ball-in-box the velocity at t + lag, pouring the next target
-    ``q(t) + (q_cmd(t + lag + 1) - q(t + lag))``, the step taken then, from here."""
+    ``q(t) + (q_cmd(t + lag + 1) - q(t + lag))``, the step taken then, from here.
+    ``end_at_success``: each demonstration labelled ``success: true`` ends at its labelled
+    ``duration_s`` from its first record (ball-in-box: the moment the ball left the box),
+    without what was recorded after it (``forcelfd teleop`` keeps 0.2 s: the empty box, the
+    teacher still); off by default."""
 
     task: str
     rate_hz: float = 50.0
@@ -92,11 +97,14 @@ class DatasetConfig:
     start_inputs: tuple = ("Fz",)
     action_lag_s: float = 0.0
     joint_inputs: tuple = ()
+    end_at_success: bool = False
 
     def __post_init__(self):
         task = get_task(self.task)
         if not (isinstance(self.rate_hz, (int, float)) and 0 < self.rate_hz <= 1000):
             raise ConfigError(f"rate_hz must be in (0, 1000], got {self.rate_hz!r}")
+        if not isinstance(self.end_at_success, bool):
+            raise ConfigError(f"end_at_success must be True or False, got {self.end_at_success!r}")
         if not isinstance(self.min_samples, int) or self.min_samples < 2:
             raise ConfigError(f"min_samples must be an integer >= 2, got {self.min_samples!r}")
         if self.wrench_frame is None:
@@ -408,7 +416,13 @@ def resample(source: str, index: int, labels: dict, t_ns, signals, config: Datas
     if missing:
         raise SessionError(f"{source} has no field(s) {', '.join(missing)}; it cannot train {config.task}")
     period_ns = int(round(1e9 / config.rate_hz))
-    grid = np.arange(t[0], t[-1] + 1, period_ns)
+    t_end = t[-1]
+    if config.end_at_success and labels.get("success") is True:
+        duration = labels.get("duration_s")
+        if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+            raise DataError(f"{source} demo {index}: end_at_success needs its duration_s label, got {duration!r}")
+        t_end = min(t_end, t[0] + int(round(duration * 1e9)))
+    grid = np.arange(t[0], t_end + 1, period_ns)
     idx = np.searchsorted(t, grid, side="right") - 1
     take = {n: np.asarray(signals[n], dtype=float)[idx] for n in need}
     wrench = take["wrench_ext"]

@@ -265,3 +265,28 @@ def test_bad_sessions_and_settings(tmp_path, session):
         load_sessions(only_pouring, BIB)
     with pytest.raises(ConfigError, match="unknown task"):
         DatasetConfig(task="juggling")
+
+
+def test_end_at_success_drops_what_was_recorded_after_the_labelled_success():
+    """``end_at_success``: a successful demonstration's ticks stop at its ``duration_s`` from the
+    first record; the rest is the same as without it; a failed one is untouched; a success with
+    no duration is refused in one line."""
+    from forcelfd.dataset import resample
+
+    T = 1000  # 1 s at 1 kHz, the success at 0.8 s: a 0.2 s tail
+    t = 5_000_000_000 + np.arange(T, dtype=np.int64) * 1_000_000
+    rng = np.random.default_rng(1)
+    signals = {"wrench_ext": rng.normal(size=(T, 6)), "q": rng.normal(size=(T, 6)),
+               "q_cmd": np.cumsum(rng.normal(size=(T, 6)), axis=0) * 1e-3}
+    cut = DatasetConfig(task="ball-in-box", end_at_success=True)
+    whole = resample("x", 0, {"success": True, "duration_s": 0.8}, t, signals, DatasetConfig(task="ball-in-box"))
+    short = resample("x", 0, {"success": True, "duration_s": 0.8}, t, signals, cut)
+    assert len(whole) == 49 and len(short) == 40  # ticks every 20 ms to 0.98 s and to 0.8 s, less the last's target
+    assert short.t_ns[-1] - t[0] == 780_000_000 and np.all(short.t_ns - t[0] <= 800_000_000)
+    assert np.array_equal(short.wrench, whole.wrench[:40]) and np.array_equal(short.outputs, whole.outputs[:40])
+    failed = resample("x", 0, {"success": False, "duration_s": 0.8}, t, signals, cut)
+    assert len(failed) == len(whole)
+    with pytest.raises(DataError, match="duration_s"):
+        resample("x", 0, {"success": True}, t, signals, cut)
+    with pytest.raises(ConfigError, match="end_at_success"):
+        DatasetConfig(task="ball-in-box", end_at_success="yes")

@@ -84,6 +84,9 @@ def add_arguments(p) -> None:
     p.add_argument("--report", default=None, help="report folder (default: next to --out, <name>_report)")
     p.add_argument("--no-report", action="store_true", help="write no report")
     p.add_argument("--include-failed", action="store_true", help="also train on demos labelled success: false")
+    p.add_argument("--end-at-success", action="store_true",
+                   help="end each successful demo at its labelled success time, without what was recorded after "
+                        "(forcelfd teleop keeps 0.2 s; see docs/learning.md)")
 
 
 def run(args) -> int:
@@ -114,7 +117,8 @@ def run(args) -> int:
               if v is not None}
     config = DatasetConfig(task=args.task, rate_hz=args.rate_hz, skip_failed=not args.include_failed,
                            next_target=args.target, start_inputs=_start_inputs(args.start_inputs),
-                           action_lag_s=args.action_lag, joint_inputs=parse_joint_inputs(args.joint_inputs), **chosen)
+                           action_lag_s=args.action_lag, joint_inputs=parse_joint_inputs(args.joint_inputs),
+                           end_at_success=args.end_at_success, **chosen)
     files, notes = session_files(args.sessions)
     out = Path(args.out)
     folder = None if args.no_report else Path(args.report) if args.report else out.with_name(out.stem + "_report")
