@@ -71,7 +71,7 @@ class DatasetConfig:
     recording rate). ``skip_failed``: leave out demonstrations labelled ``success: false``.
     ``min_samples``: shortest usable demonstration at the learning rate. ``wrench_frame``:
     ``"base"`` (the paper's robot frame) or ``"sensor"``; None (default): the task's,
-    ``Task.wrench_frame`` (ball-in-box ``"sensor"``, pouring ``"base"``). ``velocity_target``
+    ``Task.wrench_frame`` (``"base"`` for both tasks). ``velocity_target``
     (``dq_cmd`` tasks): ``"tick-mean"`` (default) or ``"instant"``. ``next_target`` (``q_cmd``
     tasks): ``"increment"`` (default) or ``"absolute"``. ``start_inputs`` (``q_cmd`` tasks, default
     ``("Fz",)``): these wrench components as they were at the demonstration's first tick are
