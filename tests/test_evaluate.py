@@ -347,23 +347,13 @@ def test_evaluate_scores_as_the_paper_by_default():
         cmd.config_from_args(p.parse_args(["--pouring-stall-s", "-2"]))
 
 
-def test_evaluate_joint_inputs_reach_the_trained_policy(tmp_path):
-    """``forcelfd evaluate --joint-inputs 5,6 --joint-scale 0.01``: the run's config carries them and
-    ``learn`` trains a ball-in-box policy that reads q5 and q6 (sessions from the synthetic teacher)."""
-    import argparse
-
+def _synthetic_session(path, end_labels=None):
+    """Four synthetic ball-in-box demonstrations (``forcelfd.bench.learn``) in a session file;
+    ``end_labels(i, duration_s)``: extra labels of demonstration i's ``demo_end``."""
     from forcelfd.bench.learn import synthetic_ball_in_box
-    from forcelfd.commands import evaluate as cmd
-    from forcelfd.app.experiments import learn
     from forcelfd.session import SessionWriter, new_record
 
-    p = argparse.ArgumentParser()
-    p.add_argument("--seed", type=int, default=0)
-    cmd.add_arguments(p)
-    cfg = cmd.config_from_args(p.parse_args(["--joint-inputs", "5,6", "--joint-scale", "0.01", "--k", "2"]))
-    assert cfg.joint_inputs == (5, 6) and cfg.train.joint_scale_rad == 0.01
-    assert cmd.config_from_args(p.parse_args([])).joint_inputs == ()  # the paper's: the wrench alone
-    w = SessionWriter(tmp_path / "s.mcap", block=True)
+    w = SessionWriter(path, block=True)
     t0 = 0
     for i, (t_ns, sig, labels) in enumerate(synthetic_ball_in_box(seed=3, n_demos=4, speed=1.0)):
         recs = new_record(len(t_ns))
@@ -373,9 +363,60 @@ def test_evaluate_joint_inputs_reach_the_trained_policy(tmp_path):
         w.event("demo_start", t_ns=int(recs["t_ns"][0]), demo=i, **labels)
         for r in recs:
             w.put(r)
-        w.event("demo_end", t_ns=int(recs["t_ns"][-1]), demo=i, success=True)
+        extra = end_labels(i, (int(recs["t_ns"][-1]) - int(recs["t_ns"][0])) * 1e-9) if end_labels else {}
+        w.event("demo_end", t_ns=int(recs["t_ns"][-1]), demo=i, success=True, **extra)
         t0 = int(recs["t_ns"][-1]) + 1_000_000_000
     w.close()
+    return path
+
+
+def test_evaluate_end_at_success_reaches_the_training_set(tmp_path):
+    """``forcelfd evaluate --end-at-success``: the run's config carries it and ``learn`` ends each
+    ball-in-box demonstration at its labelled success (half its length here), so the training
+    set has about half the samples; a success with no duration is refused."""
+    import argparse
+    from dataclasses import replace
+
+    from forcelfd.app.experiments import learn
+    from forcelfd.commands import evaluate as cmd
+    from forcelfd.errors import DataError
+    from forcelfd.hmm import HMMConfig
+    from forcelfd.learn import TrainSettings
+    from forcelfd.mifs import MIFSConfig
+
+    p = argparse.ArgumentParser()
+    p.add_argument("--seed", type=int, default=0)
+    cmd.add_arguments(p)
+    assert cmd.config_from_args(p.parse_args([])).end_at_success is False  # the default: as recorded
+    cfg = cmd.config_from_args(p.parse_args(["--end-at-success", "--k", "2"]))
+    assert cfg.end_at_success is True
+    cfg = replace(cfg, train=TrainSettings(mifs=MIFSConfig(k=2), hmm=HMMConfig(n_restarts=1, n_jobs=1), states=(2,)))
+    say = lambda m: None  # noqa: E731
+    whole = _synthetic_session(tmp_path / "whole.mcap", lambda i, d: {"duration_s": round(d, 3)})
+    half = _synthetic_session(tmp_path / "half.mcap", lambda i, d: {"duration_s": round(d / 2, 3)})
+    (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()
+    full, _ = learn([whole], "ball-in-box", tmp_path / "a", cfg, "p.json", "r", say=say)
+    cut, _ = learn([half], "ball-in-box", tmp_path / "b", cfg, "p.json", "r", say=say)
+    assert abs(cut.n_samples / full.n_samples - 0.5) < 0.02
+    with pytest.raises(DataError, match="duration_s"):
+        learn([_synthetic_session(tmp_path / "none.mcap")], "ball-in-box", tmp_path, cfg, "p.json", "r", say=say)
+
+
+def test_evaluate_joint_inputs_reach_the_trained_policy(tmp_path):
+    """``forcelfd evaluate --joint-inputs 5,6 --joint-scale 0.01``: the run's config carries them and
+    ``learn`` trains a ball-in-box policy that reads q5 and q6 (sessions from the synthetic teacher)."""
+    import argparse
+
+    from forcelfd.commands import evaluate as cmd
+    from forcelfd.app.experiments import learn
+
+    p = argparse.ArgumentParser()
+    p.add_argument("--seed", type=int, default=0)
+    cmd.add_arguments(p)
+    cfg = cmd.config_from_args(p.parse_args(["--joint-inputs", "5,6", "--joint-scale", "0.01", "--k", "2"]))
+    assert cfg.joint_inputs == (5, 6) and cfg.train.joint_scale_rad == 0.01
+    assert cmd.config_from_args(p.parse_args([])).joint_inputs == ()  # the paper's: the wrench alone
+    _synthetic_session(tmp_path / "s.mcap")
     from dataclasses import replace
 
     from forcelfd.learn import TrainSettings

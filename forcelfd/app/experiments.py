@@ -77,6 +77,8 @@ class EvalConfig:
     training settings (the paper's defaults).
     ``joint_inputs``: ball-in-box joint positions also taken as inputs (``(4, 6)``: the box's
     pitch and roll; default none, the paper's wrench alone; :class:`forcelfd.dataset.DatasetConfig`).
+    ``end_at_success``: ball-in-box demonstrations end at their labelled success, without the
+    recorded tail (``DatasetConfig.end_at_success``; a named option, off).
     """
 
     experiments: tuple = EXPERIMENTS
@@ -102,11 +104,13 @@ class EvalConfig:
     sessions: str = "failures"
     train: TrainSettings = field(default_factory=TrainSettings)
     joint_inputs: tuple = ()
+    end_at_success: bool = False
 
     def __post_init__(self):
         from ..dataset import DatasetConfig
 
-        DatasetConfig(task="ball-in-box", joint_inputs=self.joint_inputs)  # checked before anything runs
+        DatasetConfig(task="ball-in-box", joint_inputs=self.joint_inputs,
+                      end_at_success=self.end_at_success)  # checked before anything runs
         unknown = set(self.experiments) - set(EXPERIMENTS)
         if unknown:
             raise ConfigError(f"unknown experiment(s) {', '.join(sorted(unknown))}; choose from {', '.join(EXPERIMENTS)}")
@@ -342,8 +346,9 @@ def learn(sessions, task: str, out: Path, config: EvalConfig, policy_name: str, 
     from ..dataset import DatasetConfig, load_sessions
     from ..report import write_report
 
-    joints = config.joint_inputs if task == "ball-in-box" else ()
-    dataset = load_sessions(sessions, DatasetConfig(task=task, joint_inputs=joints))  # bad input: nothing made yet
+    ball = task == "ball-in-box"
+    dataset = load_sessions(sessions, DatasetConfig(task=task, joint_inputs=config.joint_inputs if ball else (),
+                                                    end_at_success=config.end_at_success and ball))  # bad input: nothing made yet
     (out / "policies").mkdir(parents=True, exist_ok=True)
     say(f"{task}: training on {len(dataset.demos)} demonstrations ...")
     result = train_policy(dataset, config.train, out / policy_name)

@@ -40,7 +40,7 @@ from ..app.demo import DEFAULT_PHI
 
 
 def add_arguments(p) -> None:
-    from .train import add_joint_inputs_argument
+    from .train import add_end_at_success_argument, add_joint_inputs_argument
 
     p.add_argument("--task", default="ball-in-box", choices=["ball-in-box", "pouring"],
                    help="task (default ball-in-box)")
@@ -59,6 +59,7 @@ def add_arguments(p) -> None:
     sel.add_argument("--phi", type=float, default=None,
                      help="keep inputs while MIFS-U's zeta >= PHI (default 0.3, the paper's rule)")
     add_joint_inputs_argument(p, BALL_OPTIONS["joint_inputs"])
+    add_end_at_success_argument(p)
     p.add_argument("--random-trials", type=int, default=BALL_OPTIONS["random_trials"], help="random starts for GMRa, GMR and the teacher (10)")
     p.add_argument("--max-trial-s", type=float, default=BALL_OPTIONS["max_trial_s"], help="time limit of a trial (default 20 s)")
     p.add_argument("--states", default="2-10", help="HMM sizes for the BIC sweep (default 2-10)")
@@ -74,7 +75,7 @@ def add_arguments(p) -> None:
 # each task's own options and their defaults (add_arguments'): one given to the other task is
 # refused, not ignored
 BALL_OPTIONS = {"demos": 40, "positions": "1-10", "random_demos": 0, "k": None, "phi": None, "joint_inputs": "none",
-                "random_trials": 10, "max_trial_s": 20.0}
+                "random_trials": 10, "max_trial_s": 20.0, "end_at_success": False}
 POUR_OPTIONS = {"bottles": 3, "pour_trials": 1, "conditions": "trained,interpolated,extrapolated"}
 
 
@@ -112,7 +113,8 @@ def _run_ball_in_box(args, say, states) -> dict:
     from ..dataset import DatasetConfig
     from .train import parse_joint_inputs
 
-    dataset = DatasetConfig(task="ball-in-box", joint_inputs=parse_joint_inputs(args.joint_inputs))  # checked before teaching
+    dataset = DatasetConfig(task="ball-in-box", joint_inputs=parse_joint_inputs(args.joint_inputs),
+                            end_at_success=args.end_at_success)  # checked before teaching
     from ..app.demo import run_demo
 
     return run_demo(Path(args.out), args.demos, positions, args.random_trials, args.max_trial_s, args.jobs,

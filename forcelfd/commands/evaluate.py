@@ -38,7 +38,7 @@ def add_arguments(p) -> None:
     from ..parallel import BACKENDS
     from ..learn import DEFAULT_CRITERION
     from . import add_jobs_argument, add_stall_argument
-    from .train import add_expert_arguments, add_joint_inputs_argument, add_joint_scale_argument
+    from .train import add_end_at_success_argument, add_expert_arguments, add_joint_inputs_argument, add_joint_scale_argument
 
     p.add_argument("sessions", nargs="*", help="ball-in-box training sessions (.mcap files or folders); none: record")
     p.add_argument("--pouring-sessions", nargs="*", default=None, help="pouring training sessions; none: record")
@@ -87,6 +87,7 @@ def add_arguments(p) -> None:
     add_expert_arguments(p)
     add_joint_inputs_argument(p)
     add_joint_scale_argument(p)
+    add_end_at_success_argument(p)
 
 
 def _model_settings(args) -> dict:
@@ -128,7 +129,7 @@ def config_from_args(args):
                       pouring_stall_s=stall_window(args, "--pouring-stall-s"),
                       n_jobs=args.jobs,
                       backend=args.backend, address=args.address, seed=args.seed, sessions=args.keep_sessions,
-                      joint_inputs=parse_joint_inputs(args.joint_inputs),
+                      joint_inputs=parse_joint_inputs(args.joint_inputs), end_at_success=args.end_at_success,
                       train=TrainSettings(mifs=MIFSConfig(k=args.k, phi=0.3 if args.k is None and args.phi is None
                                                           else args.phi),
                                           hmm=HMMConfig(n_jobs=args.jobs, criterion=args.criterion), seed=args.seed,

@@ -84,9 +84,7 @@ def add_arguments(p) -> None:
     p.add_argument("--report", default=None, help="report folder (default: next to --out, <name>_report)")
     p.add_argument("--no-report", action="store_true", help="write no report")
     p.add_argument("--include-failed", action="store_true", help="also train on demos labelled success: false")
-    p.add_argument("--end-at-success", action="store_true",
-                   help="end each successful demo at its labelled success time, without what was recorded after "
-                        "(forcelfd teleop keeps 0.2 s; see docs/learning.md)")
+    add_end_at_success_argument(p)
 
 
 def run(args) -> int:
@@ -172,6 +170,13 @@ def state_sogp_config(args):
     if args.expert == "linear" or args.model != "hdp":
         return None
     return StateSOGPConfig(width=args.sogp_width, noise_std=args.sogp_noise)
+
+
+def add_end_at_success_argument(p) -> None:
+    """``--end-at-success`` (train, evaluate, demo): ``DatasetConfig.end_at_success``."""
+    p.add_argument("--end-at-success", action="store_true",
+                   help="end each successful ball-in-box demo at its labelled success time, without what was "
+                        "recorded after (forcelfd teleop keeps 0.2 s; a named option, see docs/learning.md)")
 
 
 def add_joint_inputs_argument(p, default: str = "none") -> None:
