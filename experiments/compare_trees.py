@@ -105,18 +105,11 @@ def unpack(rev: str, dest: Path) -> Path:
 
 
 def teaching_policy(folder: Path) -> tuple:
-    """The teach path's policy (this tree's, for both): trained on four scripted
-    demonstrations from start 4, as ``forcelfd bench teach`` trains its own; and their folder."""
-    from forcelfd.app.experiments import record_training_set, train_policy
-    from forcelfd.dataset import DatasetConfig, load_sessions
-    from forcelfd.hmm import HMMConfig
-    from forcelfd.learn import TrainSettings
+    """The teach path's policy (this tree's, for both) and its demonstrations' folder:
+    ``forcelfd bench teach``'s own (``forcelfd.bench.teach.bench_policy``)."""
+    from forcelfd.bench.teach import bench_policy
 
-    demos = folder / "demos"
-    files, _ = record_training_set(demos, 4, seed=1, n_jobs=1, positions=[4], max_demo_s=6)
-    train_policy(load_sessions(files, DatasetConfig(task="ball-in-box")),
-                 TrainSettings(states=(2, 3), hmm=HMMConfig(n_jobs=1)), folder / "policy.json")
-    return str(folder / "policy.json"), str(demos)
+    return bench_policy(folder), str(folder / "sessions")
 
 
 def measure(tree: Path, what: str, cycles: int, teaching: tuple) -> dict:

@@ -46,22 +46,23 @@ def record(seed: int, demos: int, out: Path, policy_path: str | None = None):
     def every(loop, rec):
         if loop.demo < 0:
             return
+        if policy is not None and state["demo"] != loop.demo:  # a demonstration's first cycle: the policy from its start
+            state["demo"], state["k"] = loop.demo, 0
+            policy.reset()
+        tick = policy is not None and state["k"] % every_tick == 0
+        logged = world.time_ns % EVERY_NS == 0
+        b = task.ball_position_box(world) if tick or logged else None
         if policy is not None:
-            if state["demo"] != loop.demo:  # a demonstration's first cycle: the policy from its start
-                state["demo"], state["k"] = loop.demo, 0
-                policy.reset()
-            if state["k"] % every_tick == 0:  # the tick: what a replay's policy would read now
+            if tick:  # what a replay's policy would read now
                 q = np.array(rec["q"], dtype=float)
                 policy.step(policy.inputs_from(wrench_ext=np.array(rec["wrench_ext"], dtype=float), q=q,
                                                R_world_sensor=R(q)))
                 w = policy.state_weights
-                b = task.ball_position_box(world)
                 ticks.append((int(loop.demo), world.time_ns * 1e-9, int(np.argmax(w)), float(w.max()), teacher.phase,
                               float(b[0]), float(b[1]), float(rec["dq_cmd"][5]), float(teacher.tilt[1]),
                               float(teacher.omega[1])))
             state["k"] += 1
-        if world.time_ns % EVERY_NS == 0:
-            b = task.ball_position_box(world)
+        if logged:
             log.append((int(loop.demo), world.time_ns * 1e-9, teacher.phase, float(b[0]), float(b[1])))
 
     session.loop.add_cycle_listener(every)
@@ -99,9 +100,11 @@ def transitions(ticks, wall_x: float, results) -> dict:
 
 def phases(log, results, wall_x: float) -> list[dict]:
     """Per demonstration: the phase changes (time into the demonstration, gap, speed)."""
-    out = []
+    out, by_demo = [], {}
+    for row in log:
+        by_demo.setdefault(row[0], []).append(row)
     for r in results:
-        rows = [row for row in log if row[0] == r["demo"]]
+        rows = by_demo.get(r["demo"], [])
         if not rows:
             continue
         t0 = rows[0][1]
@@ -122,13 +125,12 @@ def phases(log, results, wall_x: float) -> list[dict]:
 
 
 def summary(per_demo: list[dict]) -> dict:
-    returns = [(d["position"], c) for d in per_demo for a, c in zip(d["changes"], d["changes"][1:])
+    returns = [(d, c) for d in per_demo for a, c in zip(d["changes"], d["changes"][1:])
                if a["phase"] == "along_wall" and c["phase"] == "to_wall"]
-    with_return = [d for d in per_demo if any(a["phase"] == "along_wall" and c["phase"] == "to_wall"
-                                              for a, c in zip(d["changes"], d["changes"][1:]))]
+    with_return = {d["demo"]: d["position"] for d, _ in returns}
     return {"demonstrations": len(per_demo), "returns": len(returns),
             "demonstrations_with_a_return": len(with_return),
-            "positions_with_a_return": sorted({d["position"] for d in with_return}),
+            "positions_with_a_return": sorted(set(with_return.values())),
             "return_t_s": [c["t_s"] for _, c in returns],
             "return_vx_mm_s": [c["vx_mm_s"] for _, c in returns]}
 

@@ -427,8 +427,7 @@ class ArbitratedSource:
             targets[2 + k] = c.q_target
         if tc is not None:
             targets[TEACHER] = tc.q_target
-        if src == DEFAULT or self._default_cycles or self.requesting or self._cue_start is not None:
-            self._request(handle.t_ns)  # else it would change nothing
+        self._request(handle.t_ns)
         self._counts[src] += 1
         return out
 
@@ -502,6 +501,8 @@ class ArbitratedSource:
 
     def _request(self, t_ns: int) -> None:
         """The default holds: a demonstration is requested (an event when it starts)."""
+        if self.source != DEFAULT and not (self._default_cycles or self.requesting or self._cue_start is not None):
+            return  # another source acts and no request is running: nothing to change
         self._default_cycles = self._default_cycles + 1 if self.source == DEFAULT else 0
         requesting = self._default_cycles > self._request_cycles
         if requesting and not self.requesting:

@@ -51,16 +51,16 @@ from .errors import ConfigError, DataError, SessionError
 from .registry import get_task
 
 WRENCH_NAMES = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
+JOINTS = 6
+WRENCH_SIGNALS = {"base": "wrench_base", "sensor": "wrench_ext"}
+VELOCITY_TARGETS = ("tick-mean", "instant")
+NEXT_TARGETS = ("increment", "absolute")
 
 
 def step_names(output_names) -> list[str]:
     """The names of next targets learned as increments over the state (``q1_next`` ->
     ``q1_step``): :attr:`Dataset.target_names`, a policy's HMM output columns with an offset."""
     return [n.replace("_next", "_step") for n in output_names]
-JOINTS = 6
-WRENCH_SIGNALS = {"base": "wrench_base", "sensor": "wrench_ext"}
-VELOCITY_TARGETS = ("tick-mean", "instant")
-NEXT_TARGETS = ("increment", "absolute")
 
 
 @dataclass(frozen=True)

@@ -115,20 +115,28 @@ def _wall_teach(folder, policy, start, seed, seconds: float, out, payload, proce
             "ticks_prepared_in_slack": sum(src.prepared_ticks for src in s.source.learners)}
 
 
-def run(seed: int = 0, quick: bool = False) -> dict:
+def bench_policy(folder: Path, seed: int = 0, start: int = 4) -> str:
+    """The section's policy (also ``experiments/compare_trees.py``'s teach path): four scripted
+    demonstrations from ``start`` recorded into ``folder / "sessions"`` (the teaching sessions'
+    demonstrations folder) and trained at 2-3 states into ``folder / "policy.json"`` (its path)."""
     from ..app.experiments import record_training_set, train_policy
     from ..dataset import DatasetConfig, load_sessions
     from ..hmm import HMMConfig
     from ..learn import TrainSettings
 
+    files, _ = record_training_set(folder / "sessions", 4, seed=seed + 1, n_jobs=1, positions=[start], max_demo_s=6)
+    policy = str(folder / "policy.json")
+    train_policy(load_sessions(files, DatasetConfig(task="ball-in-box")),
+                 TrainSettings(states=(2, 3), hmm=HMMConfig(n_jobs=1)), Path(policy))
+    return policy
+
+
+def run(seed: int = 0, quick: bool = False) -> dict:
     rounds = 2 if quick else 5
     start = 4
     with tempfile.TemporaryDirectory(prefix="forcelfd-bench-teach-") as tmp:
         folder = Path(tmp)
-        files, _ = record_training_set(folder / "sessions", 4, seed=seed + 1, n_jobs=1, positions=[start], max_demo_s=6)
-        policy = str(folder / "policy.json")
-        train_policy(load_sessions(files, DatasetConfig(task="ball-in-box")),
-                     TrainSettings(states=(2, 3), hmm=HMMConfig(n_jobs=1)), Path(policy))
+        policy = bench_policy(folder, seed, start)
         ways = {"replay": lambda out: _replay(folder, policy, start, seed, out),
                 "teach_gmra": lambda out: _teach(folder, policy, start, seed, out, ("gmra",)),
                 "teach_gmra_sogp": lambda out: _teach(folder, policy, start, seed, out, ("gmra", "sogp"))}
