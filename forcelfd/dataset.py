@@ -85,7 +85,8 @@ class DatasetConfig:
     ``end_at_success``: each demonstration labelled ``success: true`` ends at its labelled
     ``duration_s`` from its first record (ball-in-box: the moment the ball left the box),
     without what was recorded after it (``forcelfd teleop`` keeps 0.2 s: the empty box, the
-    teacher still); off by default."""
+    teacher still); ``None`` (default): the task's ``demo_ends_at_success`` (ball-in-box on,
+    pouring off: a drink goes on after its target, the bottle returned)."""
 
     task: str
     rate_hz: float = 50.0
@@ -97,12 +98,14 @@ class DatasetConfig:
     start_inputs: tuple = ("Fz",)
     action_lag_s: float = 0.0
     joint_inputs: tuple = ()
-    end_at_success: bool = False
+    end_at_success: bool | None = None
 
     def __post_init__(self):
         task = get_task(self.task)
         if not (isinstance(self.rate_hz, (int, float)) and 0 < self.rate_hz <= 1000):
             raise ConfigError(f"rate_hz must be in (0, 1000], got {self.rate_hz!r}")
+        if self.end_at_success is None:
+            object.__setattr__(self, "end_at_success", bool(task.demo_ends_at_success))
         if not isinstance(self.end_at_success, bool):
             raise ConfigError(f"end_at_success must be True or False, got {self.end_at_success!r}")
         if not isinstance(self.min_samples, int) or self.min_samples < 2:
@@ -420,7 +423,8 @@ def resample(source: str, index: int, labels: dict, t_ns, signals, config: Datas
     if config.end_at_success and labels.get("success") is True:
         duration = labels.get("duration_s")
         if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
-            raise DataError(f"{source} demo {index}: end_at_success needs its duration_s label, got {duration!r}")
+            raise DataError(f"{source} demo {index}: ending it at its success needs its duration_s label, got "
+                            f"{duration!r}; label it, or train on all it recorded with --no-end-at-success")
         t_end = min(t_end, t[0] + int(round(duration * 1e9)))
     grid = np.arange(t[0], t_end + 1, period_ns)
     idx = np.searchsorted(t, grid, side="right") - 1

@@ -56,7 +56,9 @@ class Task(abc.ABC):
     ``positional_starts``: the task takes random and given (x, y) starts
     (``TeachConfig.random_demos`` / ``starts``).  ``pushable``: replay can push the
     container (``ReplayConfig.push_world_n``).  ``baselines``: controller kinds besides the
-    policy and the teacher that :meth:`baseline` builds.
+    policy and the teacher that :meth:`baseline` builds.  ``demo_ends_at_success``: the task
+    is done at its success, so what a session recorded after it is not the skill and training
+    ends each successful demonstration there (``DatasetConfig.end_at_success``'s default).
     """
 
     name: str = ""
@@ -69,6 +71,7 @@ class Task(abc.ABC):
     positional_starts: bool = False
     pushable: bool = False
     baselines: tuple = ()
+    demo_ends_at_success: bool = False
 
     @abc.abstractmethod
     def default_teleop(self):

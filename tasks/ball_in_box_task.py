@@ -22,7 +22,9 @@ class BallInBox(Task):
     ``forcelfd train --wrench-frame sensor`` is the option); replay keeps every joint within 0.5 rad of
     its start (the demonstrations stay within 0.2 rad); ten initial positions, four
     demonstrations each (the paper's set); random and given (x, y) starts; the container can
-    be pushed; baselines ``hand-coded`` and ``random`` (:mod:`.controllers`)."""
+    be pushed; baselines ``hand-coded`` and ``random`` (:mod:`.controllers`).  The task is done
+    when the ball is out: training ends each successful demonstration there, without the 0.2 s
+    ``forcelfd teleop`` records after it (``demo_ends_at_success``; docs/learning.md)."""
 
     name = "ball-in-box"
     action = "dq_cmd"
@@ -34,6 +36,7 @@ class BallInBox(Task):
     positional_starts = True
     pushable = True
     baselines = ("hand-coded", "random")
+    demo_ends_at_success = True
 
     def default_teleop(self):
         from .ball_in_box import recommended_teleop

@@ -34,8 +34,9 @@ def _write(path, demos, drop=(), nan_at=None, period_ns=MS):
         for i in range(start, start + n):
             if i not in drop:
                 w.put(recs[i])
-        if end is not None:
-            w.event("demo_end", t_ns=int(recs["t_ns"][start + n - 1]), demo=idx, **end)
+        if end is not None:  # a success's time: the demonstration's end, unless given
+            span = {"duration_s": (n - 1) * period_ns * 1e-9} if end.get("success") is True else {}
+            w.event("demo_end", t_ns=int(recs["t_ns"][start + n - 1]), demo=idx, **(span | end))
         start += n
     w.close()
     return path
@@ -102,7 +103,7 @@ def test_ball_in_box_tick_mean_velocity_is_the_command_step_over_the_tick(tmp_pa
     for i in range(n):
         if i != 500:  # a skipped cycle: the tick at 500 ms takes the record of 499 ms
             w.put(recs[i])
-    w.event("demo_end", t_ns=int(recs["t_ns"][-1]), demo=0, success=True)
+    w.event("demo_end", t_ns=int(recs["t_ns"][-1]), demo=0, success=True, duration_s=int(recs["t_ns"][-1]) * 1e-9)
     w.close()
     # the default frame is the task's: the robot's base axes for both, as the paper's
     assert DatasetConfig(task="ball-in-box").wrench_frame == "base" == DatasetConfig(task="pouring").wrench_frame
@@ -196,7 +197,7 @@ def test_base_frame_rotates_the_recorded_wrench_with_the_recorded_pose(tmp_path,
     w.event("demo_start", t_ns=0, demo=0, task="ball-in-box")
     for r in recs:
         w.put(r)
-    w.event("demo_end", t_ns=int(recs["t_ns"][-1]), demo=0, success=True)
+    w.event("demo_end", t_ns=int(recs["t_ns"][-1]), demo=0, success=True, duration_s=int(recs["t_ns"][-1]) * 1e-9)
     w.close()
     ds = load_sessions(tmp_path / "r.mcap", DatasetConfig(task="ball-in-box", rate_hz=50.0, wrench_frame="base"))
     assert ds.wrench_signal == "wrench_base" and ds.demos[0].wrench_signal == "wrench_base"
@@ -270,7 +271,8 @@ def test_bad_sessions_and_settings(tmp_path, session):
 def test_end_at_success_drops_what_was_recorded_after_the_labelled_success():
     """``end_at_success``: a successful demonstration's ticks stop at its ``duration_s`` from the
     first record; the rest is the same as without it; a failed one is untouched; a success with
-    no duration is refused in one line."""
+    no duration is refused in one line.  Not given, it is the task's: on for ball-in-box (done
+    when the ball is out), off for pouring (a drink goes on after its target)."""
     from forcelfd.dataset import resample
 
     T = 1000  # 1 s at 1 kHz, the success at 0.8 s: a 0.2 s tail
@@ -279,14 +281,19 @@ def test_end_at_success_drops_what_was_recorded_after_the_labelled_success():
     signals = {"wrench_ext": rng.normal(size=(T, 6)), "q": rng.normal(size=(T, 6)),
                "q_cmd": np.cumsum(rng.normal(size=(T, 6)), axis=0) * 1e-3}
     cut = DatasetConfig(task="ball-in-box", end_at_success=True)
-    whole = resample("x", 0, {"success": True, "duration_s": 0.8}, t, signals, DatasetConfig(task="ball-in-box"))
+    assert DatasetConfig(task="ball-in-box").end_at_success is True
+    assert DatasetConfig(task="pouring").end_at_success is False
+    assert resample("x", 0, {"success": True, "duration_s": 0.8}, t, signals, DatasetConfig(task="ball-in-box")) \
+        .t_ns[-1] - t[0] == 780_000_000  # the default
+    whole = resample("x", 0, {"success": True, "duration_s": 0.8}, t, signals,
+                     DatasetConfig(task="ball-in-box", end_at_success=False))
     short = resample("x", 0, {"success": True, "duration_s": 0.8}, t, signals, cut)
     assert len(whole) == 49 and len(short) == 40  # ticks every 20 ms to 0.98 s and to 0.8 s, less the last's target
     assert short.t_ns[-1] - t[0] == 780_000_000 and np.all(short.t_ns - t[0] <= 800_000_000)
     assert np.array_equal(short.wrench, whole.wrench[:40]) and np.array_equal(short.outputs, whole.outputs[:40])
     failed = resample("x", 0, {"success": False, "duration_s": 0.8}, t, signals, cut)
     assert len(failed) == len(whole)
-    with pytest.raises(DataError, match="duration_s"):
+    with pytest.raises(DataError, match="duration_s label.*--no-end-at-success"):
         resample("x", 0, {"success": True}, t, signals, cut)
     with pytest.raises(ConfigError, match="end_at_success"):
         DatasetConfig(task="ball-in-box", end_at_success="yes")

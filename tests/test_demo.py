@@ -128,6 +128,7 @@ def test_pouring_demo_argument_errors_are_one_line(capsys):
 @pytest.mark.parametrize("task, args, flag", [("pouring", ["--positions", "3"], "--positions"),
                                              ("pouring", ["--k", "3"], "--k"),
                                              ("pouring", ["--end-at-success"], "--end-at-success"),
+                                             ("pouring", ["--no-end-at-success"], "--end-at-success"),
                                              ("ball-in-box", ["--bottles", "2"], "--bottles")])
 def test_the_other_tasks_demo_options_are_refused_not_ignored(capsys, tmp_path, task, args, flag):
     out = tmp_path / "demo"

@@ -349,7 +349,8 @@ def test_evaluate_scores_as_the_paper_by_default():
 
 def _synthetic_session(path, end_labels=None):
     """Four synthetic ball-in-box demonstrations (``forcelfd.bench.learn``) in a session file;
-    ``end_labels(i, duration_s)``: extra labels of demonstration i's ``demo_end``."""
+    ``end_labels(i, duration_s)``: extra labels of demonstration i's ``demo_end`` (default: its
+    ``duration_s``, the whole demonstration, as ``forcelfd teleop`` labels a success)."""
     from forcelfd.bench.learn import synthetic_ball_in_box
     from forcelfd.session import SessionWriter, new_record
 
@@ -363,7 +364,8 @@ def _synthetic_session(path, end_labels=None):
         w.event("demo_start", t_ns=int(recs["t_ns"][0]), demo=i, **labels)
         for r in recs:
             w.put(r)
-        extra = end_labels(i, (int(recs["t_ns"][-1]) - int(recs["t_ns"][0])) * 1e-9) if end_labels else {}
+        end_labels = end_labels or (lambda i, d: {"duration_s": round(d, 3)})
+        extra = end_labels(i, (int(recs["t_ns"][-1]) - int(recs["t_ns"][0])) * 1e-9)
         w.event("demo_end", t_ns=int(recs["t_ns"][-1]), demo=i, success=True, **extra)
         t0 = int(recs["t_ns"][-1]) + 1_000_000_000
     w.close()
@@ -371,9 +373,10 @@ def _synthetic_session(path, end_labels=None):
 
 
 def test_evaluate_end_at_success_reaches_the_training_set(tmp_path):
-    """``forcelfd evaluate --end-at-success``: the run's config carries it and ``learn`` ends each
-    ball-in-box demonstration at its labelled success (half its length here), so the training
-    set has about half the samples; a success with no duration is refused."""
+    """``forcelfd evaluate``: by default (the task's) ``learn`` ends each ball-in-box
+    demonstration at its labelled success (half its length here), so the training set has about
+    half the samples; ``--no-end-at-success`` keeps them all; a success with no duration is
+    refused."""
     import argparse
     from dataclasses import replace
 
@@ -387,19 +390,22 @@ def test_evaluate_end_at_success_reaches_the_training_set(tmp_path):
     p = argparse.ArgumentParser()
     p.add_argument("--seed", type=int, default=0)
     cmd.add_arguments(p)
-    assert cmd.config_from_args(p.parse_args([])).end_at_success is False  # the default: as recorded
-    cfg = cmd.config_from_args(p.parse_args(["--end-at-success", "--k", "2"]))
-    assert cfg.end_at_success is True
-    cfg = replace(cfg, train=TrainSettings(mifs=MIFSConfig(k=2), hmm=HMMConfig(n_restarts=1, n_jobs=1), states=(2,)))
+    assert cmd.config_from_args(p.parse_args([])).end_at_success is None  # the task's: on for ball-in-box
+    assert cmd.config_from_args(p.parse_args(["--end-at-success"])).end_at_success is True
+    keep = cmd.config_from_args(p.parse_args(["--no-end-at-success"]))
+    assert keep.end_at_success is False
+    settings = TrainSettings(mifs=MIFSConfig(k=2), hmm=HMMConfig(n_restarts=1, n_jobs=1), states=(2,))
+    cfg = replace(cmd.config_from_args(p.parse_args([])), train=settings)
+    keep = replace(keep, train=settings)
     say = lambda m: None  # noqa: E731
-    whole = _synthetic_session(tmp_path / "whole.mcap", lambda i, d: {"duration_s": round(d, 3)})
     half = _synthetic_session(tmp_path / "half.mcap", lambda i, d: {"duration_s": round(d / 2, 3)})
     (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()
-    full, _ = learn([whole], "ball-in-box", tmp_path / "a", cfg, "p.json", "r", say=say)
+    full, _ = learn([half], "ball-in-box", tmp_path / "a", keep, "p.json", "r", say=say)
     cut, _ = learn([half], "ball-in-box", tmp_path / "b", cfg, "p.json", "r", say=say)
     assert abs(cut.n_samples / full.n_samples - 0.5) < 0.02
     with pytest.raises(DataError, match="duration_s"):
-        learn([_synthetic_session(tmp_path / "none.mcap")], "ball-in-box", tmp_path, cfg, "p.json", "r", say=say)
+        learn([_synthetic_session(tmp_path / "none.mcap", lambda i, d: {})], "ball-in-box", tmp_path, cfg, "p.json",
+              "r", say=say)
 
 
 def test_evaluate_joint_inputs_reach_the_trained_policy(tmp_path):

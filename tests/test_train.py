@@ -27,7 +27,8 @@ def _write_session(path, demos):
                 initial_position=labels["initial_position"])
         for r in recs:
             w.put(r)
-        w.event("demo_end", t_ns=int(recs["t_ns"][-1]), demo=idx, success=True)
+        w.event("demo_end", t_ns=int(recs["t_ns"][-1]), demo=idx, success=True,
+                duration_s=(int(recs["t_ns"][-1]) - int(recs["t_ns"][0])) * 1e-9)
         t_offset = int(recs["t_ns"][-1]) + 1_000_000_000
     w.close()
     return path

@@ -78,7 +78,7 @@ class EvalConfig:
     ``joint_inputs``: ball-in-box joint positions also taken as inputs (``(4, 6)``: the box's
     pitch and roll; default none, the paper's wrench alone; :class:`forcelfd.dataset.DatasetConfig`).
     ``end_at_success``: ball-in-box demonstrations end at their labelled success, without the
-    recorded tail (``DatasetConfig.end_at_success``; a named option, off).
+    recorded tail (``DatasetConfig.end_at_success``; None: the task's default, on).
     """
 
     experiments: tuple = EXPERIMENTS
@@ -104,7 +104,7 @@ class EvalConfig:
     sessions: str = "failures"
     train: TrainSettings = field(default_factory=TrainSettings)
     joint_inputs: tuple = ()
-    end_at_success: bool = False
+    end_at_success: bool | None = None
 
     def __post_init__(self):
         from ..dataset import DatasetConfig
@@ -348,7 +348,7 @@ def learn(sessions, task: str, out: Path, config: EvalConfig, policy_name: str, 
 
     ball = task == "ball-in-box"
     dataset = load_sessions(sessions, DatasetConfig(task=task, joint_inputs=config.joint_inputs if ball else (),
-                                                    end_at_success=config.end_at_success and ball))  # bad input: nothing made yet
+                                                    end_at_success=config.end_at_success if ball else None))  # bad input: nothing made yet
     (out / "policies").mkdir(parents=True, exist_ok=True)
     say(f"{task}: training on {len(dataset.demos)} demonstrations ...")
     result = train_policy(dataset, config.train, out / policy_name)

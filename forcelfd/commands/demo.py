@@ -75,7 +75,7 @@ def add_arguments(p) -> None:
 # each task's own options and their defaults (add_arguments'): one given to the other task is
 # refused, not ignored
 BALL_OPTIONS = {"demos": 40, "positions": "1-10", "random_demos": 0, "k": None, "phi": None, "joint_inputs": "none",
-                "random_trials": 10, "max_trial_s": 20.0, "end_at_success": False}
+                "random_trials": 10, "max_trial_s": 20.0, "end_at_success": None}
 POUR_OPTIONS = {"bottles": 3, "pour_trials": 1, "conditions": "trained,interpolated,extrapolated"}
 
 

@@ -173,10 +173,14 @@ def state_sogp_config(args):
 
 
 def add_end_at_success_argument(p) -> None:
-    """``--end-at-success`` (train, evaluate, demo): ``DatasetConfig.end_at_success``."""
-    p.add_argument("--end-at-success", action="store_true",
-                   help="end each successful ball-in-box demo at its labelled success time, without what was "
-                        "recorded after (forcelfd teleop keeps 0.2 s; a named option, see docs/learning.md)")
+    """``--end-at-success`` / ``--no-end-at-success`` (train, evaluate, demo):
+    ``DatasetConfig.end_at_success``; not given (None): the task's default."""
+    import argparse
+
+    p.add_argument("--end-at-success", action=argparse.BooleanOptionalAction, default=None,
+                   help="end each successful demo at its labelled success time, without what was recorded after "
+                        "(forcelfd teleop keeps 0.2 s); default: on for ball-in-box, off for pouring; "
+                        "--no-end-at-success trains on everything recorded (docs/learning.md)")
 
 
 def add_joint_inputs_argument(p, default: str = "none") -> None:
