@@ -390,7 +390,7 @@ def test_evaluate_end_at_success_reaches_the_training_set(tmp_path):
     p = argparse.ArgumentParser()
     p.add_argument("--seed", type=int, default=0)
     cmd.add_arguments(p)
-    assert cmd.config_from_args(p.parse_args([])).end_at_success is None  # the task's: on for ball-in-box
+    assert cmd.config_from_args(p.parse_args([])).end_at_success is True  # the task's: on for ball-in-box
     assert cmd.config_from_args(p.parse_args(["--end-at-success"])).end_at_success is True
     keep = cmd.config_from_args(p.parse_args(["--no-end-at-success"]))
     assert keep.end_at_success is False

@@ -78,7 +78,8 @@ class EvalConfig:
     ``joint_inputs``: ball-in-box joint positions also taken as inputs (``(4, 6)``: the box's
     pitch and roll; default none, the paper's wrench alone; :class:`forcelfd.dataset.DatasetConfig`).
     ``end_at_success``: ball-in-box demonstrations end at their labelled success, without the
-    recorded tail (``DatasetConfig.end_at_success``; None: the task's default, on).
+    recorded tail (``DatasetConfig.end_at_success``; None: the task's default, on; kept as the
+    value it resolves to).
     """
 
     experiments: tuple = EXPERIMENTS
@@ -109,8 +110,9 @@ class EvalConfig:
     def __post_init__(self):
         from ..dataset import DatasetConfig
 
-        DatasetConfig(task="ball-in-box", joint_inputs=self.joint_inputs,
-                      end_at_success=self.end_at_success)  # checked before anything runs
+        ball = DatasetConfig(task="ball-in-box", joint_inputs=self.joint_inputs,
+                             end_at_success=self.end_at_success)  # checked before anything runs
+        object.__setattr__(self, "end_at_success", ball.end_at_success)  # the value used, in results.json
         unknown = set(self.experiments) - set(EXPERIMENTS)
         if unknown:
             raise ConfigError(f"unknown experiment(s) {', '.join(sorted(unknown))}; choose from {', '.join(EXPERIMENTS)}")
