@@ -354,6 +354,7 @@ def _synthetic_session(path, end_labels=None):
     from forcelfd.bench.learn import synthetic_ball_in_box
     from forcelfd.session import SessionWriter, new_record
 
+    end_labels = end_labels or (lambda i, d: {"duration_s": round(d, 3)})
     w = SessionWriter(path, block=True)
     t0 = 0
     for i, (t_ns, sig, labels) in enumerate(synthetic_ball_in_box(seed=3, n_demos=4, speed=1.0)):
@@ -364,7 +365,6 @@ def _synthetic_session(path, end_labels=None):
         w.event("demo_start", t_ns=int(recs["t_ns"][0]), demo=i, **labels)
         for r in recs:
             w.put(r)
-        end_labels = end_labels or (lambda i, d: {"duration_s": round(d, 3)})
         extra = end_labels(i, (int(recs["t_ns"][-1]) - int(recs["t_ns"][0])) * 1e-9)
         w.event("demo_end", t_ns=int(recs["t_ns"][-1]), demo=i, success=True, **extra)
         t0 = int(recs["t_ns"][-1]) + 1_000_000_000
